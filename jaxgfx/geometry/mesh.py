@@ -65,7 +65,9 @@ def edges_of(faces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     edge from corner ``k`` to corner ``k+1 (mod 3)`` of face ``f``.
     """
     f = _as_faces(faces)
-    half = np.stack([f, np.roll(f, -1, axis=1)], axis=-1).reshape(-1, 2)  # (3F, 2): (a,b),(b,c),(c,a)
+    half = np.stack([f, np.roll(f, -1, axis=1)], axis=-1).reshape(
+        -1, 2
+    )  # (3F, 2): (a,b),(b,c),(c,a)
     und = np.sort(half, axis=1)
     edges, inverse = np.unique(und, axis=0, return_inverse=True)
     return edges.reshape(-1, 2), inverse.reshape(f.shape)
@@ -228,12 +230,16 @@ def _face_cross(vertices: ArrayLike, faces: ArrayLike) -> Float[Array, "F 3"]:
     return jnp.cross(b - a, c - a)  # length = 2 * area, direction = CCW normal
 
 
-def face_normals(vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]) -> Float[Array, "F 3"]:
+def face_normals(
+    vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
+) -> Float[Array, "F 3"]:
     """Unit normal of each face, ``normalize(cross(b - a, c - a))``; ``0`` for a zero-area face."""
     return safe_normalize(_face_cross(vertices, faces))
 
 
-def face_areas(vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]) -> Float[Array, "F"]:
+def face_areas(
+    vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
+) -> Float[Array, " F"]:
     """Area of each face, ``|cross(b - a, c - a)| / 2`` (gradient-safe at zero area)."""
     return 0.5 * safe_norm(_face_cross(vertices, faces))
 
@@ -345,9 +351,7 @@ def validate_mesh(
     n_v = len(v)
     bad_range = np.flatnonzero(np.any((f < 0) | (f >= n_v), axis=1))
     nonfinite = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
-    repeated = np.flatnonzero(
-        (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
-    )
+    repeated = np.flatnonzero((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0]))
     good = np.setdiff1d(np.arange(len(f)), bad_range)
     fc = f[good]
     if len(fc):
@@ -385,4 +389,3 @@ def euler_characteristic(faces: Int[ArrayLike, "F 3"], n_vertices: int | None = 
     edges, _ = edges_of(f)
     n_v = len(np.unique(f)) if n_vertices is None else int(n_vertices)
     return n_v - len(edges) + len(f)
-

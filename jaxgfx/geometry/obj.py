@@ -130,7 +130,9 @@ def write_obj(
         raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
     if not np.all(np.isfinite(v)):
         bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
-        raise ValueError(f"vertices {bad[:5].tolist()} have NaN/inf coordinates; OBJ cannot hold them")
+        raise ValueError(
+            f"vertices {bad[:5].tolist()} have NaN/inf coordinates; OBJ cannot hold them"
+        )
     if f.size and (f.min() < 0 or f.max() >= len(v)):
         bad = np.flatnonzero(np.any((f < 0) | (f >= len(v)), axis=1))
         raise ValueError(f"faces {bad[:5].tolist()} have indices outside [0, {len(v)})")
