@@ -73,13 +73,13 @@ def edges_of(faces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     return edges.reshape(-1, 2), inverse.reshape(f.shape)
 
 
-def _midpoint_split(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
-    """One 1-to-4 split: returns ``(edges, new_faces)``; edge ``e`` becomes vertex ``n_vertices + e``.
+def _split_children(faces: np.ndarray, face_edge: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Faces of a 1-to-4 split in which edge ``e`` becomes vertex ``n_vertices + e``.
 
-    Corner order is kept, so each child face has its parent's orientation:
-    ``(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)``.
+    Corner order is kept, so each child has its parent's orientation:
+    ``(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)``; the children of face ``f`` are rows
+    ``4f .. 4f+3``.
     """
-    edges, face_edge = edges_of(faces)
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
     ab, bc, ca = (n_vertices + face_edge[:, k] for k in range(3))
     children = np.stack(
@@ -90,8 +90,14 @@ def _midpoint_split(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.
             np.stack([ab, bc, ca], 1),
         ],
         axis=1,
-    ).reshape(-1, 3)  # children of face f are rows 4f .. 4f+3
-    return edges, children
+    )
+    return children.reshape(-1, 3)
+
+
+def _midpoint_split(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """One 1-to-4 split: returns ``(edges, new_faces)``; edge ``e`` becomes vertex ``n_vertices + e``."""
+    edges, face_edge = edges_of(faces)
+    return edges, _split_children(faces, face_edge, n_vertices)
 
 
 def _orient_outward(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -200,8 +206,9 @@ def plane_mesh(size: float = 1.0, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
 def cube() -> tuple[np.ndarray, np.ndarray]:
     """The cube ``[-1, 1]^3``: 8 vertices, 12 triangles (two per side), CCW seen from outside.
 
-    Each side is split along a diagonal, so vertex valences are 4 or 5: a small closed mesh with
-    extraordinary vertices, handy for Loop subdivision.
+    Each side is split along a diagonal through vertex 0 ``(-1,-1,-1)`` or vertex 7 ``(1,1,1)``, so
+    those two have valence 6 and the other six valence 4: a small closed mesh with extraordinary
+    vertices, handy for Loop subdivision.
     """
     vertices = np.array(
         [[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)]
