@@ -1,5 +1,13 @@
 """Geometry: Loop subdivision, cardinal cubic splines, triangle meshes and OBJ files."""
 
+from .loop import LoopTopology as LoopTopology
+from .loop import loop_apply as loop_apply
+from .loop import loop_beta as loop_beta
+from .loop import loop_limit_chi as loop_limit_chi
+from .loop import loop_limit_positions as loop_limit_positions
+from .loop import loop_limit_topology as loop_limit_topology
+from .loop import loop_subdivide as loop_subdivide
+from .loop import loop_topology as loop_topology
 from .mesh import MeshReport as MeshReport
 from .mesh import cube as cube
 from .mesh import edges_of as edges_of
@@ -13,3 +21,10 @@ from .mesh import validate_mesh as validate_mesh
 from .mesh import vertex_normals as vertex_normals
 from .obj import read_obj as read_obj
 from .obj import write_obj as write_obj
+from .spline import arc_length_parameters as arc_length_parameters
+from .spline import arc_length_samples as arc_length_samples
+from .spline import cardinal_basis_matrix as cardinal_basis_matrix
+from .spline import cardinal_spline as cardinal_spline
+from .spline import cardinal_spline_derivative as cardinal_spline_derivative
+from .spline import pad_ends as pad_ends
+from .spline import wrap_closed as wrap_closed
