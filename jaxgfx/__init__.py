@@ -1,0 +1,79 @@
+"""jaxgfx: a JAX course kit and library for computer graphics.
+
+Everything renders with pure JAX functions: ``jax.grad`` flows from an image loss to materials,
+lights, camera and (soft raster) geometry. See ``docs/`` for the conventions and theory pages.
+"""
+
+from . import scenes as scenes
+from ._safe import (
+    safe_acos as safe_acos,
+    safe_div as safe_div,
+    safe_log as safe_log,
+    safe_norm as safe_norm,
+    safe_normalize as safe_normalize,
+    safe_pow as safe_pow,
+    safe_sqrt as safe_sqrt,
+)
+from .camera import camera_rays as camera_rays
+from .camera import pixel_centers_ndc as pixel_centers_ndc
+from .render import render as render
+from .scene import (
+    AmbientLight as AmbientLight,
+    Camera as Camera,
+    DirectionalLight as DirectionalLight,
+    Material as Material,
+    Mesh as Mesh,
+    Plane as Plane,
+    PointLight as PointLight,
+    Scene as Scene,
+    SceneError as SceneError,
+    Sphere as Sphere,
+    load_scene as load_scene,
+    scene_to_dict as scene_to_dict,
+)
+from .shading import material_preset as material_preset
+from .shading import phong as phong
+from .shading import reflect as reflect
+from .shading import refract as refract
+from .transforms import (
+    compose as compose,
+    describe_matrix as describe_matrix,
+    from_homogeneous as from_homogeneous,
+    local_to_world as local_to_world,
+    local_to_world_affine as local_to_world_affine,
+    look_at as look_at,
+    orthographic as orthographic,
+    perspective as perspective,
+    perspective_fov as perspective_fov,
+    pinhole as pinhole,
+    rotate_axis as rotate_axis,
+    rotate_x as rotate_x,
+    rotate_y as rotate_y,
+    rotate_z as rotate_z,
+    scale as scale,
+    shear as shear,
+    to_homogeneous as to_homogeneous,
+    transform_points as transform_points,
+    translate as translate,
+    viewport as viewport,
+)
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # Parts that import heavier modules load on first use (keeps `import jaxgfx` fast).
+    lazy = {
+        "rasterize": ("raster", "rasterize"),
+        "interpolate": ("raster", "interpolate"),
+        "soft_silhouette": ("soft", "soft_silhouette"),
+        "loop_subdivide": ("geometry", "loop_subdivide"),
+        "cardinal_spline": ("geometry", "cardinal_spline"),
+        "fit": ("fit", "fit"),
+    }
+    if name in lazy:
+        import importlib
+
+        mod, attr = lazy[name]
+        return getattr(importlib.import_module(f".{mod}", __name__), attr)
+    raise AttributeError(f"module 'jaxgfx' has no attribute {name!r}")

@@ -1,0 +1,81 @@
+"""Camera rays (lecture notes 5.1): ``R(t) = A + (P - A) t`` with A the aperture (the camera
+position) and P a point on the film, one unit in front of the camera.
+
+Pixel ``(i, j)`` (row, column) has its centre at NDC ``x = 2(j + 0.5)/W - 1``,
+``y = 1 - 2(i + 0.5)/H``; row 0 is the top of the image.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from ._safe import safe_normalize
+from .scene._types import Camera
+
+__all__ = ["pixel_centers_ndc", "film_points", "camera_rays", "sample_offsets", "ray_at"]
+
+
+def pixel_centers_ndc(height: int, width: int, dtype=jnp.float32) -> Float[Array, "H W 2"]:
+    """NDC ``(x, y)`` of every pixel centre."""
+    j = (jnp.arange(width, dtype=dtype) + 0.5) / width
+    i = (jnp.arange(height, dtype=dtype) + 0.5) / height
+    x = 2 * j - 1
+    y = 1 - 2 * i
+    return jnp.stack(jnp.broadcast_arrays(x[None, :], y[:, None]), axis=-1)
+
+
+def film_points(
+    camera: Camera, ndc: Float[Array, "... 2"], aspect: float
+) -> Float[Array, "... 3"]:
+    """World-space points P on the film plane (camera space z = -1) for NDC positions."""
+    rx, ry = camera.half_extents(aspect)
+    world_to_cam = camera.world_to_camera()
+    rot = world_to_cam[:3, :3]  # rows: right, up, back
+    local = jnp.stack([ndc[..., 0] * rx, ndc[..., 1] * ry, -jnp.ones_like(ndc[..., 0])], axis=-1)
+    return camera.position + local @ rot
+
+
+def camera_rays(
+    camera: Camera, height: int, width: int, *, jitter: Float[Array, "... H W 2"] | None = None
+) -> tuple[Float[Array, "... H W 3"], Float[Array, "... H W 3"]]:
+    """``(origins, unit directions)`` of the rays through pixel centres (or jittered points).
+
+    Args:
+      jitter: offsets in pixel units in [-0.5, 0.5) added to each centre, with any leading
+        sample dimensions (``(S, H, W, 2)`` for S samples per pixel).
+    """
+    dtype = camera.position.dtype
+    ndc = pixel_centers_ndc(height, width, dtype)
+    if jitter is not None:
+        ndc = ndc + jitter * jnp.asarray([2.0 / width, -2.0 / height], dtype)
+    p = film_points(camera, ndc, width / height)
+    d = safe_normalize(p - camera.position)
+    o = jnp.broadcast_to(camera.position, d.shape)
+    return o, d
+
+
+def sample_offsets(
+    key: PRNGKeyArray, spp: int, height: int, width: int, *, stratified: bool = True,
+    dtype=jnp.float32,
+) -> Float[Array, "S H W 2"]:
+    """Sub-pixel offsets in [-0.5, 0.5)^2 for ``spp`` samples (box filter, SCENES.md).
+
+    ``spp = 1`` gives the pixel centre (offset 0), so one sample per pixel is the pinhole image.
+    With ``stratified`` and a square ``spp`` the pixel is split into a sqrt(spp)^2 grid with one
+    jittered sample per cell; otherwise samples are independent and uniform.
+    """
+    if spp == 1:
+        return jnp.zeros((1, height, width, 2), dtype)
+    u = jax.random.uniform(key, (spp, height, width, 2), dtype)
+    m = int(round(spp**0.5))
+    if stratified and m * m == spp:
+        cells = jnp.stack(jnp.meshgrid(jnp.arange(m), jnp.arange(m), indexing="ij"), -1).reshape(spp, 1, 1, 2)
+        u = (cells.astype(dtype) + u) / m
+    return u - 0.5
+
+
+def ray_at(origin: Float[Array, "... 3"], direction: Float[Array, "... 3"], t: Float[Array, "..."]):
+    """The point ``A + d t`` on a ray."""
+    return origin + direction * t[..., None]

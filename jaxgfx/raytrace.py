@@ -1,0 +1,157 @@
+"""Whitted ray tracing (Whitted 1980; exam answers 2, "basic ray tracing").
+
+Per pixel sample one primary ray. At each hit: the course Phong colour with one shadow ray per
+shadow-casting light, plus ``mirror`` times the colour along the reflected ray and
+``transmission`` times the colour along the refracted ray, recursively.
+
+The recursion is a ray *tree*. It is evaluated as a depth-first walk with an explicit stack
+inside ``lax.scan`` (a fixed number of steps, so it is reverse-differentiable, unlike
+``while_loop``). Each step pops one ray segment, shades it and pushes its children.
+``max_depth`` counts segments along one path (1 = primary hits only, no reflections), the way
+SCENES.md counts path length. The number of steps is static and chosen from the scene:
+1 when no material mirrors or refracts; ``max_depth`` when only one of the two exists (the tree
+is a chain); and for both, the full tree ``2^max_depth - 1`` up to :data:`MAX_TREE_STEPS`, past
+which the deepest, last-visited branches are cut (reported by :func:`tree_steps`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from ._safe import safe_normalize
+from .camera import camera_rays, sample_offsets
+from .intersect import closest_hit, occluded, ray_epsilon
+from .scene._types import AmbientLight, DirectionalLight, PointLight, Scene
+from .shading import face_forward, phong, reflect, refract
+from .world import World, flatten
+
+__all__ = ["render_raytrace", "trace_ray", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
+
+MAX_TREE_STEPS = 63
+UNLIMITED_DEPTH = 16  # what max_depth = -1 means for the (deterministic) Whitted tracer
+
+
+def _depth(scene: Scene) -> int:
+    return UNLIMITED_DEPTH if scene.render.max_depth < 0 else scene.render.max_depth
+
+
+def tree_steps(scene: Scene) -> tuple[int, bool]:
+    """``(steps, complete)``: scan length and whether it covers the whole ray tree."""
+    terms = flatten_terms(scene)
+    depth = _depth(scene)
+    branches = ("mirror" in terms) + ("transmission" in terms)
+    if branches == 0 or depth == 1:
+        return 1, True
+    if branches == 1:
+        return depth, True
+    full = 2**depth - 1
+    return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
+
+
+def flatten_terms(scene: Scene) -> frozenset:
+    from .world import scene_terms
+
+    return scene_terms(scene)
+
+
+def _offset(p: Array, n: Array) -> Array:
+    """Move a secondary ray's origin off the surface along ``n``, scaled to the coordinates'
+    magnitude so that a scene scaled by 1e4 does not self-intersect in float32."""
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(p)))
+    return p + n * (ray_epsilon(p.dtype) * scale)
+
+
+def _local(scene: Scene, world: World, p, n, v, mat):
+    """Phong colour with shadow rays for the lights that cast shadows."""
+    vis = []
+    p_off = _offset(p, n)
+    for light in scene.lights:
+        if isinstance(light, AmbientLight) or not light.cast_shadows:
+            vis.append(None)
+            continue
+        if isinstance(light, PointLight):
+            to_light = light.position - p_off
+            dist = jnp.linalg.norm(to_light)
+            wi = safe_normalize(to_light)
+        elif isinstance(light, DirectionalLight):
+            wi, dist = -light.direction, jnp.inf
+        else:  # pragma: no cover
+            raise TypeError(type(light))
+        blocked = occluded(world, scene.accel, p_off, wi, dist)
+        # A surface facing away from the light is dark anyway; skipping the ray does not change
+        # the image, but the shadow ray must start on the lit side to avoid self-shadowing.
+        vis.append(jnp.where(blocked, 0.0, 1.0).astype(p.dtype))
+    return phong(mat, p, n, v, scene.lights, visibility=vis)
+
+
+def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, "3"]) -> Float[Array, "3"]:
+    """Whitted radiance along one camera ray (unbatched; ``vmap`` over rays)."""
+    dtype = o.dtype
+    steps, _ = tree_steps(scene)
+    depth_limit = _depth(scene)
+    terms = world.materials.terms
+    stack_size = depth_limit + 1
+    background = scene.render.background
+
+    stack_o = jnp.zeros((stack_size, 3), dtype).at[0].set(o)
+    stack_d = jnp.zeros((stack_size, 3), dtype).at[0].set(d)
+    stack_w = jnp.zeros((stack_size, 3), dtype).at[0].set(1.0)
+    stack_depth = jnp.zeros((stack_size,), jnp.int32).at[0].set(1)
+    init = (stack_o, stack_d, stack_w, stack_depth, jnp.int32(1), jnp.zeros(3, dtype))
+
+    def step(state, _):
+        so, sd, sw, sdep, sp, acc = state
+        active = sp > 0
+        top = jnp.maximum(sp - 1, 0)
+        ro, rd, w, dep = so[top], sd[top], sw[top], sdep[top]
+        sp = jnp.where(active, sp - 1, sp)
+        hit = closest_hit(world, scene.accel, ro, rd, t_min=0.0)
+        p = ro + hit.t * rd
+        p = jnp.where(hit.hit, p, ro)  # keep inf out of the arithmetic on a miss
+        v = -rd
+        n = face_forward(hit.normal, v)
+        mat = world.materials.at(hit.material)
+        local = _local(scene, world, p, n, v, mat)
+        colour = jnp.where(hit.hit, local, background)
+        acc = acc + jnp.where(active, w * colour, 0.0)
+        can_branch = active & hit.hit & (dep < depth_limit)
+        if "mirror" in terms:
+            wm = w * mat.mirror
+            push = can_branch & jnp.any(wm > 0)
+            rdir = reflect(v, n)
+            so = so.at[sp].set(jnp.where(push, _offset(p, n), so[sp]))
+            sd = sd.at[sp].set(jnp.where(push, rdir, sd[sp]))
+            sw = sw.at[sp].set(jnp.where(push, wm, sw[sp]))
+            sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
+            sp = jnp.where(push, jnp.minimum(sp + 1, stack_size - 1), sp)
+        if "transmission" in terms:
+            wt = w * mat.transmission
+            push = can_branch & jnp.any(wt > 0)
+            entering = jnp.dot(hit.normal, rd) < 0
+            eta = jnp.where(entering, 1.0 / mat.ior, mat.ior)
+            tdir, _ = refract(rd, n, eta)
+            side = jnp.where(jnp.dot(tdir, n) < 0, -n, n)
+            so = so.at[sp].set(jnp.where(push, _offset(p, side), so[sp]))
+            sd = sd.at[sp].set(jnp.where(push, tdir, sd[sp]))
+            sw = sw.at[sp].set(jnp.where(push, wt, sw[sp]))
+            sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
+            sp = jnp.where(push, jnp.minimum(sp + 1, stack_size - 1), sp)
+        return (so, sd, sw, sdep, sp, acc), None
+
+    state, _ = jax.lax.scan(step, init, None, length=steps)
+    return state[-1]
+
+
+def render_raytrace(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array, "H W 3"]:
+    """Render ``scene`` with the Whitted ray tracer; ``spp > 1`` jitters within each pixel."""
+    r = scene.render
+    if key is None:
+        key = jax.random.key(r.seed)
+    world = flatten(scene)
+    offsets = sample_offsets(key, r.spp, r.height, r.width, dtype=scene.dtype)
+    o, d = camera_rays(scene.camera, r.height, r.width, jitter=offsets)
+    radiance = jax.vmap(lambda oo, dd: trace_ray(scene, world, oo, dd))(o.reshape(-1, 3), d.reshape(-1, 3))
+    img = radiance.reshape(r.spp, r.height, r.width, 3).mean(0)
+    return img.astype(jnp.float32) if scene.dtype == jnp.float32 else img

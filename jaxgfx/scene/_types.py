@@ -1,0 +1,216 @@
+"""The scene pytree: arrays are leaves (differentiable), program-shaping choices are static.
+
+A ``Scene`` is what :func:`jaxgfx.load_scene` returns and what every renderer takes. Float arrays
+(colours, positions, radii, shininess, ...) are pytree leaves, so ``jax.grad`` and
+``eqx.filter_grad`` flow to them. Everything that changes the compiled program is a static field:
+the method, image size, sample count, which lights cast shadows, which terms a material has.
+That is how "leave out what a scene does not need" works: an unused branch is never traced.
+"""
+
+from __future__ import annotations
+
+from typing import Union
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from .. import transforms as T
+
+__all__ = [
+    "RenderSettings",
+    "Camera",
+    "PointLight",
+    "DirectionalLight",
+    "AmbientLight",
+    "Light",
+    "Material",
+    "Sphere",
+    "Plane",
+    "Mesh",
+    "Object",
+    "Environment",
+    "Scene",
+    "METHODS",
+    "ESTIMATORS",
+]
+
+METHODS = ("raster", "soft", "raytrace", "pathtrace")
+ESTIMATORS = ("uniform", "cosine", "brdf", "nee", "mis")
+
+
+class RenderSettings(eqx.Module):
+    """The ``[render]`` table. Integers and strings are static; float knobs are leaves."""
+
+    background: Float[Array, "3"]
+    sigma: Float[Array, ""]
+    gamma: Float[Array, ""]
+    shadow_bias: Float[Array, ""]
+    method: str = eqx.field(static=True, default="raytrace")
+    width: int = eqx.field(static=True, default=65)
+    height: int = eqx.field(static=True, default=65)
+    spp: int = eqx.field(static=True, default=1)
+    max_depth: int = eqx.field(static=True, default=8)
+    seed: int = eqx.field(static=True, default=0)
+    shadow_map_size: int = eqx.field(static=True, default=1024)
+    pcf: int = eqx.field(static=True, default=3)
+    # Extensions (not in the contract's example, all optional in files):
+    estimator: str = eqx.field(static=True, default="mis")  # pathtrace
+    sampler: str = eqx.field(static=True, default="independent")  # "independent" | "stratified" | "sobol"
+    tessellation: int = eqx.field(static=True, default=3)  # default icosphere level for raster
+    cull_backfaces: bool = eqx.field(static=True, default=False)
+    smooth_shadows: bool = eqx.field(static=True, default=False)  # differentiable shadow test
+
+    @property
+    def aspect(self) -> float:
+        return self.width / self.height
+
+
+class Camera(eqx.Module):
+    """A pinhole camera. Camera space looks down -z with +y up (OpenGL)."""
+
+    position: Float[Array, "3"]
+    target: Float[Array, "3"]
+    up: Float[Array, "3"]
+    fov_y: Float[Array, ""]  # vertical field of view, degrees
+    near: Float[Array, ""]
+    far: Float[Array, ""]
+
+    def world_to_camera(self) -> Float[Array, "4 4"]:
+        return T.look_at(self.position, self.target, self.up)
+
+    def projection(self, aspect: float) -> Float[Array, "4 4"]:
+        """Camera space to clip space (lecture notes 3.1.2)."""
+        return T.perspective_fov(self.fov_y, aspect, self.near, self.far)
+
+    def half_extents(self, aspect: float) -> tuple[Array, Array]:
+        """``(rx, ry)``: film half-width and half-height at unit distance."""
+        ry = jnp.tan(jnp.deg2rad(self.fov_y) / 2)
+        return ry * aspect, ry
+
+
+class PointLight(eqx.Module):
+    """Isotropic point light with intensity ``color`` (W/sr in ``pathtrace``)."""
+
+    position: Float[Array, "3"]
+    color: Float[Array, "3"]
+    falloff: str = eqx.field(static=True, default="none")  # "none" | "inverse_square"
+    cast_shadows: bool = eqx.field(static=True, default=False)
+
+
+class DirectionalLight(eqx.Module):
+    """Light from infinitely far away; ``direction`` points from the light towards the scene."""
+
+    direction: Float[Array, "3"]
+    color: Float[Array, "3"]
+    cast_shadows: bool = eqx.field(static=True, default=False)
+    falloff: str = eqx.field(static=True, default="none")
+
+
+class AmbientLight(eqx.Module):
+    """Constant ambient light Ia (course Phong only)."""
+
+    color: Float[Array, "3"]
+    cast_shadows: bool = eqx.field(static=True, default=False)
+
+
+Light = Union[PointLight, DirectionalLight, AmbientLight]
+
+
+class Material(eqx.Module):
+    """Course Phong material (exam answers 1) with the physical reading of SCENES.md for pathtrace.
+
+    ``terms`` is static: the set of non-zero terms found when the scene was loaded
+    (``"emission"``, ``"ambient"``, ``"diffuse"``, ``"specular"``, ``"mirror"``,
+    ``"transmission"``). A term that no material has is not compiled.
+    """
+
+    emission: Float[Array, "3"]
+    ambient: Float[Array, "3"]
+    diffuse: Float[Array, "3"]
+    specular: Float[Array, "3"]
+    shininess: Float[Array, ""]
+    mirror: Float[Array, "3"]
+    transmission: Float[Array, "3"]
+    ior: Float[Array, ""]
+    terms: frozenset = eqx.field(static=True, default=frozenset({"diffuse"}))
+
+
+class Sphere(eqx.Module):
+    center: Float[Array, "3"]
+    radius: Float[Array, ""]
+    material: str = eqx.field(static=True)
+    tessellation: int | None = eqx.field(static=True, default=None)  # icosphere level for raster
+
+
+class Plane(eqx.Module):
+    """Plane through ``point`` with ``normal``; a square of half-extent ``size`` when finite.
+
+    ``tangent`` is a unit vector in the plane that fixes the square's orientation.
+    """
+
+    point: Float[Array, "3"]
+    normal: Float[Array, "3"]
+    tangent: Float[Array, "3"]
+    size: Float[Array, ""]  # half-extent; ignored (and stored as 1) when ``bounded`` is False
+    material: str = eqx.field(static=True)
+    bounded: bool = eqx.field(static=True, default=False)
+
+
+class Mesh(eqx.Module):
+    """Triangle mesh in world space (any transform of the file was applied at load)."""
+
+    vertices: Float[Array, "V 3"]
+    faces: Int[Array, "F 3"]
+    material: str = eqx.field(static=True)
+
+
+Object = Union[Sphere, Plane, Mesh]
+
+
+class Environment(eqx.Module):
+    radiance: Float[Array, "3"]
+
+
+class Scene(eqx.Module):
+    """A whole scene. Build it with :func:`jaxgfx.load_scene`; change it with ``eqx.tree_at``
+    or :meth:`with_value` (key paths such as ``"materials.ball.diffuse"``)."""
+
+    render: RenderSettings
+    camera: Camera
+    lights: tuple
+    materials: dict
+    objects: tuple
+    environment: Environment
+    accel: object = None  # BVH over all mesh triangles (built at load; see jaxgfx.accel)
+    source: str | None = eqx.field(static=True, default=None)
+
+    @property
+    def material_names(self) -> tuple[str, ...]:
+        """Material names in table order (sorted, as in the materials dict's pytree order)."""
+        return tuple(sorted(self.materials))
+
+    def material_index(self, name: str) -> int:
+        return self.material_names.index(name)
+
+    @property
+    def dtype(self):
+        return self.camera.position.dtype
+
+    def get(self, path: str):
+        """The value at a key path such as ``"lights[0].position"``."""
+        from ._paths import get_path
+
+        return get_path(self, path)
+
+    def with_value(self, path: str, value) -> Scene:
+        """A copy with the leaf at ``path`` replaced (material ``terms`` refreshed)."""
+        from ._paths import set_path
+
+        return set_path(self, path, value)
+
+    def replace_render(self, **changes) -> Scene:
+        """A copy with render settings changed, e.g. ``scene.replace_render(method="raster")``."""
+        import dataclasses
+
+        return eqx.tree_at(lambda s: s.render, self, dataclasses.replace(self.render, **changes))

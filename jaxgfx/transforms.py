@@ -1,0 +1,372 @@
+"""Transformation matrices, homogeneous coordinates and the camera matrices of the course.
+
+All matrices are 4x4, row-major, and act on *column* vectors from the left: ``p' = M @ p``
+(lecture notes 1.2). Composition therefore reads right to left: ``translate(t) @ rotate_z(a)``
+first rotates, then translates. Angles are in radians; rotations are right-handed and active
+(they move points, counter-clockwise when looking down the axis towards the origin).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from ._safe import safe_normalize
+
+__all__ = [
+    "rotate_x",
+    "rotate_y",
+    "rotate_z",
+    "rotate_axis",
+    "translate",
+    "scale",
+    "shear",
+    "compose",
+    "look_at",
+    "perspective",
+    "perspective_fov",
+    "orthographic",
+    "pinhole",
+    "viewport",
+    "to_homogeneous",
+    "from_homogeneous",
+    "transform_points",
+    "transform_vectors",
+    "transform_normals",
+    "local_to_world",
+    "local_to_world_affine",
+    "MatrixDescription",
+    "describe_matrix",
+]
+
+Mat4 = Float[Array, "4 4"]
+
+
+def _embed3(m3: Array) -> Mat4:
+    out = jnp.eye(4, dtype=m3.dtype)
+    return out.at[:3, :3].set(m3)
+
+
+def _scalar(theta: ArrayLike) -> Array:
+    t = jnp.asarray(theta)
+    if not jnp.issubdtype(t.dtype, jnp.floating):
+        t = t.astype(jnp.float32)
+    return t
+
+
+def rotate_x(theta: Float[ArrayLike, ""]) -> Mat4:
+    """Rotation by ``theta`` radians about +x (lecture notes 1.1, R_x)."""
+    t = _scalar(theta)
+    c, s = jnp.cos(t), jnp.sin(t)
+    one, zero = jnp.ones_like(c), jnp.zeros_like(c)
+    return _embed3(jnp.stack([
+        jnp.stack([one, zero, zero]),
+        jnp.stack([zero, c, -s]),
+        jnp.stack([zero, s, c]),
+    ]))
+
+
+def rotate_y(theta: Float[ArrayLike, ""]) -> Mat4:
+    """Rotation by ``theta`` radians about +y (lecture notes 1.1, R_y)."""
+    t = _scalar(theta)
+    c, s = jnp.cos(t), jnp.sin(t)
+    one, zero = jnp.ones_like(c), jnp.zeros_like(c)
+    return _embed3(jnp.stack([
+        jnp.stack([c, zero, s]),
+        jnp.stack([zero, one, zero]),
+        jnp.stack([-s, zero, c]),
+    ]))
+
+
+def rotate_z(theta: Float[ArrayLike, ""]) -> Mat4:
+    """Rotation by ``theta`` radians about +z (lecture notes 1.1, R_z)."""
+    t = _scalar(theta)
+    c, s = jnp.cos(t), jnp.sin(t)
+    one, zero = jnp.ones_like(c), jnp.zeros_like(c)
+    return _embed3(jnp.stack([
+        jnp.stack([c, -s, zero]),
+        jnp.stack([s, c, zero]),
+        jnp.stack([zero, zero, one]),
+    ]))
+
+
+def rotate_axis(axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]) -> Mat4:
+    """Rotation by ``theta`` about the unit ``axis`` (Rodrigues' formula)."""
+    k = safe_normalize(jnp.asarray(axis, jnp.result_type(float)))
+    t = jnp.asarray(theta, k.dtype)
+    kx = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]], k.dtype)
+    r = jnp.eye(3, dtype=k.dtype) + jnp.sin(t) * kx + (1 - jnp.cos(t)) * (kx @ kx)
+    return _embed3(r)
+
+
+def translate(t: Float[ArrayLike, "3"]) -> Mat4:
+    """Translation by ``t`` (homogeneous coordinates make it a matrix: lecture notes 1.2)."""
+    t = jnp.asarray(t, jnp.result_type(float))
+    return jnp.eye(4, dtype=t.dtype).at[:3, 3].set(t)
+
+
+def scale(s: Float[ArrayLike, "3"] | float) -> Mat4:
+    """Scaling by ``s = (s1, s2, s3)`` (or one number for all three axes).
+
+    The lecture notes print this matrix as diag(s1, s1, s3); the middle entry is s2.
+    """
+    s = jnp.broadcast_to(jnp.asarray(s, jnp.result_type(float)), (3,))
+    return _embed3(jnp.diag(s))
+
+
+def shear(
+    *, xy: float = 0.0, xz: float = 0.0, yx: float = 0.0, yz: float = 0.0, zx: float = 0.0,
+    zy: float = 0.0,
+) -> Mat4:
+    """Shear matrix: ``xz = a`` means x' = x + a z, and so on for the other pairs.
+
+    Exam answers 3's T4 is ``shear(xz=1, yz=1)``: points slide parallel to the xy-plane by an
+    amount proportional to their height z.
+    """
+    m = jnp.array([[1.0, xy, xz], [yx, 1.0, yz], [zx, zy, 1.0]], jnp.result_type(float))
+    return _embed3(m)
+
+
+def compose(*matrices: Mat4) -> Mat4:
+    """``compose(A, B, C) = A @ B @ C``: C is applied first (right to left, like the maths)."""
+    if not matrices:
+        return jnp.eye(4, dtype=jnp.result_type(float))
+    out = jnp.asarray(matrices[0])
+    for m in matrices[1:]:
+        out = out @ jnp.asarray(m)
+    return out
+
+
+def look_at(
+    eye: Float[ArrayLike, "3"], target: Float[ArrayLike, "3"], up: Float[ArrayLike, "3"]
+) -> Mat4:
+    """World-to-camera matrix: the camera at ``eye`` looks down its -z towards ``target``, +y up.
+
+    Rows are the camera's right, up and backward axes in world coordinates, so
+    ``look_at(...) @ [target, 1]`` lies on the camera's -z axis.
+    """
+    eye = jnp.asarray(eye, jnp.result_type(float))
+    target = jnp.asarray(target, eye.dtype)
+    up = jnp.asarray(up, eye.dtype)
+    back = safe_normalize(eye - target)
+    right = safe_normalize(jnp.cross(up, back))
+    true_up = jnp.cross(back, right)
+    rot = jnp.stack([right, true_up, back])
+    m = jnp.eye(4, dtype=eye.dtype).at[:3, :3].set(rot)
+    return m.at[:3, 3].set(-rot @ eye)
+
+
+def perspective(
+    rx: Float[ArrayLike, ""], ry: Float[ArrayLike, ""], d0: Float[ArrayLike, ""],
+    d1: Float[ArrayLike, ""],
+) -> Mat4:
+    """Perspective projection of lecture notes 3.1.2, camera space to clip space.
+
+    ``rx = tan(fov_x / 2)`` and ``ry = tan(fov_y / 2)`` are the film's half-extents at unit
+    distance; ``d0`` (near) and ``d1`` (far) are positive distances. After the divide by w,
+    z = -d0 maps to NDC -1 and z = -d1 to +1.
+    """
+    rx, ry, d0, d1 = (jnp.asarray(v, jnp.result_type(float)) for v in (rx, ry, d0, d1))
+    zero = jnp.zeros_like(d0)
+    return jnp.stack([
+        jnp.stack([1 / rx, zero, zero, zero]),
+        jnp.stack([zero, 1 / ry, zero, zero]),
+        jnp.stack([zero, zero, (d0 + d1) / (d0 - d1), 2 * d0 * d1 / (d0 - d1)]),
+        jnp.stack([zero, zero, -jnp.ones_like(d0), zero]),
+    ])
+
+
+def perspective_fov(
+    fov_y_deg: Float[ArrayLike, ""], aspect: float, near: Float[ArrayLike, ""],
+    far: Float[ArrayLike, ""],
+) -> Mat4:
+    """``perspective`` from a vertical field of view in degrees and ``aspect = width / height``."""
+    ry = jnp.tan(jnp.deg2rad(jnp.asarray(fov_y_deg, jnp.result_type(float))) / 2)
+    return perspective(ry * aspect, ry, near, far)
+
+
+def orthographic(
+    left: float, right: float, bottom: float, top: float, near: float, far: float
+) -> Mat4:
+    """Orthographic projection (OpenGL's glOrtho): the box maps to the NDC cube, z=-near to -1."""
+    l, r, b, t, n, f = (jnp.asarray(v, jnp.result_type(float)) for v in (left, right, bottom, top, near, far))
+    zero = jnp.zeros_like(l)
+    one = jnp.ones_like(l)
+    return jnp.stack([
+        jnp.stack([2 / (r - l), zero, zero, -(r + l) / (r - l)]),
+        jnp.stack([zero, 2 / (t - b), zero, -(t + b) / (t - b)]),
+        jnp.stack([zero, zero, -2 / (f - n), -(f + n) / (f - n)]),
+        jnp.stack([zero, zero, zero, one]),
+    ])
+
+
+def pinhole(h: float = 1.0, a: float = 0.0, b: float = 0.0) -> Mat4:
+    """The pinhole projection of lecture notes 3.1.1 with film distance ``h`` and offset (a, b).
+
+    It maps (x, y, z, 1) to (h x + a z, h y + b z, h z, z): after the divide,
+    P = (h x / z + a, h y / z + b, h). The notes print a and b in the fourth column, which would
+    divide the offset by z too; the film offset has to be added after the divide, so here it
+    multiplies z. With a = b = 0 and h = 1 this is the notes' first matrix up to the third row
+    (which the notes leave as z, giving 1 instead of h after the divide).
+    """
+    return jnp.array(
+        [[h, 0.0, a, 0.0], [0.0, h, b, 0.0], [0.0, 0.0, h, 0.0], [0.0, 0.0, 1.0, 0.0]],
+        jnp.result_type(float),
+    )
+
+
+def viewport(width: int, height: int) -> Mat4:
+    """NDC to window coordinates: (column, row, depth in [0, 1]), row 0 at the top.
+
+    Pixel (i, j) (row, column) has its centre at window (j + 0.5, i + 0.5), which is NDC
+    ``x = 2(j + 0.5)/width - 1``, ``y = 1 - 2(i + 0.5)/height`` (SCENES.md conventions).
+    """
+    w, h = float(width), float(height)
+    return jnp.array(
+        [[w / 2, 0.0, 0.0, w / 2], [0.0, -h / 2, 0.0, h / 2], [0.0, 0.0, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0]],
+        jnp.result_type(float),
+    )
+
+
+def to_homogeneous(p: Float[ArrayLike, "... 3"], w: float = 1.0) -> Float[Array, "... 4"]:
+    """Append ``w`` (1 for points, 0 for directions: a point at infinity)."""
+    p = jnp.asarray(p)
+    return jnp.concatenate([p, jnp.full(p.shape[:-1] + (1,), w, p.dtype)], axis=-1)
+
+
+def from_homogeneous(p: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
+    """Divide by w. Points at infinity (w = 0) give inf, as they should; use ``[..., :3]`` for directions."""
+    p = jnp.asarray(p)
+    return p[..., :3] / p[..., 3:4]
+
+
+def transform_points(m: Mat4, p: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
+    """Apply an affine or projective 4x4 matrix to points (with the divide by w)."""
+    p = jnp.asarray(p)
+    q = to_homogeneous(p) @ jnp.asarray(m, p.dtype).T
+    return q[..., :3] / q[..., 3:4]
+
+
+def transform_vectors(m: Mat4, v: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
+    """Apply the linear part of an affine matrix (directions do not translate)."""
+    v = jnp.asarray(v)
+    return v @ jnp.asarray(m, v.dtype)[:3, :3].T
+
+
+def transform_normals(m: Mat4, n: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
+    """Normals transform by the inverse transpose of the linear part; result is normalised."""
+    n = jnp.asarray(n)
+    inv_t = jnp.linalg.inv(jnp.asarray(m, n.dtype)[:3, :3]).T
+    return safe_normalize(n @ inv_t.T)
+
+
+def local_to_world(
+    rotation: Float[ArrayLike, "3 3"], translation: Float[ArrayLike, "3"]
+) -> Mat4:
+    """Object-to-world as one homogeneous matrix: first rotate, then translate."""
+    r = jnp.asarray(rotation, jnp.result_type(float))
+    return translate(translation) @ _embed3(r)
+
+
+def local_to_world_affine(
+    rotation: Float[ArrayLike, "3 3"], translation: Float[ArrayLike, "3"],
+    p_local: Float[ArrayLike, "... 3"],
+) -> Float[Array, "... 3"]:
+    """The same transform without homogeneous coordinates: ``p_world = R p_local + t``.
+
+    A translation is not linear, so it cannot be a 3x3 matrix: it is a separate vector addition
+    (exam answers 3). Chaining two such transforms needs ``R2 (R1 p + t1) + t2`` bookkeeping,
+    which the 4x4 form turns into one matrix product.
+    """
+    r = jnp.asarray(rotation)
+    p = jnp.asarray(p_local, r.dtype)
+    return p @ r.T + jnp.asarray(translation, r.dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class MatrixDescription:
+    """What a 4x4 matrix does, as found by :func:`describe_matrix`."""
+
+    kind: str  # "identity" | "translation" | "rotation" | "scale" | "shear" | "projection" | ...
+    text: str
+    translation: tuple[float, float, float] | None = None
+    axis: tuple[float, float, float] | None = None
+    angle_deg: float | None = None
+    scale: tuple[float, float, float] | None = None
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{x:g}" for x in v) + ")"
+
+
+def describe_matrix(m: Float[ArrayLike, "4 4"], *, atol: float = 1e-6) -> MatrixDescription:
+    """Say in words what a 4x4 homogeneous matrix does to a point it left-multiplies.
+
+    Recognises identity, pure translation, pure rotation (axis and signed angle, the axis chosen
+    with its largest component positive), scale, shear, projection and general affine maps.
+    """
+    a = np.asarray(m, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise ValueError(f"describe_matrix: m must have shape (4, 4), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("describe_matrix: m contains NaN or inf")
+    lin, t, bottom = a[:3, :3], a[:3, 3], a[3]
+    eye = np.eye(3)
+    if not np.allclose(bottom, [0, 0, 0, 1], atol=atol):
+        return MatrixDescription(
+            "projection",
+            "projective map (bottom row is not [0 0 0 1]): points are divided by w = "
+            f"{_fmt(bottom)} . p after the multiply",
+        )
+    has_t = not np.allclose(t, 0, atol=atol)
+    if np.allclose(lin, eye, atol=atol):
+        if not has_t:
+            return MatrixDescription("identity", "identity: does nothing")
+        return MatrixDescription("translation", f"translation by {_fmt(t)}", translation=tuple(t))
+    parts = []
+    desc: MatrixDescription | None = None
+    if np.allclose(lin @ lin.T, eye, atol=1e-5) and np.linalg.det(lin) > 0:
+        angle = math.acos(float(np.clip((np.trace(lin) - 1) / 2, -1.0, 1.0)))
+        axis = np.array([lin[2, 1] - lin[1, 2], lin[0, 2] - lin[2, 0], lin[1, 0] - lin[0, 1]])
+        if np.linalg.norm(axis) < 1e-9:  # angle = pi: axis from the symmetric part
+            w, v = np.linalg.eigh((lin + eye) / 2)
+            axis = v[:, np.argmax(w)]
+        axis = axis / np.linalg.norm(axis)
+        if axis[np.argmax(np.abs(axis))] < 0:
+            axis, angle = -axis, -angle
+        axis = np.where(np.abs(axis) < atol, 0.0, axis)
+        names = {(1.0, 0.0, 0.0): "x", (0.0, 1.0, 0.0): "y", (0.0, 0.0, 1.0): "z"}
+        axis_name = names.get(tuple(np.round(axis, 9)), _fmt(axis))
+        deg = math.degrees(angle)
+        parts.append(f"rotation by {deg:g} degrees about {axis_name}")
+        desc = MatrixDescription("rotation", "", axis=tuple(axis), angle_deg=deg)
+    elif np.allclose(lin, np.diag(np.diag(lin)), atol=atol):
+        s = np.diag(lin)
+        parts.append(f"scale by {_fmt(s)}")
+        desc = MatrixDescription("scale", "", scale=tuple(s))
+    elif np.allclose(np.diag(lin), 1, atol=atol) and (
+        np.allclose(np.tril(lin, -1), 0, atol=atol) or np.allclose(np.triu(lin, 1), 0, atol=atol)
+    ):
+        names = "xyz"
+        terms = [
+            f"{names[i]} += {lin[i, j]:g} {names[j]}"
+            for i in range(3) for j in range(3) if i != j and abs(lin[i, j]) > atol
+        ]
+        parts.append("shear: " + ", ".join(terms))
+        desc = MatrixDescription("shear", "")
+    else:
+        parts.append("general linear map")
+        desc = MatrixDescription("affine", "")
+    if has_t:
+        parts.append(f"then translation by {_fmt(t)}")
+    return dataclasses.replace(
+        desc, kind=desc.kind if not has_t else desc.kind + "+translation", text=", ".join(parts),
+        translation=tuple(t) if has_t else None,
+    )
