@@ -1,0 +1,165 @@
+"""The ``jaxgfx`` command line: render, info, bench, grade, fit, report.
+
+Subcommands that belong to a part of the library are implemented beside it and only wired here
+(``jaxgfx.bench.<name>.main``, ``jaxgfx.grading.cli.main``, ``jaxgfx.fit_cli.main``,
+``jaxgfx.report.main``), so that this file stays a table of contents.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+BENCHES = ("raytrace", "raster", "soft", "shadows", "pathtrace", "geometry", "grade", "fit")
+
+
+def _save_png(path: str, img) -> None:
+    """Linear radiance to an sRGB-encoded 8-bit PNG (the .npy keeps the linear values)."""
+    import numpy as np
+    from skimage import io
+
+    x = np.clip(np.asarray(img, np.float64), 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    io.imsave(path, (srgb * 255 + 0.5).astype(np.uint8), check_contrast=False)
+
+
+def _render(args: argparse.Namespace) -> int:
+    import jax
+    import numpy as np
+
+    from .render import render
+    from .scene import SceneError, load_scene
+
+    overrides: dict = {"render": {}}
+    for key in ("method", "spp", "width", "height"):
+        v = getattr(args, key)
+        if v is not None:
+            overrides["render"][key] = v
+    src = args.scene or "default"
+    try:
+        scene = load_scene(src, overrides=overrides)
+    except SceneError as e:
+        print(f"jaxgfx render: {e}", file=sys.stderr)
+        return 2
+    r = scene.render
+    print(f"scene {src}: {r.method}, {r.width}x{r.height}, {r.spp} spp, "
+          f"{len(scene.objects)} objects, {len(scene.lights)} lights", flush=True)
+    key = jax.random.key(args.seed if args.seed is not None else r.seed)
+    if r.method == "pathtrace" and r.spp > 1 and not args.no_progress:
+        from .pathtrace import render_progressive
+
+        img, stats = render_progressive(scene, key=key, progress=True)
+        print(f"compile {stats['compile_s']:.2f} s, render {stats['render_s']:.2f} s "
+              f"({stats['spp_done']} spp{', stopped early' if stats.get('interrupted') else ''}; "
+              f"relative standard error {stats['rel_stderr']:.3g})")
+    else:
+        from .render import _render_jit
+
+        t0 = time.perf_counter()
+        compiled = _render_jit.lower(scene, key).compile() if hasattr(_render_jit, "lower") else None
+        t1 = time.perf_counter()
+        if compiled is not None:
+            img = compiled(scene, key)
+        else:
+            img = render(scene, key=key)
+        img = jax.block_until_ready(img)
+        t2 = time.perf_counter()
+        print(f"compile {t1 - t0:.2f} s, render {t2 - t1:.3f} s")
+    img = np.asarray(img, np.float32)
+    if not np.all(np.isfinite(img)):
+        print("jaxgfx render: warning: the image has NaN or inf pixels", file=sys.stderr)
+    out = args.output or ("out.png" if not args.npy else None)
+    if out:
+        _save_png(out, img)
+        print(f"wrote {out}")
+    if args.npy:
+        np.save(args.npy, img)
+        print(f"wrote {args.npy} (linear float32, shape {img.shape})")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    import platform
+
+    import jax
+
+    from . import __version__, scenes
+
+    info = {"jaxgfx": __version__, "python": platform.python_version()}
+    for mod in ("jax", "jaxlib", "equinox", "optimistix", "lineax", "numpy", "skimage"):
+        try:
+            info[mod] = importlib.import_module(mod).__version__
+        except Exception:  # noqa: BLE001 - report, do not fail
+            info[mod] = "not installed"
+    info["backend"] = jax.default_backend()
+    info["devices"] = [str(d) for d in jax.devices()]
+    info["scenes"] = scenes.names()
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        for k, v in info.items():
+            print(f"{k:>11}: {', '.join(v) if isinstance(v, list) else v}")
+    return 0
+
+
+def _delegate(module: str, argv: list[str]) -> int:
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        print(f"jaxgfx: this command is not available ({e})", file=sys.stderr)
+        return 2
+    return int(mod.main(argv) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Subcommands with their own parsers get the rest of the line untouched.
+    if argv and argv[0] == "bench":
+        if len(argv) < 2 or argv[1] not in BENCHES:
+            print(f"usage: jaxgfx bench {{{','.join(BENCHES)}}} [options]", file=sys.stderr)
+            return 2
+        return _delegate(f"jaxgfx.bench.{argv[1]}", argv[2:])
+    if argv and argv[0] == "grade":
+        return _delegate("jaxgfx.grading.cli", argv[1:])
+    if argv and argv[0] == "fit":
+        return _delegate("jaxgfx.fit_cli", argv[1:])
+    if argv and argv[0] == "report":
+        return _delegate("jaxgfx.report", argv[1:])
+
+    parser = argparse.ArgumentParser(prog="jaxgfx", description="JAX graphics course kit")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("render", help="render a scene file or built-in scene")
+    p.add_argument("scene", nargs="?", help="scene file (.toml/.json) or built-in name (default: default)")
+    p.add_argument("-o", "--output", help="PNG to write (sRGB); default out.png unless --npy is given")
+    p.add_argument("--npy", help="write the linear float32 image as .npy")
+    p.add_argument("--method", choices=("raster", "soft", "raytrace", "pathtrace"))
+    p.add_argument("--spp", type=int)
+    p.add_argument("--width", type=int)
+    p.add_argument("--height", type=int)
+    p.add_argument("--seed", type=int, help="PRNG seed (default: the scene's render.seed)")
+    p.add_argument("--no-progress", action="store_true", help="render in one go without a progress bar")
+    p.set_defaults(func=_render)
+    p = sub.add_parser("info", help="versions and devices")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_info)
+    for name, hlp in (("bench", "benchmarks"), ("grade", "grade exercises"), ("fit", "inverse shading"),
+                      ("report", "error-vs-time report")):
+        sub.add_parser(name, help=hlp)
+    args = parser.parse_args(argv)
+    if args.command == "render" and args.scene and not Path(args.scene).exists():
+        from . import scenes
+
+        if args.scene not in scenes.names():
+            parser.error(f"no scene file {args.scene!r} and no built-in scene of that name "
+                         f"(built-in: {', '.join(scenes.names())})")
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
