@@ -88,7 +88,8 @@ def closest_hit(
         ts = jnp.minimum(near, far)
         k = jnp.argmin(ts)
         t = ts[k]
-        n = safe_normalize(o + t * d - world.sphere_center[k])
+        t_finite = jnp.where(jnp.isfinite(t), t, 0.0)  # double where: no inf * 0 in the gradient
+        n = safe_normalize(o + t_finite * d - world.sphere_center[k])
         take = t < best_t
         best_t = jnp.where(take, t, best_t)
         best_n = jnp.where(take, n, best_n)

@@ -108,8 +108,8 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         ro, rd, w, dep = so[top], sd[top], sw[top], sdep[top]
         sp = jnp.where(active, sp - 1, sp)
         hit = closest_hit(world, scene.accel, ro, rd, t_min=0.0)
-        p = ro + hit.t * rd
-        p = jnp.where(hit.hit, p, ro)  # keep inf out of the arithmetic on a miss
+        # Double where: on a miss t = inf, and ro + inf * rd would put inf * 0 = nan in gradients.
+        p = ro + jnp.where(hit.hit, hit.t, 0.0) * rd
         v = -rd
         n = face_forward(hit.normal, v)
         mat = world.materials.at(hit.material)
