@@ -26,6 +26,8 @@ and Hoppe et al. 1994, "Piecewise smooth surface reconstruction", with ``omega(n
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -248,11 +250,16 @@ def loop_apply(vertices: Float[ArrayLike, "V 3"], topo: LoopTopology) -> Float[A
         raise ValueError(
             f"vertices must have shape ({topo.n_vertices}, D) to match the topology, got {v.shape}"
         )
-    w = jnp.asarray(topo.weights, v.dtype)
-    gathered = w[:, None] * v[jnp.asarray(topo.cols)]
-    return jax.ops.segment_sum(
-        gathered, jnp.asarray(topo.rows), num_segments=topo.n_out, indices_are_sorted=True
+    return _apply_stencil(
+        v, jnp.asarray(topo.rows), jnp.asarray(topo.cols), jnp.asarray(topo.weights), topo.n_out
     )
+
+
+@functools.partial(jax.jit, static_argnums=4)
+def _apply_stencil(v: Array, rows: Array, cols: Array, weights: Array, n_out: int) -> Array:
+    # One compiled gather + multiply + segment_sum (eager dispatch would compile each op apart).
+    gathered = weights.astype(v.dtype)[:, None] * v[cols]
+    return jax.ops.segment_sum(gathered, rows, num_segments=n_out, indices_are_sorted=True)
 
 
 def _check_vertices(vertices: ArrayLike) -> Array:
