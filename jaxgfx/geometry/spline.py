@@ -23,6 +23,9 @@ curve can pass through every given point; :func:`wrap_closed` makes a closed loo
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -95,9 +98,18 @@ def cardinal_spline(
     and ``s``. Needs ``N >= 4``.
     """
     p = _check_points(points)
+    return _evaluate(p, jnp.asarray(u, p.dtype), jnp.asarray(s, p.dtype), False)
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _evaluate(p: Array, u: Array, s: Array, derivative: bool) -> Array:
+    # One compiled program per shape (eager dispatch would compile each small op separately).
     window, t, _ = _segment(p, u)
-    m = cardinal_basis_matrix(s).astype(p.dtype)
-    powers = jnp.stack([jnp.ones_like(t), t, t * t, t * t * t], axis=-1)  # (..., 4)
+    m = cardinal_basis_matrix(s)
+    if derivative:
+        powers = jnp.stack([jnp.zeros_like(t), jnp.ones_like(t), 2 * t, 3 * t * t], axis=-1)
+    else:
+        powers = jnp.stack([jnp.ones_like(t), t, t * t, t * t * t], axis=-1)  # (..., 4)
     return jnp.einsum("...i,ij,...jd->...d", powers, m, window)
 
 
@@ -113,10 +125,7 @@ def cardinal_spline_derivative(
     clamped (constant) curve, so that it can orient things placed at the ends.
     """
     p = _check_points(points)
-    window, t, _ = _segment(p, u)
-    m = cardinal_basis_matrix(s).astype(p.dtype)
-    dpowers = jnp.stack([jnp.zeros_like(t), jnp.ones_like(t), 2 * t, 3 * t * t], axis=-1)
-    return jnp.einsum("...i,ij,...jd->...d", dpowers, m, window)
+    return _evaluate(p, jnp.asarray(u, p.dtype), jnp.asarray(s, p.dtype), True)
 
 
 def pad_ends(points: Float[ArrayLike, "N D"]) -> Float[Array, "N+2 D"]:
@@ -159,9 +168,14 @@ def arc_length_parameters(
     if table_size < 1:
         raise ValueError(f"table_size must be >= 1, got {table_size}")
     p = _check_points(points)
+    return _arc_length_parameters(p, jnp.asarray(s, p.dtype), n, table_size)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _arc_length_parameters(p: Array, s: Array, n: int, table_size: int) -> Array:
     n_seg = p.shape[0] - 3
     u_table = jnp.linspace(0.0, float(n_seg), n_seg * table_size + 1, dtype=p.dtype)
-    xyz = cardinal_spline(p, u_table, s=s)
+    xyz = _evaluate(p, u_table, s, False)
     chord = safe_norm(jnp.diff(xyz, axis=0))  # safe: repeated points give zero-length chords
     length = jnp.concatenate([jnp.zeros((1,), p.dtype), jnp.cumsum(chord)])
     target = jnp.linspace(0.0, 1.0, n, dtype=p.dtype) * length[-1]
