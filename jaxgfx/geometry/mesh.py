@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
@@ -228,27 +229,49 @@ def cube() -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------------
 
 
-def _face_cross(vertices: ArrayLike, faces: ArrayLike) -> Float[Array, "F 3"]:
+def _floating(vertices: ArrayLike) -> Array:
     v = jnp.asarray(vertices)
     if not jnp.issubdtype(v.dtype, jnp.floating):
         v = v.astype(jnp.float32)
-    f = jnp.asarray(faces)
+    return v
+
+
+def _face_cross(v: Array, f: Array) -> Float[Array, "F 3"]:
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return jnp.cross(b - a, c - a)  # length = 2 * area, direction = CCW normal
+
+
+@jax.jit
+def _face_normals(v: Array, f: Array) -> Array:
+    return safe_normalize(_face_cross(v, f))
+
+
+@jax.jit
+def _face_areas(v: Array, f: Array) -> Array:
+    return 0.5 * safe_norm(_face_cross(v, f))
+
+
+@jax.jit
+def _vertex_normals(v: Array, f: Array) -> Array:
+    cross = _face_cross(v, f)
+    acc = jnp.zeros(v.shape, cross.dtype)
+    for k in range(3):  # three scatter-adds, one per corner
+        acc = acc.at[f[:, k]].add(cross)
+    return safe_normalize(acc)
 
 
 def face_normals(
     vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
 ) -> Float[Array, "F 3"]:
     """Unit normal of each face, ``normalize(cross(b - a, c - a))``; ``0`` for a zero-area face."""
-    return safe_normalize(_face_cross(vertices, faces))
+    return _face_normals(_floating(vertices), jnp.asarray(faces))
 
 
 def face_areas(
     vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
 ) -> Float[Array, " F"]:
     """Area of each face, ``|cross(b - a, c - a)| / 2`` (gradient-safe at zero area)."""
-    return 0.5 * safe_norm(_face_cross(vertices, faces))
+    return _face_areas(_floating(vertices), jnp.asarray(faces))
 
 
 def vertex_normals(
@@ -258,15 +281,10 @@ def vertex_normals(
 
     The sum uses the raw ``cross(b - a, c - a)`` (which is ``2 area n``), so zero-area faces add
     nothing and no face normal is ever divided by zero; a vertex in no face (or only in zero-area
-    faces) gets the zero vector, with finite gradients (``safe_normalize``).
+    faces) gets the zero vector, with finite gradients (``safe_normalize``). Differentiable in
+    ``vertices``; jitted, and traceable inside an outer ``jit``.
     """
-    v = jnp.asarray(vertices)
-    f = jnp.asarray(faces)
-    cross = _face_cross(v, f)
-    acc = jnp.zeros((v.shape[0], 3), cross.dtype)
-    for k in range(3):  # three scatter-adds, one per corner
-        acc = acc.at[f[:, k]].add(cross)
-    return safe_normalize(acc)
+    return _vertex_normals(_floating(vertices), jnp.asarray(faces))
 
 
 # --------------------------------------------------------------------------------------------
