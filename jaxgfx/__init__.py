@@ -53,7 +53,9 @@ from .transforms import (
     scale as scale,
     shear as shear,
     to_homogeneous as to_homogeneous,
+    transform_normals as transform_normals,
     transform_points as transform_points,
+    transform_vectors as transform_vectors,
     translate as translate,
     viewport as viewport,
 )

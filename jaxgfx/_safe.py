@@ -53,9 +53,10 @@ def safe_normalize(
     is_zero = scale <= _tiny(scale)
     safe_scale = jnp.where(is_zero, 1.0, scale)
     y = x / safe_scale
-    n = jnp.sqrt(jnp.sum(y * y, axis=axis, keepdims=True))
-    # y has a component of magnitude 1 unless x = 0, so n >= 1 there; guard the zero case only.
-    out = y / jnp.where(is_zero, 1.0, n)
+    # y has a component of magnitude 1 unless x = 0, so the sum is >= 1 there; the inner where
+    # keeps sqrt's derivative finite in the zero case, the outer one selects the fallback.
+    sq = jnp.sum(y * y, axis=axis, keepdims=True)
+    out = y / jnp.sqrt(jnp.where(is_zero, 1.0, sq))
     if fallback is None:
         fallback = jnp.zeros_like(x)
     return jnp.where(is_zero, jnp.broadcast_to(jnp.asarray(fallback, x.dtype), x.shape), out)

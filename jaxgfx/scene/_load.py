@@ -40,7 +40,8 @@ else:  # pragma: no cover
 
 __all__ = ["SceneError", "load_scene", "scene_to_dict"]
 
-BVH_MIN_TRIANGLES = 64  # below this a brute-force loop over triangles is faster than traversal
+BVH_MIN_TRIANGLES = 64
+_MAX_MAGNITUDE = 1e30  # float32 overflows at 3.4e38; squared lengths need headroom below that  # below this a brute-force loop over triangles is faster than traversal
 
 
 class SceneError(ValueError):
@@ -102,6 +103,8 @@ def _number(v: Any, path: str, *, lo=None, lo_open=False, hi=None, hi_open=False
     x = float(v)
     if math.isnan(x) or (math.isinf(x) and not allow_inf):
         raise SceneError(path, f"expected a finite number, got {x}")
+    if abs(x) > _MAX_MAGNITUDE and not math.isinf(x):
+        raise SceneError(path, f"{x:g} is too large: |value| must be <= {_MAX_MAGNITUDE:g} to fit float32")
     if lo is not None and (x < lo or (lo_open and x == lo)):
         raise SceneError(path, f"expected a number {'>' if lo_open else '>='} {lo:g}, got {x:g}")
     if hi is not None and (x > hi or (hi_open and x == hi)):
@@ -214,10 +217,15 @@ def _similarity_scale(m: np.ndarray, path: str, what: str) -> float:
     return s
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    """Normalise without overflow: divide by the largest component first."""
+    v = v / np.max(np.abs(v))
+    return v / np.linalg.norm(v)
+
+
 def _perpendicular(n: np.ndarray) -> np.ndarray:
     a = np.eye(3)[np.argmin(np.abs(n))]
-    t = np.cross(n, a)
-    return t / np.linalg.norm(t)
+    return _unit(np.cross(n, a))
 
 
 def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
@@ -374,7 +382,7 @@ def load_scene(src: Any, *, dtype=jnp.float32, overrides: Mapping | None = None)
         raise SceneError("camera.target", "missing required key (give target or direction)")
     up = _vector(c.get("up", [0, 1, 0]), "camera.up", nonzero=True)
     view = target - position
-    if np.linalg.norm(np.cross(view / np.linalg.norm(view), up / np.linalg.norm(up))) < 1e-6:
+    if np.linalg.norm(np.cross(_unit(view), _unit(up))) < 1e-6:
         raise SceneError("camera.up", f"up {up.tolist()} is parallel to the view direction "
                          f"{view.tolist()}: choose an up vector not along the view")
     fov_y = _number(c.get("fov_y", 45.0), "camera.fov_y", lo=0, lo_open=True, hi=180, hi_open=True)
@@ -408,7 +416,7 @@ def load_scene(src: Any, *, dtype=jnp.float32, overrides: Mapping | None = None)
             if "direction" not in lt:
                 raise SceneError(f"{p}.direction", "missing required key")
             d = _vector(lt["direction"], f"{p}.direction", nonzero=True)
-            lights.append(DirectionalLight(arr(d / np.linalg.norm(d)), color, cast_shadows=shadows))
+            lights.append(DirectionalLight(arr(_unit(d)), color, cast_shadows=shadows))
         else:
             lights.append(AmbientLight(color))
 
@@ -464,7 +472,7 @@ def load_scene(src: Any, *, dtype=jnp.float32, overrides: Mapping | None = None)
                     raise SceneError(f"{p}.{k}", "missing required key")
             point = _vector(o["point"], f"{p}.point")
             normal = _vector(o["normal"], f"{p}.normal", nonzero=True)
-            normal = normal / np.linalg.norm(normal)
+            normal = _unit(normal)
             bounded = "size" in o
             size = _number(o["size"], f"{p}.size", lo=0, lo_open=True) if bounded else 1.0
             if "tangent" in o:

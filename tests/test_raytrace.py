@@ -1,0 +1,243 @@
+"""Whitted ray tracer against the seed sphere's closed form and an independent numpy ray caster."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgfx
+from jaxgfx.scene import load_scene
+
+
+def seed_sphere_centre_value():
+    """Exam answers 1, derived from the formula (not typed): the centre ray hits h = (1, 0, 0)."""
+    h = np.array([1.0, 0, 0])
+    n = h / np.linalg.norm(h)  # unit sphere at the origin: normal = position
+    wi = np.array([2.0, 0, 1]) - h
+    wi /= np.linalg.norm(wi)
+    v = np.array([3.0, 0, 0]) - h
+    v /= np.linalg.norm(v)
+    wr = 2 * (n @ wi) * n - wi
+    cd = cs = 0.5
+    f = 1.0
+    return cd * max(0.0, n @ wi) + cs * max(0.0, v @ wr) ** f
+
+
+def test_seed_sphere_centre_pixel():
+    k = seed_sphere_centre_value()
+    assert abs(k - 1 / np.sqrt(2)) < 1e-15  # the exam's k, confirmed independently
+    img = np.asarray(jaxgfx.render(load_scene("seed-sphere")))
+    assert img.shape == (65, 65, 3) and img.dtype == np.float32
+    assert np.allclose(img[32, 32], k, atol=1e-5), img[32, 32]
+
+
+# --- Independent float64 ray caster (plain numpy, per pixel) ------------------------------------
+
+def numpy_raycast(d):
+    """Spheres + point/directional/ambient lights, course Phong, hard shadows. Written from
+    SCENES.md independently of jaxgfx (loops over pixels, textbook quadratic)."""
+    r, cam = d["render"], d["camera"]
+    w, h = r["width"], r["height"]
+    eye, target = np.array(cam["position"], float), np.array(cam["target"], float)
+    up = np.array(cam.get("up", [0, 1, 0]), float)
+    fwd = target - eye
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    cup = np.cross(right, fwd)
+    ry = np.tan(np.deg2rad(cam.get("fov_y", 45.0)) / 2)
+    rx = ry * w / h
+    mats = d["materials"]
+    spheres = [(np.array(o["center"], float), float(o["radius"]), mats[o["material"]]) for o in d["objects"]]
+    amb = [np.array(lt["color"], float) for lt in d["lights"] if lt["type"] == "ambient"]
+    ia = sum(amb) if amb else np.ones(3)
+
+    def hit(o, dirn, tmin=1e-6):
+        best = (np.inf, None)
+        for c, rad, m in spheres:
+            oc = o - c
+            b = oc @ dirn
+            disc = b * b - (oc @ oc - rad * rad)
+            if disc < 0:
+                continue
+            for t in (-b - np.sqrt(disc), -b + np.sqrt(disc)):
+                if tmin < t < best[0]:
+                    best = (t, (c, m))
+                    break
+        return best
+
+    img = np.zeros((h, w, 3))
+    for i in range(h):
+        for j in range(w):
+            x, y = 2 * (j + 0.5) / w - 1, 1 - 2 * (i + 0.5) / h
+            dirn = fwd + x * rx * right + y * ry * cup
+            dirn /= np.linalg.norm(dirn)
+            t, obj = hit(eye, dirn)
+            if obj is None:
+                img[i, j] = r.get("background", [0, 0, 0])
+                continue
+            c, m = obj
+            p = eye + t * dirn
+            n = (p - c) / np.linalg.norm(p - c)
+            v = -dirn
+            if n @ v < 0:
+                n = -n
+            col = np.array(m.get("emission", [0, 0, 0]), float) + np.array(m.get("ambient", [0, 0, 0]), float) * ia
+            for lt in d["lights"]:
+                if lt["type"] == "ambient":
+                    continue
+                if lt["type"] == "point":
+                    to_l = np.array(lt["position"], float) - p
+                    dist = np.linalg.norm(to_l)
+                    wi = to_l / dist
+                    att = 1 / dist**2 if lt.get("falloff") == "inverse_square" else 1.0
+                else:
+                    wi = -np.array(lt["direction"], float)
+                    wi /= np.linalg.norm(wi)
+                    dist, att = np.inf, 1.0
+                if lt.get("cast_shadows") and hit(p + 1e-6 * n, wi)[0] < dist:
+                    continue
+                ndl = n @ wi
+                diff = np.array(m.get("diffuse", [0.5] * 3), float) * max(0.0, ndl)
+                wr = 2 * ndl * n - wi
+                spec = np.array(m.get("specular", [0, 0, 0]), float) * (max(0.0, v @ wr) ** m.get("shininess", 1.0) if ndl > 0 else 0.0)
+                col += np.array(lt.get("color", [1, 1, 1]), float) * att * (diff + spec)
+            img[i, j] = col
+    return img
+
+
+SCENE_A = {
+    "render": {"width": 24, "height": 20, "background": [0.1, 0.2, 0.3]},
+    "camera": {"position": [0.5, 1.0, 6.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 50.0},
+    "lights": [
+        {"type": "point", "position": [3, 4, 3], "color": [0.8, 0.7, 0.6], "cast_shadows": True},
+        {"type": "point", "position": [-3, 1, 2], "color": [0.3, 0.3, 0.5], "falloff": "inverse_square"},
+        {"type": "directional", "direction": [0.2, -1, -0.3], "color": [0.2, 0.2, 0.2], "cast_shadows": True},
+        {"type": "ambient", "color": [0.1, 0.1, 0.1]},
+    ],
+    "materials": {
+        "red": {"ambient": [0.5, 0.1, 0.1], "diffuse": [0.7, 0.2, 0.2], "specular": [0.5, 0.5, 0.5], "shininess": 30.0},
+        "blue": {"diffuse": [0.1, 0.2, 0.8], "specular": [0.2, 0.2, 0.2], "shininess": 5.0, "emission": [0.05, 0, 0]},
+    },
+    "objects": [
+        {"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "red"},
+        {"type": "sphere", "center": [1.2, 1.4, -0.5], "radius": 0.5, "material": "blue"},
+        {"type": "sphere", "center": [-1.5, -0.5, 0.8], "radius": 0.6, "material": "blue"},
+    ],
+}
+
+
+def test_whole_image_matches_numpy_raycaster():
+    ref = numpy_raycast(SCENE_A)
+    with jax.enable_x64(True):
+        img = np.asarray(jaxgfx.render(load_scene(SCENE_A, dtype=jnp.float64)))
+    # float64 on both sides: differences come only from the shadow-ray offset (1e-9 vs 1e-6
+    # along the normal), which can only flip pixels whose shadow ray grazes a silhouette.
+    diff = np.abs(img - ref).max(-1)
+    assert np.mean(diff > 1e-6) <= 1 / ref[..., 0].size * 2, np.argwhere(diff > 1e-6)
+    assert np.median(diff) < 1e-9
+    img32 = np.asarray(jaxgfx.render(load_scene(SCENE_A)))
+    # float32: relative rounding ~1e-7 per operation, a few dozen operations per pixel.
+    assert np.mean(np.abs(img32 - ref).max(-1) > 1e-4) <= 2 / ref[..., 0].size
+
+
+def test_mirror_and_refraction_recursion():
+    d = {
+        "render": {"width": 16, "height": 16, "max_depth": 3, "background": [0.2, 0.4, 0.6]},
+        "camera": {"position": [0, 0, 4], "target": [0, 0, 0]},
+        "lights": [{"type": "ambient", "color": [0, 0, 0]}],
+        "materials": {"m": {"diffuse": [0, 0, 0], "mirror": [0.5, 0.5, 0.5]},
+                      "glass": {"diffuse": [0, 0, 0], "transmission": [0.9, 0.9, 0.9], "ior": 1.0}},
+        "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}],
+    }
+    img = np.asarray(jaxgfx.render(load_scene(d)))
+    # A black mirror with weight 0.5 in front of a constant background: every reflected ray
+    # misses (a convex sphere cannot see itself), so the sphere shows 0.5 * background.
+    assert np.allclose(img[8, 8], 0.5 * np.array([0.2, 0.4, 0.6]), atol=1e-5)
+    # Glass with ior = 1 bends nothing: two refractions (in and out) of weight 0.9 each.
+    d["objects"][0]["material"] = "glass"
+    img = np.asarray(jaxgfx.render(load_scene(d)))
+    assert np.allclose(img[8, 8], 0.81 * np.array([0.2, 0.4, 0.6]), atol=1e-5)
+    # max_depth = 2 allows only the entry refraction: the exit segment is cut, leaving black.
+    d["render"]["max_depth"] = 2
+    img = np.asarray(jaxgfx.render(load_scene(d)))
+    assert np.allclose(img[8, 8], 0.0, atol=1e-6)
+
+
+def test_bvh_matches_brute_force():
+    from jaxgfx.geometry.mesh import icosphere
+    from jaxgfx.world import flatten
+
+    v, f = icosphere(3)  # 1280 triangles: above the BVH threshold
+    d = {
+        "render": {"width": 20, "height": 20},
+        "camera": {"position": [0.3, 0.2, 3.0], "target": [0, 0, 0]},
+        "lights": [{"type": "point", "position": [2, 2, 2], "cast_shadows": True}],
+        "materials": {"g": {"diffuse": [0.6, 0.6, 0.6], "specular": [0.3, 0.3, 0.3], "shininess": 8.0}},
+        "objects": [
+            {"type": "mesh", "vertices": np.asarray(v).tolist(), "faces": np.asarray(f).tolist(), "material": "g"},
+            {"type": "mesh", "vertices": (np.asarray(v) * 0.3 + [0.8, 0.8, 0.8]).tolist(), "faces": np.asarray(f).tolist(), "material": "g"},
+        ],
+    }
+    s = load_scene(d)
+    assert s.accel is not None
+    brute = jax.tree_util.tree_map(lambda x: x, s)
+    import equinox as eqx
+    brute = eqx.tree_at(lambda z: z.accel, s, None, is_leaf=lambda x: x is None)
+    a, b = np.asarray(jaxgfx.render(s)), np.asarray(jaxgfx.render(brute))
+    assert np.allclose(a, b, atol=1e-5)
+    # And per ray: same hit distance for random rays.
+    from jaxgfx.intersect import closest_hit
+    world = flatten(s)
+    rng = np.random.default_rng(1)
+    o = rng.normal(size=(64, 3)) * 3
+    dirs = -o + rng.normal(size=(64, 3)) * 0.5
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    ha = jax.vmap(lambda oo, dd: closest_hit(world, s.accel, oo, dd).t)(jnp.asarray(o, jnp.float32), jnp.asarray(dirs, jnp.float32))
+    hb = jax.vmap(lambda oo, dd: closest_hit(world, None, oo, dd).t)(jnp.asarray(o, jnp.float32), jnp.asarray(dirs, jnp.float32))
+    assert np.array_equal(np.isfinite(ha), np.isfinite(hb)) and np.isfinite(ha).sum() > 20
+    assert np.allclose(ha[np.isfinite(ha)], hb[np.isfinite(hb)], rtol=1e-5)
+
+
+GRAD_PATHS = ["materials.red.diffuse", "materials.red.specular", "materials.red.shininess",
+              "lights[0].position", "lights[1].position", "camera.position", "camera.fov_y"]
+
+
+@pytest.mark.parametrize("path", GRAD_PATHS)
+def test_gradients_match_central_differences(path):
+    small = dict(SCENE_A, render={"width": 12, "height": 10, "background": [0.1, 0.2, 0.3]})
+    with jax.enable_x64(True):
+        s = load_scene(small, dtype=jnp.float64)
+        x0 = s.get(path)
+        target = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (10, 12, 3)))
+
+        @jax.jit
+        def loss(x):
+            img = jaxgfx.raytrace.render_raytrace(s.with_value(path, x), jax.random.key(0))
+            return jnp.mean((img - target) ** 2)
+
+        g = np.asarray(jax.grad(loss)(x0))
+        assert np.all(np.isfinite(g))
+        e = 1e-6
+        basis = np.eye(x0.size).reshape((x0.size, *x0.shape))
+        fd = np.array([(loss(x0 + e * b) - loss(x0 - e * b)) / (2 * e) for b in basis]).reshape(x0.shape)
+        # Central differences are exact to O(e^2) ~ 1e-12 for a smooth loss; a pixel whose
+        # visibility changes within +-e would break this, which does not happen at e = 1e-6.
+        assert np.allclose(g, fd, rtol=1e-5, atol=1e-9), (g, fd)
+
+
+def test_every_float_leaf_has_finite_gradient():
+    import equinox as eqx
+
+    s = load_scene("default", overrides={"render": {"width": 16, "height": 16}})
+    g = eqx.filter_grad(lambda sc: jnp.mean(jaxgfx.render(sc) ** 2))(s)
+    leaves = jax.tree_util.tree_leaves(eqx.filter(g, eqx.is_inexact_array))
+    assert leaves and all(bool(jnp.all(jnp.isfinite(x))) for x in leaves)
+
+
+def test_antialiasing_spp_and_key():
+    s = load_scene("seed-sphere", overrides={"render": {"spp": 4, "width": 16, "height": 16}})
+    a = jaxgfx.render(s, key=jax.random.key(1))
+    b = jaxgfx.render(s, key=jax.random.key(1))
+    c = jaxgfx.render(s, key=jax.random.key(2))
+    assert np.array_equal(np.asarray(a), np.asarray(b)) and not np.array_equal(np.asarray(a), np.asarray(c))
