@@ -1,0 +1,844 @@
+"""Inverse shading: recover what made an image by optimising through the renderer.
+
+``fit(scene, target, params)`` changes the scene leaves named by key paths
+(``"materials.ball.diffuse"``, ``"lights[0].position"``, ``"camera.fov_y"``, ...) until the rendered
+image matches ``target``. It is nonlinear least squares on the image residual
+``r = sqrt(mask) * psi(render(scene(theta)) - target)``:
+
+* ``solver="lm"`` (default): Levenberg-Marquardt (Levenberg 1944, Marquardt 1963),
+  ``optimistix.LevenbergMarquardt``;
+* ``solver="gauss_newton"``: ``optimistix.GaussNewton`` (no damping: fast near the answer, may
+  diverge from a poor start);
+* ``solver="bfgs"``: ``optimistix.BFGS`` on the scalar loss ``0.5 |r|^2`` (gradient only);
+* ``solver="adam"``: Adam (Kingma and Ba 2015) with an exponentially decaying learning rate, the
+  optimiser of the Mitsuba 3 inverse-rendering tutorials, for comparison.
+
+The solver is driven one step at a time from Python (``solver.init`` / ``solver.step`` /
+``solver.terminate``, each step one jitted call) so that the loss of every step is recorded and a
+NaN stops the fit at the step where it appears. Monte Carlo renderers (``pathtrace``) use the same
+key in every step (common random numbers), so the objective is a deterministic function.
+
+**Constraints by reparameterisation.** The solver works on unconstrained numbers ``z``; each
+parameter is mapped to its domain:
+
+=====================================================  ===========================  ===========
+parameter                                              domain                       map
+=====================================================  ===========================  ===========
+material ``ambient, diffuse, specular, mirror,``       ``(0, 1)`` per channel       sigmoid
+``transmission``
+material ``shininess``, ``ior``; light ``color``;      ``(0, inf)``                 exp
+``emission``; ``environment.radiance``;
+``render.background``, ``sigma``, ``gamma``;
+sphere ``radius``, plane ``size``; camera ``near/far``
+``camera.fov_y``                                       ``(0, 180)`` degrees         scaled sigmoid
+directional light ``direction``, plane ``normal``      unit vectors                 two angles
+positions, ``camera.target/up``, mesh ``vertices``     free                         identity
+``bounds={path: (lo, hi)}``                            ``(lo, hi)``, ``(lo, inf)``  sigmoid / exp
+=====================================================  ===========================  ===========
+
+So shininess is fitted as ``log f``, which is what makes a stiff exponent (``f`` from 1 to 200)
+well scaled. A starting value on the boundary of its domain (a colour of exactly 0 or 1) is moved
+inside by ``1e-3`` so that its ``z`` is finite.
+
+**Scaling.** Before the first step a probe computes the Jacobian ``J = dr/dz`` at the start
+(forward mode, one column per number fitted) and the solver works on ``u = |J_j| z_j``, so that
+every column has unit norm (the diagonal scaling of Marquardt 1963 / More 1978). The same probe
+refuses parameters with no effect on the image: a column that is exactly zero raises
+``ValueError`` before any iteration.
+
+**Robust losses.** ``loss="huber"`` or ``"cauchy"`` with ``loss_scale = c`` replaces each residual
+by ``sign(r) sqrt(2 rho(r))`` so that ``0.5 |r~|^2 = sum rho(r)`` (iteratively reweighted least
+squares in one expression; Triggs et al. 2000, "Bundle adjustment - a modern synthesis", 4.3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+from .scene._paths import get_path, parse_path
+from .scene._types import DirectionalLight, Mesh, Scene
+
+__all__ = [
+    "fit",
+    "FitResult",
+    "FitError",
+    "FitProblem",
+    "fit_problem",
+    "SOLVERS",
+    "LOSSES",
+    "STOPPED",
+    "srgb_to_linear",
+    "linear_to_srgb",
+]
+
+SOLVERS = ("lm", "gauss_newton", "bfgs", "adam")
+LOSSES = ("l2", "huber", "cauchy")
+# Why a fit stopped (``FitResult.stopped``).
+STOPPED = ("converged", "max_steps", "nonfinite", "failed", "interrupted")
+
+_UNIT_TERMS = ("ambient", "diffuse", "specular", "mirror", "transmission")
+_BOUNDARY_NUDGE = 1e-3  # how far a start on the edge of (0, 1) or (0, inf) is moved inside
+
+
+# --------------------------------------------------------------------------------------------
+# Parameters: key path, shape, and the map from unconstrained z to the parameter's domain.
+
+
+@dataclasses.dataclass(frozen=True)
+class _Param:
+    """One fitted leaf (static: hashable, part of the compiled program's key)."""
+
+    path: str
+    shape: tuple[int, ...]
+    kind: str  # "free" | "unit" | "positive" | "interval" | "lower" | "upper" | "direction"
+    lo: tuple[float, ...] | None = None
+    hi: tuple[float, ...] | None = None
+    offset: int = 0  # where this parameter's z starts in the flat z vector
+
+    @property
+    def size(self) -> int:
+        """Number of unconstrained numbers (a direction has 2 angles for 3 components)."""
+        return 2 if self.kind == "direction" else int(np.prod(self.shape, dtype=np.int64))
+
+    def labels(self) -> list[str]:
+        if self.kind == "direction":
+            return [f"{self.path}(theta)", f"{self.path}(phi)"]
+        if self.shape == ():
+            return [self.path]
+        return [f"{self.path}[{', '.join(map(str, idx))}]" for idx in np.ndindex(*self.shape)]
+
+    def _bounds(self, dtype):
+        lo = None if self.lo is None else jnp.asarray(np.reshape(self.lo, self.shape), dtype)
+        hi = None if self.hi is None else jnp.asarray(np.reshape(self.hi, self.shape), dtype)
+        return lo, hi
+
+    def to_value(self, z: Float[Array, " n"]) -> Array:
+        """Unconstrained ``z`` (flat) -> the leaf value."""
+        dtype = z.dtype
+        if self.kind == "direction":
+            theta, phi = z[0], z[1]
+            return jnp.stack([jnp.sin(theta) * jnp.cos(phi), jnp.sin(theta) * jnp.sin(phi), jnp.cos(theta)])
+        z = z.reshape(self.shape)
+        lo, hi = self._bounds(dtype)
+        if self.kind == "free":
+            return z
+        if self.kind == "unit":
+            return jax.nn.sigmoid(z)
+        if self.kind == "positive":
+            return jnp.exp(z)
+        if self.kind == "interval":
+            return lo + (hi - lo) * jax.nn.sigmoid(z)
+        if self.kind == "lower":
+            return lo + jnp.exp(z)
+        if self.kind == "upper":
+            return hi - jnp.exp(z)
+        raise AssertionError(self.kind)  # pragma: no cover - kinds are fixed in _make_param
+
+    def to_z(self, value: np.ndarray) -> np.ndarray:
+        """The leaf value -> unconstrained ``z`` (float64 numpy, flat), nudged inside the domain."""
+        x = np.asarray(value, np.float64).reshape(self.shape)
+        nudge = _BOUNDARY_NUDGE
+        lo = None if self.lo is None else np.reshape(self.lo, self.shape).astype(np.float64)
+        hi = None if self.hi is None else np.reshape(self.hi, self.shape).astype(np.float64)
+        if self.kind == "direction":
+            d = x / np.linalg.norm(x)
+            return np.array([math.acos(float(np.clip(d[2], -1.0, 1.0))), math.atan2(d[1], d[0])])
+        if self.kind == "free":
+            z = x
+        elif self.kind == "unit":
+            p = np.clip(x, nudge, 1 - nudge)
+            z = np.log(p) - np.log1p(-p)
+        elif self.kind == "positive":
+            z = np.log(np.maximum(x, nudge))
+        elif self.kind == "interval":
+            width = hi - lo
+            p = np.clip((x - lo) / width, nudge, 1 - nudge)
+            z = np.log(p) - np.log1p(-p)
+        elif self.kind == "lower":
+            z = np.log(np.maximum(x - lo, nudge * np.maximum(1.0, np.abs(lo))))
+        else:  # upper
+            z = np.log(np.maximum(hi - x, nudge * np.maximum(1.0, np.abs(hi))))
+        return z.reshape(-1)
+
+
+def _default_kind(scene: Scene, tokens: list) -> str:
+    """The reparameterisation for a leaf when no bounds are given (see the module docstring)."""
+    head, field = tokens[0], tokens[-1]
+    if head == "materials":
+        if field in _UNIT_TERMS:
+            return "unit"
+        if field in ("emission", "shininess", "ior"):
+            return "positive"
+        return "free"
+    if head == "lights":
+        if field == "color":
+            return "positive"
+        if field == "direction":
+            return "direction"
+        return "free"
+    if head == "camera":
+        if field == "fov_y":
+            return "fov"
+        if field in ("near", "far"):
+            return "positive"
+        return "free"
+    if head == "environment":
+        return "positive"
+    if head == "render":
+        return "positive"  # background, sigma, gamma, shadow_bias
+    if head == "objects":
+        if field in ("radius", "size"):
+            return "positive"
+        if field == "normal":
+            return "direction"
+        return "free"
+    return "free"
+
+
+def _make_param(scene: Scene, path: str, bounds) -> _Param:
+    tokens = parse_path(path)
+    leaf = get_path(scene, path)  # ValueError naming the path when it does not exist
+    if not jnp.issubdtype(leaf.dtype, jnp.floating):
+        raise ValueError(f"params: {path!r} is an integer leaf ({leaf.dtype}); only float leaves "
+                         "(colours, positions, exponents, ...) can be fitted")
+    shape = tuple(leaf.shape)
+    if tokens[0] == "objects" and tokens[-1] == "tangent":
+        raise ValueError(f"params: {path!r}: a plane's tangent must stay orthogonal to its normal "
+                         "and cannot be fitted on its own; fit 'normal' (and the square turns with it)")
+    if tokens[0] == "objects" and isinstance(scene.objects[tokens[1]], Mesh) and \
+            scene.render.method in ("raytrace", "pathtrace") and scene.accel is not None:
+        raise ValueError(f"params: {path!r}: the {scene.render.method} method traces meshes through "
+                         "a BVH built once at load, so their vertices cannot move during a fit; "
+                         "use method 'soft' (or 'raster') for geometry")
+    if bounds is not None:
+        lo, hi = bounds
+        lo_t = None if lo is None else tuple(np.broadcast_to(np.asarray(lo, np.float64), shape).reshape(-1).tolist())
+        hi_t = None if hi is None else tuple(np.broadcast_to(np.asarray(hi, np.float64), shape).reshape(-1).tolist())
+        if lo_t is not None and hi_t is not None:
+            if not all(a < b for a, b in zip(lo_t, hi_t)):
+                raise ValueError(f"bounds[{path!r}]: need lo < hi, got {bounds}")
+            return _Param(path, shape, "interval", lo_t, hi_t)
+        if lo_t is not None:
+            return _Param(path, shape, "lower", lo_t, None)
+        if hi_t is not None:
+            return _Param(path, shape, "upper", None, hi_t)
+        return _Param(path, shape, "free")
+    kind = _default_kind(scene, tokens)
+    if kind == "direction" and shape != (3,):
+        kind = "free"
+    if kind == "fov":
+        full = (0.0,) * max(1, len(shape)), (180.0,) * max(1, len(shape))
+        return _Param(path, shape, "interval", full[0][: len(shape) or 1], full[1][: len(shape) or 1])
+    return _Param(path, shape, kind)
+
+
+def _check_start(param: _Param, value: np.ndarray) -> None:
+    x = np.asarray(value, np.float64)
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"params: the start of {param.path!r} is not finite ({x.tolist()}); give a "
+                         "finite starting guess")
+    if param.kind == "direction" and np.linalg.norm(x) == 0:
+        raise ValueError(f"params: the start of {param.path!r} is the zero vector; give a direction")
+    lo = None if param.lo is None else np.reshape(param.lo, param.shape)
+    hi = None if param.hi is None else np.reshape(param.hi, param.shape)
+    if lo is not None and np.any(x < lo) or hi is not None and np.any(x > hi):
+        raise ValueError(f"params: the start of {param.path!r} ({x.tolist()}) is outside its bounds "
+                         f"({param.lo}, {param.hi}); start inside them or widen the bounds")
+
+
+# --------------------------------------------------------------------------------------------
+# The problem: parameters -> image -> residual, as a pytree so one compiled step serves every fit
+# with the same structure (the scene's arrays, the target and the scaling are arguments).
+
+
+class FitProblem(eqx.Module):
+    """The residual function of a fit. ``z`` is the flat vector of unconstrained parameters.
+
+    Attributes:
+      scene: the scene with the starting values.
+      target: the image to match, ``(H, W, 3)`` linear radiance.
+      weights: per-value weights ``(H, W, 3)`` (the mask), or ``None``.
+      key: the PRNG key used by every render of the fit (common random numbers).
+      scale: per-component scaling, ``u = scale * z`` is what the solver sees.
+    """
+
+    scene: Scene
+    target: Float[Array, "H W 3"]
+    weights: Float[Array, "H W 3"] | None
+    key: PRNGKeyArray
+    scale: Float[Array, " n"]
+    params: tuple = eqx.field(static=True)
+    loss: str = eqx.field(static=True, default="l2")
+    loss_scale: float = eqx.field(static=True, default=0.1)
+
+    @property
+    def size(self) -> int:
+        return sum(p.size for p in self.params)
+
+    def values(self, z: Float[Array, " n"]) -> dict[str, Array]:
+        return {p.path: p.to_value(z[p.offset : p.offset + p.size]) for p in self.params}
+
+    def scene_at(self, z: Float[Array, " n"]) -> Scene:
+        s = self.scene
+        for path, v in self.values(z).items():
+            s = s.with_value(path, v)
+        return s
+
+    def image(self, z: Float[Array, " n"]) -> Float[Array, "H W 3"]:
+        from .render import render_fn
+
+        s = self.scene_at(z)
+        return render_fn(s.render.method)(s, self.key).astype(z.dtype)
+
+    def residual_z(self, z: Float[Array, " n"]) -> Float[Array, " N"]:
+        """The (robust, weighted) residual, flat, in image units."""
+        r = self.image(z) - self.target.astype(z.dtype)
+        r = _robust(r, self.loss, self.loss_scale)
+        if self.weights is not None:
+            r = r * jnp.sqrt(self.weights.astype(z.dtype))
+        return r.reshape(-1)
+
+    def residual(self, u: Float[Array, " n"]) -> Float[Array, " N"]:
+        """The residual as the solver sees it, in scaled coordinates ``u = scale * z``."""
+        return self.residual_z(u / self.scale)
+
+    def mean_loss(self, residual: Float[Array, " N"]) -> Array:
+        """The reported loss: the weighted mean of ``r~^2`` (for ``"l2"`` the mean squared error)."""
+        n = self.target.size if self.weights is None else jnp.sum(self.weights)
+        return jnp.sum(residual**2) / n
+
+
+def _robust(r: Array, loss: str, c: float) -> Array:
+    """``sign(r) sqrt(2 rho(r))``: residuals whose squares sum to ``2 sum rho``."""
+    if loss == "l2":
+        return r
+    a = jnp.abs(r)
+    if loss == "huber":
+        # rho = r^2/2 for |r| <= c, c (|r| - c/2) beyond: sqrt(2 rho) = sqrt(2 c |r| - c^2) >= c
+        # there. Double where: the sqrt branch is fed c where it is not selected, so its
+        # derivative c / sqrt(.) stays finite at r = 0.
+        outer = a > c
+        lin = jnp.sqrt(jnp.where(outer, 2 * c * a - c * c, c * c))
+        return jnp.where(outer, jnp.sign(r) * lin, r)
+    if loss == "cauchy":
+        # rho = c^2/2 log(1 + (r/c)^2): sqrt(2 rho) = |r| sqrt(log1p(x^2) / x^2), x = r/c, and the
+        # ratio tends to 1 at x = 0 (0/0 there: double where, feeding x = 1 to the ratio).
+        x2 = (r / c) ** 2
+        small = x2 < 1e-12
+        ratio = jnp.log1p(jnp.where(small, 1.0, x2)) / jnp.where(small, 1.0, x2)
+        return r * jnp.sqrt(jnp.where(small, 1.0 - x2 / 2, ratio))
+    raise AssertionError(loss)  # pragma: no cover - checked in fit
+
+
+def _as_key(key, scene: Scene):
+    if key is None:
+        return jax.random.key(scene.render.seed)
+    if isinstance(key, int):
+        return jax.random.key(key)
+    return key
+
+
+def fit_problem(
+    scene: Scene,
+    target: Float[ArrayLike, "H W 3"],
+    params: Sequence[str] | Mapping[str, ArrayLike],
+    *,
+    loss: str = "l2",
+    loss_scale: float = 0.1,
+    mask: ArrayLike | None = None,
+    key: PRNGKeyArray | int | None = None,
+    bounds: Mapping[str, tuple] | None = None,
+) -> tuple[FitProblem, Float[Array, " n"]]:
+    """Check the inputs and build the residual function; returns ``(problem, z0)`` (scale 1).
+
+    This is what :func:`fit` optimises; it is public so that the gradients the solver uses can be
+    checked (``jax.jacfwd(problem.residual_z)(z0)``) and so that other optimisers can be tried.
+    """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene: expected a Scene from jaxgfx.load_scene, got {type(scene).__name__}")
+    from .render import render_fn
+
+    render_fn(scene.render.method)  # ValueError on an unknown method, before tracing
+    if isinstance(params, str):
+        params = [params]
+    if isinstance(params, Mapping):
+        starts = dict(params)
+        paths = list(params)
+    else:
+        paths = list(params)
+        starts = {}
+    if not paths:
+        raise ValueError("params: name at least one key path to fit, e.g. ['materials.ball.diffuse']")
+    if len(set(paths)) != len(paths):
+        dup = sorted({p for p in paths if paths.count(p) > 1})
+        raise ValueError(f"params: {', '.join(map(repr, dup))} named more than once; name each once")
+    bounds = dict(bounds or {})
+    unknown = sorted(set(bounds) - set(paths))
+    if unknown:
+        raise ValueError(f"bounds: {', '.join(map(repr, unknown))} not in params; bound only fitted paths")
+    if loss not in LOSSES:
+        raise ValueError(f"loss: expected one of {', '.join(LOSSES)}, got {loss!r}")
+    if not (loss_scale > 0 and math.isfinite(loss_scale)):
+        raise ValueError(f"loss_scale: expected a positive number (the residual where the robust loss "
+                         f"turns linear), got {loss_scale!r}")
+    r = scene.render
+    target = np.asarray(target)
+    expected = (r.height, r.width, 3)
+    if target.shape != expected:
+        hint = ""
+        if target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] == 4:
+            hint = " (drop the alpha channel: target[..., :3])"
+        elif target.ndim == 3 and target.shape[:2] != expected[:2]:
+            hint = (f"; render the scene at the target's size with "
+                    f"overrides={{'render': {{'width': {target.shape[1]}, 'height': {target.shape[0]}}}}}")
+        raise ValueError(f"target: expected shape (H, W, 3) = {expected} (the scene's render.height, "
+                         f"render.width), got {target.shape}{hint}")
+    if not np.issubdtype(target.dtype, np.floating):
+        raise ValueError(f"target: expected linear float radiance, got dtype {target.dtype}; for an "
+                         "8-bit sRGB image use jaxgfx.fit.srgb_to_linear(image)")
+    if not np.all(np.isfinite(target)):
+        raise ValueError(f"target: {int(np.sum(~np.isfinite(target)))} values are NaN or inf; "
+                         "the target must be finite")
+    weights = None
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape == expected[:2]:
+            m = m[..., None]
+        if m.ndim != 3 or m.shape[:2] != expected[:2] or m.shape[2] not in (1, 3):
+            raise ValueError(f"mask: expected shape (H, W), (H, W, 1) or (H, W, 3) with (H, W) = "
+                             f"{expected[:2]}, got {np.shape(mask)}")
+        m = np.broadcast_to(m.astype(np.float64), expected)
+        if not np.all(np.isfinite(m)) or np.any(m < 0):
+            raise ValueError("mask: weights must be finite and >= 0 (True/1 = counts, False/0 = ignored)")
+        if not np.any(m > 0):
+            raise ValueError("mask: every weight is 0, so no pixel would be compared; mask in some pixels")
+        weights = jnp.asarray(m, scene.dtype)
+
+    specs, z0, offset = [], [], 0
+    for path in paths:
+        p = _make_param(scene, path, bounds.get(path))
+        start = np.asarray(starts[path] if path in starts else scene.get(path), np.float64)
+        if start.shape != p.shape:
+            raise ValueError(f"params[{path!r}]: expected a start of shape {p.shape}, got {start.shape}")
+        _check_start(p, start)
+        p = dataclasses.replace(p, offset=offset)
+        offset += p.size
+        specs.append(p)
+        z0.append(p.to_z(start))
+    dtype = scene.dtype
+    z0 = jnp.asarray(np.concatenate(z0), dtype)
+    problem = FitProblem(scene=scene, target=jnp.asarray(target, dtype), weights=weights,
+                         key=_as_key(key, scene), scale=jnp.ones(offset, dtype), params=tuple(specs),
+                         loss=loss, loss_scale=float(loss_scale))
+    return problem, z0
+
+
+# --------------------------------------------------------------------------------------------
+# Solvers behind one interface: init(fn, y, args, ...) / step(...) / terminate(...), state with
+# the loss of the point that step returned.
+
+
+class _AdamState(eqx.Module):
+    y_eval: Array
+    m: Array
+    v: Array
+    t: Array
+    f: Array
+    grad: Array
+
+
+class _Adam(eqx.Module):
+    """Adam (Kingma and Ba 2015) with learning rate ``lr * decay**t``, in the optimistix solver
+    shape. ``step`` evaluates the loss at the pending point, returns that point (so the recorded
+    loss belongs to the returned parameters) and moves the pending point."""
+
+    learning_rate: float
+    decay: float = 1.0
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        z = jnp.zeros_like(y)
+        return _AdamState(y, z, z, jnp.array(0, jnp.int32), jnp.zeros((), y.dtype), z)
+
+    def step(self, fn, y, args, options, state, tags):
+        (f, aux), g = jax.value_and_grad(fn, has_aux=True)(state.y_eval, args)
+        t = state.t + 1
+        m = self.b1 * state.m + (1 - self.b1) * g
+        v = self.b2 * state.v + (1 - self.b2) * g * g
+        m_hat = m / (1 - self.b1 ** t.astype(y.dtype))
+        v_hat = v / (1 - self.b2 ** t.astype(y.dtype))
+        lr = self.learning_rate * self.decay ** (t - 1).astype(y.dtype)
+        new = state.y_eval - lr * m_hat / (jnp.sqrt(v_hat) + self.eps)
+        return state.y_eval, _AdamState(new, m, v, t, f, g), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        return jnp.array(False), optx.RESULTS.successful
+
+
+def _least_squares_fn(u, problem: FitProblem):
+    return problem.residual(u), None
+
+
+def _scalar_fn(u, problem: FitProblem):
+    r = problem.residual(u)
+    return 0.5 * jnp.sum(r * r), None
+
+
+def _make_solver(solver: str, rtol: float, atol: float, learning_rate: float, decay: float):
+    if solver == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+    if solver == "gauss_newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.AutoLinearSolver(well_posed=None))
+    if solver == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if solver == "adam":
+        return _Adam(learning_rate=learning_rate, decay=decay)
+    raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+
+
+def _objective(solver) -> Any:
+    return _least_squares_fn if isinstance(solver, optx.AbstractLeastSquaresSolver) else _scalar_fn
+
+
+def _options(jac: str) -> dict:
+    return {"jac": jac, "autodiff_mode": jac}
+
+
+def _full_state(solver, problem, y, jac, dynamic_state):
+    """Rebuild the solver state from its arrays: the static part (jaxprs, structure) is made again
+    by ``init`` inside the trace, so a jitted step takes only arrays and is reused across fits."""
+    fn = _objective(solver)
+    f_struct, aux_struct = jax.eval_shape(lambda: fn(y, problem))
+    state = solver.init(fn, y, problem, _options(jac), f_struct, aux_struct, frozenset())
+    if dynamic_state is None:
+        return state
+    _, static = eqx.partition(state, eqx.is_array)
+    return eqx.combine(dynamic_state, static)
+
+
+def _state_loss(state) -> Array:
+    """``0.5 |r|^2`` at the point the last step returned."""
+    if isinstance(state, _AdamState):
+        return state.f
+    info = state.f_info
+    if hasattr(info, "residual"):
+        return 0.5 * jnp.sum(info.residual**2)
+    return info.f
+
+
+@eqx.filter_jit
+def _init(solver, problem, y, jac):
+    state = _full_state(solver, problem, y, jac, None)
+    return eqx.filter(state, eqx.is_array)
+
+
+@eqx.filter_jit
+def _step(solver, problem, y, dynamic_state, jac):
+    fn = _objective(solver)
+    state = _full_state(solver, problem, y, jac, dynamic_state)
+    y_new, state, _ = solver.step(fn, y, problem, _options(jac), state, frozenset())
+    done, result = solver.terminate(fn, y_new, problem, _options(jac), state, frozenset())
+    pending = state.y_eval
+    finite = jnp.all(jnp.isfinite(y_new)) & jnp.all(jnp.isfinite(pending)) & jnp.isfinite(_state_loss(state))
+    return y_new, eqx.filter(state, eqx.is_array), done, result._value, _state_loss(state), pending, finite
+
+
+@eqx.filter_jit
+def _probe(problem: FitProblem, z, jac: str):
+    """Residual and Jacobian column norms at ``z`` (unscaled)."""
+    r = problem.residual_z(z)
+    if jac == "fwd":
+        J = jax.jacfwd(problem.residual_z)(z)
+    else:
+        J = jax.jacrev(problem.residual_z)(z)
+    return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
+
+
+@eqx.filter_jit
+def _render_at(problem: FitProblem, z):
+    return problem.image(z)
+
+
+# --------------------------------------------------------------------------------------------
+# The result.
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What a fit found and how it went.
+
+    Attributes:
+      values: key path -> fitted value (numpy, the scene's dtype).
+      scene: the scene with the fitted values set.
+      loss: final loss, the (weighted) mean of the squared residual (``"l2"``: mean squared error).
+      steps: solver steps taken (each renders once and differentiates once).
+      history: the loss before the first step and after every step (``steps + 1`` entries).
+      value_history: the values after each entry of ``history`` (for pictures of the progress).
+      stopped: why it stopped, one of :data:`STOPPED`.
+      message: the same in words (for ``"nonfinite"``: where the NaN appeared).
+      seconds: wall-clock time of the whole fit, compilation included.
+      compile_seconds: time of the probe and the first step (where compilation happens).
+      solver: the solver's name.
+    """
+
+    values: dict[str, np.ndarray]
+    scene: Scene
+    loss: float
+    steps: int
+    history: np.ndarray
+    value_history: list[dict[str, np.ndarray]]
+    stopped: str
+    message: str
+    seconds: float
+    compile_seconds: float
+    solver: str
+
+    @property
+    def converged(self) -> bool:
+        return self.stopped == "converged"
+
+    def __repr__(self) -> str:
+        vals = ", ".join(f"{k}={np.round(v, 5).tolist()}" for k, v in self.values.items())
+        return (f"FitResult({self.stopped}, steps={self.steps}, loss={self.loss:.3g}, "
+                f"seconds={self.seconds:.2f}, {vals})")
+
+
+class FitError(RuntimeError):
+    """Raised by ``fit(..., throw=True)`` when the fit did not converge; ``.result`` has the rest."""
+
+    def __init__(self, message: str, result: FitResult):
+        super().__init__(message)
+        self.result = result
+
+
+def _values_np(problem: FitProblem, z) -> dict[str, np.ndarray]:
+    vals = jax.device_get(problem.values(jnp.asarray(z)))
+    return {p.path: np.asarray(vals[p.path]) for p in problem.params}
+
+
+def _labels(problem: FitProblem) -> list[str]:
+    return [lab for p in problem.params for lab in p.labels()]
+
+
+def _diagnose(problem: FitProblem, z_ok, z_bad, step: int, jac: str) -> str:
+    """Say where a NaN came from: the parameters, the image, or the derivatives."""
+    labels = _labels(problem)
+    z_bad = np.asarray(z_bad)
+    bad_params = [labels[i] for i in np.flatnonzero(~np.isfinite(z_bad))]
+    if bad_params:
+        # The move went non-finite: look at the derivatives at the last good point.
+        r, norms, finite = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
+        bad_cols = [labels[i] for i in np.flatnonzero(~finite)]
+        where = (f"the Jacobian column of {', '.join(bad_cols)} is not finite at the last good values"
+                 if bad_cols else "the Jacobian is finite but the solver's update was not")
+        return (f"nonfinite: at step {step} the update of {', '.join(bad_params)} became NaN/inf "
+                f"({where})")
+    img = np.asarray(jax.device_get(_render_at(problem, jnp.asarray(z_bad))))
+    bad = ~np.isfinite(img)
+    if bad.any():
+        rows, cols = np.nonzero(bad.any(-1))
+        return (f"nonfinite: at step {step} the render has {int(bad.any(-1).sum())} NaN/inf pixels "
+                f"(first at row {rows[0]}, column {cols[0]}) for the values being tried")
+    return f"nonfinite: at step {step} the loss became NaN/inf"
+
+
+def _default_tolerances(dtype) -> tuple[float, float]:
+    # Termination is elementwise (optimistix.cauchy_termination): |du| < atol + rtol |u| and
+    # |dr| < atol + rtol |r| per pixel value. A float32 render has rounding noise of about
+    # 1e-7 per value (eps 1.2e-7 times values ~ 1), so atol must be above that or a converged
+    # fit never stops; float64 can go 8 orders further.
+    if jnp.dtype(dtype) == jnp.float64:
+        return 1e-9, 1e-12
+    return 1e-5, 1e-6
+
+
+def fit(
+    scene: Scene,
+    target: Float[ArrayLike, "H W 3"],
+    params: Sequence[str] | Mapping[str, ArrayLike],
+    *,
+    solver: str = "lm",
+    loss: str = "l2",
+    loss_scale: float = 0.1,
+    mask: ArrayLike | None = None,
+    max_steps: int = 50,
+    rtol: float | None = None,
+    atol: float | None = None,
+    key: PRNGKeyArray | int | None = None,
+    bounds: Mapping[str, tuple] | None = None,
+    throw: bool = False,
+    progress: bool = False,
+    jac: str = "fwd",
+    learning_rate: float = 0.05,
+    decay: float = 1.0,
+) -> FitResult:
+    """Fit the scene leaves named in ``params`` so that ``render(scene)`` matches ``target``.
+
+    Args:
+      scene: the scene with starting values (and everything that is not fitted).
+      target: linear radiance ``(H, W, 3)`` at the scene's ``render.height`` x ``render.width``.
+      params: key paths to fit (``["materials.ball.diffuse", "lights[0].position"]``), or a dict
+        from key path to a starting value (default: the value in ``scene``).
+      solver: ``"lm"`` (Levenberg-Marquardt), ``"gauss_newton"``, ``"bfgs"`` or ``"adam"``.
+      loss: ``"l2"``, ``"huber"`` or ``"cauchy"``; ``loss_scale`` is the residual at which the
+        robust ones stop growing quadratically.
+      mask: weights ``(H, W)`` or ``(H, W, 3)``, 0 where a pixel is ignored.
+      max_steps: the most solver steps (each step renders once and differentiates once).
+      rtol, atol: termination tolerances on the change of the (scaled) parameters and of each
+        residual value (optimistix's Cauchy criterion); defaults depend on the scene's dtype.
+      key: PRNG key (or int seed) for every render of the fit; ``None`` uses ``render.seed``.
+      bounds: ``{path: (lo, hi)}`` to replace the default domain (either end may be ``None``).
+      throw: raise :class:`FitError` when the fit stops for any reason but convergence.
+      progress: show a tqdm progress bar on stderr.
+      jac: ``"fwd"`` (forward-mode Jacobian, one pass per number fitted) or ``"bwd"``.
+      learning_rate, decay: Adam's step size and its per-step decay factor.
+
+    Returns:
+      A :class:`FitResult`. A NaN never passes silently: the fit stops with ``stopped="nonfinite"``
+      and ``message`` says where, and the values are the last finite ones.
+
+    Raises:
+      ValueError: bad input (unknown key path, wrong target shape, ...) or a parameter whose
+        Jacobian is exactly zero at the start (it does not affect the image, so it cannot be fitted).
+    """
+    t_start = time.perf_counter()
+    if solver not in SOLVERS:
+        raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps: expected a positive int, got {max_steps!r}")
+    if jac not in ("fwd", "bwd"):
+        raise ValueError(f"jac: expected 'fwd' or 'bwd', got {jac!r}")
+    problem, z0 = fit_problem(scene, target, params, loss=loss, loss_scale=loss_scale, mask=mask,
+                              key=key, bounds=bounds)
+    d_rtol, d_atol = _default_tolerances(scene.dtype)
+    rtol = d_rtol if rtol is None else float(rtol)
+    atol = d_atol if atol is None else float(atol)
+    opt = _make_solver(solver, rtol, atol, learning_rate, decay)
+
+    # Probe: loss, Jacobian column norms and finiteness at the start.
+    r0, norms, finite = jax.device_get(_probe(problem, z0, jac))
+    labels = _labels(problem)
+    if not np.all(np.isfinite(r0)):
+        img = np.asarray(jax.device_get(_render_at(problem, z0)))
+        bad = ~np.isfinite(img).all(-1)
+        rows, cols = np.nonzero(bad)
+        raise ValueError(f"scene: the render at the starting values has {int(bad.sum())} NaN/inf pixels "
+                         f"(first at row {rows[0]}, column {cols[0]}); fix the scene or the start"
+                         if bad.any() else "scene: the residual at the start is not finite")
+    if not np.all(finite):
+        bad = [labels[i] for i in np.flatnonzero(~finite)]
+        raise ValueError(f"params: the derivative of the image with respect to {', '.join(bad)} is NaN/inf "
+                         "at the start; move the start away from the singular value")
+    zero = [labels[i] for i in np.flatnonzero(norms == 0)]
+    if zero:
+        raise ValueError(f"params: {', '.join(zero)} does not affect the image at the start (its Jacobian "
+                         "is exactly zero), so it cannot be recovered from it; drop it from params, or "
+                         "change the scene or start so that it is visible (in view, lit, term enabled)")
+    # Scale u = |J_j| z_j (unit Jacobian columns). Adam is invariant to a diagonal scaling of the
+    # gradient, and its learning rate is stated in z units, so it runs unscaled.
+    scale = np.ones_like(norms) if solver == "adam" else norms
+    problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
+    y = z0 * problem.scale
+
+    history = [float(problem.mean_loss(jnp.asarray(r0)))]
+    value_history = [_values_np(problem, z0)]
+    dyn = _init(opt, problem, y, jac)
+    stopped, message, steps = "max_steps", "", 0
+    compile_seconds = None
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_steps, desc=f"fit ({solver})", file=sys.stderr, leave=False)
+    n_values = problem.target.size if problem.weights is None else float(jnp.sum(problem.weights))
+    try:
+        for k in range(1, max_steps + 1):
+            y_new, dyn_new, done, result, half_ss, pending, ok = _step(opt, problem, y, dyn, jac)
+            ok, done, result, half_ss = jax.device_get((ok, done, result, half_ss))
+            if compile_seconds is None:
+                compile_seconds = time.perf_counter() - t_start
+            if not ok:
+                stopped = "nonfinite"
+                message = _diagnose(problem, y / problem.scale, np.asarray(pending) / np.asarray(problem.scale),
+                                    k, jac)
+                break
+            y, dyn, steps = y_new, dyn_new, k
+            history.append(2 * float(half_ss) / n_values)
+            value_history.append(_values_np(problem, y / problem.scale))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{history[-1]:.3g}")
+            if int(result) != 0:
+                stopped = "failed"
+                message = f"failed at step {k}: {_result_message(int(result))}"
+                break
+            if bool(done):
+                stopped = "converged"
+                message = (f"converged after {k} steps: parameters and residuals changed by less than "
+                           f"atol + rtol * |value| (rtol={rtol:g}, atol={atol:g})")
+                break
+        else:
+            message = (f"stopped at max_steps={max_steps} before the convergence test (rtol={rtol:g}, "
+                       f"atol={atol:g}) passed" if solver != "adam" else
+                       f"ran its budget of max_steps={max_steps} steps (Adam has no convergence test)")
+    except KeyboardInterrupt:
+        stopped, message = "interrupted", f"interrupted after {steps} steps; values are the last accepted ones"
+    finally:
+        if bar is not None:
+            bar.close()
+    if compile_seconds is None:
+        compile_seconds = time.perf_counter() - t_start
+    z_final = y / problem.scale
+    values = _values_np(problem, z_final)
+    fitted_scene = scene
+    for path, v in values.items():
+        fitted_scene = fitted_scene.with_value(path, v)
+    res = FitResult(values=values, scene=fitted_scene, loss=history[-1], steps=steps,
+                    history=np.asarray(history), value_history=value_history, stopped=stopped,
+                    message=message, seconds=time.perf_counter() - t_start,
+                    compile_seconds=compile_seconds, solver=solver)
+    if stopped == "nonfinite":
+        warnings.warn(f"jaxgfx.fit: {message}", RuntimeWarning, stacklevel=2)
+    if throw and stopped != "converged":
+        raise FitError(f"jaxgfx.fit did not converge: {message}", res)
+    return res
+
+
+def _result_message(index: int) -> str:
+    """optimistix's message for a RESULTS index (first paragraph)."""
+    messages = optx.RESULTS._index_to_message
+    text = messages[index] if 0 <= index < len(messages) else f"optimistix result {index}"
+    return text.split("\n\n")[0].replace("\n", " ")
+
+
+# --------------------------------------------------------------------------------------------
+# sRGB (IEC 61966-2-1) for 8-bit targets.
+
+
+def srgb_to_linear(image: ArrayLike) -> np.ndarray:
+    """sRGB-encoded values (uint8 0..255, or floats in [0, 1]) to linear radiance (the EOTF)."""
+    x = np.asarray(image)
+    x = x.astype(np.float64) / 255.0 if np.issubdtype(x.dtype, np.integer) else x.astype(np.float64)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(image: ArrayLike) -> np.ndarray:
+    """Linear radiance (clipped to [0, 1]) to sRGB-encoded floats in [0, 1] (the inverse EOTF)."""
+    x = np.clip(np.asarray(image, np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
