@@ -1,0 +1,36 @@
+"""The hard rasterizer: clip space to a G-buffer, and the scene pipeline built on it.
+
+- :func:`rasterize` (``_rasterize``): near-plane clipping, top-left coverage, binned z-buffer,
+  perspective-correct barycentrics; returns :class:`Fragments` (``_fragments``).
+- :func:`interpolate`: vertex attributes at the fragments.
+- :func:`render_raster` (``_pipeline``): ``method = "raster"`` for a scene.
+
+Stages live in their own modules: ``_clip`` (primitive assembly), ``_setup`` (edge functions,
+top-left rule, depth plane), ``_bins`` (size-class binning of triangle/pixel pairs).
+"""
+
+from ._bins import sweep as sweep
+from ._clip import clip_near as clip_near
+from ._fragments import Fragments as Fragments
+from ._fragments import interpolate as interpolate
+from ._pipeline import render_raster as render_raster
+from ._pipeline import shade_fragments as shade_fragments
+from ._pipeline import vertex_stage as vertex_stage
+from ._pipeline import view_projection as view_projection
+from ._rasterize import perspective_barycentrics as perspective_barycentrics
+from ._rasterize import rasterize as rasterize
+from ._setup import screen_coordinates as screen_coordinates
+
+__all__ = [
+    "Fragments",
+    "clip_near",
+    "interpolate",
+    "perspective_barycentrics",
+    "rasterize",
+    "render_raster",
+    "screen_coordinates",
+    "shade_fragments",
+    "sweep",
+    "vertex_stage",
+    "view_projection",
+]

@@ -1,0 +1,96 @@
+"""Binning: visit every (triangle, candidate pixel) pair once, with work proportional to the
+pixels each triangle can touch, never to pixels x triangles.
+
+Each triangle's candidates are the pixels of its bounding box, ``K_t = rows x cols`` of them,
+numbered ``k = 0..K_t-1`` row by row. Laid end to end they form one virtual list of
+``P = sum_t K_t`` pairs; pair ``q`` belongs to the triangle ``t`` with
+``start_t <= q < start_t + K_t`` (``start`` the exclusive prefix sum of ``K``; found per block by
+a scatter of the block's triangle starts and a prefix sum, a load-balanced search).
+The list is swept in blocks of ``budget`` pairs inside a ``lax.while_loop`` that runs
+``ceil(P / budget)`` times. So:
+
+- a sub-pixel triangle whose box holds no pixel centre costs nothing, one holding a single
+  centre costs one pair (most of a 100k-triangle mesh at 256x256);
+- a full-screen triangle is ``H x W`` pairs spread over as many blocks as it needs;
+- nothing can overflow or be dropped: the trip count follows the data, and the peak memory is
+  one block of pairs whatever the scene (no pixels x triangles buffer).
+
+This is the "sort-free" form of tile binning: instead of assigning triangles to screen tiles
+with a capacity per tile, pairs are generated per triangle and merged into the image by
+scatter (the z-buffer minimum, or the soft rasterizer's sums), which needs no capacity at all.
+
+The block body is supplied by the caller and called as ``body(carry, tri, i, j, valid)`` with
+``tri, i, j, valid`` of shape ``(budget,)``. The sweep is a while loop, so it is not
+reverse-differentiable; callers differentiate by recomputation (hard rasterizer) or a custom
+VJP that sweeps again (soft rasterizer).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Int
+
+__all__ = ["sweep", "pair_count", "DEFAULT_BUDGET"]
+
+DEFAULT_BUDGET = 1 << 15  # pairs per block
+
+
+def pair_count(boxes: Int[Array, "N 4"]) -> Int[Array, ""]:
+    """Total number of (triangle, pixel) pairs the boxes ``(i0, j0, rows, cols)`` generate."""
+    return jnp.sum(boxes[:, 2] * boxes[:, 3])
+
+
+def sweep(
+    boxes: Int[Array, "N 4"],
+    body: Callable,
+    carry,
+    *,
+    budget: int = DEFAULT_BUDGET,
+):
+    """Call ``body`` on every (triangle, pixel) pair of the boxes ``(i0, j0, rows, cols)``.
+
+    Returns the final ``carry``. Rows or cols of 0 mean the triangle has no pixels (skipped).
+    """
+    n = boxes.shape[0]
+    if n == 0:
+        return carry
+    area = boxes[:, 2] * boxes[:, 3]
+    # Keep only triangles with pairs, in order: then a block of ``budget`` pairs overlaps at most
+    # ``budget`` consecutive triangles, which is what makes the per-block search below cheap.
+    live = area > 0
+    n_live = jnp.sum(live)
+    order = jnp.nonzero(live, size=n, fill_value=0)[0].astype(jnp.int32)
+    area = jnp.where(jnp.arange(n) < n_live, area[order], 0)
+    end = jnp.cumsum(area)  # inclusive prefix sum over the kept triangles
+    start = end - area
+    total = end[-1]
+    # Padding so that a window of ``budget`` triangles can start anywhere.
+    order = jnp.concatenate([order, jnp.zeros(budget, jnp.int32)])
+    start = jnp.concatenate([start, jnp.full(budget, total, start.dtype)])
+    lane = jnp.arange(budget, dtype=jnp.int32)
+
+    def cond(state):
+        return state[0] * budget < total
+
+    def step(state):
+        block, inner = state
+        q0 = block * budget
+        # First kept triangle of the block (binary search of one scalar), then the triangle of
+        # every pair by counting the starts that precede it (a scatter and a prefix sum).
+        first = jnp.searchsorted(end, q0, side="right").astype(jnp.int32)
+        rel = jax.lax.dynamic_slice(start, (first,), (budget,)) - q0
+        marks = jnp.zeros(budget + 1, jnp.int32).at[jnp.clip(rel, 0, budget)].add(1)
+        local = first + jnp.cumsum(marks[:budget]) - 1
+        q = q0 + lane
+        k = q - start[local]
+        tri = order[local]
+        box = boxes[tri]
+        cols = jnp.maximum(box[:, 3], 1)
+        i = box[:, 0] + k // cols
+        j = box[:, 1] + k % cols
+        return block + 1, body(inner, tri, i, j, q < total)
+
+    return jax.lax.while_loop(cond, step, (jnp.int32(0), carry))[1]

@@ -1,0 +1,189 @@
+"""``rasterize``: clip-space triangles to a G-buffer (triangle id, barycentrics, depth).
+
+The stages of lecture notes 3.2 after the vertex shader:
+
+1. primitive assembly: near-plane clipping in homogeneous coordinates (``_clip``);
+2. triangle setup and coverage of pixel centres with the top-left rule (``_setup``);
+3. the z-buffer (lecture notes Algorithm 1, with the nearest fragment winning): binned by
+   triangle size (``_bins``), each chunk of pairs merged with two scatter-min passes, depth then
+   triangle index, so ties go to the lower index exactly;
+4. perspective-correct barycentrics of each pixel's winner with respect to the *original*
+   triangle, from its homogeneous 2D coordinates (Olano and Greer 1997): no divide by w, so they
+   are right for triangles that cross the near plane too, and differentiable in ``clip``.
+
+Coverage and visibility are discrete (no gradient); barycentrics and depth are recomputed from
+``clip`` per pixel, so gradients flow to interior fragments' attributes and positions, as in
+nvdiffrast's ``rasterize`` (edges need an antialiasing or soft pass for geometry gradients).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .._safe import safe_div
+from ._bins import DEFAULT_BUDGET, sweep
+from ._clip import clip_near
+from ._fragments import Fragments
+from ._setup import bounding_boxes, covers, screen_coordinates, triangle_setup
+
+__all__ = ["rasterize", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
+
+_NO_TRIANGLE = np.iinfo(np.int32).max
+
+
+def check_mesh_args(name: str, clip, faces, height, width) -> tuple[Array, Array]:
+    """Shape and type checks before tracing (ValueError naming the argument and the fix)."""
+    clip = jnp.asarray(clip)
+    faces = jnp.asarray(faces)
+    if clip.ndim != 2 or clip.shape[-1] != 4:
+        raise ValueError(f"{name}: clip must be (V, 4) homogeneous clip-space positions, got shape "
+                         f"{clip.shape}; use transform_points-style [p, 1] @ (proj @ view).T")
+    if not jnp.issubdtype(clip.dtype, jnp.floating):
+        raise ValueError(f"{name}: clip must be a float array, got {clip.dtype}")
+    if faces.ndim != 2 or faces.shape[-1] != 3:
+        raise ValueError(f"{name}: faces must be (F, 3) vertex indices, got shape {faces.shape}")
+    if not jnp.issubdtype(faces.dtype, jnp.integer):
+        raise ValueError(f"{name}: faces must be integers, got {faces.dtype}; use faces.astype(jnp.int32)")
+    for arg, v in (("height", height), ("width", width)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name}: {arg} must be a positive Python int, got {v!r}")
+    if isinstance(faces, np.ndarray) or not isinstance(faces, jax.core.Tracer):
+        f = np.asarray(faces)
+        if f.size and (f.min() < 0 or f.max() >= clip.shape[0]):
+            raise ValueError(f"{name}: faces index vertices 0..{clip.shape[0] - 1}, found "
+                             f"{f.min()}..{f.max()}")
+    return clip, faces.astype(jnp.int32)
+
+
+def sample_positions(
+    height: int, width: int, offsets: Float[Array, "H W 2"] | None, dtype
+) -> tuple[Float[Array, "H W"], Float[Array, "H W"]]:
+    """Pixel coordinates ``(X, Y)`` of each pixel's sample: its centre plus ``offsets``."""
+    px = jnp.broadcast_to(jnp.arange(width, dtype=dtype) + 0.5, (height, width))
+    py = jnp.broadcast_to((jnp.arange(height, dtype=dtype) + 0.5)[:, None], (height, width))
+    if offsets is not None:
+        px = px + offsets[..., 0].astype(dtype)
+        py = py + offsets[..., 1].astype(dtype)
+    return px, py
+
+
+def perspective_barycentrics(
+    tri: Float[Array, "*S 3 4"], x: Float[Array, "*S"], y: Float[Array, "*S"]
+) -> tuple[Float[Array, "*S 3"], Float[Array, "*S"]]:
+    """Barycentrics and NDC depth of the point of ``tri`` seen at NDC ``(x, y)``.
+
+    The point ``P = sum b_k C_k`` of the clip-space triangle projects to ``(x, y)`` when
+    ``sum b_k (x_k - x w_k) = 0`` and ``sum b_k (y_k - y w_k) = 0``; with ``sum b_k = 1`` the
+    solution is the normalised cross product of those two coefficient vectors (Olano and Greer
+    1997). These are the perspective-correct (clip-space) barycentrics; depth is ``P_z / P_w``.
+    """
+    a = tri[..., 0] - x[..., None] * tri[..., 3]
+    b = tri[..., 1] - y[..., None] * tri[..., 3]
+    lam = jnp.stack([
+        a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+        a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+        a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+    ], axis=-1)
+    bary = safe_div(lam, jnp.sum(lam, axis=-1, keepdims=True))
+    depth = safe_div(jnp.sum(bary * tri[..., 2], -1), jnp.sum(bary * tri[..., 3], -1))
+    return bary, depth
+
+
+def _visible_triangles(
+    tri: Float[Array, "F 3 4"], *, height: int, width: int, cull_backfaces: bool,
+    offsets: Float[Array, "H W 2"] | None, budget: int,
+) -> Int[Array, "H W"]:
+    """The z-buffer pass: index of the nearest triangle per pixel sample, -1 where none."""
+    f = tri.shape[0]
+    dtype = tri.dtype
+    pieces, piece_ok = jax.vmap(clip_near)(tri)  # (F, 2, 3, 4), (F, 2)
+    pieces = pieces.reshape(2 * f, 3, 4)
+    piece_ok = piece_ok.reshape(2 * f) & jnp.all(pieces[..., 3] > 0, axis=-1)
+    # Invalid slots hold garbage (possibly w = 0); feed them a harmless triangle.
+    pieces = jnp.where(piece_ok[:, None, None], pieces, jnp.asarray([[0, 0, 0, 1]] * 3, dtype))
+    scr = screen_coordinates(pieces, height=height, width=width)
+    setup, drawn = triangle_setup(scr, piece_ok, cull_backfaces=cull_backfaces)
+    boxes = bounding_boxes(scr, drawn, height=height, width=width, jitter=offsets is not None)
+    face_of_piece = jnp.repeat(jnp.arange(f, dtype=jnp.int32), 2)
+    px_img, py_img = sample_positions(height, width, offsets, dtype)
+    n_pix = height * width
+    px_flat = jnp.append(px_img.reshape(-1), 0.0)
+    py_flat = jnp.append(py_img.reshape(-1), 0.0)
+
+    def body(carry, t, i, j, valid):
+        zbuf, ids = carry
+        pix = i * width + j
+        safe_pix = jnp.where(valid, pix, n_pix)
+        inside, depth = covers(setup[t], px_flat[safe_pix], py_flat[safe_pix])
+        # Far plane: GPUs clip z/w > 1 away; the near plane was clipped geometrically.
+        ok = valid & inside & (depth <= 1)
+        pix = jnp.where(ok, pix, n_pix)  # the extra last slot swallows rejected pairs
+        depth = jnp.where(ok, depth, jnp.inf)
+        new = zbuf.at[pix].min(depth)
+        # Pixels whose nearest depth just dropped forget their old winner; then the lowest index
+        # among this chunk's pairs at exactly that depth wins (ties to the lower index).
+        dropped = ok & (new[pix] < zbuf[pix])
+        ids = ids.at[jnp.where(dropped, pix, n_pix)].set(_NO_TRIANGLE)
+        cand = jnp.where(ok & (depth == new[pix]), face_of_piece[t], _NO_TRIANGLE)
+        ids = ids.at[pix].min(cand)
+        return new, ids
+
+    init = (jnp.full(n_pix + 1, jnp.inf, dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
+    _, ids = sweep(boxes, body, init, budget=budget)
+    ids = ids[:n_pix].reshape(height, width)
+    return jnp.where(ids == _NO_TRIANGLE, -1, ids)
+
+
+def rasterize(
+    clip: Float[Array, "V 4"],
+    faces: Int[Array, "F 3"],
+    *,
+    height: int,
+    width: int,
+    cull_backfaces: bool = False,
+    offsets: Float[Array, "H W 2"] | None = None,
+    budget: int = DEFAULT_BUDGET,
+) -> Fragments:
+    """Hard rasterization of clip-space triangles into a ``(height, width)`` G-buffer.
+
+    Args:
+      clip: ``(V, 4)`` vertex positions in clip space (after the projection matrix, before the
+        divide by w).
+      faces: ``(F, 3)`` int vertex indices.
+      height, width: image size; pixel ``(i, j)`` samples NDC ``(2(j+0.5)/W - 1, 1 - 2(i+0.5)/H)``.
+      cull_backfaces: drop triangles that are clockwise in NDC (OpenGL's default front face CCW).
+      offsets: optional ``(H, W, 2)`` sample offsets in pixel units in [-0.5, 0.5) (x right,
+        y down, as ``jaxgfx.camera.sample_offsets``), for supersampling.
+      budget: pairs per block of the binned sweep (memory / speed trade-off; results identical).
+
+    Returns:
+      :class:`Fragments` with ``tri_id (H, W)``, ``bary (H, W, 3)``, ``depth (H, W)``.
+      A pixel is covered when its sample is inside the near-clipped triangle by the top-left rule
+      and its depth is at most 1 (the far plane); the nearest covering triangle wins, ties going
+      to the lower face index.
+    """
+    clip, faces = check_mesh_args("rasterize", clip, faces, height, width)
+    if offsets is not None and jnp.shape(offsets) != (height, width, 2):
+        raise ValueError(f"rasterize: offsets must have shape ({height}, {width}, 2), got "
+                         f"{jnp.shape(offsets)}; pass one sample's offsets, e.g. sample_offsets(...)[s]")
+    tri = clip[faces]  # (F, 3, 4), differentiable
+    if faces.shape[0] == 0:
+        tri_id = jnp.full((height, width), -1, jnp.int32)
+    else:
+        tri_id = _visible_triangles(
+            jax.lax.stop_gradient(tri), height=height, width=width, cull_backfaces=cull_backfaces,
+            offsets=None if offsets is None else jax.lax.stop_gradient(offsets), budget=budget)
+    mask = tri_id >= 0
+    px, py = sample_positions(height, width, offsets, clip.dtype)
+    x = px * (2.0 / width) - 1.0
+    y = 1.0 - py * (2.0 / height)
+    if faces.shape[0] == 0:
+        return Fragments(tri_id, jnp.zeros((height, width, 3), clip.dtype),
+                         jnp.full((height, width), jnp.inf, clip.dtype))
+    bary, depth = perspective_barycentrics(tri[jnp.maximum(tri_id, 0)], x, y)
+    bary = jnp.where(mask[..., None], bary, 0.0)
+    depth = jnp.where(mask, depth, jnp.inf)
+    return Fragments(tri_id=tri_id, bary=bary, depth=depth)

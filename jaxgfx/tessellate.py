@@ -1,0 +1,123 @@
+"""Scene objects as triangles, for the rasterizers and the shadow maps.
+
+The rasterizers only draw triangles, so every object of a scene is turned into a triangle list
+here, once, with the same rules everywhere:
+
+- a sphere becomes an icosphere (``jaxgfx.geometry.mesh.icosphere``) of level
+  ``Sphere.tessellation`` or, when that is unset, ``render.tessellation``, with the exact sphere
+  normals ``(p - c) / r`` at its vertices (smooth shading);
+- a bounded plane becomes its square, two triangles;
+- an unbounded plane becomes a large square centred on the camera's foot point on the plane,
+  with half-size ``2 * camera.far``: every point of the plane nearer than the far plane lies
+  inside it for view directions up to 60 degrees off the plane's foot point, and the rasterizer's
+  near-plane clipper and far-plane depth test cut it to what the camera sees;
+- a mesh is used as given, with area-weighted vertex normals.
+
+The topology (how many vertices, which faces) depends only on static fields, so it is numpy;
+the positions are JAX expressions of the scene's leaves, so gradients reach sphere centres and
+radii, plane points and mesh vertices.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .scene._types import Mesh, Plane, Scene, Sphere
+
+__all__ = ["scene_triangles", "sphere_level", "UNBOUNDED_PLANE_SCALE"]
+
+UNBOUNDED_PLANE_SCALE = 2.0  # half-size of an unbounded plane's square, in units of camera.far
+
+
+@functools.lru_cache(maxsize=16)
+def _unit_icosphere(level: int) -> tuple[np.ndarray, np.ndarray]:
+    # Pure function of ``level``; cached because level 6+ takes a noticeable time in numpy.
+    from .geometry.mesh import icosphere
+
+    v, f = icosphere(level)
+    v.setflags(write=False)
+    f.setflags(write=False)
+    return v, f
+
+
+def sphere_level(scene: Scene, sphere: Sphere) -> int:
+    """The icosphere level used for ``sphere``: its own ``tessellation`` or ``render.tessellation``."""
+    return scene.render.tessellation if sphere.tessellation is None else sphere.tessellation
+
+
+def _sphere(scene: Scene, o: Sphere):
+    unit, faces = _unit_icosphere(sphere_level(scene, o))
+    unit_j = jnp.asarray(unit, scene.dtype)
+    return o.center + o.radius * unit_j, jnp.broadcast_to(unit_j, unit_j.shape), faces
+
+
+def _plane(scene: Scene, o: Plane):
+    n = o.normal
+    t = o.tangent
+    b = jnp.cross(n, t)
+    if o.bounded:
+        centre, half = o.point, o.size
+    else:
+        # Foot point of the camera on the plane, so the square is centred under the viewer.
+        cam = scene.camera.position
+        centre = cam - jnp.dot(cam - o.point, n) * n
+        half = UNBOUNDED_PLANE_SCALE * scene.camera.far
+    corners = jnp.stack([centre + half * (sx * t + sy * b) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    # (t, b, n) is right-handed, so (-,-), (+,-), (+,+) runs counter-clockwise seen from +n.
+    faces = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    return corners, jnp.broadcast_to(n, (4, 3)), faces
+
+
+def _mesh(o: Mesh):
+    from .geometry.mesh import vertex_normals
+
+    # Mesh faces are an array leaf (traced under ``filter_jit``), so stay in jnp here.
+    faces = jnp.asarray(o.faces, jnp.int32)
+    return o.vertices, vertex_normals(o.vertices, faces).astype(o.vertices.dtype), faces
+
+
+def scene_triangles(
+    scene: Scene,
+) -> tuple[Float[Array, "V 3"], Float[Array, "V 3"], Int[Array, "F 3"], Int[Array, " F"]]:
+    """All objects of ``scene`` as one triangle mesh, in object order (world space).
+
+    Returns:
+      positions: ``(V, 3)`` world-space vertex positions (differentiable in the scene's leaves).
+      normals: ``(V, 3)`` unit vertex normals (shading normals; interpolate them per fragment).
+      faces: ``(F, 3)`` int32 vertex indices; the face index is the triangle id of ``rasterize``.
+      face_material: ``(F,)`` int32 index into ``scene.material_names`` (``MaterialTable`` rows).
+
+    ``face_material`` and the sphere and plane faces depend only on static fields (concrete even
+    under ``jit``); mesh faces are the scene's own (integer) leaves. A scene without objects gives
+    zero-length arrays.
+    """
+    names = scene.material_names
+    positions, normals, faces, materials = [], [], [], []
+    offset = 0
+    for o in scene.objects:
+        if isinstance(o, Sphere):
+            p, n, f = _sphere(scene, o)
+        elif isinstance(o, Plane):
+            p, n, f = _plane(scene, o)
+        elif isinstance(o, Mesh):
+            p, n, f = _mesh(o)
+        else:  # pragma: no cover - the loader only makes the three types
+            raise TypeError(f"scene_triangles: unsupported object type {type(o).__name__}")
+        positions.append(jnp.asarray(p, scene.dtype))
+        normals.append(jnp.asarray(n, scene.dtype))
+        faces.append(jnp.asarray(f, jnp.int32) + offset)
+        materials.append(np.full(f.shape[0], names.index(o.material), np.int32))
+        offset += int(p.shape[0])
+    if not positions:
+        z = jnp.zeros((0, 3), scene.dtype)
+        return z, z, jnp.zeros((0, 3), jnp.int32), jnp.zeros((0,), jnp.int32)
+    return (
+        jnp.concatenate(positions),
+        jnp.concatenate(normals),
+        jnp.concatenate(faces),
+        jnp.asarray(np.concatenate(materials)),
+    )
