@@ -441,7 +441,9 @@ def fit_problem(
         z0.append(p.to_z(start))
     dtype = scene.dtype
     z0 = jnp.asarray(np.concatenate(z0), dtype)
-    problem = FitProblem(scene=scene, target=jnp.asarray(target, dtype), weights=weights,
+    # The file name is static metadata the renderers never read; dropping it lets fits of the same
+    # scene loaded from different files share one compiled step.
+    problem = FitProblem(scene=dataclasses.replace(scene, source=None), target=jnp.asarray(target, dtype), weights=weights,
                          key=_as_key(key, scene), scale=jnp.ones(offset, dtype), params=tuple(specs),
                          loss=loss, loss_scale=float(loss_scale))
     return problem, z0
@@ -636,26 +638,32 @@ def _labels(problem: FitProblem) -> list[str]:
     return [lab for p in problem.params for lab in p.labels()]
 
 
-def _diagnose(problem: FitProblem, z_ok, z_bad, step: int, jac: str) -> str:
-    """Say where a NaN came from: the parameters, the image, or the derivatives."""
+def _diagnose(problem: FitProblem, z_ok, candidates, step: int, jac: str) -> str:
+    """Say where a NaN came from: the parameters, the image, or the derivatives.
+
+    ``z_ok`` is the last point with a finite loss; ``candidates`` the points the failing step
+    returned or will try next."""
     labels = _labels(problem)
-    z_bad = np.asarray(z_bad)
-    bad_params = [labels[i] for i in np.flatnonzero(~np.isfinite(z_bad))]
-    if bad_params:
+    for z_bad in candidates:
+        z_bad = np.asarray(z_bad)
+        bad_params = [labels[i] for i in np.flatnonzero(~np.isfinite(z_bad))]
+        if not bad_params:
+            img = np.asarray(jax.device_get(_render_at(problem, jnp.asarray(z_bad))))
+            bad = ~np.isfinite(img).all(-1)
+            if bad.any():
+                rows, cols = np.nonzero(bad)
+                vals = {k: np.round(v, 6).tolist() for k, v in _values_np(problem, z_bad).items()}
+                return (f"nonfinite: at step {step} the render has {int(bad.sum())} NaN/inf pixels (first "
+                        f"at row {rows[0]}, column {cols[0]}) at the values {vals}")
+            continue
         # The move went non-finite: look at the derivatives at the last good point.
-        r, norms, finite = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
+        _, _, finite = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
         bad_cols = [labels[i] for i in np.flatnonzero(~finite)]
-        where = (f"the Jacobian column of {', '.join(bad_cols)} is not finite at the last good values"
-                 if bad_cols else "the Jacobian is finite but the solver's update was not")
-        return (f"nonfinite: at step {step} the update of {', '.join(bad_params)} became NaN/inf "
-                f"({where})")
-    img = np.asarray(jax.device_get(_render_at(problem, jnp.asarray(z_bad))))
-    bad = ~np.isfinite(img)
-    if bad.any():
-        rows, cols = np.nonzero(bad.any(-1))
-        return (f"nonfinite: at step {step} the render has {int(bad.any(-1).sum())} NaN/inf pixels "
-                f"(first at row {rows[0]}, column {cols[0]}) for the values being tried")
-    return f"nonfinite: at step {step} the loss became NaN/inf"
+        where = (f"the derivative with respect to {', '.join(bad_cols)} is not finite at the last good "
+                 "values" if bad_cols else "the derivatives at the last good values are finite, the "
+                 "solver's update was not")
+        return f"nonfinite: at step {step} the update of {', '.join(bad_params)} became NaN/inf ({where})"
+    return f"nonfinite: at step {step} the loss or its derivative became NaN/inf"
 
 
 def _default_tolerances(dtype) -> tuple[float, float]:
@@ -752,7 +760,9 @@ def fit(
                          "change the scene or start so that it is visible (in view, lit, term enabled)")
     # Scale u = |J_j| z_j (unit Jacobian columns). Adam is invariant to a diagonal scaling of the
     # gradient, and its learning rate is stated in z units, so it runs unscaled.
-    scale = np.ones_like(norms) if solver == "adam" else norms
+    # The scale is rounded to a power of two so that u / scale gives back z exactly in floating
+    # point (the solver's first point is the probed one).
+    scale = np.ones_like(norms) if solver == "adam" else np.exp2(np.round(np.log2(norms)))
     problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
     y = z0 * problem.scale
 
@@ -775,8 +785,9 @@ def fit(
                 compile_seconds = time.perf_counter() - t_start
             if not ok:
                 stopped = "nonfinite"
-                message = _diagnose(problem, y / problem.scale, np.asarray(pending) / np.asarray(problem.scale),
-                                    k, jac)
+                scale = np.asarray(problem.scale)
+                message = _diagnose(problem, y / problem.scale,
+                                    [np.asarray(y_new) / scale, np.asarray(pending) / scale], k, jac)
                 break
             y, dyn, steps = y_new, dyn_new, k
             history.append(2 * float(half_ss) / n_values)
@@ -842,3 +853,18 @@ def linear_to_srgb(image: ArrayLike) -> np.ndarray:
     """Linear radiance (clipped to [0, 1]) to sRGB-encoded floats in [0, 1] (the inverse EOTF)."""
     x = np.clip(np.asarray(image, np.float64), 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+# --------------------------------------------------------------------------------------------
+# ``jaxgfx.fit`` names both this module and the function (SCENES.md: ``jaxgfx.fit(scene, ...)``).
+# Importing the submodule binds the *module* to the package attribute ``jaxgfx.fit``, which would
+# shadow the function after first use; making the module callable keeps ``jaxgfx.fit(...)``
+# working either way.
+
+
+class _CallableModule(type(sys)):
+    def __call__(self, *args, **kwargs) -> FitResult:
+        return fit(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
