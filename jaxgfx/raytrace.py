@@ -144,6 +144,15 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
     return state[-1]
 
 
+def ray_batch_size(world: World, has_bvh: bool, n_rays: int) -> int:
+    """Rays traced together. Brute-force intersection holds (rays x primitives) temporaries, so
+    the batch shrinks as the primitive count grows (about 2^22 ray-primitive pairs at once)."""
+    prims = world.sphere_radius.shape[0] + world.plane_point.shape[0] + 1
+    if not has_bvh:
+        prims += world.triangles.shape[0]
+    return int(max(64, min(n_rays, 2**22 // prims)))
+
+
 def render_raytrace(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array, "H W 3"]:
     """Render ``scene`` with the Whitted ray tracer; ``spp > 1`` jitters within each pixel."""
     r = scene.render
@@ -152,6 +161,8 @@ def render_raytrace(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Arra
     world = flatten(scene)
     offsets = sample_offsets(key, r.spp, r.height, r.width, dtype=scene.dtype)
     o, d = camera_rays(scene.camera, r.height, r.width, jitter=offsets)
-    radiance = jax.vmap(lambda oo, dd: trace_ray(scene, world, oo, dd))(o.reshape(-1, 3), d.reshape(-1, 3))
+    rays = (o.reshape(-1, 3), d.reshape(-1, 3))
+    radiance = jax.lax.map(lambda od: trace_ray(scene, world, *od), rays,
+                           batch_size=ray_batch_size(world, scene.accel is not None, rays[0].shape[0]))
     img = radiance.reshape(r.spp, r.height, r.width, 3).mean(0)
     return img.astype(jnp.float32) if scene.dtype == jnp.float32 else img
