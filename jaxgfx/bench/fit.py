@@ -1,0 +1,216 @@
+"""``jaxgfx bench fit``: inverse-shading cases, each fitted from a wrong guess to a noise-free
+render, with the iterations, seconds and final parameter errors in one Markdown table.
+
+Cases (each skipped with a note when its renderer is not in this checkout):
+
+* **material + light** through ``raytrace`` and ``raster``: diffuse and specular colours,
+  shininess (truths 1, 10, 50, 200, started at 20) and the point light's position, 10 numbers at
+  once, Levenberg-Marquardt.
+* **albedo through the path tracer**: a sphere on a plane under a small spherical lamp; the target
+  is rendered with another key and 4x the samples, the fit uses one fixed key (common random
+  numbers). Levenberg-Marquardt against Adam (learning rate 0.05 with decay, the setting of the
+  Mitsuba 3 gradient-based optimisation tutorial) run in the same process.
+
+The error of a parameter is ``|fit - truth| / |truth|`` (2-norm for vectors).
+``--docs FILE`` (default ``docs/inverse.md``) replaces the table between the markers
+``<!-- bench-fit:begin -->`` and ``<!-- bench-fit:end -->``; ``--no-docs`` only prints it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import platform
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+__all__ = ["main", "run", "ball_scene", "material_light_case", "albedo_case", "BALL_TRUTH", "BALL_START",
+           "BALL_PARAMS", "rel_err"]
+
+BALL_PARAMS = ["materials.ball.diffuse", "materials.ball.specular", "materials.ball.shininess",
+               "lights[0].position"]
+BALL_TRUTH = {"materials.ball.diffuse": [0.6, 0.3, 0.2], "materials.ball.specular": [0.5, 0.5, 0.5],
+              "materials.ball.shininess": 50.0, "lights[0].position": [2.0, 2.0, 3.0]}
+# The wrong guess: grey colours, a duller highlight, the light 0.87 units away from the truth.
+# f0 = 20 keeps some highlight in view for every truth from 1 to 200.
+BALL_START = {"materials.ball.diffuse": [0.3, 0.3, 0.3], "materials.ball.specular": [0.2, 0.2, 0.2],
+              "materials.ball.shininess": 20.0, "lights[0].position": [1.5, 2.5, 2.5]}
+SHININESS = (1.0, 10.0, 50.0, 200.0)
+MARK_BEGIN, MARK_END = "<!-- bench-fit:begin -->", "<!-- bench-fit:end -->"
+
+
+def rel_err(got, want) -> float:
+    got, want = np.asarray(got, np.float64), np.asarray(want, np.float64)
+    return float(np.linalg.norm(got - want) / np.linalg.norm(want))
+
+
+def ball_scene(values: dict, *, size: int = 48, method: str = "raytrace") -> dict:
+    """A glossy sphere filling most of a ``size`` x ``size`` view, one point light."""
+    return {
+        "render": {"method": method, "width": size, "height": size, "tessellation": 4},
+        "camera": {"position": [0, 0, 3.5], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40.0},
+        "lights": [{"type": "point", "position": list(values["lights[0].position"]), "color": [1, 1, 1]}],
+        "materials": {"ball": {"diffuse": list(values["materials.ball.diffuse"]),
+                               "specular": list(values["materials.ball.specular"]),
+                               "shininess": float(values["materials.ball.shininess"])}},
+        "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "ball"}],
+    }
+
+
+def available(method: str) -> bool:
+    return importlib.util.find_spec(f"jaxgfx.{method}") is not None
+
+
+def material_light_case(method: str, shininess: float, *, size: int = 48, max_steps: int = 80):
+    """Fit the 10 numbers of BALL_PARAMS from BALL_START; returns ``(result, truth, row)``."""
+    from ..fit import fit
+    from ..render import render
+    from ..scene import load_scene
+
+    truth = dict(BALL_TRUTH, **{"materials.ball.shininess": shininess})
+    truth_scene = load_scene(ball_scene(truth, size=size, method=method))
+    target = np.asarray(render(truth_scene))
+    res = fit(truth_scene, target, BALL_START, max_steps=max_steps)
+    errs = [rel_err(res.values[p], truth[p]) for p in BALL_PARAMS]
+    row = [f"{method}", f"{shininess:g}", f"{size}x{size}", "lm", str(res.steps), f"{res.seconds:.2f}",
+           f"{res.seconds - res.compile_seconds:.2f}", *(f"{e:.1e}" for e in errs), res.stopped]
+    return res, truth, row
+
+
+# --- path tracer --------------------------------------------------------------------------------
+
+ALBEDO_TRUTH = [0.7, 0.45, 0.25]
+ALBEDO_START = [0.3, 0.3, 0.3]
+
+
+def albedo_scene(albedo, *, size: int = 32, spp: int = 8) -> dict:
+    """Sphere on a plane, small spherical lamp (the sphere-on-floor benchmark scene, smaller)."""
+    return {
+        "render": {"method": "pathtrace", "width": size, "height": size, "spp": spp, "max_depth": 3},
+        "camera": {"position": [0, 1.5, 5], "target": [0, -0.3, 0], "up": [0, 1, 0], "fov_y": 45.0},
+        "materials": {"ball": {"diffuse": list(albedo)}, "floor": {"diffuse": [0.5, 0.5, 0.5]},
+                      "light": {"diffuse": [0, 0, 0], "emission": [250, 250, 250]}},
+        "objects": [
+            {"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "ball"},
+            {"type": "plane", "point": [0, -1, 0], "normal": [0, 1, 0], "size": 6.0, "material": "floor"},
+            {"type": "sphere", "center": [2, 3, 2], "radius": 0.25, "material": "light"},
+        ],
+    }
+
+
+def albedo_case(*, size: int = 32, spp: int = 8, target_spp: int = 32, lm_steps: int = 20,
+                adam_steps: int = 200):
+    """LM and Adam on the same fixed-key objective; returns (rows, results)."""
+    from ..fit import fit
+    from ..render import render
+    from ..scene import load_scene
+
+    target = np.asarray(render(load_scene(albedo_scene(ALBEDO_TRUTH, size=size, spp=target_spp)),
+                               key=jax.random.key(1234)))
+    start = load_scene(albedo_scene(ALBEDO_START, size=size, spp=spp))
+    path = "materials.ball.diffuse"
+    rows, results = [], {}
+    runs = [("lm", dict(solver="lm", max_steps=lm_steps)),
+            ("adam lr 0.05", dict(solver="adam", learning_rate=0.05, decay=1.0, max_steps=adam_steps)),
+            ("adam lr 0.2, decay 0.98", dict(solver="adam", learning_rate=0.2, decay=0.98, max_steps=adam_steps))]
+    for name, kw in runs:
+        res = fit(start, target, {path: ALBEDO_START}, key=jax.random.key(0), **kw)
+        errs = np.array([rel_err(v[path], ALBEDO_TRUTH) for v in res.value_history])
+
+        def first_below(t, errs=errs):
+            idx = np.flatnonzero(errs < t)
+            return str(int(idx[0])) if idx.size else f"> {len(errs) - 1}"
+
+        at50 = f"{errs[min(50, len(errs) - 1)]:.1%}" if len(errs) > 50 else "-"
+        rows.append([name, str(res.steps), first_below(0.01), first_below(0.001), at50, f"{errs[-1]:.2%}",
+                     f"{res.seconds:.2f}", res.stopped])
+        results[name] = (res, errs)
+    return rows, results
+
+
+# --- table --------------------------------------------------------------------------------------
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, pathtrace: bool = True,
+        max_steps: int = 80, log=print) -> str:
+    """Run the cases and return the Markdown block."""
+    out = []
+    header = ["method", "f (truth)", "image", "solver", "steps", "seconds", "seconds after compile",
+              "err diffuse", "err specular", "err shininess", "err light pos", "stopped"]
+    rows, skipped = [], []
+    for method in methods:
+        if not available(method):
+            skipped.append(method)
+            continue
+        for f in shininess:
+            _, _, row = material_light_case(method, f, size=size, max_steps=max_steps)
+            log("  " + " | ".join(row))
+            rows.append(row)
+    out.append("**Material and light from one image** (diffuse, specular, shininess, light position: "
+               "10 numbers; start: grey colours, f = 20, light 0.87 away)\n")
+    out.append(_table(header, rows))
+    if skipped:
+        out.append(f"\nNot run (renderer not in this checkout): {', '.join(skipped)}.")
+    if pathtrace:
+        out.append("\n**Albedo through the path tracer** (32x32, 8 spp with one fixed key; target: "
+                   "32 spp with another key; error = |albedo - truth| / |truth|)\n")
+        if available("pathtrace"):
+            prow, _ = albedo_case()
+            for r in prow:
+                log("  " + " | ".join(r))
+            out.append(_table(["solver", "steps", "steps to 1%", "steps to 0.1%", "error at step 50",
+                               "final error", "seconds", "stopped"], prow))
+        else:
+            out.append("Not run: `jaxgfx.pathtrace` is not in this checkout.")
+    dev = jax.devices()[0]
+    out.append(f"\n`jaxgfx bench fit` on {platform.processor() or platform.machine()}, "
+               f"{dev.platform} ({dev.device_kind}), jax {jax.__version__}. "
+               "Seconds include compilation (one compile per problem structure, reused by the "
+               "following rows of the same method).")
+    return "\n".join(out)
+
+
+def write_docs(block: str, path: str) -> None:
+    p = Path(path)
+    text = p.read_text() if p.exists() else ""
+    if MARK_BEGIN in text and MARK_END in text:
+        head, rest = text.split(MARK_BEGIN, 1)
+        _, tail = rest.split(MARK_END, 1)
+        text = f"{head}{MARK_BEGIN}\n{block}\n{MARK_END}{tail}"
+    else:
+        text = f"{text}\n{MARK_BEGIN}\n{block}\n{MARK_END}\n"
+    p.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="jaxgfx bench fit", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--size", type=int, default=48, help="image size of the material cases")
+    parser.add_argument("--methods", default="raytrace,raster")
+    parser.add_argument("--shininess", default=",".join(f"{f:g}" for f in SHININESS))
+    parser.add_argument("--max-steps", type=int, default=80)
+    parser.add_argument("--no-pathtrace", action="store_true")
+    parser.add_argument("--docs", default="docs/inverse.md", help="Markdown file to update")
+    parser.add_argument("--no-docs", action="store_true")
+    args = parser.parse_args(argv)
+    block = run(size=args.size, methods=tuple(m for m in args.methods.split(",") if m),
+                shininess=tuple(float(f) for f in args.shininess.split(",")),
+                pathtrace=not args.no_pathtrace, max_steps=args.max_steps,
+                log=lambda s: print(s, file=sys.stderr, flush=True))
+    print(block)
+    if not args.no_docs:
+        write_docs(block, args.docs)
+        print(f"(table written into {args.docs})", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
