@@ -5,12 +5,13 @@
 - :func:`interpolate`: vertex attributes at the fragments.
 - :func:`render_raster` (``_pipeline``): ``method = "raster"`` for a scene.
 
-Stages live in their own modules: ``_clip`` (primitive assembly), ``_setup`` (edge functions,
-top-left rule, depth plane), ``_bins`` (size-class binning of triangle/pixel pairs).
+Stages live in their own modules: ``_clip`` (primitive assembly, near-plane clipping),
+``_coverage`` (edge functions, top-left rule, depth plane), ``_bins`` (pair binning).
 """
 
 from ._bins import sweep as sweep
 from ._clip import clip_near as clip_near
+from ._clip import near_polygon as near_polygon
 from ._fragments import Fragments as Fragments
 from ._fragments import interpolate as interpolate
 from ._pipeline import render_raster as render_raster
@@ -19,16 +20,15 @@ from ._pipeline import vertex_stage as vertex_stage
 from ._pipeline import view_projection as view_projection
 from ._rasterize import perspective_barycentrics as perspective_barycentrics
 from ._rasterize import rasterize as rasterize
-from ._setup import screen_coordinates as screen_coordinates
 
 __all__ = [
     "Fragments",
     "clip_near",
     "interpolate",
+    "near_polygon",
     "perspective_barycentrics",
     "rasterize",
     "render_raster",
-    "screen_coordinates",
     "shade_fragments",
     "sweep",
     "vertex_stage",

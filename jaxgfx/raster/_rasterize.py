@@ -3,7 +3,7 @@
 The stages of lecture notes 3.2 after the vertex shader:
 
 1. primitive assembly: near-plane clipping in homogeneous coordinates (``_clip``);
-2. triangle setup and coverage of pixel centres with the top-left rule (``_setup``);
+2. coverage of pixel centres by the clipped polygon with the top-left rule (``_coverage``);
 3. the z-buffer (lecture notes Algorithm 1, with the nearest fragment winning): binned by
    triangle size (``_bins``), each chunk of pairs merged with two scatter-min passes, depth then
    triangle index, so ties go to the lower index exactly;
@@ -25,9 +25,8 @@ from jaxtyping import Array, Float, Int
 
 from .._safe import safe_div
 from ._bins import DEFAULT_BUDGET, sweep
-from ._clip import clip_near
+from ._coverage import bounding_boxes, coverage_depth
 from ._fragments import Fragments
-from ._setup import bounding_boxes, covers, screen_coordinates, triangle_setup
 
 __all__ = ["rasterize", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
 
@@ -97,41 +96,35 @@ def _visible_triangles(
     offsets: Float[Array, "H W 2"] | None, budget: int,
 ) -> Int[Array, "H W"]:
     """The z-buffer pass: index of the nearest triangle per pixel sample, -1 where none."""
-    f = tri.shape[0]
-    dtype = tri.dtype
-    pieces, piece_ok = jax.vmap(clip_near)(tri)  # (F, 2, 3, 4), (F, 2)
-    pieces = pieces.reshape(2 * f, 3, 4)
-    piece_ok = piece_ok.reshape(2 * f) & jnp.all(pieces[..., 3] > 0, axis=-1)
-    # Invalid slots hold garbage (possibly w = 0); feed them a harmless triangle.
-    pieces = jnp.where(piece_ok[:, None, None], pieces, jnp.asarray([[0, 0, 0, 1]] * 3, dtype))
-    scr = screen_coordinates(pieces, height=height, width=width)
-    setup, drawn = triangle_setup(scr, piece_ok, cull_backfaces=cull_backfaces)
-    boxes = bounding_boxes(scr, drawn, height=height, width=width, jitter=offsets is not None)
-    face_of_piece = jnp.repeat(jnp.arange(f, dtype=jnp.int32), 2)
-    px_img, py_img = sample_positions(height, width, offsets, dtype)
+    boxes = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
+                           jitter=offsets is not None)
     n_pix = height * width
-    px_flat = jnp.append(px_img.reshape(-1), 0.0)
-    py_flat = jnp.append(py_img.reshape(-1), 0.0)
+    if offsets is not None:
+        off_x = jnp.append(offsets[..., 0].reshape(-1), 0.0).astype(tri.dtype)
+        off_y = jnp.append(offsets[..., 1].reshape(-1), 0.0).astype(tri.dtype)
 
     def body(carry, t, i, j, valid):
         zbuf, ids = carry
-        pix = i * width + j
-        safe_pix = jnp.where(valid, pix, n_pix)
-        inside, depth = covers(setup[t], px_flat[safe_pix], py_flat[safe_pix])
-        # Far plane: GPUs clip z/w > 1 away; the near plane was clipped geometrically.
-        ok = valid & inside & (depth <= 1)
-        pix = jnp.where(ok, pix, n_pix)  # the extra last slot swallows rejected pairs
-        depth = jnp.where(ok, depth, jnp.inf)
+        pix = jnp.where(valid, i * width + j, n_pix)  # the extra last slot swallows rejects
+        px = j.astype(tri.dtype) + 0.5
+        py = i.astype(tri.dtype) + 0.5
+        if offsets is not None:
+            px, py = px + off_x[pix], py + off_y[pix]
+        depth = coverage_depth(tri[t], px, py, height=height, width=width,
+                               cull_backfaces=cull_backfaces)
+        depth = jnp.where(valid, depth, jnp.inf)
+        ok = depth < jnp.inf
+        pix = jnp.where(ok, pix, n_pix)
         new = zbuf.at[pix].min(depth)
         # Pixels whose nearest depth just dropped forget their old winner; then the lowest index
-        # among this chunk's pairs at exactly that depth wins (ties to the lower index).
-        dropped = ok & (new[pix] < zbuf[pix])
+        # among this block's pairs at exactly that depth wins (ties to the lower index).
+        at_new = new[pix]
+        dropped = ok & (at_new < zbuf[pix])
         ids = ids.at[jnp.where(dropped, pix, n_pix)].set(_NO_TRIANGLE)
-        cand = jnp.where(ok & (depth == new[pix]), face_of_piece[t], _NO_TRIANGLE)
-        ids = ids.at[pix].min(cand)
+        ids = ids.at[pix].min(jnp.where(ok & (depth == at_new), t, _NO_TRIANGLE))
         return new, ids
 
-    init = (jnp.full(n_pix + 1, jnp.inf, dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
+    init = (jnp.full(n_pix + 1, jnp.inf, tri.dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
     _, ids = sweep(boxes, body, init, budget=budget)
     ids = ids[:n_pix].reshape(height, width)
     return jnp.where(ids == _NO_TRIANGLE, -1, ids)
