@@ -63,19 +63,30 @@ from .transforms import (
 __version__ = "0.1.0"
 
 
+_LAZY = {
+    "rasterize": ("raster", "rasterize"),
+    "interpolate": ("raster", "interpolate"),
+    "soft_silhouette": ("soft", "soft_silhouette"),
+    "loop_subdivide": ("geometry", "loop_subdivide"),
+    "cardinal_spline": ("geometry", "cardinal_spline"),
+    "cardinal_spline_derivative": ("geometry", "cardinal_spline_derivative"),
+    "icosphere": ("geometry", "icosphere"),
+    "vertex_normals": ("geometry", "vertex_normals"),
+    "read_obj": ("geometry", "read_obj"),
+    "write_obj": ("geometry", "write_obj"),
+    "fit": ("fit", "fit"),
+}
+
+
 def __getattr__(name: str):
     # Parts that import heavier modules load on first use (keeps `import jaxgfx` fast).
-    lazy = {
-        "rasterize": ("raster", "rasterize"),
-        "interpolate": ("raster", "interpolate"),
-        "soft_silhouette": ("soft", "soft_silhouette"),
-        "loop_subdivide": ("geometry", "loop_subdivide"),
-        "cardinal_spline": ("geometry", "cardinal_spline"),
-        "fit": ("fit", "fit"),
-    }
-    if name in lazy:
+    if name in _LAZY:
         import importlib
 
-        mod, attr = lazy[name]
+        mod, attr = _LAZY[name]
         return getattr(importlib.import_module(f".{mod}", __name__), attr)
     raise AttributeError(f"module 'jaxgfx' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -314,7 +314,7 @@ def _parse_source(src: Any) -> tuple[Mapping, Path | None, str | None]:
     raise SceneError("", f"load_scene expects a path or a dict, got {type(src).__name__}")
 
 
-def load_scene(src: Any, *, dtype=jnp.float32, overrides: Mapping | None = None) -> Scene:
+def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None = None) -> Scene:
     """Load and validate a scene.
 
     Args:
