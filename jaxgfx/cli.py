@@ -33,7 +33,6 @@ def _render(args: argparse.Namespace) -> int:
     import jax
     import numpy as np
 
-    from .render import render
     from .scene import SceneError, load_scene
 
     overrides: dict = {"render": {}}
@@ -61,15 +60,15 @@ def _render(args: argparse.Namespace) -> int:
     else:
         from .render import _render_jit
 
+        # Two stages, each announced before it starts so a long compile or render is not silent.
+        print("compiling ...", end=" ", flush=True)
         t0 = time.perf_counter()
-        compiled = _render_jit.lower(scene, key).compile() if hasattr(_render_jit, "lower") else None
+        compiled = _render_jit.lower(scene, key).compile()
         t1 = time.perf_counter()
-        if compiled is not None:
-            img = compiled(scene, key)
-        else:
-            img = render(scene, key=key)
-        img = jax.block_until_ready(img)
+        print(f"{t1 - t0:.2f} s; rendering ...", end=" ", flush=True)
+        img = jax.block_until_ready(compiled(scene, key))
         t2 = time.perf_counter()
+        print(f"{t2 - t1:.3f} s")
         print(f"compile {t1 - t0:.2f} s, render {t2 - t1:.3f} s")
     img = np.asarray(img, np.float32)
     if not np.all(np.isfinite(img)):
