@@ -50,7 +50,8 @@ def rel_err(got, want) -> float:
 def ball_scene(values: dict, *, size: int = 48, method: str = "raytrace") -> dict:
     """A glossy sphere filling most of a ``size`` x ``size`` view, one point light."""
     return {
-        "render": {"method": method, "width": size, "height": size, "tessellation": 4},
+        "render": {"method": method, "width": size, "height": size, "tessellation": 4,
+                   "background": [0.05, 0.05, 0.07]},  # so the unlit side shows against it
         "camera": {"position": [0, 0, 3.5], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40.0},
         "lights": [{"type": "point", "position": list(values["lights[0].position"]), "color": [1, 1, 1]}],
         "materials": {"ball": {"diffuse": list(values["materials.ball.diffuse"]),
@@ -80,6 +81,27 @@ def material_light_case(method: str, shininess: float, *, size: int = 48, max_st
     return res, truth, row
 
 
+def solver_case(solver: str, *, shininess: float = 50.0, size: int = 48, max_steps: int = 80, **kw):
+    """The raytrace material + light case with another solver; returns ``(result, row)``."""
+    from ..fit import fit
+    from ..render import render
+    from ..scene import load_scene
+
+    truth = dict(BALL_TRUTH, **{"materials.ball.shininess": shininess})
+    truth_scene = load_scene(ball_scene(truth, size=size))
+    target = np.asarray(render(truth_scene))
+    res = fit(truth_scene, target, BALL_START, solver=solver, max_steps=max_steps, **kw)
+    errs = [rel_err(res.values[p], truth[p]) for p in BALL_PARAMS]
+    name = solver + "".join(f", {k} {v:g}" for k, v in kw.items())
+    row = [name, str(res.steps), f"{res.seconds:.2f}", f"{res.seconds - res.compile_seconds:.2f}",
+           f"{max(errs):.1e}", res.stopped]
+    return res, row
+
+
+SOLVER_RUNS = (("lm", 80, {}), ("gauss_newton", 80, {}), ("bfgs", 400, {}),
+               ("adam", 400, {"learning_rate": 0.05, "decay": 0.995}))
+
+
 # --- path tracer --------------------------------------------------------------------------------
 
 ALBEDO_TRUTH = [0.7, 0.45, 0.25]
@@ -101,9 +123,12 @@ def albedo_scene(albedo, *, size: int = 32, spp: int = 8) -> dict:
     }
 
 
-def albedo_case(*, size: int = 32, spp: int = 8, target_spp: int = 32, lm_steps: int = 20,
-                adam_steps: int = 200):
-    """LM and Adam on the same fixed-key objective; returns (rows, results)."""
+def albedo_case(*, size: int = 32, spp: int = 32, target_spp: int = 128, lm_steps: int = 20,
+                adam_steps: int = 200, lm_keys=(0, 1, 2, 3)):
+    """LM (several fixed keys) and Adam (Mitsuba's setting) on fixed-key objectives.
+
+    Returns ``(rows, results)``. The target is rendered with key 1234 at ``target_spp``; every fit
+    render uses one fixed key at ``spp`` (common random numbers)."""
     from ..fit import fit
     from ..render import render
     from ..scene import load_scene
@@ -112,22 +137,24 @@ def albedo_case(*, size: int = 32, spp: int = 8, target_spp: int = 32, lm_steps:
                                key=jax.random.key(1234)))
     start = load_scene(albedo_scene(ALBEDO_START, size=size, spp=spp))
     path = "materials.ball.diffuse"
+    runs = [("lm", k, dict(solver="lm", max_steps=lm_steps)) for k in lm_keys]
+    # Mitsuba's tutorial optimises the reflectance itself (no sigmoid) with Adam, lr = 0.05; the
+    # identity map here (bounds None, None) gives Adam the same coordinates.
+    adam = dict(solver="adam", learning_rate=0.05, max_steps=adam_steps, bounds={path: (None, None)})
+    runs += [("adam lr 0.05", 0, dict(adam, decay=1.0)), ("adam lr 0.05, decay 0.99/step", 0, dict(adam, decay=0.99))]
     rows, results = [], {}
-    runs = [("lm", dict(solver="lm", max_steps=lm_steps)),
-            ("adam lr 0.05", dict(solver="adam", learning_rate=0.05, decay=1.0, max_steps=adam_steps)),
-            ("adam lr 0.2, decay 0.98", dict(solver="adam", learning_rate=0.2, decay=0.98, max_steps=adam_steps))]
-    for name, kw in runs:
-        res = fit(start, target, {path: ALBEDO_START}, key=jax.random.key(0), **kw)
+    for name, k, kw in runs:
+        res = fit(start, target, {path: ALBEDO_START}, key=jax.random.key(k), **kw)
         errs = np.array([rel_err(v[path], ALBEDO_TRUTH) for v in res.value_history])
 
         def first_below(t, errs=errs):
             idx = np.flatnonzero(errs < t)
-            return str(int(idx[0])) if idx.size else f"> {len(errs) - 1}"
+            return str(int(idx[0])) if idx.size else f"never ({len(errs) - 1})"
 
-        at50 = f"{errs[min(50, len(errs) - 1)]:.1%}" if len(errs) > 50 else "-"
-        rows.append([name, str(res.steps), first_below(0.01), first_below(0.001), at50, f"{errs[-1]:.2%}",
-                     f"{res.seconds:.2f}", res.stopped])
-        results[name] = (res, errs)
+        at50 = f"{errs[50]:.2%}" if len(errs) > 50 else "-"
+        rows.append([name, str(k), str(res.steps), first_below(0.01), first_below(0.001), at50,
+                     f"{errs[-1]:.2%}", f"{res.seconds:.1f}", res.stopped])
+        results[(name, k)] = (res, errs)
     return rows, results
 
 
@@ -141,7 +168,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, pathtrace: bool = True,
-        max_steps: int = 80, log=print) -> str:
+        solvers: bool = True, max_steps: int = 80, log=print) -> str:
     """Run the cases and return the Markdown block."""
     out = []
     header = ["method", "f (truth)", "image", "solver", "steps", "seconds", "seconds after compile",
@@ -160,14 +187,24 @@ def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, 
     out.append(_table(header, rows))
     if skipped:
         out.append(f"\nNot run (renderer not in this checkout): {', '.join(skipped)}.")
+    if solvers:
+        out.append(f"\n**Solvers on one case** (raytrace, f = 50, {size}x{size}, the same start; "
+                   "largest error over the four parameters)\n")
+        srows = []
+        for solver, steps, kw in SOLVER_RUNS:
+            _, row = solver_case(solver, size=size, max_steps=steps, **kw)
+            log("  " + " | ".join(row))
+            srows.append(row)
+        out.append(_table(["solver", "steps", "seconds", "seconds after compile", "max error", "stopped"], srows))
     if pathtrace:
-        out.append("\n**Albedo through the path tracer** (32x32, 8 spp with one fixed key; target: "
-                   "32 spp with another key; error = |albedo - truth| / |truth|)\n")
+        out.append("\n**Albedo through the path tracer** (sphere on a plane, 32x32; every fit render "
+                   "uses 32 spp with one fixed key; the target has 128 spp with another key; "
+                   "error = |albedo - truth| / |truth|, truth (0.7, 0.45, 0.25), start (0.3, 0.3, 0.3))\n")
         if available("pathtrace"):
             prow, _ = albedo_case()
             for r in prow:
                 log("  " + " | ".join(r))
-            out.append(_table(["solver", "steps", "steps to 1%", "steps to 0.1%", "error at step 50",
+            out.append(_table(["solver", "key", "steps", "steps to 1%", "steps to 0.1%", "error at step 50",
                                "final error", "seconds", "stopped"], prow))
         else:
             out.append("Not run: `jaxgfx.pathtrace` is not in this checkout.")
@@ -198,12 +235,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shininess", default=",".join(f"{f:g}" for f in SHININESS))
     parser.add_argument("--max-steps", type=int, default=80)
     parser.add_argument("--no-pathtrace", action="store_true")
+    parser.add_argument("--no-solvers", action="store_true", help="skip the solver comparison")
     parser.add_argument("--docs", default="docs/inverse.md", help="Markdown file to update")
     parser.add_argument("--no-docs", action="store_true")
     args = parser.parse_args(argv)
     block = run(size=args.size, methods=tuple(m for m in args.methods.split(",") if m),
                 shininess=tuple(float(f) for f in args.shininess.split(",")),
-                pathtrace=not args.no_pathtrace, max_steps=args.max_steps,
+                pathtrace=not args.no_pathtrace, solvers=not args.no_solvers, max_steps=args.max_steps,
                 log=lambda s: print(s, file=sys.stderr, flush=True))
     print(block)
     if not args.no_docs:
