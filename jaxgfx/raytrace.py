@@ -150,7 +150,11 @@ def ray_batch_size(world: World, has_bvh: bool, n_rays: int) -> int:
     prims = world.sphere_radius.shape[0] + world.plane_point.shape[0] + 1
     if not has_bvh:
         prims += world.triangles.shape[0]
-    return int(max(64, min(n_rays, 2**22 // prims)))
+    # BVH traversal is a while loop whose state (a stack per ray) is rewritten every step: keep
+    # a batch small enough to stay in cache, and lanes that finish early idle less (measured at
+    # 128x128 on 20k triangles: 256 rays per batch 0.42 s, 1024: 1.2 s, 4096: 1.7 s, 16384: 3.9 s).
+    cap = 256 if has_bvh else n_rays
+    return int(max(64, min(n_rays, cap, 2**22 // prims)))
 
 
 def render_raytrace(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array, "H W 3"]:
