@@ -33,6 +33,7 @@ sphere ``radius``, plane ``size``; camera ``near/far``
 ``camera.fov_y``                                       ``(0, 180)`` degrees         scaled sigmoid
 directional light ``direction``, plane ``normal``      unit vectors                 two angles
 positions, ``camera.target/up``, mesh ``vertices``     free                         identity
+``objects[i].pose`` (virtual: a mesh's rigid motion)   rotation vector, translation identity
 ``bounds={path: (lo, hi)}``                            ``(lo, hi)``, ``(lo, inf)``  sigmoid / exp
 =====================================================  ===========================  ===========
 
@@ -55,6 +56,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import sys
 import time
 import warnings
@@ -83,6 +85,9 @@ __all__ = [
     "STOPPED",
     "srgb_to_linear",
     "linear_to_srgb",
+    "rotation_matrix",
+    "posed_vertices",
+    "silhouette",
 ]
 
 SOLVERS = ("lm", "gauss_newton", "bfgs", "adam")
@@ -104,7 +109,7 @@ class _Param:
 
     path: str
     shape: tuple[int, ...]
-    kind: str  # "free" | "unit" | "positive" | "interval" | "lower" | "upper" | "direction"
+    kind: str  # "free" | "unit" | "positive" | "interval" | "lower" | "upper" | "direction" | "pose"
     lo: tuple[float, ...] | None = None
     hi: tuple[float, ...] | None = None
     offset: int = 0  # where this parameter's z starts in the flat z vector
@@ -134,7 +139,7 @@ class _Param:
             return jnp.stack([jnp.sin(theta) * jnp.cos(phi), jnp.sin(theta) * jnp.sin(phi), jnp.cos(theta)])
         z = z.reshape(self.shape)
         lo, hi = self._bounds(dtype)
-        if self.kind == "free":
+        if self.kind in ("free", "pose"):
             return z
         if self.kind == "unit":
             return jax.nn.sigmoid(z)
@@ -157,7 +162,7 @@ class _Param:
         if self.kind == "direction":
             d = x / np.linalg.norm(x)
             return np.array([math.acos(float(np.clip(d[2], -1.0, 1.0))), math.atan2(d[1], d[0])])
-        if self.kind == "free":
+        if self.kind in ("free", "pose"):
             z = x
         elif self.kind == "unit":
             p = np.clip(x, nudge, 1 - nudge)
@@ -209,7 +214,28 @@ def _default_kind(scene: Scene, tokens: list) -> str:
     return "free"
 
 
+_POSE = re.compile(r"objects\[(\d+)\]\.pose")
+
+
+def _pose_param(scene: Scene, path: str, bounds) -> _Param:
+    i = int(_POSE.fullmatch(path).group(1))
+    if i >= len(scene.objects):
+        raise ValueError(f"params: {path!r}: index [{i}] out of range (there are {len(scene.objects)} objects)")
+    if not isinstance(scene.objects[i], Mesh):
+        raise ValueError(f"params: {path!r}: a pose moves a mesh's vertices rigidly, but objects[{i}] is a "
+                         f"{type(scene.objects[i]).__name__}; fit its center (or point/normal) instead")
+    if scene.render.method in ("raytrace", "pathtrace") and scene.accel is not None:
+        raise ValueError(f"params: {path!r}: the {scene.render.method} method traces meshes through a BVH "
+                         "built once at load, so a mesh cannot move during a fit; use method 'soft' "
+                         "(or 'raster')")
+    if bounds is not None:
+        raise ValueError(f"bounds[{path!r}]: a pose (rotation vector, translation) takes no bounds")
+    return _Param(path, (6,), "pose")
+
+
 def _make_param(scene: Scene, path: str, bounds) -> _Param:
+    if isinstance(path, str) and _POSE.fullmatch(path):
+        return _pose_param(scene, path, bounds)
     tokens = parse_path(path)
     leaf = get_path(scene, path)  # ValueError naming the path when it does not exist
     if not jnp.issubdtype(leaf.dtype, jnp.floating):
@@ -270,8 +296,9 @@ class FitProblem(eqx.Module):
 
     Attributes:
       scene: the scene with the starting values.
-      target: the image to match, ``(H, W, 3)`` linear radiance.
-      weights: per-value weights ``(H, W, 3)`` (the mask), or ``None``.
+      target: the image to match, ``(H, W, 3)`` linear radiance (``(H, W, 1)`` coverage for
+        ``output="silhouette"``).
+      weights: per-value weights of the target's shape (the mask), or ``None``.
       key: the PRNG key used by every render of the fit (common random numbers).
       scale: per-component scaling, ``u = scale * z`` is what the solver sees.
     """
@@ -284,6 +311,7 @@ class FitProblem(eqx.Module):
     params: tuple = eqx.field(static=True)
     loss: str = eqx.field(static=True, default="l2")
     loss_scale: float = eqx.field(static=True, default=0.1)
+    output: str = eqx.field(static=True, default="rgb")  # "rgb" | "silhouette"
 
     @property
     def size(self) -> int:
@@ -294,14 +322,21 @@ class FitProblem(eqx.Module):
 
     def scene_at(self, z: Float[Array, " n"]) -> Scene:
         s = self.scene
-        for path, v in self.values(z).items():
-            s = s.with_value(path, v)
+        for p in self.params:
+            v = p.to_value(z[p.offset : p.offset + p.size])
+            if p.kind == "pose":
+                i = int(_POSE.fullmatch(p.path).group(1))
+                s = s.with_value(f"objects[{i}].vertices", posed_vertices(self.scene.objects[i].vertices, v))
+            else:
+                s = s.with_value(p.path, v)
         return s
 
-    def image(self, z: Float[Array, " n"]) -> Float[Array, "H W 3"]:
+    def image(self, z: Float[Array, " n"]) -> Float[Array, "H W C"]:
+        s = self.scene_at(z)
+        if self.output == "silhouette":
+            return silhouette(s)[..., None].astype(z.dtype)
         from .render import render_fn
 
-        s = self.scene_at(z)
         return render_fn(s.render.method)(s, self.key).astype(z.dtype)
 
     def residual_z(self, z: Float[Array, " n"]) -> Float[Array, " N"]:
@@ -320,6 +355,46 @@ class FitProblem(eqx.Module):
         """The reported loss: the weighted mean of ``r~^2`` (for ``"l2"`` the mean squared error)."""
         n = self.target.size if self.weights is None else jnp.sum(self.weights)
         return jnp.sum(residual**2) / n
+
+
+def silhouette(scene: Scene) -> Float[Array, "H W"]:
+    """The SoftRas coverage ``1 - prod_j (1 - D_j)`` of all the scene's triangles (spheres and
+    planes tessellated as ``raster`` does) with ``render.sigma``: the image a silhouette fit
+    compares (``fit(..., output="silhouette")``)."""
+    from .raster import vertex_stage, view_projection
+    from .soft import soft_silhouette
+    from .tessellate import scene_triangles
+
+    positions, _, faces, _ = scene_triangles(scene)
+    clip = vertex_stage(positions, view_projection(scene))
+    r = scene.render
+    return soft_silhouette(clip, faces, height=r.height, width=r.width, sigma=r.sigma)
+
+
+def rotation_matrix(omega: Float[Array, "3"]) -> Float[Array, "3 3"]:
+    """Rotation by the rotation vector ``omega`` (axis times angle in radians; Rodrigues 1840):
+    ``R = I + a K + b K^2`` with ``K = [omega]x``, ``a = sin t / t``, ``b = (1 - cos t) / t^2``.
+
+    Near ``t = 0`` both ratios are 0/0; a double where feeds them ``t = 1`` there and takes the
+    Taylor series ``a = 1 - t^2/6``, ``b = 1/2 - t^2/24`` instead, so value and gradient are
+    finite at the identity (where a pose fit usually starts)."""
+    t2 = jnp.sum(omega * omega)
+    small = t2 < 1e-6
+    t = jnp.sqrt(jnp.where(small, 1.0, t2))
+    a = jnp.where(small, 1 - t2 / 6, jnp.sin(t) / t)
+    b = jnp.where(small, 0.5 - t2 / 24, (1 - jnp.cos(t)) / jnp.where(small, 1.0, t2))
+    x, y, zc = omega[0], omega[1], omega[2]
+    zero = jnp.zeros_like(x)
+    K = jnp.stack([jnp.stack([zero, -zc, y]), jnp.stack([zc, zero, -x]), jnp.stack([-y, x, zero])])
+    return jnp.eye(3, dtype=omega.dtype) + a * K + b * (K @ K)
+
+
+def posed_vertices(vertices: Float[Array, "V 3"], pose: Float[Array, "6"]) -> Float[Array, "V 3"]:
+    """``R(pose[:3]) (v - c) + c + pose[3:]``: a rigid motion about the vertices' centroid ``c``
+    (world space), so rotation and translation are not coupled through a far-away origin."""
+    c = jnp.mean(vertices, axis=0)
+    R = rotation_matrix(pose[:3])
+    return (vertices - c) @ R.T + c + pose[3:]
 
 
 def _robust(r: Array, loss: str, c: float) -> Array:
@@ -362,6 +437,7 @@ def fit_problem(
     mask: ArrayLike | None = None,
     key: PRNGKeyArray | int | None = None,
     bounds: Mapping[str, tuple] | None = None,
+    output: str = "rgb",
 ) -> tuple[FitProblem, Float[Array, " n"]]:
     """Check the inputs and build the residual function; returns ``(problem, z0)`` (scale 1).
 
@@ -386,6 +462,11 @@ def fit_problem(
     if len(set(paths)) != len(paths):
         dup = sorted({p for p in paths if paths.count(p) > 1})
         raise ValueError(f"params: {', '.join(map(repr, dup))} named more than once; name each once")
+    for p in paths:
+        m = _POSE.fullmatch(p) if isinstance(p, str) else None
+        if m and f"objects[{m.group(1)}].vertices" in paths:
+            raise ValueError(f"params: {p!r} and 'objects[{m.group(1)}].vertices' both move the same mesh; "
+                             "fit one of them")
     bounds = dict(bounds or {})
     unknown = sorted(set(bounds) - set(paths))
     if unknown:
@@ -395,10 +476,22 @@ def fit_problem(
     if not (loss_scale > 0 and math.isfinite(loss_scale)):
         raise ValueError(f"loss_scale: expected a positive number (the residual where the robust loss "
                          f"turns linear), got {loss_scale!r}")
+    if output not in ("rgb", "silhouette"):
+        raise ValueError(f"output: expected 'rgb' or 'silhouette', got {output!r}")
     r = scene.render
     target = np.asarray(target)
     expected = (r.height, r.width, 3)
-    if target.shape != expected:
+    if output == "silhouette":
+        if r.method != "soft":
+            raise ValueError(f"output: 'silhouette' compares SoftRas coverage, which needs render.method "
+                             f"'soft' (got {r.method!r}); set overrides={{'render': {{'method': 'soft'}}}}")
+        expected = (r.height, r.width)
+        if target.shape == expected + (1,):
+            target = target[..., 0]
+        if target.shape != expected:
+            raise ValueError(f"target: a silhouette target is coverage of shape (H, W) = {expected} "
+                             f"(the scene's render.height, render.width), got {target.shape}")
+    elif target.shape != expected:
         hint = ""
         if target.ndim == 3 and target.shape[:2] == expected[:2] and target.shape[2] == 4:
             hint = " (drop the alpha channel: target[..., :3])"
@@ -413,15 +506,18 @@ def fit_problem(
     if not np.all(np.isfinite(target)):
         raise ValueError(f"target: {int(np.sum(~np.isfinite(target)))} values are NaN or inf; "
                          "the target must be finite")
+    channels = 1 if output == "silhouette" else 3
+    if output == "silhouette":
+        target = target[..., None]
     weights = None
     if mask is not None:
         m = np.asarray(mask)
         if m.shape == expected[:2]:
             m = m[..., None]
-        if m.ndim != 3 or m.shape[:2] != expected[:2] or m.shape[2] not in (1, 3):
-            raise ValueError(f"mask: expected shape (H, W), (H, W, 1) or (H, W, 3) with (H, W) = "
+        if m.ndim != 3 or m.shape[:2] != expected[:2] or m.shape[2] not in (1, channels):
+            raise ValueError(f"mask: expected shape (H, W), (H, W, 1) or (H, W, {channels}) with (H, W) = "
                              f"{expected[:2]}, got {np.shape(mask)}")
-        m = np.broadcast_to(m.astype(np.float64), expected)
+        m = np.broadcast_to(m.astype(np.float64), target.shape)
         if not np.all(np.isfinite(m)) or np.any(m < 0):
             raise ValueError("mask: weights must be finite and >= 0 (True/1 = counts, False/0 = ignored)")
         if not np.any(m > 0):
@@ -431,7 +527,12 @@ def fit_problem(
     specs, z0, offset = [], [], 0
     for path in paths:
         p = _make_param(scene, path, bounds.get(path))
-        start = np.asarray(starts[path] if path in starts else scene.get(path), np.float64)
+        if path in starts:
+            start = np.asarray(starts[path], np.float64)
+        elif p.kind == "pose":
+            start = np.zeros(6)  # the mesh as loaded
+        else:
+            start = np.asarray(scene.get(path), np.float64)
         if start.shape != p.shape:
             raise ValueError(f"params[{path!r}]: expected a start of shape {p.shape}, got {start.shape}")
         _check_start(p, start)
@@ -445,7 +546,7 @@ def fit_problem(
     # scene loaded from different files share one compiled step.
     problem = FitProblem(scene=dataclasses.replace(scene, source=None), target=jnp.asarray(target, dtype), weights=weights,
                          key=_as_key(key, scene), scale=jnp.ones(offset, dtype), params=tuple(specs),
-                         loss=loss, loss_scale=float(loss_scale))
+                         loss=loss, loss_scale=float(loss_scale), output=output)
     return problem, z0
 
 
@@ -519,6 +620,8 @@ def _objective(solver) -> Any:
 
 
 def _options(jac: str) -> dict:
+    # least squares read "jac" (how the Jacobian is built), minimisers "autodiff_mode" (how the
+    # gradient is).
     return {"jac": jac, "autodiff_mode": jac}
 
 
@@ -561,15 +664,40 @@ def _step(solver, problem, y, dynamic_state, jac):
     return y_new, eqx.filter(state, eqx.is_array), done, result._value, _state_loss(state), pending, finite
 
 
+_PROBES = 4  # random cotangents of the reverse-mode probe
+
+
 @eqx.filter_jit
 def _probe(problem: FitProblem, z, jac: str):
-    """Residual and Jacobian column norms at ``z`` (unscaled)."""
-    r = problem.residual_z(z)
+    """Residual, Jacobian column norms and column finiteness at ``z`` (unscaled).
+
+    ``"fwd"``: the exact columns, one forward pass per number. ``"bwd"`` (renderers that only
+    differentiate in reverse mode, such as ``soft``): ``J^T w`` for a few Gaussian ``w``, one
+    reverse pass each; ``E[(J^T w)_j^2] = |J_j|^2``, so the mean square estimates the squared
+    column norm, and a column that is exactly zero gives exactly zero for every ``w`` (a non-zero
+    one gives zero with probability 0).
+    """
     if jac == "fwd":
+        r = problem.residual_z(z)
         J = jax.jacfwd(problem.residual_z)(z)
-    else:
-        J = jax.jacrev(problem.residual_z)(z)
-    return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
+        return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
+    r, pullback = jax.vjp(problem.residual_z, z)
+    w = jax.random.normal(jax.random.key(0), (_PROBES,) + r.shape, r.dtype)
+    (JTw,) = jax.vmap(pullback)(w)
+    return r, jnp.sqrt(jnp.mean(JTw * JTw, axis=0)), jnp.all(jnp.isfinite(JTw), axis=0)
+
+
+def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
+    try:
+        return jax.device_get(_probe(problem, z, jac))
+    except TypeError as e:
+        if "custom_vjp" not in str(e) or jac != "fwd":
+            raise
+        method = problem.scene.render.method
+        raise ValueError(
+            f"solver: the {method!r} renderer differentiates only in reverse mode (a custom_vjp), so "
+            f"{solver!r} cannot build its forward-mode Jacobian; use solver='bfgs' or 'adam' (one "
+            "reverse pass per step), or jac='bwd' (one reverse pass per pixel value: slow)") from None
 
 
 @eqx.filter_jit
@@ -692,9 +820,10 @@ def fit(
     bounds: Mapping[str, tuple] | None = None,
     throw: bool = False,
     progress: bool = False,
-    jac: str = "fwd",
+    jac: str | None = None,
     learning_rate: float = 0.05,
     decay: float = 1.0,
+    output: str = "rgb",
 ) -> FitResult:
     """Fit the scene leaves named in ``params`` so that ``render(scene)`` matches ``target``.
 
@@ -714,8 +843,14 @@ def fit(
       bounds: ``{path: (lo, hi)}`` to replace the default domain (either end may be ``None``).
       throw: raise :class:`FitError` when the fit stops for any reason but convergence.
       progress: show a tqdm progress bar on stderr.
-      jac: ``"fwd"`` (forward-mode Jacobian, one pass per number fitted) or ``"bwd"``.
+      jac: how derivatives are taken: ``"fwd"`` (forward mode, one pass per number fitted; the
+        default for the least-squares solvers) or ``"bwd"`` (reverse mode; the default for
+        ``"bfgs"`` and ``"adam"``, which need one gradient per step, and the only mode of
+        renderers built on a ``custom_vjp`` such as ``soft``).
       learning_rate, decay: Adam's step size and its per-step decay factor.
+      output: ``"rgb"`` compares ``render(scene)`` with ``target``; ``"silhouette"`` (method
+        ``soft``) compares the SoftRas coverage of the scene's triangles with an ``(H, W)``
+        coverage target: pose from a silhouette.
 
     Returns:
       A :class:`FitResult`. A NaN never passes silently: the fit stops with ``stopped="nonfinite"``
@@ -730,17 +865,19 @@ def fit(
         raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps: expected a positive int, got {max_steps!r}")
+    if jac is None:
+        jac = "fwd" if solver in ("lm", "gauss_newton") else "bwd"
     if jac not in ("fwd", "bwd"):
-        raise ValueError(f"jac: expected 'fwd' or 'bwd', got {jac!r}")
+        raise ValueError(f"jac: expected 'fwd', 'bwd' or None, got {jac!r}")
     problem, z0 = fit_problem(scene, target, params, loss=loss, loss_scale=loss_scale, mask=mask,
-                              key=key, bounds=bounds)
+                              key=key, bounds=bounds, output=output)
     d_rtol, d_atol = _default_tolerances(scene.dtype)
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)
     opt = _make_solver(solver, rtol, atol, learning_rate, decay)
 
     # Probe: loss, Jacobian column norms and finiteness at the start.
-    r0, norms, finite = jax.device_get(_probe(problem, z0, jac))
+    r0, norms, finite = _probe_checked(problem, z0, jac, solver)
     labels = _labels(problem)
     if not np.all(np.isfinite(r0)):
         img = np.asarray(jax.device_get(_render_at(problem, z0)))
@@ -817,9 +954,7 @@ def fit(
         compile_seconds = time.perf_counter() - t_start
     z_final = y / problem.scale
     values = _values_np(problem, z_final)
-    fitted_scene = scene
-    for path, v in values.items():
-        fitted_scene = fitted_scene.with_value(path, v)
+    fitted_scene = dataclasses.replace(problem.scene_at(jnp.asarray(z_final)), source=scene.source)
     res = FitResult(values=values, scene=fitted_scene, loss=history[-1], steps=steps,
                     history=np.asarray(history), value_history=value_history, stopped=stopped,
                     message=message, seconds=time.perf_counter() - t_start,
