@@ -18,6 +18,7 @@ from ._pipeline import render_raster as render_raster
 from ._pipeline import shade_fragments as shade_fragments
 from ._pipeline import vertex_stage as vertex_stage
 from ._pipeline import view_projection as view_projection
+from ._rasterize import overdraw as overdraw
 from ._rasterize import perspective_barycentrics as perspective_barycentrics
 from ._rasterize import rasterize as rasterize
 
@@ -26,6 +27,7 @@ __all__ = [
     "clip_near",
     "interpolate",
     "near_polygon",
+    "overdraw",
     "perspective_barycentrics",
     "rasterize",
     "render_raster",

@@ -28,7 +28,7 @@ from ._bins import DEFAULT_BUDGET, sweep
 from ._coverage import bounding_boxes, coverage_depth
 from ._fragments import Fragments
 
-__all__ = ["rasterize", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
+__all__ = ["rasterize", "overdraw", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
 
 _NO_TRIANGLE = np.iinfo(np.int32).max
 
@@ -180,3 +180,32 @@ def rasterize(
     bary = jnp.where(mask[..., None], bary, 0.0)
     depth = jnp.where(mask, depth, jnp.inf)
     return Fragments(tri_id=tri_id, bary=bary, depth=depth)
+
+
+def overdraw(
+    clip: Float[Array, "V 4"],
+    faces: Int[Array, "F 3"],
+    *,
+    height: int,
+    width: int,
+    cull_backfaces: bool = False,
+    budget: int = DEFAULT_BUDGET,
+) -> Int[Array, "H W"]:
+    """How many triangles cover each pixel centre (same coverage test as :func:`rasterize`,
+    before the depth test). A closed mesh seen from outside without culling gives 2 inside its
+    silhouette; a mesh without overlaps gives exactly 1 wherever it is (the top-left rule)."""
+    clip, faces = check_mesh_args("overdraw", clip, faces, height, width)
+    n_pix = height * width
+    if faces.shape[0] == 0:
+        return jnp.zeros((height, width), jnp.int32)
+    tri = jax.lax.stop_gradient(clip[faces])
+    boxes = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces)
+
+    def body(count, t, i, j, valid):
+        depth = coverage_depth(tri[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5,
+                               height=height, width=width, cull_backfaces=cull_backfaces)
+        hit = valid & (depth < jnp.inf)
+        return count.at[jnp.where(hit, i * width + j, n_pix)].add(1)
+
+    count = sweep(boxes, body, jnp.zeros(n_pix + 1, jnp.int32), budget=budget)
+    return count[:n_pix].reshape(height, width)

@@ -1,0 +1,455 @@
+"""Hard rasterizer against an independent float64 numpy rasterizer, watertightness of the
+top-left rule, near-plane clipping, the seed sphere, gradients and the shadow hook.
+
+The reference below is written from SCENES.md and the Direct3D/OpenGL rasterization rules, not
+from jaxgfx's code: it clips each triangle to the near plane as a *polygon* (Sutherland-Hodgman
+in homogeneous coordinates), tests every pixel centre against the polygon's edges by the
+top-left rule, solves a 3x3 linear system for the perspective-correct barycentrics of the
+original triangle and keeps the nearest depth (ties: the lower index, as the loop runs upwards
+and replaces only on strictly nearer).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgfx
+from jaxgfx import transforms as T
+from jaxgfx.raster import clip_near, interpolate, overdraw, rasterize
+from jaxgfx.scene import load_scene
+from jaxgfx.tessellate import scene_triangles
+
+H, W = 24, 32  # every rasterize test uses this size, so it compiles once per dtype
+
+
+# --- Reference rasterizer (plain float64 numpy loops) ---------------------------------------
+
+def _clip_polygon(poly):
+    out = []
+    for k in range(len(poly)):
+        cur, nxt = poly[k], poly[(k + 1) % len(poly)]
+        dc, dn = cur[2] + cur[3], nxt[2] + nxt[3]
+        if dc >= 0:
+            out.append(cur)
+        if (dc >= 0) != (dn >= 0):
+            a, b, da, db = (cur, nxt, dc, dn) if dc >= 0 else (nxt, cur, dn, dc)
+            out.append(a + da / (da - db) * (b - a))
+    return out
+
+
+def _segment_distance(px, py, ax, ay, bx, by):
+    dx, dy = bx - ax, by - ay
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / max(dx * dx + dy * dy, 1e-300), 0, 1)
+    return np.hypot(px - ax - t * dx, py - ay - t * dy)
+
+
+def reference_rasterize(clip, faces, height, width, cull=False):
+    """Returns (tri_id, depth, bary, margin, gap): ``margin`` is the distance in pixels from
+    the pixel centre to the nearest polygon boundary (where rounding may legitimately decide
+    differently), ``gap`` the depth difference between the two nearest covering triangles.
+
+    Loops over triangles and polygon edges; the pixels of one triangle are a numpy array."""
+    clip = np.asarray(clip, np.float64)
+    px, py = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    x, y = 2 * px / width - 1, 1 - 2 * py / height
+    tri_id = np.full((height, width), -1)
+    depth = np.full((height, width), np.inf)
+    second = np.full((height, width), np.inf)
+    bary = np.zeros((height, width, 3))
+    margin = np.full((height, width), np.inf)
+    for f, face in enumerate(np.asarray(faces)):
+        tri = clip[face]
+        poly = np.array(_clip_polygon(list(tri)))
+        if len(poly) < 3:
+            continue
+        sx = (poly[:, 0] / poly[:, 3] + 1) * width / 2
+        sy = (1 - poly[:, 1] / poly[:, 3]) * height / 2
+        n = len(poly)
+        area = sum(sx[k] * sy[(k + 1) % n] - sx[(k + 1) % n] * sy[k] for k in range(n))
+        if area == 0 or (cull and area > 0):  # front faces are CCW in NDC = negative area here
+            continue
+        orient = 1.0 if area > 0 else -1.0
+        inside = np.ones((height, width), bool)
+        for k in range(n):
+            ax, ay, bx, by = sx[k], sy[k], sx[(k + 1) % n], sy[(k + 1) % n]
+            e = orient * ((bx - ax) * (py - ay) - (by - ay) * (px - ax))
+            margin = np.minimum(margin, _segment_distance(px, py, ax, ay, bx, by))
+            nx, ny = -orient * (by - ay), orient * (bx - ax)  # inward normal
+            top_left = nx > 0 or (nx == 0 and ny > 0)
+            inside &= (e > 0) | ((e == 0) & top_left)
+        for i, j in zip(*np.nonzero(inside), strict=True):
+            a = np.stack([tri[:, 0] - x[i, j] * tri[:, 3], tri[:, 1] - y[i, j] * tri[:, 3], np.ones(3)])
+            b = np.linalg.solve(a, [0.0, 0.0, 1.0])
+            z = (b @ tri[:, 2]) / (b @ tri[:, 3])
+            if z > 1:
+                continue
+            if z < depth[i, j]:  # strictly nearer: on a tie the earlier (lower) index stays
+                second[i, j] = depth[i, j]
+                tri_id[i, j], depth[i, j], bary[i, j] = f, z, b
+            else:
+                second[i, j] = min(second[i, j], z)
+    gap = np.where(np.isinf(depth), np.inf, second - np.where(np.isinf(depth), 0, depth))
+    return tri_id, depth, bary, margin, gap
+
+
+# One compiled rasterizer for every float32 call: inputs are padded to fixed sizes with
+# zero-area faces (never drawn), so the tests share a single compilation.
+_MAX_V, _MAX_F = 108, 80
+_raster32 = jax.jit(lambda c, f: rasterize(c, f, height=H, width=W))
+_raster32_cull = jax.jit(lambda c, f: rasterize(c, f, height=H, width=W, cull_backfaces=True))
+
+
+def raster(clip, faces, *, cull=False):
+    clip = np.asarray(clip, np.float32)
+    faces = np.asarray(faces, np.int32)
+    assert len(clip) <= _MAX_V and len(faces) <= _MAX_F
+    c = np.zeros((_MAX_V, 4), np.float32)
+    c[:, 3] = 1
+    c[: len(clip)] = clip
+    f = np.zeros((_MAX_F, 3), np.int32)
+    f[: len(faces)] = faces
+    fr = (_raster32_cull if cull else _raster32)(jnp.asarray(c), jnp.asarray(f))
+    return fr
+
+
+def random_triangles(seed, n=36):
+    """Camera-space triangles in front of, across and behind the near plane (z = -0.5)."""
+    rng = np.random.default_rng(seed)
+    cam = rng.uniform([-3, -2.5, -1.5], [3, 2.5, 1.5], (n, 3, 3))
+    cam[..., 2] += rng.uniform(-8, 2.5, (n, 1))  # each triangle around its own depth
+    proj = np.asarray(T.perspective_fov(60.0, W / H, 0.5, 20.0), np.float64)
+    hom = np.concatenate([cam, np.ones((n, 3, 1))], -1)
+    clip = (hom @ proj.T).reshape(-1, 4).astype(np.float32)
+    return clip, np.arange(3 * n, dtype=np.int32).reshape(n, 3), cam
+
+
+def _classify(cam, near=0.5):
+    in_front = (cam[..., 2] <= -near).sum(-1)
+    return int((in_front == 3).sum()), int(((in_front > 0) & (in_front < 3)).sum()), int((in_front == 0).sum())
+
+
+@pytest.mark.parametrize("cull", [False, True])
+def test_matches_reference_float32(cull):
+    clip, faces, cam = random_triangles(1)
+    full, crossing, behind = _classify(cam)
+    assert crossing >= 5 and behind >= 3 and full >= 5  # the data exercises all clipping cases
+    fr = raster(clip, faces, cull=cull)
+    ref_id, ref_depth, ref_bary, margin, gap = reference_rasterize(clip, faces, H, W, cull=cull)
+    tid = np.asarray(fr.tri_id)
+    assert (ref_id >= 0).sum() > 0.5 * H * W  # most pixels covered, many by several triangles
+    # float32 screen coordinates are good to ~1e-5 px here (|X| < 1e3 px after clipping, eps
+    # 6e-8); a centre closer than 1e-3 px to an edge may go either way. Nowhere else.
+    # Likewise float32 depths (below) are good to ~1e-6, so near-ties may go either way.
+    sure = (margin > 1e-3) & (gap > 1e-5)
+    assert sure.mean() > 0.9
+    assert np.array_equal(tid[sure], ref_id[sure]), np.argwhere((tid != ref_id) & sure)[:5]
+    assert (tid != ref_id).sum() <= (~sure).sum()
+    both = (tid == ref_id) & (ref_id >= 0)
+    # NDC depth: a handful of float32 roundings of values <= 1 in magnitude, amplified by at most
+    # |dz/dX| * W ~ 10 for these triangles: 1e-5 absolute is ~100 ulps.
+    np.testing.assert_allclose(np.asarray(fr.depth)[both], ref_depth[both], atol=1e-5)
+    # Barycentrics from a 2x2 cross product of float32 terms of size ~10: ~1e-5 relative.
+    np.testing.assert_allclose(np.asarray(fr.bary)[both], ref_bary[both], atol=2e-4)
+
+
+def test_matches_reference_float64_exactly():
+    clip, faces, cam = random_triangles(2)
+    with jax.enable_x64(True):
+        fr = jax.jit(lambda c, f: rasterize(c, f, height=H, width=W))(jnp.asarray(clip, jnp.float64),
+                                                                        jnp.asarray(faces))
+        tid = np.asarray(fr.tri_id)
+        depth = np.asarray(fr.depth)
+    ref_id, ref_depth, _, margin, gap = reference_rasterize(clip, faces, H, W)
+    # Same float64 inputs, only the order of operations differs: rounding at 1e-13 px.
+    sure = (margin > 1e-9) & (gap > 1e-12)
+    assert sure.mean() > 0.99
+    assert np.array_equal(tid[sure], ref_id[sure])
+    cov = ref_id >= 0
+    np.testing.assert_allclose(depth[cov & sure], ref_depth[cov & sure], atol=1e-12)
+
+
+def _grid_mesh(n_x, n_y, x0, y0, step):
+    """Vertices on a grid of pixel centres, alternating diagonals; edges run horizontally,
+    vertically and diagonally through pixel centres."""
+    vs = np.array([[x0 + step * a, y0 + step * b] for b in range(n_y + 1) for a in range(n_x + 1)], float)
+    faces = []
+    for b in range(n_y):
+        for a in range(n_x):
+            v00, v10 = b * (n_x + 1) + a, b * (n_x + 1) + a + 1
+            v01, v11 = v00 + n_x + 1, v10 + n_x + 1
+            if (a + b) % 2:
+                faces += [[v00, v10, v11], [v00, v11, v01]]
+            else:
+                faces += [[v00, v10, v01], [v10, v11, v01]]
+    return vs, np.array(faces, np.int32)
+
+
+_overdraw = jax.jit(lambda c, f: overdraw(c, f, height=H, width=W))
+
+
+def _coverage_count(clip, faces):
+    """How many triangles cover each pixel centre (rasterize's coverage test, no depth test)."""
+    return np.asarray(_overdraw(jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32)))
+
+
+def test_shared_edges_cover_every_pixel_exactly_once():
+    # Cells of 3x3 pixels from the centre (3.5, 4.5): every corner is a pixel centre, and its NDC
+    # coordinates x = X/16 - 1, y = 1 - Y/12 are exact binary fractions (Y = 1.5 + 3m), so the
+    # rasterizer sees them exactly on the centres. Diagonals pass through centres too.
+    px, faces = _grid_mesh(8, 5, 3.5, 4.5, 3.0)  # 80 triangles
+    ndc = np.stack([2 * px[:, 0] / W - 1, 1 - 2 * px[:, 1] / H], -1)
+    clip = np.concatenate([ndc, np.zeros((len(ndc), 1)), np.ones((len(ndc), 1))], 1).astype(np.float32)
+    count = _coverage_count(clip, faces)
+    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    # The grid spans X in [3.5, 27.5], Y in [4.5, 19.5]; its outer boundary follows the top-left
+    # rule too: centres on the left and top border are in, on the right and bottom border out.
+    inside = (jj >= 3.5) & (jj < 27.5) & (ii >= 4.5) & (ii < 19.5)
+    assert np.array_equal(count, inside.astype(int)), np.argwhere(count != inside)[:5]
+
+    # The same mesh through an arbitrary projective map (w != 1, no exact values anywhere):
+    # the canonical edge functions keep it watertight.
+    rng = np.random.default_rng(0)
+    m = np.eye(4) + 0.05 * rng.normal(size=(4, 4))
+    clip2 = (clip.astype(np.float64) @ m.T).astype(np.float32)
+    count2 = _coverage_count(clip2, faces)
+    assert count2.max() == 1
+    hull = raster(clip2, faces).tri_id >= 0
+    assert np.array_equal(count2, np.asarray(hull).astype(int))
+    assert count2.sum() > 0.3 * H * W
+
+
+def test_ties_go_to_the_lower_index_and_clipping_keeps_face_ids():
+    # Two overlapping quads at exactly the same constant depth; the second is listed first.
+    def quad(x0, x1, y0, y1, z):
+        v = np.array([[x0, y0, z, 1], [x1, y0, z, 1], [x1, y1, z, 1], [x0, y1, z, 1]], np.float32)
+        return v, np.array([[0, 1, 2], [0, 2, 3]])
+    va, fa = quad(-0.8, 0.4, -0.7, 0.5, 0.25)
+    vb, fb = quad(-0.2, 0.9, -0.4, 0.9, 0.25)
+    clip = np.concatenate([vb, va])
+    faces = np.concatenate([fb, fa + 4]).astype(np.int32)  # faces 0, 1: quad b; 2, 3: quad a
+    tid = np.asarray(raster(clip, faces).tri_id)
+    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    x, y = 2 * jj / W - 1, 1 - 2 * ii / H
+    in_b = (x > -0.2) & (x < 0.9) & (y > -0.4) & (y < 0.9)
+    in_a = (x > -0.8) & (x < 0.4) & (y > -0.7) & (y < 0.5)
+    assert np.all(np.isin(tid[in_b], [0, 1]))  # quad b (lower indices) wins the overlap
+    assert np.all(np.isin(tid[in_a & ~in_b], [2, 3]))
+
+    # A triangle with two corners behind the camera: clipped, never wrapped through infinity,
+    # and its pixels still carry its own id with barycentrics of the original corners.
+    proj = np.asarray(T.perspective_fov(60.0, W / H, 0.5, 20.0))
+    cam = np.array([[0.0, 0.0, -3.0], [2.0, 1.0, 4.0], [-2.0, 1.0, 4.0]])
+    tri_clip = (np.concatenate([cam, np.ones((3, 1))], 1) @ proj.T).astype(np.float32)
+    pieces, valid = clip_near(jnp.asarray(tri_clip))
+    assert valid.tolist() == [True, False]
+    assert np.all(np.asarray(pieces)[0, :, 3] > 0)
+    fr = raster(tri_clip, [[0, 1, 2]])
+    ref_id, _, ref_bary, margin, _ = reference_rasterize(tri_clip, [[0, 1, 2]], H, W)
+    assert (ref_id == 0).sum() > 20
+    sure = margin > 1e-3
+    assert np.array_equal(np.asarray(fr.tri_id)[sure], ref_id[sure])
+    cov = (ref_id == 0) & sure
+    np.testing.assert_allclose(np.asarray(fr.bary)[cov], ref_bary[cov], atol=2e-4)
+    # interpolate() of the corner positions gives points on the original triangle.
+    cam_padded = np.zeros((_MAX_V, 3), np.float32)
+    cam_padded[:3] = cam
+    pts = np.asarray(interpolate(jnp.asarray(cam_padded), jnp.zeros((_MAX_F, 3), jnp.int32).at[0].set(jnp.arange(3)), fr))
+    normal = np.cross(cam[1] - cam[0], cam[2] - cam[0])
+    np.testing.assert_allclose((pts[cov] - cam[0]) @ normal, 0.0, atol=1e-4 * np.linalg.norm(normal))
+
+
+def test_clip_near_cases():
+    base = np.array([[0, 0, 0, 1], [1, 0, 0, 1], [0, 1, 0, 1]], np.float32)
+    pieces, valid = clip_near(jnp.asarray(base))
+    assert valid.tolist() == [True, False]
+    assert np.array_equal(np.asarray(pieces)[0], base)  # untouched, bit for bit
+    one_behind = base.copy()
+    one_behind[2, 2] = -3.0  # z + w = -2 < 0
+    pieces, valid = clip_near(jnp.asarray(one_behind))
+    assert valid.tolist() == [True, True]
+    p = np.asarray(pieces)
+    assert np.all(p[..., 2] + p[..., 3] >= -1e-6)  # both pieces in front of the near plane
+    all_behind = base.copy()
+    all_behind[:, 2] = -2.0
+    assert clip_near(jnp.asarray(all_behind))[1].tolist() == [False, False]
+
+
+def test_bad_arguments_raise_before_tracing():
+    clip = jnp.zeros((3, 4))
+    with pytest.raises(ValueError, match="clip must be"):
+        rasterize(jnp.zeros((3, 3)), jnp.zeros((1, 3), jnp.int32), height=4, width=4)
+    with pytest.raises(ValueError, match="faces must be integers"):
+        rasterize(clip, jnp.zeros((1, 3)), height=4, width=4)
+    with pytest.raises(ValueError, match="faces index vertices"):
+        rasterize(clip, jnp.asarray([[0, 1, 3]]), height=4, width=4)
+    with pytest.raises(ValueError, match="height must be"):
+        rasterize(clip, jnp.asarray([[0, 1, 2]]), height=0, width=4)
+
+
+# --- The scene pipeline ----------------------------------------------------------------------
+
+def seed_sphere_centre_value():
+    """Exam answers 1 from the formula: centre ray hits h = (1, 0, 0) on the unit sphere."""
+    h = np.array([1.0, 0, 0])
+    wi = (np.array([2.0, 0, 1]) - h) / np.linalg.norm([1.0, 0, 1])
+    v = np.array([1.0, 0, 0])
+    wr = 2 * (h @ wi) * h - wi
+    return 0.5 * max(0.0, h @ wi) + 0.5 * max(0.0, v @ wr) ** 1.0
+
+
+def test_seed_sphere_centre_pixel():
+    k = seed_sphere_centre_value()
+    assert abs(k - 1 / np.sqrt(2)) < 1e-15
+    img = np.asarray(jaxgfx.render(load_scene("seed-sphere", overrides={"render": {"method": "raster"}})))
+    assert img.shape == (65, 65, 3) and img.dtype == np.float32
+    assert np.all(np.abs(img[32, 32] - k) < 0.01), img[32, 32]
+
+
+def test_scene_triangles_shapes_and_geometry():
+    d = _small_scene()
+    d["materials"]["floor"] = {"diffuse": [0.5, 0.5, 0.5]}
+    d["objects"][1]["material"] = "floor"
+    d["objects"].append({"type": "plane", "point": [0, 0, -2], "normal": [0, 0, 1], "tangent": [1, 0, 0],
+                         "size": 0.5, "material": "m"})
+    s = load_scene(d, overrides={"render": {"tessellation": 1}})
+    pos, nrm, faces, mat = scene_triangles(s)
+    # sphere with its own tessellation = 2, an unbounded floor and a bounded square: 2 + 2 faces.
+    assert faces.shape == (20 * 4**2 + 4, 3) and mat.shape == (faces.shape[0],)
+    n_sphere = 10 * 4**2 + 2
+    sphere = np.asarray(pos[:n_sphere])
+    np.testing.assert_allclose(np.linalg.norm(sphere, axis=1), 0.8, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(nrm[:n_sphere]), sphere / 0.8, atol=1e-6)
+    floor = np.asarray(pos[n_sphere:n_sphere + 4])
+    np.testing.assert_allclose(floor[:, 1], -0.8, atol=1e-5)
+    # Unbounded: a square of half-size 2 * far around the camera's foot point (0, -0.8, 3).
+    foot = np.asarray(s.camera.position) * [1, 0, 1]
+    d_inf = np.abs(floor - foot)[:, [0, 2]].max(1)
+    np.testing.assert_allclose(d_inf, 2 * float(s.camera.far), rtol=1e-6)
+    square = np.asarray(pos[n_sphere + 4:])
+    np.testing.assert_allclose(np.sort(square[:, 0]), [-0.5, -0.5, 0.5, 0.5], atol=1e-6)
+    names = s.material_names
+    assert int(mat[0]) == names.index("m") and int(mat[n_sphere * 0 + 20 * 16]) == names.index("floor")
+
+
+def _small_scene(**render):
+    d = {
+        "render": {"method": "raster", "width": 32, "height": 24, **render},
+        "camera": {"position": [0, 0.4, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45},
+        "lights": [{"type": "point", "position": [1.5, 2.0, 2.0], "color": [1, 1, 1]},
+                   {"type": "ambient", "color": [0.1, 0.1, 0.1]}],
+        "materials": {"m": {"ambient": [0.3, 0.2, 0.1], "diffuse": [0.6, 0.5, 0.4],
+                            "specular": [0.3, 0.3, 0.3], "shininess": 8.0}},
+        "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 0.8, "material": "m",
+                     "tessellation": 2},
+                    {"type": "plane", "point": [0, -0.8, 0], "normal": [0, 1, 0], "material": "m"}],
+    }
+    return d
+
+
+def test_gradients_match_central_differences_float64():
+    with jax.enable_x64(True):
+        s = load_scene(_small_scene(), dtype=jnp.float64)
+        weights = jnp.asarray(np.random.default_rng(0).uniform(size=(24, 32, 3)))
+
+        def loss(light, diffuse):
+            sc = s.with_value("lights[0].position", light).with_value("materials.m.diffuse", diffuse)
+            return jnp.sum(jaxgfx.render(sc) * weights)
+
+        x0 = (jnp.asarray([1.5, 2.0, 2.0]), jnp.asarray([0.6, 0.5, 0.4]))
+        grads = jax.grad(loss, argnums=(0, 1))(*x0)
+        h = 1e-6  # central differences: error O(h^2 f''') ~ 1e-12, round-off 1e-16 |f| / h ~ 1e-9
+        for arg in (0, 1):
+            fd = []
+            for e in np.eye(3):
+                xp = list(x0)
+                xm = list(x0)
+                xp[arg] = x0[arg] + h * e
+                xm[arg] = x0[arg] - h * e
+                fd.append((loss(*xp) - loss(*xm)) / (2 * h))
+            np.testing.assert_allclose(np.asarray(grads[arg]), np.asarray(fd), rtol=1e-6, atol=1e-7)
+
+
+def test_supersampling_is_a_box_filter():
+    # A vertical edge through the middle of pixel column 16: with 16 stratified samples (a 4x4
+    # grid of cells, one jittered sample each) exactly 8 fall on each side, so the coverage of
+    # that column is 1/2, whatever the jitter.
+    x_edge = 2 * 16.5 / W - 1
+    clip = jnp.asarray([[-2, -2, 0, 1], [x_edge, -2, 0, 1], [x_edge, 2, 0, 1], [-2, 2, 0, 1]], jnp.float32)
+    faces = jnp.asarray([[0, 1, 2], [0, 2, 3]], jnp.int32)
+    offsets = jaxgfx.camera.sample_offsets(jax.random.key(3), 16, H, W)
+    one = jax.jit(lambda o: rasterize(clip, faces, height=H, width=W, offsets=o).tri_id >= 0)
+    frac = np.mean([np.asarray(one(o)) for o in offsets], axis=0)
+    assert np.all(frac[:, :16] == 1) and np.all(frac[:, 17:] == 0)
+    np.testing.assert_array_equal(frac[:, 16], 0.5)
+
+
+def test_shadow_pass_only_for_shadow_casting_lights(monkeypatch):
+    import jaxgfx.raster._pipeline as pipeline
+
+    calls = []
+
+    def fake_pass(scene):
+        def visibility(scene, positions, faces, points, normals):
+            calls.append(points.shape)
+            return [None if not getattr(lt, "cast_shadows", False) else jnp.zeros(points.shape[:-1])
+                    for lt in scene.lights]
+        return visibility
+
+    monkeypatch.setattr(pipeline, "_shadow_pass", fake_pass)
+    import equinox as eqx
+
+    from jaxgfx.raster import render_raster
+
+    render_raster = eqx.filter_jit(render_raster)  # the fake pass runs at trace time
+    s = load_scene(_small_scene())
+    lit = np.asarray(render_raster(s))
+    assert calls == []  # no light casts shadows: no shadow pass at all
+    d = _small_scene()
+    d["lights"][0]["cast_shadows"] = True
+    dark = np.asarray(render_raster(load_scene(d)))
+    assert calls == [(24, 32, 3)]
+    # Fully shadowed point light: only Ce + Ca Ia remains, Ca Ia = (0.03, 0.02, 0.01) here.
+    covered = lit.sum(-1) > 0
+    np.testing.assert_allclose(dark[covered], np.broadcast_to([0.03, 0.02, 0.01], dark[covered].shape),
+                               atol=1e-6)
+
+
+# --- Optional: the fill rule against OpenGL (Mesa llvmpipe) -------------------------------------
+
+def test_fill_rule_matches_opengl():
+    moderngl = pytest.importorskip("moderngl")
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl")
+    except Exception as err:  # no EGL on this machine
+        pytest.skip(f"no OpenGL context: {err}")
+    clip, faces, _ = random_triangles(3)
+    prog = ctx.program(
+        vertex_shader="#version 330\nin vec4 p; in float id; flat out float v_id;\n"
+                      "void main() { gl_Position = p; v_id = id; }",
+        fragment_shader="#version 330\nflat in float v_id; out vec4 c;\n"
+                        "void main() { c = vec4(v_id, 0, 0, 1); }",
+    )
+    data = np.concatenate([clip[faces.reshape(-1)],
+                           np.repeat(np.arange(len(faces), dtype=np.float32), 3)[:, None]], 1)
+    vbo = ctx.buffer(data.astype("f4").tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "4f 1f", "p", "id")])
+    fbo = ctx.framebuffer(color_attachments=[ctx.texture((W, H), 4, dtype="f4")],
+                          depth_attachment=ctx.depth_renderbuffer((W, H)))
+    fbo.use()
+    ctx.enable(moderngl.DEPTH_TEST)
+    fbo.clear(-1.0, 0.0, 0.0, 1.0, depth=1.0)
+    vao.render()
+    gl = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(H, W, 4)[::-1, :, 0]
+    ctx.release()
+    tid = np.asarray(raster(clip, faces).tri_id)
+    _, _, _, margin, gap = reference_rasterize(clip, faces, H, W)
+    # GL snaps vertices to 1/256 pixel (8 sub-pixel bits) before its top-left test, so centres
+    # within 1/128 px of an edge may differ; its depth buffer is 24-bit fixed point over the NDC
+    # range [-1, 1] (2 / 2^24 = 1.2e-7 apart) and clip-space vertices it cuts are rounded in its
+    # own way, so depth gaps below 1e-5 may differ too.
+    sure = (margin > 1 / 128) & (gap > 1e-5)
+    assert sure.mean() > 0.9
+    assert np.array_equal(gl.round().astype(int)[sure], tid[sure])
