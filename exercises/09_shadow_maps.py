@@ -22,6 +22,9 @@ Graded tests (10.5 points; run ``jaxgfx grade`` to check your work):
 - ``shadow_fixes``: shadow_fixes.quiz (0.5)
 """
 
+import functools  # noqa: F401 (for your solution)
+
+import jax  # noqa: F401 (for your solution)
 import jax.numpy as jnp  # noqa: F401 (for your solution)
 
 STEP_CHOICES = {

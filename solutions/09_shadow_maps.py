@@ -13,6 +13,9 @@ averages the 0/1 test results over the k x k texels around the point's texel (cl
 map's border), which softens the blocky edges that come from the map's resolution (aliasing).
 """
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
 STEP_CHOICES = {
@@ -78,6 +81,7 @@ def shadow_test(shadow_map, uv, depth, *, bias):
     return jnp.where(inside & ~lit, 0.0, 1.0)
 
 
+@functools.partial(jax.jit, static_argnames=("kernel",))
 def pcf(shadow_map, uv, depth, *, bias, kernel):
     """Percentage-closer filtering: the mean of the biased depth test over the ``kernel`` x
     ``kernel`` texels centred on the point's texel (``kernel`` odd; neighbours outside the map

@@ -71,27 +71,36 @@ def subdivide(vertices, faces):
     boundary_edge = np.bincount(edge_of, minlength=ne) == 1
     a, b = edges[:, 0], edges[:, 1]
 
-    opp_sum = jax.ops.segment_sum(v[opposite], edge_of, num_segments=ne)
-    interior_odd = 3.0 / 8.0 * (v[a] + v[b]) + 1.0 / 8.0 * opp_sum
-    odd = jnp.where(boundary_edge[:, None], 0.5 * (v[a] + v[b]), interior_odd)
-
     src = np.concatenate([a, b])
     dst = np.concatenate([b, a])
     valence = np.bincount(src, minlength=nv)
-    nbr_sum = jax.ops.segment_sum(v[dst], src, num_segments=nv)
     bmask = np.concatenate([boundary_edge, boundary_edge])
-    bnd_sum = jax.ops.segment_sum(v[dst[bmask]], src[bmask], num_segments=nv)
     is_boundary = np.bincount(src[bmask], minlength=nv) > 0
     n = np.maximum(valence, 1)
     beta = (5.0 / 8.0 - (3.0 / 8.0 + np.cos(2 * np.pi / n) / 4.0) ** 2) / n
-    interior_even = (1 - n * beta)[:, None] * v + beta[:, None] * nbr_sum
-    even = jnp.where(is_boundary[:, None], 0.75 * v + 0.125 * bnd_sum, interior_even)
-    even = jnp.where((valence == 0)[:, None], v, even)
-
+    positions = _positions(v, a, b, opposite, edge_of, boundary_edge, src, dst, bmask, beta, valence,
+                           is_boundary)
     e01, e12, e20 = (nv + edge_of[k * nf:(k + 1) * nf] for k in range(3))
     v0, v1, v2 = f[:, 0], f[:, 1], f[:, 2]
     new_faces = np.concatenate([
         np.stack([v0, e01, e20], 1), np.stack([e01, v1, e12], 1),
         np.stack([e20, e12, v2], 1), np.stack([e01, e12, e20], 1),
     ]).astype(np.int32)
-    return jnp.concatenate([even, odd]), new_faces
+    return positions, new_faces
+
+
+@jax.jit
+def _positions(v, a, b, opposite, edge_of, boundary_edge, src, dst, bmask, beta, valence, is_boundary):
+    """The new positions from the (numpy) connectivity: one compiled program per mesh size."""
+    ne, nv = boundary_edge.shape[0], v.shape[0]
+    opp_sum = jax.ops.segment_sum(v[opposite], edge_of, num_segments=ne)
+    interior_odd = 3.0 / 8.0 * (v[a] + v[b]) + 1.0 / 8.0 * opp_sum
+    odd = jnp.where(boundary_edge[:, None], 0.5 * (v[a] + v[b]), interior_odd)
+    nbr_sum = jax.ops.segment_sum(v[dst], src, num_segments=nv)
+    # Boundary neighbours only: the masked sum over the same directed edges.
+    bnd_sum = jax.ops.segment_sum(jnp.where(bmask[:, None], v[dst], 0.0), src, num_segments=nv)
+    n = jnp.maximum(valence, 1).astype(v.dtype)
+    interior_even = (1 - n * beta)[:, None] * v + beta[:, None] * nbr_sum
+    even = jnp.where(is_boundary[:, None], 0.75 * v + 0.125 * bnd_sum, interior_even)
+    even = jnp.where((valence == 0)[:, None], v, even)
+    return jnp.concatenate([even, odd])

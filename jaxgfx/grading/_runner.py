@@ -155,6 +155,27 @@ def _exit_message(code: int | None, memory_mb: int | None) -> str:
     return f"the process exited with status {code} (os._exit or a crash in native code)"
 
 
+def _short(x) -> str:
+    import numpy as np
+
+    if isinstance(x, np.ndarray):
+        if x.size <= 9:
+            vals = np.array2string(np.asarray(x, np.float64) if x.dtype.kind == "f" else x, precision=4,
+                                   separator=", ", suppress_small=True).replace("\n", "")
+            return vals
+        return f"<{x.dtype} array {x.shape}>"
+    return repr(x)
+
+
+def _describe_call(function: str, c: dict, k: int, n: int) -> str:
+    """``call 3 of 8: rotate_z(1.571)`` (small inputs shown, larger ones by shape)."""
+    parts = [_short(a) for a in c["args"]] + [f"{key}={_short(v)}" for key, v in c["kwargs"].items()]
+    text = f"{function}({', '.join(parts)})"
+    if len(text) > 160:
+        text = text[:157] + "..."
+    return f"call {k + 1} of {n}: {text}"
+
+
 @dataclasses.dataclass
 class _Worker:
     label: str
@@ -245,7 +266,11 @@ class _Session:
         if status == "ok":
             try:
                 got = _wire.tree_from_wire(header.get("outputs"), arrays)
-                v = checks.evaluate(spec.check, spec.expected if spec.expected is not None else
+                params = dict(spec.check)
+                if detail and "labels" not in params and len(spec.calls) > 1:
+                    params["labels"] = [_describe_call(spec.function, c, k, len(spec.calls))
+                                        for k, c in enumerate(spec.calls)]
+                v = checks.evaluate(params, spec.expected if spec.expected is not None else
                                     [None] * len(spec.calls), got, detail=detail)
             except Exception as e:  # noqa: BLE001 - a malformed reply is the submission's fault
                 self.record(index, "error", f"could not judge the returned value: {type(e).__name__}: {e}",
@@ -526,7 +551,7 @@ def run_submission(
                 sources[spec.module] = ""
                 session.record(i, "error", f"could not read {path}: {e}")
                 continue
-        used = _integrity.forbidden_uses(sources[spec.module], spec.forbid)
+        used = _integrity.forbidden_uses(sources[spec.module], spec.forbid, function=spec.function)
         if used:
             session.record(i, "forbidden", f"uses {', '.join(used)}, the library's own version of what this "
                            "exercise asks you to write: 0 points. Write it yourself (the static check found it "

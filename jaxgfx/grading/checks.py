@@ -66,8 +66,8 @@ _KINDS = {"float": "f", "int": "iu", "bool": "b"}
 
 
 def _as_array(got: Any, where: str) -> np.ndarray:
-    if isinstance(got, np.ndarray):
-        return got
+    if isinstance(got, (np.ndarray, np.generic)):
+        return np.asarray(got)
     if isinstance(got, (bool, int, float)) and not isinstance(got, str):
         return np.asarray(got)
     raise Mismatch(f"{where}expected an array, got {describe_value(got)}")
@@ -84,10 +84,11 @@ def _compare_array(exp: np.ndarray, got: Any, p: dict, where: str, detail: bool)
     if family == "float" and g.dtype.itemsize < 4:
         raise Mismatch(f"{where}expected float32 or float64, got {g.dtype} (too few bits)")
     if family in ("int", "bool"):
-        bad = np.argwhere(g != exp)
-        if bad.size:
-            idx = tuple(int(i) for i in bad[0])
-            msg = f"{where}{len(bad)} of {exp.size} entries differ"
+        differ = np.asarray(g != exp)
+        if np.any(differ):
+            # (np.argwhere of a 0-d array has no rows, so count and locate separately)
+            idx = tuple(int(i) for i in np.unravel_index(int(np.argmax(differ)), exp.shape)) if exp.ndim else ()
+            msg = f"{where}{int(differ.sum())} of {exp.size} entries differ"
             if detail:
                 msg += (f"; first at index {idx}: expected {_fmt_num(exp[idx])}, got {_fmt_num(g[idx])}")
             raise Mismatch(msg, (exp, g))
@@ -128,8 +129,8 @@ def _compare_array(exp: np.ndarray, got: Any, p: dict, where: str, detail: bool)
 
 
 def _compare_tree(exp: Any, got: Any, p: dict, where: str, detail: bool) -> None:
-    if isinstance(exp, np.ndarray):
-        _compare_array(exp, got, p, where, detail)
+    if isinstance(exp, (np.ndarray, np.generic)):
+        _compare_array(np.asarray(exp), got, p, where, detail)
     elif isinstance(exp, (tuple, list)):
         if not isinstance(got, (tuple, list)):
             raise Mismatch(f"{where}expected a tuple of {len(exp)} items, got {describe_value(got)}")

@@ -59,14 +59,18 @@ def make_stub(source: str, *, points: dict[str, list[tuple[str, float]]] | None 
                                         returns=node.returns, type_comment=None, type_params=[]))
     parts = ['"""' + doc.replace('"""', '\\"\\"\\"') + ('' if doc.endswith("\n") else '') + '"""']
     prev_kind = None
+    prev_end = 0
     for node in body:
         kind = "import" if isinstance(node, (ast.Import, ast.ImportFrom)) else "def" if isinstance(
             node, ast.FunctionDef) else "const"
+        gap = (getattr(node, "lineno", None) or prev_end + 2) - prev_end > 1  # a blank line in the solution (import groups)
+        prev_end = getattr(node, "end_lineno", None) or prev_end
         seg = ast.get_source_segment(source, node) if kind != "def" else None
         code = seg if seg is not None else ast.unparse(ast.fix_missing_locations(node))
         if kind == "import":
             code += "  # noqa: F401 (for your solution)"
-        sep = "\n" if kind == prev_kind == "import" else "\n\n\n" if kind == "def" or prev_kind == "def" else "\n\n"
+        sep = ("\n\n" if gap else "\n") if kind == prev_kind == "import" else (
+            "\n\n\n" if kind == "def" or prev_kind == "def" else "\n\n")
         if kind == "const" and prev_kind == "const":
             sep = "\n\n"
         parts.append(sep + code)
