@@ -65,8 +65,8 @@ def run(size: int = 256, repeats: int = 3, level: int = 5, brute: bool = True) -
                  "rays_per_s": size * size / t})
     if brute:
         # The peer tests every ray against every triangle; at full size that takes minutes, so it
-        # renders a quarter-size image and the two are compared in rays per second.
-        small = max(size // 4, 8)
+        # renders a 1/16-size image and the two are compared in rays per second.
+        small = max(size // 16, 8)
         s_brute = load_scene(bumpy_mesh_scene(level, small))
         s_brute = eqx.tree_at(lambda z: z.accel, s_brute, None, is_leaf=lambda x: x is None)
         c, t_b = _time(s_brute, 1)
