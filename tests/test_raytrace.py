@@ -141,6 +141,20 @@ def test_whole_image_matches_numpy_raycaster():
     assert np.mean(np.abs(img32 - ref).max(-1) > 1e-4) <= 2 / ref[..., 0].size
 
 
+def test_seed_sphere_whole_image_matches_numpy_raycaster():
+    import tomllib
+
+    d = tomllib.loads(jaxgfx.scenes.path("seed-sphere").read_text())
+    d["render"].update(width=33, height=33)
+    d["camera"]["target"] = [0, 0, 0]
+    del d["camera"]["direction"]
+    ref = numpy_raycast(d)
+    img = np.asarray(jaxgfx.render(load_scene(d)))
+    # float32 against float64: a handful of roundings per pixel, values <= 1.
+    assert np.abs(img - ref).max() < 1e-5
+    assert np.allclose(img[16, 16], 2**-0.5, atol=1e-6)
+
+
 def test_mirror_and_refraction_recursion():
     d = {
         "render": {"width": 16, "height": 16, "max_depth": 3, "background": [0.2, 0.4, 0.6]},
