@@ -647,6 +647,14 @@ def _state_loss(state) -> Array:
     return info.f
 
 
+def _state_grad(state) -> Array | None:
+    """The minimisers' gradient at the point the last step returned (``None`` for least squares)."""
+    if isinstance(state, _AdamState):
+        return state.grad
+    info = state.f_info
+    return getattr(info, "grad", None) if not hasattr(info, "residual") else None
+
+
 @eqx.filter_jit
 def _init(solver, problem, y, jac):
     state = _full_state(solver, problem, y, jac, None)
@@ -661,7 +669,8 @@ def _step(solver, problem, y, dynamic_state, jac):
     done, result = solver.terminate(fn, y_new, problem, _options(jac), state, frozenset())
     pending = state.y_eval
     finite = jnp.all(jnp.isfinite(y_new)) & jnp.all(jnp.isfinite(pending)) & jnp.isfinite(_state_loss(state))
-    return y_new, eqx.filter(state, eqx.is_array), done, result._value, _state_loss(state), pending, finite
+    return (y_new, eqx.filter(state, eqx.is_array), done, result._value, _state_loss(state), pending, finite,
+            _state_grad(state))
 
 
 _PROBES = 4  # random cotangents of the reverse-mode probe
@@ -794,6 +803,28 @@ def _diagnose(problem: FitProblem, z_ok, candidates, step: int, jac: str) -> str
     return f"nonfinite: at step {step} the loss or its derivative became NaN/inf"
 
 
+def _check_start_derivatives(problem, z0, labels, r0, norms, finite, what: str) -> None:
+    """ValueError for a start whose render is NaN, whose derivatives are NaN, or a parameter whose
+    derivative is exactly zero (it does not affect the image)."""
+    if not np.all(np.isfinite(r0)):
+        img = np.asarray(jax.device_get(_render_at(problem, z0)))
+        bad = ~np.isfinite(img).all(-1)
+        if bad.any():
+            rows, cols = np.nonzero(bad)
+            raise ValueError(f"scene: the render at the starting values has {int(bad.sum())} NaN/inf pixels "
+                             f"(first at row {rows[0]}, column {cols[0]}); fix the scene or the start")
+        raise ValueError("scene: the loss at the starting values is not finite; fix the scene or the start")
+    if not np.all(finite):
+        bad = [labels[i] for i in np.flatnonzero(~finite)]
+        raise ValueError(f"params: the derivative of the image with respect to {', '.join(bad)} is NaN/inf "
+                         "at the start; move the start away from the singular value")
+    zero = [labels[i] for i in np.flatnonzero(norms == 0)]
+    if zero:
+        raise ValueError(f"params: {', '.join(zero)} does not affect the image at the start (its {what} "
+                         "is exactly zero), so it cannot be recovered from it; drop it from params, or "
+                         "change the scene or start so that it is visible (in view, lit, term enabled)")
+
+
 def _default_tolerances(dtype) -> tuple[float, float]:
     # Termination is elementwise (optimistix.cauchy_termination): |du| < atol + rtol |u| and
     # |dr| < atol + rtol |r| per pixel value. A float32 render has rounding noise of about
@@ -876,34 +907,24 @@ def fit(
     atol = d_atol if atol is None else float(atol)
     opt = _make_solver(solver, rtol, atol, learning_rate, decay)
 
-    # Probe: loss, Jacobian column norms and finiteness at the start.
-    r0, norms, finite = _probe_checked(problem, z0, jac, solver)
     labels = _labels(problem)
-    if not np.all(np.isfinite(r0)):
-        img = np.asarray(jax.device_get(_render_at(problem, z0)))
-        bad = ~np.isfinite(img).all(-1)
-        rows, cols = np.nonzero(bad)
-        raise ValueError(f"scene: the render at the starting values has {int(bad.sum())} NaN/inf pixels "
-                         f"(first at row {rows[0]}, column {cols[0]}); fix the scene or the start"
-                         if bad.any() else "scene: the residual at the start is not finite")
-    if not np.all(finite):
-        bad = [labels[i] for i in np.flatnonzero(~finite)]
-        raise ValueError(f"params: the derivative of the image with respect to {', '.join(bad)} is NaN/inf "
-                         "at the start; move the start away from the singular value")
-    zero = [labels[i] for i in np.flatnonzero(norms == 0)]
-    if zero:
-        raise ValueError(f"params: {', '.join(zero)} does not affect the image at the start (its Jacobian "
-                         "is exactly zero), so it cannot be recovered from it; drop it from params, or "
-                         "change the scene or start so that it is visible (in view, lit, term enabled)")
-    # Scale u = |J_j| z_j (unit Jacobian columns). Adam is invariant to a diagonal scaling of the
-    # gradient, and its learning rate is stated in z units, so it runs unscaled.
-    # The scale is rounded to a power of two so that u / scale gives back z exactly in floating
-    # point (the solver's first point is the probed one).
-    scale = np.ones_like(norms) if solver == "adam" else np.exp2(np.round(np.log2(norms)))
-    problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
+    least_squares = solver in ("lm", "gauss_newton")
+    if least_squares:
+        # Probe: loss, Jacobian column norms and finiteness at the start; then scale
+        # u = |J_j| z_j (unit Jacobian columns), the scale rounded to a power of two so that
+        # u / scale gives back z exactly in floating point.
+        r0, norms, finite = _probe_checked(problem, z0, jac, solver)
+        _check_start_derivatives(problem, z0, labels, r0, norms, finite, "Jacobian")
+        scale = np.exp2(np.round(np.log2(norms)))
+        problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
+        history = [float(problem.mean_loss(jnp.asarray(r0)))]
+    else:
+        # BFGS and Adam need one gradient per step; their first step evaluates the loss and the
+        # gradient at the start, which is checked like the probe's Jacobian (a parameter with no
+        # effect has an exactly zero gradient). They run unscaled: Adam is invariant to a diagonal
+        # scaling and its learning rate is in z units; BFGS learns the curvature.
+        history = []
     y = z0 * problem.scale
-
-    history = [float(problem.mean_loss(jnp.asarray(r0)))]
     value_history = [_values_np(problem, z0)]
     dyn = _init(opt, problem, y, jac)
     stopped, message, steps = "max_steps", "", 0
@@ -916,10 +937,18 @@ def fit(
     n_values = problem.target.size if problem.weights is None else float(jnp.sum(problem.weights))
     try:
         for k in range(1, max_steps + 1):
-            y_new, dyn_new, done, result, half_ss, pending, ok = _step(opt, problem, y, dyn, jac)
+            y_new, dyn_new, done, result, half_ss, pending, ok, grad = _step(opt, problem, y, dyn, jac)
             ok, done, result, half_ss = jax.device_get((ok, done, result, half_ss))
             if compile_seconds is None:
                 compile_seconds = time.perf_counter() - t_start
+            if not history:  # a minimiser's first step: the start's loss and gradient
+                loss0 = 2 * float(half_ss) / n_values
+                g = np.asarray(grad)
+                # (at an exact optimum every gradient is 0: nothing to check, nothing to do)
+                _check_start_derivatives(problem, z0, labels, np.array([loss0]),
+                                         np.abs(g) if loss0 > 0 else np.ones_like(g), np.isfinite(g),
+                                         "gradient")
+                history.append(loss0)
             if not ok:
                 stopped = "nonfinite"
                 scale = np.asarray(problem.scale)

@@ -81,19 +81,6 @@ def test_recovers_material_and_light_through_raytrace(ball):
     assert res.seconds >= res.compile_seconds > 0
 
 
-def test_gauss_newton_and_bfgs_recover_a_diffuse_colour():
-    truth = load_scene(ball_dict(16))
-    target = np.asarray(render(truth))
-    start = {"materials.ball.diffuse": [0.2, 0.5, 0.5]}
-    want = TRUTH["materials.ball.diffuse"]
-    gn = fit(truth, target, start, solver="gauss_newton", max_steps=30)
-    assert gn.converged and rel_err(gn.values["materials.ball.diffuse"], want) < 1e-4, gn
-    bfgs = fit(truth, target, start, solver="bfgs", max_steps=100)
-    # BFGS only sees the gradient of the loss, whose float32 floor is coarser than the residual's
-    # (loss ~ |r|^2): 1e-3 relative still is 10x inside the 1% target.
-    assert rel_err(bfgs.values["materials.ball.diffuse"], want) < 1e-3, bfgs
-
-
 # --- Gradients -----------------------------------------------------------------------------------
 
 
@@ -104,7 +91,7 @@ def test_solver_jacobian_matches_central_differences_float64():
         problem, z0 = fit_problem(scene, target, PARAMS)
         assert z0.dtype == jnp.float64 and problem.size == 10
         residual = jax.jit(lambda z: problem.residual_z(z))
-        J = np.asarray(jax.jacfwd(problem.residual_z)(z0))  # what Levenberg-Marquardt linearises
+        J = np.asarray(jax.jit(jax.jacfwd(problem.residual_z))(z0))  # what Levenberg-Marquardt linearises
         h = 1e-5
         # Central differences: truncation h^2/6 |r'''| ~ 1e-11 for O(1) derivatives of smooth
         # shading, rounding eps/h ~ 1e-11; pixels whose n.wi crosses 0 within h would differ
@@ -115,7 +102,7 @@ def test_solver_jacobian_matches_central_differences_float64():
         assert np.abs(J).max() > 0.1
         np.testing.assert_allclose(J, fd, atol=1e-7, rtol=0)
         # The scalar loss BFGS and Adam use: grad 0.5|r|^2 = J^T r.
-        g = np.asarray(jax.grad(lambda z: 0.5 * jnp.sum(problem.residual_z(z) ** 2))(z0))
+        g = np.asarray(jax.jit(jax.grad(lambda z: 0.5 * jnp.sum(problem.residual_z(z) ** 2)))(z0))
         np.testing.assert_allclose(g, fd.T @ np.asarray(residual(z0)), rtol=1e-6, atol=1e-9)
 
 
@@ -141,20 +128,23 @@ def test_robust_residuals_sum_to_rho(loss):
     assert np.all(np.isfinite(g)) and abs(g[41] - 1.0) < 1e-12  # slope 1 at r = 0, no NaN
 
 
-def test_mask_and_huber_ignore_a_corrupted_patch():
+def test_mask_and_huber_ignore_a_corrupted_patch_gauss_newton_and_lm():
     truth = load_scene(ball_dict(16))
     target = np.asarray(render(truth)).copy()
     target[6:9, 6:9] = 1.0  # a 3x3 outlier patch (e.g. a specular glint that is not in the model)
     start = {"materials.ball.diffuse": [0.2, 0.5, 0.5]}
     want = TRUTH["materials.ball.diffuse"]
     ones = np.ones((16, 16))
-    plain = fit(truth, target, start, mask=ones)
+    # Gauss-Newton for the two l2 fits (one compiled step for both), Levenberg-Marquardt for Huber.
+    plain = fit(truth, target, start, mask=ones, solver="gauss_newton")
     mask = ones.copy()
     mask[6:9, 6:9] = 0
-    masked = fit(truth, target, start, mask=mask)
+    masked = fit(truth, target, start, mask=mask, solver="gauss_newton")
     huber = fit(truth, target, start, loss="huber", loss_scale=0.02, mask=ones)
     # Masked: the rest of the image is noise-free, so the answer is exact to float32 noise.
-    assert masked.converged and rel_err(masked.values["materials.ball.diffuse"], want) < 1e-4
+    # (Gauss-Newton's convergence test may not pass at float32's noise floor, so check the error.)
+    assert rel_err(masked.values["materials.ball.diffuse"], want) < 1e-4, masked
+    assert masked.history[-1] < 1e-12
     # Plain least squares is pulled towards the bright patch (9 of ~150 sphere pixels);
     # Huber caps those residuals' influence at loss_scale and is several times closer.
     e_plain = rel_err(plain.values["materials.ball.diffuse"], want)
@@ -231,6 +221,10 @@ def test_parameter_without_effect_is_refused_before_iterating():
     # No object uses material "unused"; raytrace ignores the soft rasteriser's sigma.
     with pytest.raises(ValueError, match=r"materials\.unused\.diffuse\[0\].*render\.sigma.*exactly zero"):
         fit(scene, target, ["materials.ball.diffuse", "materials.unused.diffuse", "render.sigma"])
+    # Minimisers check the gradient of their first step instead (no Jacobian is built).
+    off = np.asarray(render(scene.with_value("materials.ball.diffuse", [0.5, 0.5, 0.5])))  # loss > 0
+    with pytest.raises(ValueError, match=r"materials\.unused\.diffuse\[0\].*gradient is exactly zero"):
+        fit(scene, off, ["materials.ball.diffuse", "materials.unused.diffuse"], solver="adam")
 
 
 # --- sRGB and the CLI ----------------------------------------------------------------------------
@@ -287,3 +281,85 @@ def test_png_target_is_decoded_with_the_srgb_eotf(tmp_path):
     np.testing.assert_allclose(img[..., 0], ((128 / 255 + 0.055) / 1.055) ** 2.4)
     with pytest.raises(ValueError, match=r"\.npy \(linear\) or \.png"):
         read_target(str(tmp_path / "t.exr"))
+
+
+# --- Pose from a silhouette (soft), albedo through the path tracer ---------------------------------
+
+
+def test_rotation_matrix_is_rodrigues_with_finite_gradient_at_identity():
+    from jaxgfx.fit import posed_vertices, rotation_matrix
+
+    def rodrigues(w):  # float64 numpy reference: exp of the skew matrix by its series
+        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        out, term = np.eye(3), np.eye(3)
+        for k in range(1, 30):
+            term = term @ K / k
+            out = out + term
+        return out
+
+    with jax.enable_x64(True):
+        for w in ([0.3, -0.4, 0.2], [1e-5, 2e-5, -1e-5], [0.0, 0.0, 0.0], [2.0, 0.5, -1.0]):
+            np.testing.assert_allclose(np.asarray(rotation_matrix(jnp.asarray(w))), rodrigues(np.array(w)),
+                                       atol=1e-12)
+        J = np.asarray(jax.jacfwd(rotation_matrix)(jnp.zeros(3)))
+        # d R / d w_k at 0 is the generator [e_k]x (so d R[2,1] / d w_0 = 1).
+        assert np.all(np.isfinite(J)) and abs(J[2, 1, 0] - 1) < 1e-12 and abs(J[1, 2, 0] + 1) < 1e-12
+        v = jnp.asarray(np.random.default_rng(0).normal(size=(5, 3)))
+        pose = jnp.asarray([0.3, -0.4, 0.2, 0.1, -0.05, 0.1])
+        moved = np.asarray(posed_vertices(v, pose))
+        # rigid: centroid moves by the translation, pairwise distances are kept
+        np.testing.assert_allclose(moved.mean(0), np.asarray(v).mean(0) + [0.1, -0.05, 0.1], atol=1e-12)
+        d0 = np.linalg.norm(np.asarray(v)[:, None] - np.asarray(v)[None], axis=-1)
+        np.testing.assert_allclose(np.linalg.norm(moved[:, None] - moved[None], axis=-1), d0, atol=1e-12)
+
+
+def box_dict(size=16):
+    from jaxgfx.geometry.mesh import cube
+
+    v, f = cube()
+    v = v * np.array([0.6, 0.35, 0.2])  # a box without rotational symmetries of small angle
+    return {"render": {"method": "soft", "width": size, "height": size, "sigma": 1e-3},
+            "camera": {"position": [0, 0, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40.0},
+            "materials": {"white": {"emission": [1, 1, 1], "diffuse": [0, 0, 0]}},
+            "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "white"}]}
+
+
+def test_mesh_pose_from_a_soft_silhouette():
+    from jaxgfx.fit import posed_vertices, silhouette
+
+    base = load_scene(box_dict())
+    truth_pose = np.array([0.25, -0.3, 0.15, 0.08, -0.05, 0.1])
+    truth = base.with_value("objects[0].vertices",
+                            posed_vertices(base.objects[0].vertices, jnp.asarray(truth_pose, jnp.float32)))
+    target = np.asarray(silhouette(truth))
+    with pytest.raises(ValueError, match="reverse mode"):  # soft has a custom_vjp: no forward mode
+        fit(base, target, ["objects[0].pose"], output="silhouette", max_steps=2)
+    res = fit(base, target, ["objects[0].pose"], solver="bfgs", output="silhouette", max_steps=100)
+    # Noise-free coverage target: the truth is the optimum; BFGS's float32 floor on this smooth
+    # (sigma = 1e-3, ~1 px wide edges) objective is ~1e-6 in the pose. 1e-3 rad / units is 1/250
+    # of the displacement recovered.
+    assert res.converged, res.message
+    np.testing.assert_allclose(res.values["objects[0].pose"], truth_pose, atol=1e-3)
+    with pytest.raises(ValueError, match="objects\\[0\\] is a Sphere"):
+        fit(load_scene(ball_dict(16)), np.zeros((16, 16, 3), np.float32), ["objects[0].pose"])
+
+
+def test_albedo_through_the_path_tracer_with_a_fixed_key():
+    d = {"render": {"method": "pathtrace", "width": 12, "height": 12, "spp": 4, "max_depth": 2},
+         "camera": {"position": [0, 0, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45.0},
+         "materials": {"ball": {"diffuse": [0.7, 0.45, 0.25]}, "lamp": {"emission": [40, 40, 40]}},
+         "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "ball"},
+                     {"type": "sphere", "center": [1.5, 1.5, 1.5], "radius": 0.3, "material": "lamp"}]}
+    scene = load_scene(d)
+    key = jax.random.key(7)
+    target = np.asarray(render(scene, key=key))
+    start = {"materials.ball.diffuse": [0.3, 0.3, 0.3]}
+    # Common random numbers: with the target's own key the objective's minimum is the truth
+    # exactly (max_depth 2 = direct light: the image is linear in the albedo), so the solver lands
+    # on it to float32 rounding. BFGS: the path tracer differentiates in reverse mode.
+    res = fit(scene, target, start, key=key, solver="bfgs", max_steps=40)
+    assert res.converged, res
+    assert rel_err(res.values["materials.ball.diffuse"], [0.7, 0.45, 0.25]) < 1e-4
+    # The same key every step: re-running gives the same answer bit for bit.
+    again = fit(scene, target, start, key=key, solver="bfgs", max_steps=40)
+    np.testing.assert_array_equal(again.values["materials.ball.diffuse"], res.values["materials.ball.diffuse"])
