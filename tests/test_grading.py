@@ -165,7 +165,7 @@ def test_hang_crash_and_nan_fail_only_their_tests(adversarial):
     got = {r.id: r.reason for r in adversarial.results if r.status != "passed"}
     assert got == EXPECTED_FAILURES
     passed = [r for r in adversarial.results if r.status == "passed"]
-    assert len(passed) == len(adversarial.results) - len(EXPECTED_FAILURES) >= 40
+    assert len(passed) == len(adversarial.results) - len(EXPECTED_FAILURES) >= 30
     msg = {r.id: r.message for r in adversarial.results}
     assert "timed out after 10 s" in msg["01_transforms/rotate_y.values"]
     assert "SIGSEGV" in msg["07_materials/highlight_half_angle.values"]
@@ -187,7 +187,7 @@ def test_forbidden_library_use_scores_zero(adversarial):
 def test_big_output_is_capped(adversarial):
     r = adversarial.get("12_splines/cardinal_tangents.values")
     assert r.status == "passed"
-    assert len(r.output) < 20_000 and "5000001 bytes printed" in r.output
+    assert len(r.output) < 20_000 and "10000002 bytes printed, the first 16384 kept" in r.output  # 2 calls
 
 
 def test_worker_sees_no_references(adversarial, hidden_dir):

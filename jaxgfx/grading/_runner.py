@@ -59,6 +59,7 @@ class GradeResult:
     seconds: float
     module_seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # worker wall time
     worker_cpu_seconds: float = 0.0  # CPU time of the workers that finished normally
+    notes: list[str] = dataclasses.field(default_factory=list)  # e.g. privileges could not be dropped
 
     @property
     def score(self) -> float:
@@ -209,6 +210,7 @@ class _Session:
         self._started: dict[int, float] = {}
         self._mark: dict[str, float] = {}
         self.cpu_seconds = 0.0
+        self.notes: list[str] = []
 
     # ---------------------------------------------------------------- results
 
@@ -356,7 +358,11 @@ class _Session:
         """Handle one message; False when the worker is finished."""
         ev = header.get("event")
         now = time.monotonic()
-        if ev == "import":
+        if ev == "note":
+            text = str(header.get("text", ""))[:500]
+            if text not in self.notes:
+                self.notes.append(text)
+        elif ev == "import":
             w.importing = str(header.get("module"))
             w.phase = "running"
             self._mark[w.importing] = time.perf_counter()
@@ -574,4 +580,4 @@ def run_submission(
     results = [session.results[i] for i in range(len(tests))]
     return GradeResult(submission=str(sub), results=results, seconds=time.perf_counter() - t0,
                        module_seconds={k: round(v, 3) for k, v in session.module_seconds.items()},
-                       worker_cpu_seconds=round(session.cpu_seconds, 3))
+                       worker_cpu_seconds=round(session.cpu_seconds, 3), notes=session.notes)

@@ -415,14 +415,37 @@ def _vm_bytes() -> int:
     return 0
 
 
-def _drop_privileges(user: str) -> None:
+def _readable_as(user: str, paths: list[str]) -> bool:
+    """Whether ``user`` can read the Python installation and the submission (checked with the
+    effective ids only, so that root can still switch back)."""
     import pwd
 
     pw = pwd.getpwnam(user)
+    os.setegid(pw.pw_gid)
+    os.seteuid(pw.pw_uid)
+    try:
+        return all(os.access(p, os.R_OK, effective_ids=True) for p in paths)
+    finally:
+        os.seteuid(0)
+        os.setegid(0)
+
+
+def _drop_privileges(user: str, paths: list[str]) -> str | None:
+    """Become ``user`` for good; returns a note when that would break imports (then stays)."""
+    import pwd
+
+    try:
+        pw = pwd.getpwnam(user)
+    except KeyError:
+        return f"no user {user!r}: workers ran with the grader's privileges"
+    if not _readable_as(user, paths):
+        return (f"the Python installation is not readable by {user!r} (e.g. under /root): workers ran "
+                "with the grader's privileges, so they could read the hidden references")
     os.setgroups([])
     os.setgid(pw.pw_gid)
     os.setuid(pw.pw_uid)
     os.environ["HOME"] = "/tmp"
+    return None
 
 
 def _import(name: str, path: str, timeout: float):
@@ -456,10 +479,19 @@ def worker_main(conn, job: dict) -> None:
     if mem:
         limit = _vm_bytes() + int(mem) * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    note = None
     if job.get("drop_user") and os.geteuid() == 0:
-        _drop_privileges(job["drop_user"])
+        import importlib.util as _u
+
+        paths = [os.path.dirname(jax.__file__), os.path.dirname(np.__file__), *job["modules"].values()]
+        spec = _u.find_spec("jax.experimental.multihost_utils")  # a lazily imported module
+        if spec is not None and spec.origin:
+            paths.append(spec.origin)
+        note = _drop_privileges(job["drop_user"], paths)
     _install_guards([n for t in job["tests"] for n in t.get("forbid", ())])
     capture.collect()
+    if note:
+        _send(conn, {"event": "note", "text": note})
     modules: dict[str, Any] = {}
     failed: set[str] = set()
     for test in job["tests"]:

@@ -123,8 +123,14 @@ def _compare_array(exp: np.ndarray, got: Any, p: dict, where: str, detail: bool)
         if detail:
             msg += (f"; largest error {float(err[worst]):.3g} at index {tuple(int(i) for i in worst)}: "
                     f"expected {_fmt_num(e[worst])}, got {_fmt_num(x[worst])}")
-            if e.size > 1:
+            if 1 < e.size <= 32:
                 msg += f"\n    expected {_fmt_values(e)}\n    got      {_fmt_values(x)}"
+            elif e.ndim >= 2 and e.size > 32:
+                # Images and other big arrays: the whole element (pixel, row) at the worst index.
+                sub = tuple(int(i) for i in worst[:-1])
+                msg += (f"\n    at {sub}: expected {_fmt_values(e[sub])}, got {_fmt_values(x[sub])}; "
+                        f"{int(bad.any(axis=-1).sum())} of {int(np.prod(e.shape[:-1]))} "
+                        f"{'pixels' if e.ndim == 3 else 'rows'} differ")
         raise Mismatch(msg, (exp, g))
 
 

@@ -50,6 +50,7 @@ def format_table(result: GradeResult, *, details: bool = True, width: int = 100)
     rows.append("  " + "-" * (len(header) - 2))
     rows.append(f"TOTAL  {_score(result.score)} / {_score(result.max_score)}   "
                 f"({n_pass} of {len(result.results)} tests passed, {result.seconds:.1f} s)")
+    rows += [f"note: {n}" for n in result.notes]
     out = "\n".join(rows)
     if details:
         fails = [r for r in result.results if r.status != "passed" and r.reason != "not_implemented"]
@@ -61,6 +62,8 @@ def format_table(result: GradeResult, *, details: bool = True, width: int = 100)
                 if r.output.strip():
                     out += "    printed:\n" + _indent(r.output.rstrip()[:2000], 6) + "\n"
             out += "\n" + f"TOTAL  {_score(result.score)} / {_score(result.max_score)}"
+    elif result.notes:
+        out += "\n" + f"TOTAL  {_score(result.score)} / {_score(result.max_score)}"
     return out
 
 
@@ -91,7 +94,8 @@ def results_json(result: GradeResult, *, output: str | None = None) -> dict:
     return {
         "score": result.score,
         "execution_time": round(result.seconds, 3),
-        "output": output if output is not None else f"{result.score:g} / {result.max_score:g} points",
+        "output": output if output is not None else f"{result.score:g} / {result.max_score:g} points"
+        + "".join(f"\nnote: {n}" for n in result.notes),
         "visibility": "visible",
         "stdout_visibility": "hidden",
         "tests": tests,
