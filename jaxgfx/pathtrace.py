@@ -29,20 +29,32 @@ Estimators (``render.estimator``), all unbiased:
 
 Point and directional lights are delta lights that no ray can hit; every estimator samples them
 with next-event estimation. Spheres are sampled by the cone of directions they subtend (by area
-from inside), bounded planes by area (Shirley et al. 1996). Meshes and infinite planes with
-emission are found by BRDF sampling only.
+from inside or on them), bounded planes by area (Shirley et al. 1996). Meshes and infinite planes
+with emission are found by BRDF sampling only.
 
 ``max_depth`` counts path segments as Mitsuba 3 does: 1 = emitters seen directly, 2 = direct
-lighting, ...; bounded paths run in a fixed-length ``lax.scan`` (reverse-differentiable with a
-fixed key), ``-1`` runs a ``lax.while_loop`` until Russian roulette (Arvo and Kirk 1990) ends
-every path. The survival probability is ``min(1, max throughput)``: with it the re-weighted
-throughput never exceeds 1, so even a closed room of albedo 0.99 keeps a finite variance
-(a survival cap below the albedo, such as pbrt's 0.95, gives such a room infinite variance).
+lighting, ...; ``-1`` = no limit: Russian roulette (Arvo and Kirk 1990) ends paths, with survival
+probability ``min(1, max throughput)`` from the third bounce on. With that rule the re-weighted
+throughput never exceeds 1, so even a closed room of albedo 0.99 keeps a finite variance (a cap
+below the albedo, such as pbrt's 0.95, gives such a room infinite variance).
 
-Samples are grouped into *wavefronts* of ``chunk`` samples of every pixel; a wavefront is one
-vectorised call of the per-ray kernel (``vmap``), and chunks are summed in sample order by a
-``lax.scan``. Each sample draws its random numbers from ``fold_in(key, sample_index)``, so
-:func:`render_progressive` (batches of chunks) gives the same image as :func:`render_pathtrace`.
+How the work is laid out (what made it fast on a CPU; see docs/pathtrace.md for the numbers):
+
+* Per-ray kernels are written for one ray with vectors as *triples of scalars* (:class:`V3`),
+  then ``vmap``-ed: every quantity becomes one flat array over rays (structure of arrays), which
+  XLA fuses into long vector loops. The same code on ``(N, 3)`` arrays ran 15x slower.
+* The scene's object list is static: intersection loops over the spheres and planes in Python
+  (unrolled), and a hit's material is chosen by a chain of selects, not a gather.
+* Random numbers come from a counter-based integer hash (:mod:`jaxgfx.sampling`), not threefry.
+* :func:`render_progressive` keeps one *lane* per pixel busy: when a lane's path ends it starts
+  its pixel's next sample in the same loop iteration (path regeneration), so no lane idles while
+  others finish long paths. :func:`render_pathtrace` traces ``chunk`` samples of every pixel in
+  a fixed-length ``lax.scan`` over bounces instead, which is reverse-differentiable with a fixed
+  key (unbounded depth uses the lanes: ``while_loop`` is not reverse-differentiable).
+
+Randomness and sums are defined per sample, so every layout gives the same image: sample ``s``
+of pixel ``p`` draws its numbers from ``fold_in(key, s)`` and ``p``, and a pixel's samples are
+summed in sample order, in groups of ``chunk`` (``acc = acc + (x_0 + ... + x_{c-1})``).
 """
 
 from __future__ import annotations
@@ -50,44 +62,123 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from . import sampling as S
-from ._safe import safe_normalize, safe_pow
+from ._safe import safe_pow
 from .accel import bvh_closest, moller_trumbore
-from .camera import film_points
 from .intersect import ray_epsilon
 from .scene._types import (
     ESTIMATORS,
     AmbientLight,
     DirectionalLight,
+    Mesh,
     Plane,
     PointLight,
     Scene,
     Sphere,
 )
-from .world import World, flatten
+from .world import World, flatten, scene_terms
 
 __all__ = [
     "render_pathtrace",
     "render_progressive",
     "render_pathtrace_sharded",
+    "render_pathtrace_scan",
     "radiance_samples",
     "plan",
     "Plan",
-    "MAX_UNBOUNDED_DEPTH",
+    "V3",
     "RR_START",
     "RAYS_PER_WAVEFRONT",
+    "MAX_UNBOUNDED_DEPTH",
 ]
 
-MAX_UNBOUNDED_DEPTH = 1 << 16  # a safety net for max_depth = -1; P(reaching it) is negligible
 RR_START = 3  # Russian roulette from the 3rd bounce on (max_depth = -1 only)
-RAYS_PER_WAVEFRONT = 1 << 15  # samples x pixels traced together; sets the chunk size
+RAYS_PER_WAVEFRONT = 1 << 15  # samples x pixels per scan wavefront; sets the chunk size
+MAX_UNBOUNDED_DEPTH = 1 << 20  # safety net for max_depth = -1; P(reaching it) is negligible
+
+
+# ----------------------------------------------------------------------------------------------
+# Vectors as triples of scalars
+
+
+class V3(NamedTuple):
+    """A 3-vector (or RGB colour) of three same-shaped arrays. Per-ray code uses scalars;
+    ``vmap`` turns each component into one flat array over rays."""
+
+    x: Array
+    y: Array
+    z: Array
+
+    @staticmethod
+    def of(a) -> V3:
+        a = jnp.asarray(a)
+        return V3(a[..., 0], a[..., 1], a[..., 2])
+
+    def __add__(self, o):  # type: ignore[override]
+        return V3(self.x + o.x, self.y + o.y, self.z + o.z)
+
+    def __sub__(self, o):
+        return V3(self.x - o.x, self.y - o.y, self.z - o.z)
+
+    def __neg__(self):
+        return V3(-self.x, -self.y, -self.z)
+
+    def scale(self, s) -> V3:
+        return V3(self.x * s, self.y * s, self.z * s)
+
+    def times(self, o) -> V3:
+        """Componentwise product (colours)."""
+        return V3(self.x * o.x, self.y * o.y, self.z * o.z)
+
+    def dot(self, o):
+        return self.x * o.x + self.y * o.y + self.z * o.z
+
+    def cross(self, o) -> V3:
+        return V3(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
+
+    def mean(self):
+        return (self.x + self.y + self.z) * (1.0 / 3.0)
+
+    def max(self):
+        return jnp.maximum(jnp.maximum(self.x, self.y), self.z)
+
+    def any_positive(self):
+        return (self.x > 0) | (self.y > 0) | (self.z > 0)
+
+    def stack(self):
+        return jnp.stack([self.x, self.y, self.z], -1)
+
+
+def _sel(c, a, b):
+    """``where`` for scalars, V3s and tuples alike."""
+    if isinstance(a, V3):
+        return V3(jnp.where(c, a.x, b.x), jnp.where(c, a.y, b.y), jnp.where(c, a.z, b.z))
+    return jnp.where(c, a, b)
+
+
+def _zero3(dtype) -> V3:
+    z = jnp.zeros((), dtype)
+    return V3(z, z, z)
+
+
+def _safe_unit(v: V3) -> V3:
+    """``v / |v|``; 0 for v = 0, with a finite gradient (double where)."""
+    sq = v.dot(v)
+    ok = sq > 0
+    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    return v.scale(inv)
+
+
+def _reflect(wo: V3, n: V3) -> V3:
+    return n.scale(2.0 * n.dot(wo)) - wo
 
 
 # ----------------------------------------------------------------------------------------------
@@ -96,26 +187,41 @@ RAYS_PER_WAVEFRONT = 1 << 15  # samples x pixels traced together; sets the chunk
 
 @dataclass(frozen=True)
 class Plan:
-    """Compile-time facts about a render, derived from the scene's static fields only."""
+    """Compile-time facts about a render, derived from the scene's static fields only.
+
+    Objects get global ids: spheres first (in scene order), then planes, then meshes; that id
+    is what a hit records. ``nee_lights`` lists what next-event estimation samples:
+    ``("point", i)`` / ``("directional", i)`` index ``scene.lights``; ``("sphere", k)`` /
+    ``("plane", k)`` index the world's sphere / plane arrays.
+    """
 
     height: int
     width: int
     spp: int
-    chunk: int  # samples per wavefront; divides spp
+    chunk: int  # samples per group of the canonical sum; divides spp
     max_depth: int  # -1: unbounded
     estimator: str
     sampler: str
-    # Lights for next-event estimation: ("point", i) / ("directional", i) index scene.lights;
-    # ("sphere", k) / ("plane", k) index the world's sphere / plane arrays.
+    n_spheres: int
+    n_planes: int
+    plane_bounded: tuple
+    mesh_ranges: tuple  # (first triangle, end) per mesh object
+    object_material: tuple  # material table index per object id
+    materials: tuple  # the material indices used (sorted)
     nee_lights: tuple
-    # world sphere/plane index -> slot in nee_lights, for the MIS weight of a BRDF-sampled hit.
-    sphere_slot: tuple
-    plane_slot: tuple
     terms: frozenset
+    has_accel: bool
 
     @property
     def n_chunks(self) -> int:
         return self.spp // self.chunk
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.object_material)
+
+    def emitter_object(self, kind: str, k: int) -> int:
+        return k if kind == "sphere" else self.n_spheres + k
 
 
 def _largest_divisor_at_most(n: int, limit: int) -> int:
@@ -129,6 +235,8 @@ def _largest_divisor_at_most(n: int, limit: int) -> int:
 def plan(scene: Scene, *, chunk: int | None = None) -> Plan:
     """The static plan of ``scene`` (raises ``ValueError`` for settings it cannot render)."""
     r = scene.render
+    if not isinstance(scene, Scene):
+        raise TypeError(f"pathtrace: expected a Scene from jaxgfx.load_scene, got {type(scene).__name__}")
     if r.estimator not in ESTIMATORS:
         raise ValueError(f"render.estimator: expected one of {ESTIMATORS}, got {r.estimator!r}")
     if r.sampler not in S.SAMPLERS:
@@ -140,10 +248,17 @@ def plan(scene: Scene, *, chunk: int | None = None) -> Plan:
     pixels = r.height * r.width
     if chunk is None:
         chunk = _largest_divisor_at_most(r.spp, RAYS_PER_WAVEFRONT // pixels)
-    elif chunk < 1 or r.spp % chunk:
-        raise ValueError(f"chunk: expected a divisor of render.spp = {r.spp}, got {chunk}")
+    elif not isinstance(chunk, int) or chunk < 1 or r.spp % chunk:
+        raise ValueError(f"chunk: expected a divisor of render.spp = {r.spp}, got {chunk!r}")
+    names = scene.material_names
     spheres = [o for o in scene.objects if isinstance(o, Sphere)]
     planes = [o for o in scene.objects if isinstance(o, Plane)]
+    meshes = [o for o in scene.objects if isinstance(o, Mesh)]
+    obj_mat = tuple(names.index(o.material) for o in (*spheres, *planes, *meshes))
+    ranges, start = [], 0
+    for m in meshes:
+        ranges.append((start, start + int(m.faces.shape[0])))
+        start += int(m.faces.shape[0])
     lights: list = []
     for i, lt in enumerate(scene.lights):
         if isinstance(lt, PointLight):
@@ -152,189 +267,226 @@ def plan(scene: Scene, *, chunk: int | None = None) -> Plan:
             lights.append(("directional", i))
         elif not isinstance(lt, AmbientLight):  # pragma: no cover - loader only makes these
             raise ValueError(f"lights[{i}]: pathtrace cannot sample a {type(lt).__name__}")
-    sphere_slot = [-1] * len(spheres)
-    plane_slot = [-1] * len(planes)
     if r.estimator in ("nee", "mis"):
         for k, o in enumerate(spheres):
             if "emission" in scene.materials[o.material].terms:
-                sphere_slot[k] = len(lights)
                 lights.append(("sphere", k))
         for k, o in enumerate(planes):
             if o.bounded and "emission" in scene.materials[o.material].terms:
-                plane_slot[k] = len(lights)
                 lights.append(("plane", k))
-    from .world import scene_terms
-
     return Plan(
         height=r.height, width=r.width, spp=r.spp, chunk=chunk, max_depth=r.max_depth,
-        estimator=r.estimator, sampler=r.sampler, nee_lights=tuple(lights),
-        sphere_slot=tuple(sphere_slot), plane_slot=tuple(plane_slot), terms=scene_terms(scene),
+        estimator=r.estimator, sampler=r.sampler, n_spheres=len(spheres), n_planes=len(planes),
+        plane_bounded=tuple(o.bounded for o in planes), mesh_ranges=tuple(ranges),
+        object_material=obj_mat, materials=tuple(sorted(set(obj_mat))), nee_lights=tuple(lights),
+        terms=scene_terms(scene), has_accel=scene.accel is not None,
     )
 
 
 # ----------------------------------------------------------------------------------------------
-# Intersection for one ray, with the primitive's identity (needed for MIS weights).
+# Intersection (one ray; static loop over objects)
 
 
-class _Hit(eqx.Module):
-    t: Float[Array, ""]
-    normal: Float[Array, "3"]  # geometric unit normal, not faced
-    material: Int[Array, ""]
-    kind: Int[Array, ""]  # 0 miss, 1 sphere, 2 plane, 3 triangle
-    index: Int[Array, ""]  # index within its kind
-    hit: Bool[Array, ""]
+class _Hit(NamedTuple):
+    t: Array  # inf on a miss
+    obj: Array  # object id, -1 on a miss
+    tri: Array  # triangle index for mesh hits (0 otherwise)
 
 
-def _dot(a, b):
-    return jnp.sum(a * b, axis=-1)
-
-
-def _sphere_roots(center, radius, o, d):
-    """Both ray parameters of the sphere(s), inf where missed (Ray Tracing Gems ch. 7 form)."""
-    oc = o - center
-    b = _dot(oc, d)
-    c = _dot(oc, oc) - radius * radius
-    h = oc - b[..., None] * d
-    disc = radius * radius - _dot(h, h)
+def _sphere_t(c: V3, r, o: V3, d: V3, t_min):
+    """Nearest root above t_min of |o + t d - c| = r (unit d), inf if none. The discriminant
+    r^2 - |oc - (oc.d) d|^2 keeps its precision for small, far spheres (Ray Tracing Gems ch. 7)
+    and the near root uses the stable form c / q."""
+    oc = o - c
+    b = oc.dot(d)
+    cc = oc.dot(oc) - r * r
+    h = oc - d.scale(b)
+    disc = r * r - h.dot(h)
     ok = disc >= 0
     sq = jnp.sqrt(jnp.where(ok, disc, 0.0))
-    q = -b - jnp.where(b >= 0, sq, -sq)  # stable root (no cancellation)
-    q_safe = jnp.where(q == 0, 1.0, q)
-    t1 = jnp.where(q == 0, 0.0, c / q_safe)
+    q = -b - jnp.where(b >= 0, sq, -sq)
+    t1 = jnp.where(q == 0, 0.0, cc / jnp.where(q == 0, 1.0, q))
     lo, hi = jnp.minimum(t1, q), jnp.maximum(t1, q)
-    inf = jnp.asarray(jnp.inf, o.dtype)
-    return jnp.where(ok, lo, inf), jnp.where(ok, hi, inf)
+    t = jnp.where(lo > t_min, lo, jnp.where(hi > t_min, hi, jnp.inf))
+    return jnp.where(ok, t, jnp.inf)
 
 
-def _intersect(world: World, accel, o, d, t_min, t_max) -> _Hit:
-    """Closest hit of one ray with t in (t_min, t_max); ``d`` is a unit vector."""
-    dtype = o.dtype
+def _intersect(sp: Plan, world: World, accel, o: V3, d: V3, t_min, t_max) -> _Hit:
+    """Closest hit with t in (t_min, t_max); ``d`` a unit vector."""
+    dtype = o.x.dtype
     inf = jnp.asarray(jnp.inf, dtype)
-    best_t, best_n = inf, jnp.zeros(3, dtype)
-    best_m, best_kind, best_idx = jnp.int32(0), jnp.int32(0), jnp.int32(0)
-
-    if world.sphere_radius.shape[0]:
-        lo, hi = _sphere_roots(world.sphere_center, world.sphere_radius, o, d)
-        lo = jnp.where(lo > t_min, lo, inf)
-        hi = jnp.where(hi > t_min, hi, inf)
-        ts = jnp.minimum(lo, hi)
-        k = jnp.argmin(ts)
-        t = ts[k]
-        take = t < jnp.minimum(best_t, t_max)
-        t_safe = jnp.where(take, t, 0.0)  # double where: no inf * 0 in the gradient
-        n = (o + t_safe * d - world.sphere_center[k]) / world.sphere_radius[k]
-        best_t = jnp.where(take, t, best_t)
-        best_n = jnp.where(take, n, best_n)
-        best_m = jnp.where(take, world.sphere_material[k].astype(jnp.int32), best_m)
-        best_kind = jnp.where(take, jnp.int32(1), best_kind)
-        best_idx = jnp.where(take, k.astype(jnp.int32), best_idx)
-
-    if world.plane_point.shape[0]:
-        denom = _dot(world.plane_normal, d)
-        ok = jnp.abs(denom) > 1e-12
-        ts = _dot(world.plane_point - o, world.plane_normal) / jnp.where(ok, denom, 1.0)
-        rel = o + ts[:, None] * d - world.plane_point
-        bitangent = jnp.cross(world.plane_normal, world.plane_tangent)
-        u = _dot(rel, world.plane_tangent)
-        v = _dot(rel, bitangent)
-        inside = ~world.plane_bounded | ((jnp.abs(u) <= world.plane_size) & (jnp.abs(v) <= world.plane_size))
-        ts = jnp.where(ok & inside & (ts > t_min), ts, inf)
-        k = jnp.argmin(ts)
-        t = ts[k]
-        take = t < jnp.minimum(best_t, t_max)
-        best_t = jnp.where(take, t, best_t)
-        best_n = jnp.where(take, world.plane_normal[k], best_n)
-        best_m = jnp.where(take, world.plane_material[k], best_m)
-        best_kind = jnp.where(take, jnp.int32(2), best_kind)
-        best_idx = jnp.where(take, k.astype(jnp.int32), best_idx)
-
-    if world.triangles.shape[0]:
-        if accel is not None:
-            k, _ = bvh_closest(accel, o, d, t_min, jnp.minimum(best_t, t_max))
+    best_t, best_obj, best_tri = inf, jnp.int32(-1), jnp.int32(0)
+    for k in range(sp.n_spheres):
+        t = _sphere_t(V3.of(world.sphere_center[k]), world.sphere_radius[k], o, d, t_min)
+        take = t < best_t
+        best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(k), best_obj)
+    for k in range(sp.n_planes):
+        n = V3.of(world.plane_normal[k])
+        pt = V3.of(world.plane_point[k])
+        denom = n.dot(d)
+        ok = denom != 0
+        t = (pt - o).dot(n) / jnp.where(ok, denom, 1.0)
+        good = ok & (t > t_min)
+        if sp.plane_bounded[k]:
+            rel = o + d.scale(jnp.where(good, t, 0.0)) - pt
+            tan = V3.of(world.plane_tangent[k])
+            u, v = rel.dot(tan), rel.dot(n.cross(tan))
+            size = world.plane_size[k]
+            good = good & (jnp.abs(u) <= size) & (jnp.abs(v) <= size)
+        t = jnp.where(good, t, inf)
+        take = t < best_t
+        best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(sp.n_spheres + k), best_obj)
+    if sp.mesh_ranges:
+        o3, d3 = o.stack(), d.stack()
+        if sp.has_accel:
+            k, _ = bvh_closest(accel, o3, d3, t_min, jnp.minimum(best_t, t_max))
             found = k >= 0
-            k = jnp.maximum(k, 0)
-            tri = world.triangles[k]
-            e1, e2 = tri[1] - tri[0], tri[2] - tri[0]
-            ng = jnp.cross(e1, e2)
-            den = _dot(ng, d)
-            okd = jnp.abs(den) > 0
-            t = jnp.where(found & okd, _dot(tri[0] - o, ng) / jnp.where(okd, den, 1.0), inf)
+            k = jnp.maximum(k, 0).astype(jnp.int32)
+            t = jnp.where(found, _triangle_plane_t(world.triangles[k], o, d), inf)
         else:
             eps = 1e-12 if dtype == jnp.float64 else 1e-9
-            ts, _, _ = moller_trumbore(o, d, world.triangles, eps)
+            ts, _, _ = moller_trumbore(o3, d3, world.triangles, eps)
             ts = jnp.where(ts > t_min, ts, inf)
-            k = jnp.argmin(ts)
+            k = jnp.argmin(ts).astype(jnp.int32)
             t = ts[k]
-            tri = world.triangles[k]
-            ng = jnp.cross(tri[1] - tri[0], tri[2] - tri[0])
-        take = t < jnp.minimum(best_t, t_max)
+        mesh_obj = jnp.int32(sp.n_spheres + sp.n_planes)
+        for j, (start, _) in enumerate(sp.mesh_ranges[1:], start=1):
+            mesh_obj = jnp.where(k >= start, jnp.int32(sp.n_spheres + sp.n_planes + j), mesh_obj)
+        take = t < best_t
         best_t = jnp.where(take, t, best_t)
-        best_n = jnp.where(take, safe_normalize(ng), best_n)
-        best_m = jnp.where(take, world.triangle_material[k], best_m)
-        best_kind = jnp.where(take, jnp.int32(3), best_kind)
-        best_idx = jnp.where(take, k.astype(jnp.int32), best_idx)
-
+        best_obj = jnp.where(take, mesh_obj, best_obj)
+        best_tri = jnp.where(take, k, best_tri)
     hit = best_t < t_max
-    return _Hit(best_t, best_n, best_m, best_kind, best_idx, hit)
+    return _Hit(jnp.where(hit, best_t, inf), jnp.where(hit, best_obj, -1), best_tri)
 
 
-def _occluded(world, accel, o, d, dist) -> Bool[Array, ""]:
+def _triangle_plane_t(tri, o: V3, d: V3):
+    """Distance to the plane of the triangle the BVH chose (differentiable in the vertices)."""
+    v0, v1, v2 = V3.of(tri[0]), V3.of(tri[1]), V3.of(tri[2])
+    n = (v1 - v0).cross(v2 - v0)
+    den = n.dot(d)
+    ok = den != 0
+    return jnp.where(ok, (v0 - o).dot(n) / jnp.where(ok, den, 1.0), jnp.inf)
+
+
+def _geometric_normal(sp: Plan, world: World, h: _Hit, p: V3) -> V3:
+    """Unit geometric normal at the hit point ``p`` of object ``h.obj`` (not yet faced)."""
+    dtype = p.x.dtype
+    n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
+    for k in range(sp.n_spheres):
+        ns = (p - V3.of(world.sphere_center[k])).scale(1.0 / world.sphere_radius[k])
+        n = _sel(h.obj == k, ns, n)
+    for k in range(sp.n_planes):
+        n = _sel(h.obj == sp.n_spheres + k, V3.of(world.plane_normal[k]), n)
+    if sp.mesh_ranges:
+        tri = world.triangles[h.tri]
+        v0, v1, v2 = V3.of(tri[0]), V3.of(tri[1]), V3.of(tri[2])
+        nm = _safe_unit((v1 - v0).cross(v2 - v0))
+        n = _sel(h.obj >= sp.n_spheres + sp.n_planes, nm, n)
+    return n
+
+
+def _occluded(sp, world, accel, o: V3, d: V3, dist):
     """Whether anything lies between ``o`` and ``o + dist d`` (the end point excluded)."""
-    eps = ray_epsilon(o.dtype)
-    return _intersect(world, accel, o, d, eps, dist * (1 - 10 * eps)).hit
+    eps = ray_epsilon(o.x.dtype)
+    return _intersect(sp, world, accel, o, d, eps, dist * (1 - 10 * eps)).obj >= 0
 
 
-def _offset(p, n):
-    """Move a secondary ray's origin off the surface along ``n`` (scaled to the coordinates'
-    magnitude, as in :mod:`jaxgfx.raytrace`)."""
-    scale = jnp.maximum(1.0, jnp.max(jnp.abs(p)))
-    return p + n * (ray_epsilon(p.dtype) * scale)
+def _offset(p: V3, n: V3) -> V3:
+    """Move a secondary ray's origin off the surface along ``n``, scaled to the coordinates'
+    magnitude (as :mod:`jaxgfx.raytrace` does) so that large scenes do not self-intersect."""
+    scale = jnp.maximum(1.0, jnp.maximum(jnp.maximum(jnp.abs(p.x), jnp.abs(p.y)), jnp.abs(p.z)))
+    return p + n.scale(ray_epsilon(p.x.dtype) * scale)
 
 
 # ----------------------------------------------------------------------------------------------
-# The BSDF: diffuse + normalised Phong (the non-delta part), mirror and dielectric (delta lobes).
+# Materials: the hit's parameters by a select chain over the materials in use
 
 
-def _lobe_weights(mat, terms):
-    """Albedo-like weights (mean over RGB) of the lobes present, used to choose one."""
-    zero = jnp.zeros((), mat.diffuse.dtype)
-    w_d = jnp.mean(mat.diffuse) if "diffuse" in terms else zero
-    w_s = jnp.mean(mat.specular) if "specular" in terms else zero
-    w_m = jnp.mean(mat.mirror) if "mirror" in terms else zero
-    w_t = jnp.mean(mat.transmission) if "transmission" in terms else zero
-    return w_d, w_s, w_m, w_t
+class _Mat(NamedTuple):
+    emission: V3
+    diffuse: V3
+    specular: V3
+    shininess: Array
+    mirror: V3
+    transmission: V3
+    ior: Array
+    p_smooth: Array  # probability of choosing the non-delta lobes (diffuse + Phong)
+    p_mirror: Array
+    p_trans: Array
+    q_diffuse: Array  # within the non-delta lobes: probability of the diffuse one
 
 
-def _eval_smooth(mat, terms, n, wo, wi) -> Float[Array, "3"]:
+def _material_consts(sp: Plan, world: World, m: int) -> _Mat:
+    mt, terms = world.materials, sp.terms
+    dtype = mt.diffuse.dtype
+    zero = jnp.zeros((), dtype)
+    z3 = _zero3(dtype)
+    diffuse = V3.of(mt.diffuse[m]) if "diffuse" in terms else z3
+    specular = V3.of(mt.specular[m]) if "specular" in terms else z3
+    mirror = V3.of(mt.mirror[m]) if "mirror" in terms else z3
+    trans = V3.of(mt.transmission[m]) if "transmission" in terms else z3
+    w_d, w_s, w_m, w_t = diffuse.mean(), specular.mean(), mirror.mean(), trans.mean()
+    total = w_d + w_s + w_m + w_t
+    inv = jnp.where(total > 0, 1.0 / jnp.where(total > 0, total, 1.0), 0.0)
+    smooth = w_d + w_s
+    return _Mat(
+        emission=V3.of(mt.emission[m]) if "emission" in terms else z3,
+        diffuse=diffuse, specular=specular, shininess=mt.shininess[m] if "specular" in terms else zero,
+        mirror=mirror, transmission=trans, ior=mt.ior[m],
+        p_smooth=smooth * inv, p_mirror=w_m * inv, p_trans=w_t * inv,
+        q_diffuse=jnp.where(smooth > 0, w_d / jnp.where(smooth > 0, smooth, 1.0), 1.0),
+    )
+
+
+def _material_at(sp: Plan, consts: dict, obj) -> _Mat:
+    """The material of object ``obj`` (any object id; misses get the first material)."""
+    mats = sp.materials
+    out = consts[mats[0]]
+    if len(mats) == 1:
+        return out
+    mat_idx = jnp.int32(sp.object_material[0])
+    for j, m in enumerate(sp.object_material[1:], start=1):
+        mat_idx = jnp.where(obj == j, jnp.int32(m), mat_idx)
+    for m in mats[1:]:
+        out = jax.tree.map(lambda a, b, m=m: jnp.where(mat_idx == m, a, b), consts[m], out)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The BSDF: diffuse + normalised Phong (the non-delta part), mirror and dielectric (delta lobes)
+
+
+def _eval_smooth(terms, mat: _Mat, n: V3, wo: V3, wi: V3) -> V3:
     """``f_s(wi, wo)`` of the non-delta lobes (reflection only: 0 below the surface)."""
-    cos_i = _dot(n, wi)
-    out = jnp.zeros(3, n.dtype)
+    cos_i = n.dot(wi)
+    dtype = cos_i.dtype
+    f = _zero3(dtype)
     if "diffuse" in terms:
-        out = out + mat.diffuse / np.pi
+        f = f + mat.diffuse.scale(1.0 / np.pi)
     if "specular" in terms:
-        wr = 2.0 * _dot(n, wo) * n - wo
-        f = mat.shininess
-        out = out + mat.specular * ((f + 2.0) / (2 * np.pi) * safe_pow(_dot(wr, wi), f))
-    return jnp.where(cos_i > 0, out, 0.0)
+        e = mat.shininess
+        lobe = (e + 2.0) * (1.0 / (2 * np.pi)) * safe_pow(_reflect(wo, n).dot(wi), e)
+        f = f + mat.specular.scale(lobe)
+    return f.scale(jnp.where(cos_i > 0, 1.0, 0.0))
 
 
-def _pdf_smooth(estimator, mat, terms, n, wo, wi) -> Float[Array, ""]:
+def _pdf_smooth(estimator, terms, mat: _Mat, n: V3, wo: V3, wi: V3):
     """Density (solid angle) of the non-delta sampling strategy, given that it was chosen."""
-    cos_i = _dot(n, wi)
+    cos_i = n.dot(wi)
     if estimator == "uniform":
         return S.uniform_hemisphere_pdf(cos_i)
     if estimator == "cosine" or "specular" not in terms:
         return S.cosine_hemisphere_pdf(cos_i)
-    w_d, w_s, _, _ = _lobe_weights(mat, terms)
-    wr = 2.0 * _dot(n, wo) * n - wo
-    p_spec = S.phong_lobe_pdf(_dot(wr, wi), mat.shininess)
-    p = (w_d * S.cosine_hemisphere_pdf(cos_i) + w_s * p_spec) / jnp.where(w_d + w_s > 0, w_d + w_s, 1.0)
+    p_spec = S.phong_lobe_pdf(_reflect(wo, n).dot(wi), mat.shininess)
+    p = mat.q_diffuse * S.cosine_hemisphere_pdf(cos_i) + (1.0 - mat.q_diffuse) * p_spec
     return jnp.where(cos_i > 0, p, 0.0)
 
 
 def _fresnel_dielectric(cos_i, eta):
     """Unpolarised Fresnel reflectance of a smooth dielectric; ``eta = n_from / n_to``,
-    ``cos_i`` the (positive) cosine on the incident side. 1 on total internal reflection."""
+    ``cos_i`` the (positive) cosine on the incident side; 1 on total internal reflection.
+    Returns ``(F, cos_t)``."""
     sin2_t = eta * eta * jnp.maximum(0.0, 1.0 - cos_i * cos_i)
     tir = sin2_t >= 1.0
     cos_t = jnp.sqrt(jnp.maximum(0.0, 1.0 - jnp.where(tir, 0.0, sin2_t)))
@@ -345,76 +497,69 @@ def _fresnel_dielectric(cos_i, eta):
     return jnp.where(tir, 1.0, 0.5 * (rs * rs + rp * rp)), cos_t
 
 
-class _Scatter(eqx.Module):
-    origin: Float[Array, "3"]
-    direction: Float[Array, "3"]
-    weight: Float[Array, "3"]  # f cos / pdf (or the delta lobe's weight / its probability)
-    pdf: Float[Array, ""]  # solid-angle density of the strategy for MIS (0 for delta lobes)
-    delta: Bool[Array, ""]
-    ok: Bool[Array, ""]
+class _Scatter(NamedTuple):
+    origin: V3
+    direction: V3
+    weight: V3  # f cos / pdf, or the delta lobe's weight over its probability
+    pdf: Array  # solid-angle density for MIS (0 for delta lobes)
+    delta: Array
+    ok: Array
 
 
-def _scatter(estimator, terms, mat, u, p, n, ng, d) -> _Scatter:
-    """Sample the next direction at ``p`` (faced normal ``n``, geometric ``ng``, incoming ``d``)."""
-    dtype = p.dtype
+def _scatter(estimator, terms, mat: _Mat, u, p: V3, n: V3, ng: V3, d: V3) -> _Scatter:
+    """Sample the next direction at ``p`` (faced normal ``n``, geometric ``ng``, incoming ``d``).
+
+    ``u`` = (two numbers for the direction, the lobe choice, the Fresnel choice)."""
+    dtype = p.x.dtype
     wo = -d
-    w_d, w_s, w_m, w_t = _lobe_weights(mat, terms)
-    total = w_d + w_s + w_m + w_t
-    ok = total > 0
-    inv_total = 1.0 / jnp.where(ok, total, 1.0)
-    p_smooth = (w_d + w_s) * inv_total
-    p_mirror = w_m * inv_total
-    u_lobe = u[2]
+    u0, u1, u_lobe, u_fresnel = u
+    ok = (mat.p_smooth + mat.p_mirror + mat.p_trans) > 0
     p_off = _offset(p, n)
-
-    smooth = ("diffuse" in terms) or ("specular" in terms)
-    # Non-delta lobes.
-    if smooth:
+    false = jnp.asarray(False)
+    zero = jnp.zeros((), dtype)
+    has_smooth = ("diffuse" in terms) or ("specular" in terms)
+    has_delta = ("mirror" in terms) or ("transmission" in terms)
+    if has_smooth:
         if estimator == "uniform":
-            wi = S.to_world(S.square_to_uniform_hemisphere(u[:2]), n)
+            wi = V3(*S.to_world_xyz(*S.uniform_hemisphere_xyz(u0, u1), *n))
         elif estimator == "cosine" or "specular" not in terms:
-            wi = S.to_world(S.square_to_cosine_hemisphere(u[:2]), n)
+            wi = V3(*S.to_world_xyz(*S.cosine_hemisphere_xyz(u0, u1), *n))
         else:
-            # Choose diffuse or Phong by their weights, reusing the lobe number rescaled.
-            u_sub = u_lobe / jnp.where(p_smooth > 0, p_smooth, 1.0)
-            pick_diffuse = u_sub * (w_d + w_s) < w_d
-            wi_d = S.to_world(S.square_to_cosine_hemisphere(u[:2]), n)
-            wr = 2.0 * _dot(n, wo) * n - wo
-            wi_s = S.to_world(S.square_to_phong_lobe(u[:2], mat.shininess), wr)
-            wi = jnp.where(pick_diffuse, wi_d, wi_s)
-        cos_i = _dot(n, wi)
-        pdf = p_smooth * _pdf_smooth(estimator, mat, terms, n, wo, wi)
-        f = _eval_smooth(mat, terms, n, wo, wi)
+            # Diffuse or Phong by their weights, reusing the lobe number rescaled to [0, 1).
+            u_sub = u_lobe / jnp.where(mat.p_smooth > 0, mat.p_smooth, 1.0)
+            wi_d = V3(*S.to_world_xyz(*S.cosine_hemisphere_xyz(u0, u1), *n))
+            wr = _reflect(wo, n)
+            wi_s = V3(*S.to_world_xyz(*S.phong_lobe_xyz(u0, u1, mat.shininess), *wr))
+            wi = _sel(u_sub < mat.q_diffuse, wi_d, wi_s)
+        cos_i = n.dot(wi)
+        pdf = mat.p_smooth * _pdf_smooth(estimator, terms, mat, n, wo, wi)
+        f = _eval_smooth(terms, mat, n, wo, wi)
         good = (cos_i > 0) & (pdf > 0)
-        weight_s = jnp.where(good, f * cos_i / jnp.where(good, pdf, 1.0), 0.0)
-        out = _Scatter(p_off, wi, weight_s, jnp.where(good, pdf, 0.0), jnp.asarray(False), ok & good)
-        if not (("mirror" in terms) or ("transmission" in terms)):
+        weight = f.scale(jnp.where(good, cos_i / jnp.where(good, pdf, 1.0), 0.0))
+        out = _Scatter(p_off, wi, weight, jnp.where(good, pdf, 0.0), false, ok & good)
+        if not has_delta:
             return out
     else:
-        zero3 = jnp.zeros(3, dtype)
-        out = _Scatter(p_off, n, zero3, jnp.zeros((), dtype), jnp.asarray(False), jnp.asarray(False))
-
-    choose_smooth = u_lobe < p_smooth
+        out = _Scatter(p_off, n, _zero3(dtype), zero, false, false)
+    choose_smooth = u_lobe < mat.p_smooth
     if "mirror" in terms:
-        take = ~choose_smooth & (u_lobe < p_smooth + p_mirror)
-        wm = mat.mirror / jnp.where(p_mirror > 0, p_mirror, 1.0)
-        mirror = _Scatter(p_off, 2.0 * _dot(n, wo) * n - wo, wm, jnp.zeros((), dtype), jnp.asarray(True), ok)
+        take = ~choose_smooth & (u_lobe < mat.p_smooth + mat.p_mirror)
+        wm = mat.mirror.scale(1.0 / jnp.where(mat.p_mirror > 0, mat.p_mirror, 1.0))
+        mirror = _Scatter(p_off, _reflect(wo, n), wm, zero, jnp.asarray(True), ok)
         out = jax.tree.map(lambda a, b: jnp.where(take, a, b), mirror, out)
     if "transmission" in terms:
-        take = u_lobe >= p_smooth + p_mirror
-        p_trans = w_t * inv_total
-        entering = _dot(ng, d) < 0
+        take = u_lobe >= mat.p_smooth + mat.p_mirror
+        entering = ng.dot(d) < 0
         eta = jnp.where(entering, 1.0 / mat.ior, mat.ior)  # n_from / n_to along the camera path
-        cos_i = jnp.abs(_dot(n, wo))
+        cos_i = jnp.abs(n.dot(wo))
         fr, cos_t = _fresnel_dielectric(cos_i, eta)
-        reflect = u[3] < fr
-        wr = 2.0 * _dot(n, wo) * n - wo
-        wt = safe_normalize(eta * d + (eta * cos_i - cos_t) * n)  # Snell, n faces wo
-        # Radiance is compressed by (n_to/n_from)^2 entering a denser medium (pbrt 8.2).
-        scale = jnp.where(reflect, 1.0, eta * eta)
-        wtw = mat.transmission * scale / jnp.where(p_trans > 0, p_trans, 1.0)
-        origin = jnp.where(reflect, p_off, _offset(p, -n))
-        trans = _Scatter(origin, jnp.where(reflect, wr, wt), wtw, jnp.zeros((), dtype), jnp.asarray(True), ok)
+        refl = u_fresnel < fr
+        wt = _safe_unit(d.scale(eta) + n.scale(eta * cos_i - cos_t))  # Snell, n faces wo
+        # Radiance is compressed by (n_from/n_to)^2 on refraction (pbrt 3rd ed., 8.2.3).
+        scale = jnp.where(refl, 1.0, eta * eta) / jnp.where(mat.p_trans > 0, mat.p_trans, 1.0)
+        origin = _sel(refl, p_off, _offset(p, -n))
+        trans = _Scatter(origin, _sel(refl, _reflect(wo, n), wt), mat.transmission.scale(scale),
+                         zero, jnp.asarray(True), ok)
         out = jax.tree.map(lambda a, b: jnp.where(take, a, b), trans, out)
     return out
 
@@ -423,124 +568,119 @@ def _scatter(estimator, terms, mat, u, p, n, ng, d) -> _Scatter:
 # Lights
 
 
-def _sphere_cone(c, r, p, on_sphere):
-    """``(inside, 1 - cos_max, dist to centre^2)`` of the cone that sphere (c, r) subtends at
-    p. A point on the sphere itself counts as inside (its own sphere fills a hemisphere, and
-    the near intersection would be the point itself), whatever the rounding of |p - c|."""
+def _sphere_cone(c: V3, r, p: V3, on_sphere):
+    """``(inside, 1 - cos_max)`` of the cone that sphere (c, r) subtends at p. A point on the
+    sphere itself counts as inside (its sphere fills a hemisphere there, and the near
+    intersection would be the point itself), whatever the rounding of |p - c|."""
     oc = c - p
-    dc2 = _dot(oc, oc)
+    dc2 = oc.dot(oc)
     inside = on_sphere | (dc2 <= r * r)
     sin2 = jnp.where(inside, 0.0, r * r / jnp.where(inside, 1.0, dc2))
     cos_max = jnp.sqrt(jnp.maximum(0.0, 1.0 - sin2))
-    return inside, sin2 / (1.0 + cos_max), dc2
+    return inside, jnp.where(inside, 1.0, sin2 / (1.0 + cos_max))
 
 
-def _light_pdf_at_hit(plan_: Plan, world: World, prev_p, prev_kind, prev_index, d, h: _Hit, x):
+def _light_pdf_at_hit(sp: Plan, world: World, prev_p: V3, prev_obj, d: V3, h: _Hit, x: V3, ng: V3):
     """Solid-angle density with which next-event estimation at the previous vertex ``prev_p``
-    (on primitive ``prev_kind``/``prev_index``) would have chosen the direction ``d`` that
-    reached the emitter hit ``h`` at point ``x``; 0 if that emitter is not sampled. It repeats the sampling
-    code's geometry exactly (same point, same inside/outside rule), as MIS requires."""
-    k_lights = len(plan_.nee_lights)
-    pdf = jnp.zeros((), prev_p.dtype)
-    if k_lights == 0:
-        return pdf
-    for k, slot in enumerate(plan_.sphere_slot):
-        if slot < 0:
-            continue
-        c, r = world.sphere_center[k], world.sphere_radius[k]
-        on = (prev_kind == 1) & (prev_index == k)
-        inside, omc, _ = _sphere_cone(c, r, prev_p, on)
-        pc = S.cone_pdf(jnp.where(inside, 1.0, omc))
-        dist2 = _dot(x - prev_p, x - prev_p)
-        cos_l = jnp.abs(_dot(h.normal, d))
-        pa = dist2 / (4 * np.pi * r * r * jnp.where(cos_l > 0, cos_l, 1.0))
-        mine = (h.kind == 1) & (h.index == k)
-        pdf = jnp.where(mine, jnp.where(inside, pa, pc), pdf)
-    for k, slot in enumerate(plan_.plane_slot):
-        if slot < 0:
-            continue
-        s = world.plane_size[k]
-        dist2 = _dot(x - prev_p, x - prev_p)
-        cos_l = jnp.abs(_dot(world.plane_normal[k], d))
-        pa = dist2 / (4 * s * s * jnp.where(cos_l > 0, cos_l, 1.0))
-        mine = (h.kind == 2) & (h.index == k)
-        pdf = jnp.where(mine, pa, pdf)
-    return pdf / k_lights
+    (on object ``prev_obj``) would have chosen the direction ``d`` that reached the emitter
+    hit ``h`` at ``x`` (geometric normal ``ng``); 0 if that emitter is not sampled. It repeats
+    the sampling code's geometry exactly (same point, same inside rule), as MIS requires."""
+    k_lights = len(sp.nee_lights)
+    pdf = jnp.zeros((), x.x.dtype)
+    to = x - prev_p
+    dist2 = to.dot(to)
+    cos_l = jnp.abs(ng.dot(d))
+    inv_cos = 1.0 / jnp.where(cos_l > 0, cos_l, 1.0)
+    for kind, k in sp.nee_lights:
+        obj = sp.emitter_object(kind, k) if kind in ("sphere", "plane") else None
+        if kind == "sphere":
+            c, r = V3.of(world.sphere_center[k]), world.sphere_radius[k]
+            inside, omc = _sphere_cone(c, r, prev_p, prev_obj == obj)
+            pa = dist2 * inv_cos / (4 * np.pi * r * r)
+            pdf = jnp.where(h.obj == obj, jnp.where(inside, pa, S.cone_pdf(omc)), pdf)
+        elif kind == "plane":
+            s = world.plane_size[k]
+            pdf = jnp.where(h.obj == obj, dist2 * inv_cos / (4 * s * s), pdf)
+    return pdf * (1.0 / k_lights)
 
 
-def _sample_light(plan_: Plan, scene: Scene, world: World, u, p, kind_here, index_here):
-    """One light chosen uniformly, and a point or direction on it, seen from the vertex ``p``
-    (which lies on primitive ``kind_here``/``index_here``).
+def _sample_light(sp: Plan, scene: Scene, world: World, u, p: V3, obj_here):
+    """One light chosen uniformly and a point or direction on it, seen from vertex ``p`` (on
+    object ``obj_here``).
 
-    Returns ``(wi, dist, radiance_over_pdf (3,), pdf (solid angle, incl. the choice), delta)``.
-    """
-    dtype = p.dtype
-    lights = plan_.nee_lights
-    k_lights = len(lights)
-    choice = jnp.minimum((u[2] * k_lights).astype(jnp.int32), k_lights - 1)
+    Returns ``(wi, dist, colour, scale, pdf, delta)``: the light's contribution before the BRDF
+    and cosine is ``colour * scale``, with ``colour`` the emitted radiance or intensity (times
+    the number of lights, for the uniform choice) and ``scale`` the geometric part (1 / pdf for
+    area lights, 1 / d^2 for point lights); ``pdf`` is the solid-angle density including the
+    choice (0 for delta lights)."""
+    dtype = p.x.dtype
+    u0, u1, u_choice, _ = u
+    k_lights = len(sp.nee_lights)
     cands = []
-    for kind, i in lights:
+    zero = jnp.zeros((), dtype)
+    one = jnp.ones((), dtype)
+    for kind, i in sp.nee_lights:
         if kind == "point":
             lt = scene.lights[i]
-            to = lt.position - p
-            d2 = _dot(to, to)
-            dist = jnp.sqrt(d2)
-            wi = to / jnp.where(dist > 0, dist, 1.0)
-            val = lt.color / jnp.where(d2 > 0, d2, 1.0)
-            cands.append((wi, dist, val, jnp.zeros((), dtype), True))
+            to = V3.of(lt.position) - p
+            d2 = to.dot(to)
+            ok = d2 > 0
+            inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, d2, 1.0)), 0.0)
+            cands.append((to.scale(inv), d2 * inv, V3.of(lt.color), inv * inv, zero, True))
         elif kind == "directional":
             lt = scene.lights[i]
-            cands.append((-lt.direction, jnp.asarray(jnp.inf, dtype), lt.color, jnp.zeros((), dtype), True))
+            cands.append((-V3.of(lt.direction), jnp.asarray(jnp.inf, dtype), V3.of(lt.color), one, zero, True))
         elif kind == "sphere":
-            c, r = world.sphere_center[i], world.sphere_radius[i]
-            le = world.materials.emission[world.sphere_material[i]]
-            inside, omc, dc2 = _sphere_cone(c, r, p, (kind_here == 1) & (index_here == i))
-            # Outside: uniform in the subtended cone. Inside: uniform on the surface by area.
-            axis = (c - p) / jnp.sqrt(jnp.where(inside, 1.0, dc2))
-            wi_c = S.to_world(S.square_to_cone(u[:2], jnp.where(inside, 1.0, omc)), axis)
+            obj = sp.emitter_object(kind, i)
+            c, r = V3.of(world.sphere_center[i]), world.sphere_radius[i]
+            le = V3.of(world.materials.emission[sp.object_material[obj]])
+            inside, omc = _sphere_cone(c, r, p, obj_here == obj)
             oc = c - p
-            b = _dot(oc, wi_c)
-            hvec = oc - b * wi_c
-            disc = jnp.maximum(r * r - _dot(hvec, hvec), 0.0)
-            dist_c = b - jnp.sqrt(disc)
-            pdf_c = S.cone_pdf(jnp.where(inside, 1.0, omc))
-            q = c + r * S.square_to_uniform_sphere(u[:2])
+            # Outside: uniform in the subtended cone (the first hit along it is on the sphere).
+            axis = _safe_unit(oc)
+            wi_c = V3(*S.to_world_xyz(*S.cone_xyz(u0, u1, omc), *axis))
+            b = oc.dot(wi_c)
+            hv = oc - wi_c.scale(b)
+            dist_c = b - jnp.sqrt(jnp.maximum(r * r - hv.dot(hv), 0.0))
+            pdf_c = S.cone_pdf(omc)
+            # Inside or on it: uniform by area, converted to solid angle.
+            q = c + V3(*S.uniform_sphere_xyz(u0, u1)).scale(r)
             to = q - p
-            dist_a = jnp.sqrt(_dot(to, to))
-            wi_a = to / jnp.where(dist_a > 0, dist_a, 1.0)
-            cos_l = jnp.abs(_dot((q - c) / r, wi_a))
-            pdf_a = dist_a * dist_a / (4 * np.pi * r * r * jnp.where(cos_l > 0, cos_l, 1.0))
-            pdf_a = jnp.where(cos_l > 0, pdf_a, 0.0)
-            wi = jnp.where(inside, wi_a, wi_c)
-            dist = jnp.where(inside, dist_a, dist_c)
+            d2 = to.dot(to)
+            okd = d2 > 0
+            inv = jnp.where(okd, jax.lax.rsqrt(jnp.where(okd, d2, 1.0)), 0.0)
+            wi_a = to.scale(inv)
+            cos_l = jnp.abs((q - c).dot(wi_a)) / r
+            good = okd & (cos_l > 0)
+            pdf_a = jnp.where(good, d2 / (4 * np.pi * r * r * jnp.where(good, cos_l, 1.0)), 0.0)
+            wi = _sel(inside, wi_a, wi_c)
+            dist = jnp.where(inside, d2 * inv, dist_c)
             pdf = jnp.where(inside, pdf_a, pdf_c)
-            val = jnp.where(pdf > 0, le / jnp.where(pdf > 0, pdf, 1.0), 0.0)
-            cands.append((wi, dist, val, pdf, False))
+            cands.append((wi, dist, le, jnp.where(pdf > 0, 1.0 / jnp.where(pdf > 0, pdf, 1.0), 0.0), pdf, False))
         else:  # bounded plane, by area
-            pt, nrm, tan, s = (world.plane_point[i], world.plane_normal[i], world.plane_tangent[i],
-                               world.plane_size[i])
-            le = world.materials.emission[world.plane_material[i]]
-            bit = jnp.cross(nrm, tan)
-            q = pt + (2 * u[0] - 1) * s * tan + (2 * u[1] - 1) * s * bit
+            obj = sp.emitter_object(kind, i)
+            pt, nrm = V3.of(world.plane_point[i]), V3.of(world.plane_normal[i])
+            tan, s = V3.of(world.plane_tangent[i]), world.plane_size[i]
+            le = V3.of(world.materials.emission[sp.object_material[obj]])
+            q = pt + tan.scale((2 * u0 - 1) * s) + nrm.cross(tan).scale((2 * u1 - 1) * s)
             to = q - p
-            dist = jnp.sqrt(_dot(to, to))
-            wi = to / jnp.where(dist > 0, dist, 1.0)
-            cos_l = jnp.abs(_dot(nrm, wi))
-            good = cos_l > 0
-            pdf = jnp.where(good, dist * dist / (4 * s * s * jnp.where(good, cos_l, 1.0)), 0.0)
-            val = jnp.where(pdf > 0, le / jnp.where(pdf > 0, pdf, 1.0), 0.0)
-            cands.append((wi, dist, val, pdf, False))
-    if k_lights == 1:
-        wi, dist, val, pdf, delta = cands[0]
-        delta = jnp.asarray(delta)
-    else:
-        pick = lambda xs: jnp.stack([jnp.asarray(x) for x in xs])[choice]  # noqa: E731
-        wi = pick([c[0] for c in cands])
-        dist = pick([c[1] for c in cands])
-        val = pick([c[2] for c in cands])
-        pdf = pick([c[3] for c in cands])
-        delta = pick([c[4] for c in cands])
-    return wi, dist, val * k_lights, pdf / k_lights, delta
+            d2 = to.dot(to)
+            okd = d2 > 0
+            inv = jnp.where(okd, jax.lax.rsqrt(jnp.where(okd, d2, 1.0)), 0.0)
+            wi = to.scale(inv)
+            cos_l = jnp.abs(nrm.dot(wi))
+            good = okd & (cos_l > 0)
+            pdf = jnp.where(good, d2 / (4 * s * s * jnp.where(good, cos_l, 1.0)), 0.0)
+            cands.append((wi, d2 * inv, le, jnp.where(pdf > 0, 1.0 / jnp.where(pdf > 0, pdf, 1.0), 0.0), pdf, False))
+    wi, dist, colour, scale, pdf, delta = cands[0]
+    delta = jnp.asarray(delta)
+    if k_lights > 1:
+        choice = jnp.minimum((u_choice * k_lights).astype(jnp.int32), k_lights - 1)
+        for j, (wj, dj, cj, sj, pj, delj) in enumerate(cands[1:], start=1):
+            take = choice == j
+            wi, dist, colour = _sel(take, wj, wi), jnp.where(take, dj, dist), _sel(take, cj, colour)
+            scale, pdf, delta = jnp.where(take, sj, scale), jnp.where(take, pj, pdf), jnp.where(take, delj, delta)
+    return wi, dist, colour.scale(float(k_lights)), scale, pdf * (1.0 / k_lights), delta
 
 
 def _power_heuristic(a, b):
@@ -549,198 +689,390 @@ def _power_heuristic(a, b):
     return jnp.where(s > 0, a2 / jnp.where(s > 0, s, 1.0), 0.0)
 
 
-def _next_event(plan_, scene, world, accel, mat, u, p, n, wo, kind_here, index_here) -> Float[Array, "3"]:
-    """Direct light at vertex ``p`` from one sampled light: ``f cos Le / pdf`` times visibility
-    (and the MIS weight of the light strategy). The geometry is that of ``p`` itself; only the
-    shadow ray starts from a point moved off the surface."""
-    terms = plan_.terms
-    wi, dist, val, pdf_l, delta = _sample_light(plan_, scene, world, u, p, kind_here, index_here)
-    cos_i = _dot(n, wi)
-    f = _eval_smooth(mat, terms, n, wo, wi)
-    if plan_.estimator == "mis":
-        w_d, w_s, w_m, w_t = _lobe_weights(mat, terms)
-        total = w_d + w_s + w_m + w_t
-        p_smooth = (w_d + w_s) / jnp.where(total > 0, total, 1.0)
-        pdf_b = p_smooth * _pdf_smooth(plan_.estimator, mat, terms, n, wo, wi)
-        w = jnp.where(delta, 1.0, _power_heuristic(pdf_l, pdf_b))
-    else:
-        w = 1.0
-    lit = (cos_i > 0) & jnp.any(f > 0) & jnp.any(val > 0)
-    blocked = _occluded(world, scene.accel, _offset(p, n), wi, dist)
-    contrib = f * jnp.maximum(cos_i, 0.0) * val * w
-    return jnp.where(lit & ~blocked, contrib, 0.0)
+def _next_event(sp, scene, world, accel, mat: _Mat, u, p: V3, n: V3, wo: V3, obj_here, beta: V3, alive):
+    """Direct light at vertex ``p`` from one sampled light, as pairs ``(colour, scalar)`` whose
+    products sum to ``beta * f * cos * Le / pdf * visibility`` (times the light strategy's MIS
+    weight): one pair per BRDF lobe. Keeping the geometry (light sample, shadow ray, MIS) in one
+    scalar per lobe lets XLA compute it once instead of once per colour channel.
+
+    The geometry is that of ``p`` itself; only the shadow ray starts off the surface."""
+    terms = sp.terms
+    wi, dist, colour, scale, pdf_l, delta = _sample_light(sp, scene, world, u, p, obj_here)
+    cos_i = n.dot(wi)
+    w = jnp.where(alive & (cos_i > 0), cos_i * scale, 0.0)
+    if sp.estimator == "mis":
+        pdf_b = mat.p_smooth * _pdf_smooth(sp.estimator, terms, mat, n, wo, wi)
+        w = w * jnp.where(delta, 1.0, _power_heuristic(pdf_l, pdf_b))
+    blocked = _occluded(sp, world, accel, _offset(p, n), wi, dist)
+    w = jnp.where(blocked, 0.0, w)
+    lit = beta.times(colour)
+    pairs = []
+    if "diffuse" in terms:
+        pairs.append((lit.times(mat.diffuse), w * (1.0 / np.pi)))
+    if "specular" in terms:
+        e = mat.shininess
+        lobe = (e + 2.0) * (1.0 / (2 * np.pi)) * safe_pow(_reflect(wo, n).dot(wi), e)
+        pairs.append((lit.times(mat.specular), w * lobe))
+    return tuple(pairs)
+
+
+def _add_pairs(rad: V3, pairs) -> V3:
+    for colour, scalar in pairs:
+        rad = rad + colour.scale(scalar)
+    return rad
+
+
+def _zero_pairs(sp: Plan, dtype):
+    n = (("diffuse" in sp.terms) + ("specular" in sp.terms)) if sp.nee_lights else 0
+    return tuple((_zero3(dtype), jnp.zeros((), dtype)) for _ in range(n))
 
 
 # ----------------------------------------------------------------------------------------------
-# One path
+# One path: the vertex step shared by the scan and the queue renderers
 
 
-def _emitted_weight(plan_: Plan, world, prev, d, h: _Hit, x, prev_pdf, prev_delta) -> Float[Array, ""]:
-    """The weight of the emission found by a BRDF-sampled ray (1 after the camera or a delta
-    lobe, or for emitters that next-event estimation does not sample)."""
-    dtype = d.dtype
-    if plan_.estimator not in ("nee", "mis") or len(plan_.nee_lights) == 0:
-        return jnp.ones((), dtype)
-    pdf_l = _light_pdf_at_hit(plan_, world, *prev, d, h, x)
-    sampled = pdf_l > 0
-    if plan_.estimator == "nee":
-        w = jnp.where(sampled, 0.0, 1.0)
-    else:
-        w = jnp.where(sampled, _power_heuristic(prev_pdf, pdf_l), 1.0)
-    return jnp.where(prev_delta, 1.0, w).astype(dtype)
+class _Path(NamedTuple):
+    origin: V3
+    direction: V3
+    beta: V3  # throughput: product of f cos / pdf so far
+    radiance: V3  # estimate accumulated so far (without the pending direct light)
+    alive: Array
+    prev_pdf: Array  # density of the direction just sampled (MIS)
+    prev_delta: Array  # the camera or a delta lobe: emission found counts fully
+    prev_point: V3  # the vertex the direction was sampled at (not offset)
+    prev_obj: Array
 
 
-class _PathState(eqx.Module):
-    origin: Float[Array, "3"]
-    direction: Float[Array, "3"]
-    beta: Float[Array, "3"]  # throughput: product of f cos / pdf so far
-    radiance: Float[Array, "3"]  # estimate accumulated so far
-    alive: Bool[Array, ""]
-    prev_pdf: Float[Array, ""]  # density of the direction just sampled (MIS)
-    prev_delta: Bool[Array, ""]  # the camera, or a delta lobe: emission found counts fully
-    prev_point: Float[Array, "3"]  # the vertex the direction was sampled at (not offset)
-    prev_kind: Int[Array, ""]
-    prev_index: Int[Array, ""]
+def _start(o: V3, d: V3) -> _Path:
+    dtype = o.x.dtype
+    one = jnp.ones((), dtype)
+    return _Path(o, d, V3(one, one, one), _zero3(dtype), jnp.asarray(True), jnp.zeros((), dtype),
+                 jnp.asarray(True), o, jnp.int32(-1))
 
 
-def trace_path(
-    plan_: Plan, scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, "3"],
-    random: Callable[[Array], Float[Array, "4"]],
-) -> Float[Array, "3"]:
-    """Radiance carried by one camera ray (unbatched; ``vmap`` over rays).
+class _Kernel:
+    """The per-ray path tracing step for one scene (static structure, traced arrays).
 
-    ``random(pad)`` returns the four uniform numbers of pad ``pad`` of this sample (the
-    path's vertex ``k`` uses pads ``2k - 1`` (scattering) and ``2k`` (light sample)).
-    """
-    dtype = o.dtype
-    terms = plan_.terms
-    env = scene.environment.radiance
-    accel = scene.accel
-    has_emission = "emission" in terms
-    do_nee = len(plan_.nee_lights) > 0
+    A vertex step takes the current segment *already intersected* (``h``) and returns the next
+    segment, to be intersected by the caller, and the vertex's direct light as pending pairs,
+    to be added before the next segment's emission. Both layouts (scan and queue) carry the
+    hit and the pending light to the next step; that order of additions is the same in both,
+    and it keeps the two expensive parts (intersection, light sample) each computed once."""
 
-    def arrive(st: _PathState):
-        """Trace the current segment; add what it sees (the environment or an emitter)."""
-        h = _intersect(world, accel, st.origin, st.direction, 0.0, jnp.inf)
-        x = st.origin + jnp.where(h.hit, h.t, 0.0) * st.direction  # double where: t = inf on a miss
-        e = jnp.where(h.hit, 0.0, env)
-        if has_emission:
-            le = world.materials.emission[h.material]
-            prev = (st.prev_point, st.prev_kind, st.prev_index)
-            w = _emitted_weight(plan_, world, prev, st.direction, h, x, st.prev_pdf, st.prev_delta)
-            e = e + jnp.where(h.hit, le * w, 0.0)
-        rad = st.radiance + jnp.where(st.alive, st.beta * e, 0.0)
-        return h, x, rad
+    def __init__(self, sp: Plan, scene: Scene, world: World):
+        self.sp, self.scene, self.world = sp, scene, world
+        self.accel = scene.accel
+        self.consts = {m: _material_consts(sp, world, m) for m in sp.materials}
+        self.env = V3.of(scene.environment.radiance)
 
-    def vertex(st: _PathState, k):
-        """Segment k arrives; add its emission, then light the vertex and scatter."""
-        h, p, rad = arrive(st)
+    def intersect(self, o: V3, d: V3) -> _Hit:
+        return _intersect(self.sp, self.world, self.accel, o, d, 0.0, jnp.inf)
+
+    def arrive(self, st: _Path, h: _Hit):
+        """Add what the current segment sees: the environment or an emitter."""
+        sp = self.sp
+        hit = h.obj >= 0
+        x = st.origin + st.direction.scale(jnp.where(hit, h.t, 0.0))  # double where: t = inf
+        ng = _geometric_normal(sp, self.world, h, x)
+        mat = _material_at(sp, self.consts, h.obj)
+        e = self.env.scale(jnp.where(hit, 0.0, 1.0))
+        if "emission" in sp.terms:
+            w = jnp.where(hit, 1.0, 0.0)
+            if sp.estimator in ("nee", "mis") and any(k in ("sphere", "plane") for k, _ in sp.nee_lights):
+                pdf_l = _light_pdf_at_hit(sp, self.world, st.prev_point, st.prev_obj, st.direction, h, x, ng)
+                sampled = pdf_l > 0
+                if sp.estimator == "nee":
+                    wl = jnp.where(sampled, 0.0, 1.0)
+                else:
+                    wl = jnp.where(sampled, _power_heuristic(st.prev_pdf, pdf_l), 1.0)
+                w = w * jnp.where(st.prev_delta, 1.0, wl)
+            e = e + mat.emission.scale(w)
+        rad = st.radiance + st.beta.times(e).scale(jnp.where(st.alive, 1.0, 0.0))
+        return x, ng, mat, rad
+
+    def vertex(self, st: _Path, h: _Hit, random, k):
+        """Segment ``k`` (intersected: ``h``) arrives; add its emission, light the vertex and
+        sample the next segment.
+
+        Returns ``(next state, pending direct light, Russian-roulette number)``; the next
+        state's radiance includes this segment's emission but not the pending light."""
+        sp = self.sp
+        p, ng, mat, rad = self.arrive(st, h)
         d = st.direction
-        alive = st.alive & h.hit
-        n = jnp.where(_dot(h.normal, d) > 0, -h.normal, h.normal)  # two-sided: face the viewer
-        mat = world.materials.at(h.material)
+        alive = st.alive & (h.obj >= 0)
+        n = _sel(ng.dot(d) > 0, -ng, ng)  # two-sided: face the viewer
         u_scatter = random(2 * k - 1)  # (direction 2D, lobe choice, Fresnel choice)
         u_light = random(2 * k)  # (point on the light 2D, light choice, Russian roulette)
-        if do_nee:
-            direct = _next_event(plan_, scene, world, accel, mat, u_light, p, n, -d, h.kind, h.index)
-            rad = rad + jnp.where(alive, st.beta * direct, 0.0)
-        sc = _scatter(plan_.estimator, terms, mat, u_scatter, p, n, h.normal, d)
-        new = _PathState(sc.origin, sc.direction, st.beta * sc.weight, rad, alive & sc.ok, sc.pdf,
-                         sc.delta, p, h.kind, h.index)
-        return new, u_light[3]
+        pending = ()
+        if sp.nee_lights:
+            pending = _next_event(sp, self.scene, self.world, self.accel, mat, u_light, p, n, -d, h.obj,
+                                  st.beta, alive)
+        sc = _scatter(sp.estimator, sp.terms, mat, u_scatter, p, n, ng, d)
+        new = _Path(sc.origin, sc.direction, st.beta.times(sc.weight), rad, alive & sc.ok,
+                    sc.pdf, sc.delta, p, h.obj)
+        return new, pending, u_light[3]
 
-    zero3 = jnp.zeros(3, dtype)
-    st = _PathState(o, d, jnp.ones(3, dtype), zero3, jnp.asarray(True), jnp.zeros((), dtype),
-                    jnp.asarray(True), o, jnp.int32(0), jnp.int32(0))
 
-    if plan_.max_depth > 0:
-        def step(st, k):
-            new, _ = vertex(st, k)
-            return new, None
+def _camera_setup(scene: Scene, sp: Plan):
+    """Camera basis as V3s: ``(eye, right * rx, up * ry, back)``."""
+    cam = scene.camera
+    rx, ry = cam.half_extents(sp.width / sp.height)
+    rot = cam.world_to_camera()[:3, :3]  # rows: right, up, back
+    return V3.of(cam.position), V3.of(rot[0]).scale(rx), V3.of(rot[1]).scale(ry), V3.of(rot[2])
 
-        if plan_.max_depth > 1:
-            st, _ = jax.lax.scan(step, st, jnp.arange(1, plan_.max_depth, dtype=jnp.int32))
-        _, _, rad = arrive(st)  # the last segment: only what it sees
-        return rad
 
-    def cond(carry):
-        st, k = carry
-        return st.alive & (k < MAX_UNBOUNDED_DEPTH)
-
-    def body(carry):
-        st, k = carry
-        new, u_rr = vertex(st, k)
-        # Russian roulette: survive with q = min(1, max(beta)), then beta /= q (unbiased). Its
-        # number must not be one that chose anything else at this vertex.
-        q = jnp.minimum(1.0, jnp.max(new.beta))
-        apply = (k >= RR_START) & (q > 0)
-        beta = jnp.where(apply, new.beta / jnp.where(q > 0, q, 1.0), new.beta)
-        alive = new.alive & ((k < RR_START) | (u_rr < q))
-        new = eqx.tree_at(lambda s: (s.beta, s.alive), new, (beta, alive))
-        return new, k + 1
-
-    st, _ = jax.lax.while_loop(cond, body, (st, jnp.int32(1)))
-    return st.radiance
+def _camera_ray(cam, sp: Plan, row, col, u0, u1):
+    """The ray through film position (col + u0, row + u1) in pixel units (box filter)."""
+    eye, right, up, back = cam
+    x = 2.0 * (col + u0) / sp.width - 1.0
+    y = 1.0 - 2.0 * (row + u1) / sp.height
+    return eye, _safe_unit(right.scale(x) + up.scale(y) - back)
 
 
 # ----------------------------------------------------------------------------------------------
-# Wavefronts of samples
+# Layout 1: a wavefront of samples in a fixed-length scan (differentiable)
+
+
+def _pixel_constants(sp: Plan, key, dtype):
+    pix = jnp.arange(sp.height * sp.width, dtype=jnp.uint32)
+    rows = (pix // sp.width).astype(dtype)
+    cols = (pix % sp.width).astype(dtype)
+    base = S.key_to_seed(key)
+    return pix, rows, cols, S.pixel_seed(base, pix)
 
 
 def radiance_samples(
     scene: Scene, key: PRNGKeyArray, first_sample: Int[Array, ""] | int, count: int, *,
-    plan_: Plan | None = None, world: World | None = None,
+    plan_: Plan | None = None,
 ) -> Float[Array, "count H W 3"]:
-    """Per-sample radiance images of samples ``first_sample .. first_sample + count - 1``.
+    """Per-sample radiance images of samples ``first_sample .. first_sample + count - 1``
+    (bounded ``max_depth``; a fixed-length scan over bounces, reverse-differentiable).
 
-    Sample ``s`` of pixel ``(i, j)`` depends only on ``key``, ``s`` and the pixel, never on
-    how samples are grouped (the seed is ``fold_in(key, s)``).
+    Sample ``s`` of pixel ``(i, j)`` depends only on ``key``, ``s`` and the pixel.
     """
-    plan_ = plan(scene) if plan_ is None else plan_
-    world = flatten(scene) if world is None else world
-    h_, w_ = plan_.height, plan_.width
+    sp = plan(scene) if plan_ is None else plan_
+    if sp.max_depth < 1:
+        raise ValueError("radiance_samples: needs a bounded render.max_depth (>= 1); "
+                         "unbounded paths are rendered by render_pathtrace / render_progressive")
+    world = flatten(scene)
     dtype = scene.dtype
-    base = S.key_to_seed(key)
+    kernel = _Kernel(sp, scene, world)
+    cam = _camera_setup(scene, sp)
+    pix, rows, cols, pseeds = _pixel_constants(sp, key, dtype)
     samples = jnp.asarray(first_sample, jnp.uint32) + jnp.arange(count, dtype=jnp.uint32)
     seeds = S.sample_seeds(key, samples)
-    pix = jnp.arange(h_ * w_, dtype=jnp.uint32)
-    rows = (pix // w_).astype(dtype)
-    cols = (pix % w_).astype(dtype)
-    cam = scene.camera
-    aspect = w_ / h_
 
-    def one(seed, s, pixel, row, col):
+    def one(seed, s, pixel, row, col, pseed):
+        stream = S.path_stream(seed, pixel)
+
         def random(pad):
-            return S.sample_pad(plan_.sampler, seed=seed, base=base, pixel=pixel, sample_index=s,
-                                spp=plan_.spp, pad=pad, dtype=dtype)
+            return S.sample_pad(sp.sampler, stream=stream, pixel_seed=pseed, sample_index=s,
+                                spp=sp.spp, pad=pad, dtype=dtype)
 
         u = random(0)
-        ndc = jnp.stack([2 * (col + u[0]) / w_ - 1, 1 - 2 * (row + u[1]) / h_])
-        film = film_points(cam, ndc, aspect)
-        d = safe_normalize(film - cam.position)
-        return trace_path(plan_, scene, world, cam.position, d, random)
+        st = _start(*_camera_ray(cam, sp, row, col, u[0], u[1]))
+        h = kernel.intersect(st.origin, st.direction)
+        pending = _zero_pairs(sp, dtype)
 
-    per_pixel = jax.vmap(one, in_axes=(None, None, 0, 0, 0))
-    per_sample = jax.vmap(per_pixel, in_axes=(0, 0, None, None, None))
-    out = per_sample(seeds, samples, pix, rows, cols)
-    return out.reshape(count, h_, w_, 3)
+        def step(carry, k):
+            st, h, pending = carry
+            st = st._replace(radiance=_add_pairs(st.radiance, pending))
+            new, pending, _ = kernel.vertex(st, h, random, k)
+            return (new, kernel.intersect(new.origin, new.direction), pending), None
+
+        if sp.max_depth > 1:
+            (st, h, pending), _ = jax.lax.scan(step, (st, h, pending),
+                                               jnp.arange(1, sp.max_depth, dtype=jnp.int32))
+        st = st._replace(radiance=_add_pairs(st.radiance, pending))
+        _, _, _, rad = kernel.arrive(st, h)  # the last segment: only what it sees
+        return rad.stack()
+
+    per_pixel = jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0))
+    out = jax.vmap(per_pixel, in_axes=(0, 0, None, None, None, None))(seeds, samples, pix, rows, cols, pseeds)
+    return out.reshape(count, sp.height, sp.width, 3)
 
 
-def _chunk_sum(scene, world, plan_, key, chunk_index):
-    x = radiance_samples(scene, key, chunk_index * plan_.chunk, plan_.chunk, plan_=plan_, world=world)
-    return jnp.sum(x, axis=0)
+def _chunk_sum_scan(scene, sp: Plan, key, chunk_index):
+    """The canonical chunk sum ``x_0 + x_1 + ... + x_{c-1}`` (sequential, from 0)."""
+    x = radiance_samples(scene, key, chunk_index * sp.chunk, sp.chunk, plan_=sp)
+    total = x[0]
+    for i in range(1, sp.chunk):
+        total = total + x[i]
+    return total
 
 
-def _accumulate(scene, key, acc, first_chunk, n_chunks, plan_):
-    """``acc`` plus the sums of chunks ``first_chunk ..``, added one chunk at a time in order."""
-    world = flatten(scene)
-
+def _accumulate_scan(scene, sp: Plan, key, acc, first_chunk, n_chunks):
     def body(acc, c):
-        return acc + _chunk_sum(scene, world, plan_, key, c), None
+        return acc + _chunk_sum_scan(scene, sp, key, c), None
 
     chunks = jnp.asarray(first_chunk, jnp.int32) + jnp.arange(n_chunks, dtype=jnp.int32)
     acc, _ = jax.lax.scan(body, acc, chunks)
     return acc
+
+
+# ----------------------------------------------------------------------------------------------
+# Layout 2: a work queue of (sample, pixel) items over persistent lanes (forward; any depth)
+
+
+def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: int | None = None):
+    """Per-sample radiance of samples ``first_sample ..`` of every pixel, shape
+    ``(n_samples, H*W, 3)``, traced by a work queue: ``n_lanes`` lanes each follow one path
+    and, when it ends, take the next unassigned (sample, pixel) item in the same loop
+    iteration. So the loop runs about (total path segments) / lanes iterations however unequal
+    the path lengths are (under a sphere paths are 4x longer than on the open floor).
+    """
+    world = flatten(scene)
+    dtype = scene.dtype
+    kernel = _Kernel(sp, scene, world)
+    cam = _camera_setup(scene, sp)
+    pixels = sp.height * sp.width
+    items = n_samples * pixels
+    n_lanes = min(items, RAYS_PER_WAVEFRONT if n_lanes is None else n_lanes)
+    first = jnp.asarray(first_sample, jnp.uint32)
+    seeds = S.sample_seeds(key, first + jnp.arange(n_samples, dtype=jnp.uint32))
+    base = S.key_to_seed(key)
+    depth = sp.max_depth
+
+    def random_for(stream, pseed, s):
+        def random(pad):
+            return S.sample_pad(sp.sampler, stream=stream, pixel_seed=pseed, sample_index=s,
+                                spp=sp.spp, pad=pad, dtype=dtype)
+        return random
+
+    def item_constants(item):
+        s_off = item // pixels
+        pixel = (item % pixels).astype(jnp.uint32)
+        return (first + s_off.astype(jnp.uint32), pixel, (pixel // sp.width).astype(dtype),
+                (pixel % sp.width).astype(dtype), S.pixel_seed(base, pixel), seeds[s_off])
+
+    class Lane(NamedTuple):
+        path: _Path  # the current segment (k >= 1) of the lane's item, or idle
+        hit: _Hit  # that segment, intersected
+        k: Array  # segment number
+        item: Array  # work item, -1: idle
+        stream: Array
+        pending: tuple  # direct light of the last vertex, not yet added
+        out_item: Array  # an item that ended in the last step, to be written now (-1: none)
+        out_value: V3
+
+    def start_item(item):
+        """Camera ray of work ``item`` (its sample's stream and pixel)."""
+        s, pixel, row, col, pseed, seed = item_constants(jnp.maximum(item, 0))
+        stream = S.path_stream(seed, pixel)
+        u = random_for(stream, pseed, s)(0)
+        return _start(*_camera_ray(cam, sp, row, col, u[0], u[1])), stream
+
+    def lane_step(lane: Lane):
+        """One vertex of one lane; where its path ends, the lane's next path starts."""
+        busy = lane.item >= 0
+        has_out = lane.out_item >= 0
+        # Pending light belongs to the path that ended last step (written below), or else to
+        # this path, before its next emission: the same order of additions as the scan.
+        with_pending = _add_pairs(lane.path.radiance, lane.pending)
+        out_value = _add_pairs(lane.out_value, lane.pending)
+        path = lane.path._replace(radiance=_sel(has_out, lane.path.radiance, with_pending))
+        s, pixel, _, _, pseed, _ = item_constants(jnp.maximum(lane.item, 0))
+        new, pending, u_rr = kernel.vertex(path, lane.hit, random_for(lane.stream, pseed, s), lane.k)
+        if depth > 0:
+            last = lane.k >= depth
+            ended = last | ~new.alive
+            # At the last segment only its emission counts (the scan stops there too).
+            pending = tuple((c, jnp.where(last, 0.0, w)) for c, w in pending)
+        else:
+            # Russian roulette: survive with q = min(1, max(beta)), then beta /= q. Its number
+            # must not be one that chose anything else at this vertex.
+            q = jnp.minimum(1.0, new.beta.max())
+            roulette = lane.k >= RR_START
+            beta = new.beta.scale(jnp.where(roulette & (q > 0), 1.0 / jnp.where(q > 0, q, 1.0), 1.0))
+            new = new._replace(beta=beta, alive=new.alive & (~roulette | (u_rr < q)))
+            ended = ~new.alive | (lane.k >= MAX_UNBOUNDED_DEPTH)
+        ended = busy & ended
+        return new, pending, ended, out_value, has_out
+
+    steps = jax.vmap(lane_step)
+    start_items = jax.vmap(start_item)
+    intersect = jax.vmap(kernel.intersect)
+
+    class Q(NamedTuple):
+        lane: Lane
+        next_item: Array
+        buf: Array
+
+    item0 = jnp.arange(n_lanes, dtype=jnp.int32)
+    path0, stream0 = start_items(item0)
+    zero = jnp.zeros((n_lanes,), dtype)
+    lane0 = Lane(path0, intersect(path0.origin, path0.direction), jnp.ones((n_lanes,), jnp.int32), item0,
+                 stream0, jax.vmap(lambda _: _zero_pairs(sp, dtype))(zero),
+                 jnp.full((n_lanes,), -1, jnp.int32), V3(zero, zero, zero))
+    q0 = Q(lane0, jnp.int32(n_lanes), jnp.zeros((items, 3), dtype))
+
+    def cond(q):
+        return jnp.any(q.lane.item >= 0) | jnp.any(q.lane.out_item >= 0)
+
+    def body(q):
+        lane = q.lane
+        new, pending, ended, out_value, has_out = steps(lane)
+        # Paths that ended last step are written now, with their last direct light (a scatter,
+        # not an add: the sums happen later, in the canonical order).
+        buf = q.buf.at[jnp.where(has_out, lane.out_item, items)].set(out_value.stack(), mode="drop")
+        # Lanes whose path ended take the next items, in lane order.
+        taken = ended.astype(jnp.int32)
+        # Exclusive prefix sum by a log-depth scan (XLA's CPU cumsum is a slow reduce-window).
+        new_item = q.next_item + jax.lax.associative_scan(jnp.add, taken) - taken
+        item = jnp.where(ended, jnp.where(new_item < items, new_item, -1), lane.item)
+        fresh, fresh_stream = start_items(item)
+        path = jax.tree.map(lambda a, b: jnp.where(ended, a, b), fresh, new)
+        stream = jnp.where(ended, fresh_stream, lane.stream)
+        hit = intersect(path.origin, path.direction)
+        lane = Lane(path, hit, jnp.where(ended, 1, lane.k + 1), item, stream, pending,
+                    jnp.where(ended, lane.item, -1), _sel(ended, new.radiance, out_value))
+        return Q(lane, q.next_item + jnp.sum(taken, dtype=jnp.int32), buf)
+
+    q = jax.lax.while_loop(cond, body, q0)
+    return q.buf.reshape(n_samples, pixels, 3)
+
+
+def _chunk_sums(x, chunk: int):
+    """``(n, P, 3)`` per-sample values to ``(n / chunk, P, 3)`` canonical chunk sums
+    ``x_0 + x_1 + ... + x_{c-1}``, added in sample order."""
+    x = x.reshape(-1, chunk, *x.shape[1:])
+    total = x[:, 0]
+    for i in range(1, chunk):
+        total = total + x[:, i]
+    return total
+
+
+def _fold(acc, sums):
+    """``acc + s_0 + s_1 + ...`` added one at a time, in order."""
+    def add(a, v):
+        return a + v, None
+
+    return jax.lax.scan(add, acc, sums)[0]
+
+
+def _queue_batch(scene, sp: Plan, key, acc, first_chunk, n_chunks: int, n_lanes: int | None = None):
+    x = _queue_samples(scene, sp, key, first_chunk * sp.chunk, n_chunks * sp.chunk, n_lanes)
+    return _fold(acc, _chunk_sums(x, sp.chunk))
+
+
+MAX_QUEUE_ITEMS = 1 << 21  # per queue run (the per-sample buffer: 24 MiB in float32)
+
+
+def _queue_render(scene, sp: Plan, key, n_lanes: int | None = None):
+    """Whole render by the queue, in runs of at most :data:`MAX_QUEUE_ITEMS` items."""
+    pixels = sp.height * sp.width
+    per_run = _largest_divisor_at_most(sp.n_chunks, max(1, MAX_QUEUE_ITEMS // (pixels * sp.chunk)))
+    acc = jnp.zeros((pixels, 3), scene.dtype)
+
+    def run(acc, r):
+        return _queue_batch(scene, sp, key, acc, r * per_run, per_run, n_lanes), None
+
+    acc, _ = jax.lax.scan(run, acc, jnp.arange(sp.n_chunks // per_run, dtype=jnp.int32))
+    return acc.reshape(sp.height, sp.width, 3)
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry points
 
 
 def _default_key(scene: Scene, key):
@@ -755,41 +1087,131 @@ def _finish(scene, img):
     return img.astype(jnp.float32) if scene.dtype == jnp.float32 else img
 
 
+def _split(scene):
+    """``(float leaves, other arrays, static)``: what is differentiated, what is not."""
+    floats, rest = eqx.partition(scene, eqx.is_inexact_array)
+    others, static = eqx.partition(rest, eqx.is_array)
+    return floats, others, static
+
+
+@jax.custom_vjp
+def _differentiable_render(floats, others, key, meta):
+    sp, static = meta.value
+    scene = eqx.combine(floats, others, static)
+    return _queue_render(scene, sp, key)
+
+
+def _render_fwd(floats, others, key, meta):
+    return _differentiable_render(floats, others, key, meta), (floats, others, key, meta)
+
+
+def _render_bwd(res, g):
+    # The forward pass ran the fast queue; the gradient is that of the same estimator (same
+    # per-sample random numbers, same sums) written as a fixed-length scan over bounces, which
+    # reverse-mode AD can go through. Its forward value equals the queue's up to float rounding.
+    floats, others, key, meta = res
+    sp, static = meta.value
+
+    def scan_render(fl):
+        scene = eqx.combine(fl, others, static)
+        acc = jnp.zeros((sp.height, sp.width, 3), scene.dtype)
+        return _accumulate_scan(scene, sp, key, acc, 0, sp.n_chunks)
+
+    _, vjp = jax.vjp(scan_render, floats)
+    (g_floats,) = vjp(g)
+    return g_floats, None, None, None
+
+
+_differentiable_render.defvjp(_render_fwd, _render_bwd)
+
+
+class _Static(eqx.Module):
+    """Carries non-array data through ``custom_vjp`` as a pytree with no leaves."""
+
+    value: tuple = eqx.field(static=True)
+
+
 def render_pathtrace(
     scene: Scene, key: PRNGKeyArray | None = None, *, chunk: int | None = None
 ) -> Float[Array, "H W 3"]:
-    """Path-traced image (mean of ``render.spp`` samples per pixel, box filter).
+    """Path-traced image: the mean of ``render.spp`` samples per pixel (box filter).
 
-    Pure and jittable (:func:`jaxgfx.render` jits it); reverse-differentiable in the scene's
-    float leaves when ``max_depth >= 1`` (the key fixes the random numbers).
+    Pure and jittable (:func:`jaxgfx.render` jits it). The forward pass is the work-queue
+    renderer (the same image as :func:`render_progressive` with the same key). With bounded
+    ``max_depth`` it is reverse-differentiable in the scene's float leaves with a fixed key:
+    the backward pass re-traces the same samples in a fixed-length ``lax.scan`` over bounces.
+    ``max_depth = -1`` is forward only (Russian roulette needs a ``while_loop``).
 
     Args:
-      chunk: samples per wavefront (a divisor of spp); the default fills about
-        :data:`RAYS_PER_WAVEFRONT` rays. Results agree for any chunk up to the float rounding
-        of the sums; bit for bit for equal chunks.
+      chunk: samples per group of the canonical sum (a divisor of spp); the default fills
+        about :data:`RAYS_PER_WAVEFRONT` rays per wavefront of the backward pass.
     """
-    plan_ = plan(scene, chunk=chunk)
+    sp = plan(scene, chunk=chunk)
     key = _default_key(scene, key)
-    acc = jnp.zeros((plan_.height, plan_.width, 3), scene.dtype)
-    acc = _accumulate(scene, key, acc, 0, plan_.n_chunks, plan_)
-    return _finish(scene, acc / plan_.spp)
-
-
-# ----------------------------------------------------------------------------------------------
-# Any-time rendering
-
-
-def _batch_chunks(plan_: Plan, batch_spp: int | None) -> int:
-    """Chunks per batch: a divisor of the chunk count (so all batches share one program)."""
-    n = plan_.n_chunks
-    if batch_spp is None:
-        # Aim for at least 8 batches (a running error estimate) of at most 64 samples.
-        target = max(1, min(n // 8 if n >= 8 else 1, max(1, 64 // plan_.chunk)))
+    if sp.max_depth < 0:
+        img = _queue_render(jax.lax.stop_gradient(scene), sp, key)
     else:
-        if batch_spp < 1:
-            raise ValueError(f"batch_spp: expected a positive sample count, got {batch_spp}")
-        target = max(1, batch_spp // plan_.chunk)
+        floats, others, static = _split(scene)
+        img = _differentiable_render(floats, others, key, _Static((sp, static)))
+    return _finish(scene, img / sp.spp)
+
+
+def render_pathtrace_scan(
+    scene: Scene, key: PRNGKeyArray | None = None, *, chunk: int | None = None
+) -> Float[Array, "H W 3"]:
+    """The same estimate as :func:`render_pathtrace`, traced as wavefronts of ``chunk`` samples
+    in a fixed-length scan over bounces (plain JAX AD end to end; bounded depth only)."""
+    sp = plan(scene, chunk=chunk)
+    if sp.max_depth < 0:
+        raise ValueError("render_pathtrace_scan: needs a bounded render.max_depth (>= 1)")
+    key = _default_key(scene, key)
+    acc = jnp.zeros((sp.height, sp.width, 3), scene.dtype)
+    return _finish(scene, _accumulate_scan(scene, sp, key, acc, 0, sp.n_chunks) / sp.spp)
+
+
+def _batch_chunks(sp: Plan, batch_spp: int | None) -> int:
+    """Chunks per batch: a divisor of the chunk count (so all batches share one program)."""
+    n = sp.n_chunks
+    pixels = sp.height * sp.width
+    if batch_spp is None:
+        # At least 8 batches when there are enough chunks (a running error estimate); each of
+        # at most MAX_QUEUE_ITEMS items.
+        limit = max(1, MAX_QUEUE_ITEMS // (pixels * sp.chunk))
+        target = max(1, min(n // 8 if n >= 8 else 1, limit))
+    else:
+        if not isinstance(batch_spp, int) or batch_spp < 1:
+            raise ValueError(f"batch_spp: expected a positive sample count, got {batch_spp!r}")
+        target = max(1, batch_spp // sp.chunk)
     return _largest_divisor_at_most(n, target)
+
+
+_COMPILED: dict = {}  # compiled batch programs by static signature (reuse, not results)
+
+
+def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
+    leaves, treedef = jax.tree.flatten(dynamic)
+    sig = (sp, per_batch, treedef, jax.tree.structure(static), tuple(jax.tree.leaves(static)),
+           tuple((x.shape, x.dtype) for x in leaves), str(jax.eval_shape(lambda: key)))
+    try:
+        hash(sig)
+    except TypeError:  # pragma: no cover - unhashable static parts: do not cache
+        sig = None
+    if sig is not None and sig in _COMPILED:
+        return _COMPILED[sig], 0.0
+
+    def batch(dynamic, key, acc, first_chunk):
+        sc = eqx.combine(dynamic, static)
+        new = _queue_batch(sc, sp, key, acc, first_chunk, per_batch)
+        return new, new - acc
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(batch).lower(dynamic, key, acc, jnp.int32(0)).compile()
+    dt = time.perf_counter() - t0
+    if sig is not None:
+        if len(_COMPILED) > 16:
+            _COMPILED.clear()
+        _COMPILED[sig] = compiled
+    return compiled, dt
 
 
 def render_progressive(
@@ -799,57 +1221,51 @@ def render_progressive(
 ) -> tuple[Float[Array, "H W 3"], dict]:
     """Render ``render.spp`` samples in batches, showing the error as it falls; stop any time.
 
-    Each batch is one call of a jitted function that adds the batch's samples to the running
-    sum; the running mean is always a valid (unbiased) image. ``Ctrl-C`` (KeyboardInterrupt)
-    stops after the last finished batch and returns that image. With the same key the full
-    render equals :func:`render_pathtrace`.
+    Each batch is one call of a compiled function (the work queue) that adds the batch's
+    samples to the running sum; the running mean is always an unbiased image. ``Ctrl-C``
+    (KeyboardInterrupt) stops after the last finished batch and returns that image. With the
+    same key the full render equals :func:`render_pathtrace`.
 
     Args:
       key: PRNG key (``None``: ``render.seed``).
       progress: show a tqdm bar with the running relative standard error.
-      batch_spp: samples per batch, rounded down to a multiple of the wavefront chunk that
-        divides the chunk count (default: at least 8 batches of at most 64 samples).
+      batch_spp: samples per batch, rounded down to a multiple of the chunk that divides the
+        chunk count (default: at least 8 batches).
       callback: called as ``callback(image, stats)`` after every batch (numpy image).
-      chunk: samples per wavefront, as in :func:`render_pathtrace`.
+      chunk: the canonical sum's group size, as in :func:`render_pathtrace`.
 
     Returns:
-      ``(image, stats)``; ``stats`` has ``compile_s``, ``render_s``, ``spp_done``,
-      ``rel_stderr`` (RMS over pixels of the standard error of the pixel mean, estimated from
-      the spread of the batch means, over the mean pixel value; NaN with one batch),
-      ``interrupted``, ``batch_spp`` and ``samples_per_s`` (pixel samples per second).
+      ``(image, stats)``; ``stats`` has ``compile_s`` (0 when a compiled program was reused),
+      ``render_s``, ``spp_done``, ``rel_stderr`` (RMS over pixels of the standard error of the
+      pixel mean, estimated from the spread of the batch means, over the mean pixel value; NaN
+      with fewer than two batches), ``interrupted``, ``batch_spp`` and ``samples_per_s``
+      (pixel samples per second).
     """
-    plan_ = plan(scene, chunk=chunk)
+    sp = plan(scene, chunk=chunk)
     key = _default_key(scene, key)
-    per_batch = _batch_chunks(plan_, batch_spp)
-    n_batches = plan_.n_chunks // per_batch
-    b_spp = per_batch * plan_.chunk
+    per_batch = _batch_chunks(sp, batch_spp)
+    n_batches = sp.n_chunks // per_batch
+    b_spp = per_batch * sp.chunk
     dynamic, static = eqx.partition(scene, eqx.is_array)
+    acc = jnp.zeros((sp.height * sp.width, 3), scene.dtype)
+    compiled, compile_s = _compiled_batch(sp, per_batch, dynamic, static, key, acc)
 
-    def batch(dynamic, key, acc, first_chunk):
-        sc = eqx.combine(dynamic, static)
-        new = _accumulate(sc, key, acc, first_chunk, per_batch, plan_)
-        return new, new - acc
-
-    acc = jnp.zeros((plan_.height, plan_.width, 3), scene.dtype)
-    t0 = time.perf_counter()
-    compiled = jax.jit(batch).lower(dynamic, key, acc, jnp.int32(0)).compile()
-    compile_s = time.perf_counter() - t0
-
-    sum_m = np.zeros((plan_.height, plan_.width, 3))
-    sum_m2 = np.zeros_like(sum_m)
+    shape = (sp.height, sp.width, 3)
+    sum_m = np.zeros(shape)
+    sum_m2 = np.zeros(shape)
     done = 0
     interrupted = False
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=plan_.spp, unit="spp", desc="pathtrace")
+        bar = tqdm(total=sp.spp, unit="spp", desc="pathtrace")
     rel = float("nan")
     t1 = time.perf_counter()
     try:
         for b in range(n_batches):
             new_acc, batch_sum = compiled(dynamic, key, acc, jnp.int32(b * per_batch))
-            m = np.asarray(batch_sum, np.float64) / b_spp  # waits for the batch
+            m = np.asarray(batch_sum, np.float64).reshape(shape) / b_spp  # waits for the batch
             acc = new_acc
             done += 1
             sum_m += m
@@ -859,7 +1275,7 @@ def render_progressive(
                 bar.update(b_spp)
                 bar.set_postfix(rel_err=f"{rel:.3g}")
             if callback is not None:
-                callback(np.asarray(acc, np.float64) / (done * b_spp),
+                callback(np.asarray(acc, np.float64).reshape(shape) / (done * b_spp),
                          {"spp_done": done * b_spp, "rel_stderr": rel})
     except KeyboardInterrupt:
         interrupted = True
@@ -868,11 +1284,11 @@ def render_progressive(
             bar.close()
     render_s = time.perf_counter() - t1
     spp_done = done * b_spp
-    img = acc / max(spp_done, 1)
+    img = acc.reshape(shape) / max(spp_done, 1)
     stats = {
         "compile_s": compile_s, "render_s": render_s, "spp_done": spp_done, "rel_stderr": rel,
         "interrupted": interrupted, "batch_spp": b_spp,
-        "samples_per_s": spp_done * plan_.height * plan_.width / render_s if render_s > 0 else float("nan"),
+        "samples_per_s": spp_done * sp.height * sp.width / render_s if render_s > 0 else float("nan"),
     }
     return _finish(scene, img), stats
 
@@ -883,9 +1299,8 @@ def _relative_stderr(sum_m, sum_m2, n):
         return float("nan")
     mean = sum_m / n
     var = np.maximum(sum_m2 / n - mean * mean, 0.0) * n / (n - 1)  # of one batch mean
-    stderr2 = var / n
     level = float(np.mean(mean))
-    return float(np.sqrt(np.mean(stderr2)) / level) if level > 0 else float("nan")
+    return float(np.sqrt(np.mean(var / n)) / level) if level > 0 else float("nan")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -895,43 +1310,39 @@ def _relative_stderr(sum_m, sum_m2, n):
 def render_pathtrace_sharded(
     scene: Scene, key: PRNGKeyArray | None = None, *, devices=None, chunk: int | None = None,
 ) -> Float[Array, "H W 3"]:
-    """:func:`render_pathtrace` with the wavefront chunks spread over ``devices`` (default
+    """:func:`render_pathtrace` with the samples spread over ``devices`` (default
     ``jax.devices()``) by ``jax.sharding``: a one-axis ``Mesh`` named ``"samples"`` shards the
-    chunk axis; every device computes its chunks' sums, and the sums are then added in chunk
-    order exactly as the single-device render adds them, so the image is the same.
+    axis of sample chunks; every device traces its chunks (work queue) and returns their
+    canonical sums, which are then added in chunk order exactly as the single-device render
+    adds them, so the image is the same (forward only).
     """
     from jax.sharding import Mesh, NamedSharding
     from jax.sharding import PartitionSpec as P
 
-    plan_ = plan(scene, chunk=chunk)
+    sp = plan(scene, chunk=chunk)
     key = _default_key(scene, key)
     devices = list(jax.devices() if devices is None else devices)
     n_dev = len(devices)
-    n = plan_.n_chunks
-    padded = -(-n // n_dev) * n_dev  # extra chunks beyond n are computed and dropped
+    n = sp.n_chunks
+    per_dev = -(-n // n_dev)  # chunks beyond n (padding) are traced and dropped
     mesh = Mesh(np.array(devices), ("samples",))
     dynamic, static = eqx.partition(scene, eqx.is_array)
 
-    def local(dynamic, key, chunks):
+    def local(dynamic, key, first):
         sc = eqx.combine(dynamic, static)
-        world = flatten(sc)
-        return jax.lax.map(lambda c: _chunk_sum(sc, world, plan_, key, c), chunks)
+        x = _queue_samples(sc, sp, key, first[0] * sp.chunk, per_dev * sp.chunk)
+        return _chunk_sums(x, sp.chunk)
 
-    # check_vma=False: the per-device loops start from replicated zeros and become per-device
-    # values; that is intended here (each device owns its chunks).
+    # check_vma=False: each device's loops start from replicated zeros and become per-device
+    # values, which is what is intended (every device owns its chunks).
     sharded = jax.shard_map(local, mesh=mesh, in_specs=(P(), P(), P("samples")), out_specs=P("samples"),
                             check_vma=False)
 
     @jax.jit
-    def run(dynamic, key, chunks):
-        sums = sharded(dynamic, key, chunks)[:n]
+    def run(dynamic, key, firsts):
+        sums = sharded(dynamic, key, firsts)[:n]
+        return _fold(jnp.zeros(sums.shape[1:], sums.dtype), sums)
 
-        def add(acc, x):
-            return acc + x, None
-
-        acc, _ = jax.lax.scan(add, jnp.zeros(sums.shape[1:], sums.dtype), sums)
-        return acc
-
-    chunks = jax.device_put(jnp.arange(padded, dtype=jnp.int32), NamedSharding(mesh, P("samples")))
-    acc = run(dynamic, key, chunks)
-    return _finish(scene, acc / plan_.spp)
+    firsts = jax.device_put(jnp.arange(n_dev, dtype=jnp.int32) * per_dev, NamedSharding(mesh, P("samples")))
+    acc = run(dynamic, key, firsts).reshape(sp.height, sp.width, 3)
+    return _finish(scene, acc / sp.spp)

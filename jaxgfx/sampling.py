@@ -32,6 +32,8 @@ __all__ = [
     "to_unit_float",
     "key_to_seed",
     "sample_seeds",
+    "path_stream",
+    "pixel_seed",
     "sample_pad",
     "kensler_permute",
     "sobol_u32",
@@ -48,6 +50,13 @@ __all__ = [
     "uniform_sphere_pdf",
     "orthonormal_frame",
     "to_world",
+    "uniform_hemisphere_xyz",
+    "cosine_hemisphere_xyz",
+    "phong_lobe_xyz",
+    "cone_xyz",
+    "uniform_sphere_xyz",
+    "frame_xyz",
+    "to_world_xyz",
 ]
 
 SAMPLERS = ("independent", "stratified", "sobol")
@@ -224,48 +233,59 @@ def _strata(n: int) -> tuple[int, int]:
     return n // nx, nx
 
 
+def path_stream(seed: UInt32[Array, "..."], pixel: UInt32[Array, "..."]) -> UInt32[Array, "..."]:
+    """The independent random stream of one sample of one pixel (hashed once per path)."""
+    return hash_combine(seed, pixel)
+
+
+def pixel_seed(base: UInt32[Array, ""], pixel: UInt32[Array, "..."]) -> UInt32[Array, "..."]:
+    """The per-pixel seed shared by all samples of a pixel (strata order, scrambling)."""
+    return hash_combine(base, jnp.asarray(pixel, _U32) ^ _U32(0x5BD1E995))
+
+
 def sample_pad(
-    kind: str, *, seed: UInt32[Array, "..."], base: UInt32[Array, ""], pixel: UInt32[Array, "..."],
+    kind: str, *, stream: UInt32[Array, "..."], pixel_seed: UInt32[Array, "..."],
     sample_index: UInt32[Array, "..."], spp: int, pad, dtype=jnp.float32,
-) -> Float[Array, "... 4"]:
-    """Four uniform numbers in [0, 1) for one pad of dimensions.
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
+    """Four uniform numbers in [0, 1) for one pad of dimensions (a tuple of four arrays).
 
     Args:
       kind: ``"independent"``, ``"stratified"`` or ``"sobol"``.
-      seed: the sample's seed (:func:`sample_seeds`); different for every sample.
-      base: the render's seed (same for all samples), which fixes the per-pixel strata order and
-        scrambling so that the samples of one pixel are spread out together.
-      pixel: flat pixel index; sample_index: the sample's index (0 .. spp-1); spp: the total
-        sample count, which sets the strata (stratified) and is ignored otherwise.
+      stream: the sample's own stream (:func:`path_stream` of the sample's seed and the pixel);
+        different for every sample of every pixel.
+      pixel_seed: :func:`pixel_seed` of the render's seed and the pixel: the same for all
+        samples of a pixel, it fixes the strata order and the scrambling, so that the samples of
+        one pixel are spread out together.
+      sample_index: the sample's index (0 .. spp-1); spp: the total sample count, which sets
+        the strata (stratified) and is ignored otherwise.
       pad: 0 for the pixel jitter, then two per bounce.
     """
     pad = jnp.asarray(pad, _U32)
-    pixel = jnp.asarray(pixel, _U32)
     if kind == "independent":
-        state = hash_combine(hash_combine(seed, pixel), pad)
-        bits = [hash_u32(state + _U32((j * 0x632BE5AB) & 0xFFFFFFFF)) for j in range(4)]
-        return jnp.stack([to_unit_float(b, dtype) for b in bits], -1)
-    pix_seed = hash_combine(hash_combine(base, pixel), pad)
+        state = hash_u32(jnp.asarray(stream, _U32) ^ hash_u32(pad * _U32(0x9E3779B9) + _U32(0x7F4A7C15)))
+        return tuple(to_unit_float(hash_u32(state + _U32((j * 0x632BE5AB) & 0xFFFFFFFF)), dtype)
+                     for j in range(4))
+    pix = hash_u32(jnp.asarray(pixel_seed, _U32) ^ hash_u32(pad + _U32(0x68E31DA4)))
     s = jnp.asarray(sample_index, _U32)
     if kind == "stratified":
         # Dimensions (0, 1) share an nx * ny grid, (2, 3) another; each pair visits its strata in
         # its own random order, so dimensions are not correlated with each other.
         nx, ny = _strata(spp)
-        jitter = sample_pad("independent", seed=seed, base=base, pixel=pixel, sample_index=s,
+        jitter = sample_pad("independent", stream=stream, pixel_seed=pixel_seed, sample_index=s,
                             spp=spp, pad=pad, dtype=dtype)
         out = []
         for pair in range(2):
-            cell = kensler_permute(s % _U32(spp), spp, hash_u32(pix_seed + _U32(pair)))
+            cell = kensler_permute(s % _U32(spp), spp, hash_u32(pix + _U32(pair)))
             cx, cy = (cell % _U32(nx)).astype(dtype), (cell // _U32(nx)).astype(dtype)
-            out.append((cx + jitter[..., 2 * pair]) / nx)
-            out.append((cy + jitter[..., 2 * pair + 1]) / ny)
-        return jnp.stack(out, -1)
+            out.append((cx + jitter[2 * pair]) / nx)
+            out.append((cy + jitter[2 * pair + 1]) / ny)
+        return tuple(out)
     if kind == "sobol":
         # Burley 2020: shuffle the sequence per pixel and pad (an Owen scramble of the index keeps
         # every aligned block of 2^m points a (0, m, 2)-net), then Owen-scramble each dimension.
-        idx = owen_scramble(s, hash_u32(pix_seed))
-        out = [owen_scramble(sobol_u32(idx, d), hash_u32(pix_seed + _U32(d + 1))) for d in range(4)]
-        return jnp.stack([to_unit_float(o, dtype) for o in out], -1)
+        idx = owen_scramble(s, hash_u32(pix))
+        return tuple(to_unit_float(owen_scramble(sobol_u32(idx, d), hash_u32(pix + _U32(d + 1))), dtype)
+                     for d in range(4))
     raise ValueError(f"sample_pad: kind must be one of {SAMPLERS}, got {kind!r}")
 
 
@@ -275,39 +295,71 @@ def sample_pad(
 _TWO_PI = 2.0 * np.pi
 
 
+def cos_sin_2pi(u: Float[Array, "..."]) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    """``(cos(2 pi u), sin(2 pi u))`` for u in [0, 1), by polynomials instead of ``cos``/``sin``.
+
+    XLA's CPU ``sin``/``cos`` do a general range reduction and are recomputed in every fused
+    loop that needs them; here the angle is known to be one turn at most, so: a = pi (u - 1/2)
+    lies in [-pi/2, pi/2], where Taylor polynomials of degree 11 (sin) and 12 (cos) are within
+    6e-8 (the first omitted terms, (pi/2)^13/13! and (pi/2)^14/14!), and the double-angle
+    formulas give the full circle: cos(2 pi u) = -(c^2 - s^2), sin(2 pi u) = -2 s c.
+    """
+    a = np.pi * (u - 0.5)
+    a2 = a * a
+    s = a * (1.0 + a2 * (-1 / 6 + a2 * (1 / 120 + a2 * (-1 / 5040 + a2 * (1 / 362880 + a2 * (-1 / 39916800))))))
+    c = 1.0 + a2 * (-1 / 2 + a2 * (1 / 24 + a2 * (-1 / 720 + a2 * (1 / 40320 + a2 * (-1 / 3628800 + a2 / 479001600)))))
+    return s * s - c * c, -2.0 * s * c
+
+# Each warp has a component form (``*_xyz``: takes and returns separate arrays, which keeps
+# batched code in structure-of-arrays layout) and a stacked form on ``(..., 2)`` -> ``(..., 3)``.
+
+
+def uniform_hemisphere_xyz(u0, u1):
+    z = u0
+    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - z * z))
+    cp, sp = cos_sin_2pi(u1)
+    return r * cp, r * sp, z
+
+
 def square_to_uniform_hemisphere(u: Float[Array, "... 2"]) -> Float[Array, "... 3"]:
     """Uniform directions on the hemisphere z >= 0 (density 1 / 2 pi)."""
-    z = u[..., 0]
-    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - z * z))
-    phi = _TWO_PI * u[..., 1]
-    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], -1)
+    return jnp.stack(uniform_hemisphere_xyz(u[..., 0], u[..., 1]), -1)
 
 
 def uniform_hemisphere_pdf(cos_theta: Float[Array, "..."]) -> Float[Array, "..."]:
-    return jnp.where(cos_theta > 0, 1.0 / _TWO_PI, 0.0).astype(jnp.asarray(cos_theta).dtype)
+    cos_theta = jnp.asarray(cos_theta)
+    return jnp.where(cos_theta > 0, 1.0 / _TWO_PI, 0.0).astype(cos_theta.dtype)
+
+
+def cosine_hemisphere_xyz(u0, u1):
+    r = jnp.sqrt(u0)
+    cp, sp = cos_sin_2pi(u1)
+    z = jnp.sqrt(jnp.maximum(0.0, 1.0 - u0))
+    return r * cp, r * sp, z
 
 
 def square_to_cosine_hemisphere(u: Float[Array, "... 2"]) -> Float[Array, "... 3"]:
     """Cosine-weighted directions (density cos(theta) / pi): Malley's method, a uniform point
     on the unit disk (r = sqrt(u0)) lifted to the hemisphere."""
-    r = jnp.sqrt(u[..., 0])
-    phi = _TWO_PI * u[..., 1]
-    z = jnp.sqrt(jnp.maximum(0.0, 1.0 - u[..., 0]))
-    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], -1)
+    return jnp.stack(cosine_hemisphere_xyz(u[..., 0], u[..., 1]), -1)
 
 
 def cosine_hemisphere_pdf(cos_theta: Float[Array, "..."]) -> Float[Array, "..."]:
     return jnp.maximum(cos_theta, 0.0) / np.pi
 
 
+def phong_lobe_xyz(u0, u1, exponent):
+    # 1 - u0 so that u0 = 0 maps to the lobe axis without a 0^0.
+    cos_a = jnp.power(1.0 - u0, 1.0 / (exponent + 1.0))
+    sin_a = jnp.sqrt(jnp.maximum(0.0, 1.0 - cos_a * cos_a))
+    cp, sp = cos_sin_2pi(u1)
+    return sin_a * cp, sin_a * sp, cos_a
+
+
 def square_to_phong_lobe(u: Float[Array, "... 2"], exponent: Float[Array, "..."]) -> Float[Array, "... 3"]:
     """Directions around the z axis with density ``(f + 1)/(2 pi) cos^f(alpha)`` (the
-    normalised Phong lobe, Lafortune and Willems 1994): ``cos alpha = u0^(1/(f+1))``.
-    ``1 - u0`` is used so that u0 = 0 maps to the lobe axis without a 0^0."""
-    cos_a = jnp.power(1.0 - u[..., 0], 1.0 / (exponent + 1.0))
-    sin_a = jnp.sqrt(jnp.maximum(0.0, 1.0 - cos_a * cos_a))
-    phi = _TWO_PI * u[..., 1]
-    return jnp.stack([sin_a * jnp.cos(phi), sin_a * jnp.sin(phi), cos_a], -1)
+    normalised Phong lobe, Lafortune and Willems 1994): ``cos alpha = (1 - u0)^(1/(f+1))``."""
+    return jnp.stack(phong_lobe_xyz(u[..., 0], u[..., 1], exponent), -1)
 
 
 def phong_lobe_pdf(cos_alpha: Float[Array, "..."], exponent: Float[Array, "..."]) -> Float[Array, "..."]:
@@ -316,46 +368,64 @@ def phong_lobe_pdf(cos_alpha: Float[Array, "..."], exponent: Float[Array, "..."]
     return (exponent + 1.0) / _TWO_PI * safe_pow(cos_alpha, exponent)
 
 
+def cone_xyz(u0, u1, one_minus_cos_max):
+    one_minus_cos = u0 * one_minus_cos_max
+    cos_t = 1.0 - one_minus_cos
+    # sin^2 = (1 - cos)(1 + cos), exact for small angles, unlike 1 - cos^2.
+    sin_t = jnp.sqrt(jnp.maximum(0.0, one_minus_cos * (2.0 - one_minus_cos)))
+    cp, sp = cos_sin_2pi(u1)
+    return sin_t * cp, sin_t * sp, cos_t
+
+
 def square_to_cone(u: Float[Array, "... 2"], one_minus_cos_max: Float[Array, "..."]) -> Float[Array, "... 3"]:
     """Uniform directions in the cone ``cos(theta) >= cos_max`` around z (density
     1 / (2 pi (1 - cos_max))). The cone is given by ``1 - cos_max`` so that the tiny cones of
     small, far lights keep their precision in float32."""
-    one_minus_cos = u[..., 0] * one_minus_cos_max
-    cos_t = 1.0 - one_minus_cos
-    # sin^2 = (1 - cos)(1 + cos), exact for small angles, unlike 1 - cos^2.
-    sin_t = jnp.sqrt(jnp.maximum(0.0, one_minus_cos * (2.0 - one_minus_cos)))
-    phi = _TWO_PI * u[..., 1]
-    return jnp.stack([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t], -1)
+    return jnp.stack(cone_xyz(u[..., 0], u[..., 1], one_minus_cos_max), -1)
 
 
 def cone_pdf(one_minus_cos_max: Float[Array, "..."]) -> Float[Array, "..."]:
     return 1.0 / (_TWO_PI * one_minus_cos_max)
 
 
-def square_to_uniform_sphere(u: Float[Array, "... 2"]) -> Float[Array, "... 3"]:
-    z = 1.0 - 2.0 * u[..., 0]
+def uniform_sphere_xyz(u0, u1):
+    z = 1.0 - 2.0 * u0
     r = jnp.sqrt(jnp.maximum(0.0, 1.0 - z * z))
-    phi = _TWO_PI * u[..., 1]
-    return jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z], -1)
+    cp, sp = cos_sin_2pi(u1)
+    return r * cp, r * sp, z
+
+
+def square_to_uniform_sphere(u: Float[Array, "... 2"]) -> Float[Array, "... 3"]:
+    return jnp.stack(uniform_sphere_xyz(u[..., 0], u[..., 1]), -1)
 
 
 def uniform_sphere_pdf(dtype=jnp.float32) -> Float[Array, ""]:
     return jnp.asarray(1.0 / (4.0 * np.pi), dtype)
 
 
-def orthonormal_frame(n: Float[Array, "... 3"]) -> tuple[Float[Array, "... 3"], Float[Array, "... 3"]]:
-    """Two unit tangents ``(t, b)`` with ``(t, b, n)`` right-handed, without a branch that could
-    jump (Duff et al., "Building an Orthonormal Basis, Revisited", JCGT 2017)."""
-    x, y, z = n[..., 0], n[..., 1], n[..., 2]
-    sign = jnp.where(z >= 0, 1.0, -1.0).astype(n.dtype)
+def frame_xyz(x, y, z):
+    """Tangents ``(t, b)`` (each a triple) of the unit normal ``(x, y, z)``, with ``(t, b, n)``
+    right-handed and no branch that could jump (Duff et al., "Building an Orthonormal Basis,
+    Revisited", JCGT 2017)."""
+    sign = jnp.where(z >= 0, 1.0, -1.0).astype(jnp.result_type(z))
     a = -1.0 / (sign + z)
     b = x * y * a
-    t = jnp.stack([1.0 + sign * x * x * a, sign * b, -sign * x], -1)
-    bt = jnp.stack([b, sign + y * y * a, -y], -1)
-    return t, bt
+    return (1.0 + sign * x * x * a, sign * b, -sign * x), (b, sign + y * y * a, -y)
+
+
+def orthonormal_frame(n: Float[Array, "... 3"]) -> tuple[Float[Array, "... 3"], Float[Array, "... 3"]]:
+    """Two unit tangents ``(t, b)`` with ``(t, b, n)`` right-handed (see :func:`frame_xyz`)."""
+    t, b = frame_xyz(n[..., 0], n[..., 1], n[..., 2])
+    return jnp.stack(t, -1), jnp.stack(b, -1)
+
+
+def to_world_xyz(lx, ly, lz, nx, ny, nz):
+    """Local direction (z along the unit ``n``) to world space, componentwise."""
+    (tx, ty, tz), (bx, by, bz) = frame_xyz(nx, ny, nz)
+    return (lx * tx + ly * bx + lz * nx, lx * ty + ly * by + lz * ny, lx * tz + ly * bz + lz * nz)
 
 
 def to_world(local: Float[Array, "... 3"], n: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
     """A direction given in the frame whose z axis is the unit vector ``n``, in world space."""
-    t, b = orthonormal_frame(n)
-    return local[..., 0:1] * t + local[..., 1:2] * b + local[..., 2:3] * n
+    return jnp.stack(to_world_xyz(local[..., 0], local[..., 1], local[..., 2],
+                                  n[..., 0], n[..., 1], n[..., 2]), -1)

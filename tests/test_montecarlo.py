@@ -209,15 +209,14 @@ def test_sobol_and_scrambled_sobol_are_nets():
 def test_stratified_pad_fills_strata():
     spp = 16
     s = jnp.arange(spp, dtype=jnp.uint32)
-    seeds = S.sample_seeds(jax.random.key(0), s)
-    u = np.asarray(S.sample_pad("stratified", seed=seeds, base=jnp.uint32(5), pixel=jnp.uint32(3),
-                                sample_index=s, spp=spp, pad=1))
+    streams = S.path_stream(S.sample_seeds(jax.random.key(0), s), jnp.uint32(3))
+    pseed = S.pixel_seed(jnp.uint32(5), jnp.uint32(3))
+    u = np.stack(S.sample_pad("stratified", stream=streams, pixel_seed=pseed, sample_index=s, spp=spp, pad=1), -1)
     for pair in range(2):
         cells = np.floor(u[:, 2 * pair] * 4).astype(int) * 4 + np.floor(u[:, 2 * pair + 1] * 4).astype(int)
         assert sorted(cells.tolist()) == list(range(16))
     # The two pairs visit the strata in different orders (no correlation between dimensions).
     assert not np.allclose(np.floor(u[:, 0] * 4), np.floor(u[:, 2] * 4))
     for kind in S.SAMPLERS:
-        v = np.asarray(S.sample_pad(kind, seed=seeds, base=jnp.uint32(5), pixel=jnp.uint32(3),
-                                    sample_index=s, spp=spp, pad=2))
+        v = np.stack(S.sample_pad(kind, stream=streams, pixel_seed=pseed, sample_index=s, spp=spp, pad=2), -1)
         assert v.shape == (spp, 4) and v.min() >= 0 and v.max() < 1

@@ -60,17 +60,22 @@ def _check_unbiased(means, exact, *, floor_rel=1e-5, what=""):
 # Exact scenes
 
 
-@pytest.mark.parametrize("est", ESTIMATORS)
-def test_closed_emissive_sphere_stiff(est):
-    """Camera inside a closed diffuse sphere of albedo 0.99 that emits Le everywhere: the
+@pytest.mark.parametrize("est,rho", [("uniform", 0.6), ("cosine", 0.99), ("nee", 0.99), ("mis", 0.99)])
+def test_closed_emissive_sphere_stiff(est, rho):
+    """Camera inside a closed diffuse sphere of albedo rho that emits Le everywhere: the
     radiance is the same at every point and direction, L = Le + rho L, so L = Le / (1 - rho)
-    = 100 Le; paths average 100 bounces, and Russian roulette must not bias them."""
-    rho, le = 0.99, 0.5
+    (100 Le for rho = 0.99: paths average 100 bounces, and Russian roulette must not bias them).
+
+    Uniform hemisphere sampling weighs a bounce by w = 2 rho cos(theta) with E[w^2] = 4 rho^2 / 3,
+    which exceeds 1 for rho > 0.87: over paths of ~100 bounces its variance is unbounded, so the
+    sample spread cannot judge it; it is checked at rho = 0.6 (E[w^2] = 0.48). "brdf" samples a
+    Lambertian exactly as "cosine" does (same program), so it is not repeated."""
+    le = 0.5
     sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "wall"}],
                 {"wall": {"diffuse": [rho] * 3, "emission": [le] * 3}}, est=est, depth=-1, spp=4)
     means = _key_means(sc)
-    # Zero variance does not happen here (path lengths are random), so no rounding floor needed
-    # beyond float32 accumulation over ~100 bounces: 100 * 2^-24 relative.
+    # Path lengths are random, so the spread is never zero here; the floor only covers float32
+    # accumulation over ~100 bounces (100 * 2^-24 relative).
     _check_unbiased(means, le / (1 - rho), floor_rel=1e-5, what=f"closed sphere, {est}")
 
 
@@ -154,23 +159,25 @@ def test_point_and_directional_lights_by_next_event_estimation():
 # Samplers
 
 
-@pytest.mark.parametrize("sampler", ("stratified", "sobol"))
-def test_samplers_unbiased_and_not_worse(sampler):
-    """Stratified and Owen-scrambled Sobol samples keep the closed-sphere estimate unbiased
-    (NEE, depth 3: L = Le (1 + rho + rho^2)) and, on this smooth integrand, reduce the spread of
-    the image means compared with independent samples (asserted loosely: not more than 1.5x
-    the independent spread, since both spreads are estimated from 8 keys)."""
-    rho, le = 0.5, 1.0
-    objs = [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "wall"}]
-    mats = {"wall": {"diffuse": [rho] * 3, "emission": [le] * 3}}
-    exact = le * (1 + rho + rho**2)
+def test_samplers_unbiased_and_lower_variance():
+    """Stratified and Owen-scrambled Sobol samples keep the furnace estimate unbiased (a convex
+    sphere of albedo rho filling the view in a uniform environment: L = rho Le) and, on this
+    smooth integrand (uniform hemisphere sampling: each path is 2 rho Le cos(theta)), reduce
+    the spread of the image means compared with independent samples. With 16 samples per pixel
+    stratification of the one 2D bounce is worth far more than the 1.5x margin asserted (the
+    spreads themselves are estimated from 8 keys, ~25 % uncertain)."""
+    rho, le = 0.6, 2.0
+    cam = {"position": [0, 0, 3], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 10}
     spreads = {}
-    for smp in ("independent", sampler):
-        sc = _scene(objs, mats, est="nee", depth=3, spp=16, size=8, sampler=smp)
+    for smp in ("independent", "stratified", "sobol"):
+        sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}],
+                    {"m": {"diffuse": [rho] * 3}}, est="uniform", depth=2, spp=16, size=8,
+                    env=(le,) * 3, camera=cam, sampler=smp)
         means = _key_means(sc)
-        _check_unbiased(means, exact, what=f"{smp} sampler")
+        _check_unbiased(means, rho * le, what=f"{smp} sampler")
         spreads[smp] = means.std(ddof=1)
-    assert spreads[sampler] <= 1.5 * spreads["independent"], spreads
+    assert spreads["stratified"] * 1.5 <= spreads["independent"], spreads
+    assert spreads["sobol"] * 1.5 <= spreads["independent"], spreads
 
 
 # ----------------------------------------------------------------------------------------------
