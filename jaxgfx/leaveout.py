@@ -50,6 +50,11 @@ __all__ = [
     "cost_analysis",
     "time_render",
     "time_callable",
+    "Measurement",
+    "measure",
+    "LeaveOutCase",
+    "cases",
+    "hidden_triangles",
 ]
 
 
@@ -156,13 +161,17 @@ def hlo_op_count(scene: Scene, *, key: PRNGKeyArray | int | None = None, by_name
     regions (while and case bodies) included. With ``by_name`` returns a ``Counter`` instead.
     """
     f, args = render_program(scene, key=key)
-    text = jax.jit(f).lower(*args).as_text()
+    names = _count_hlo(jax.jit(f).lower(*args).as_text())
+    return names if by_name else int(sum(names.values()))
+
+
+def _count_hlo(text: str) -> Counter:
     names = Counter()
     for line in text.splitlines():
         m = _HLO_OP.search(line)
         if m:
             names[m.group(1)] += 1
-    return names if by_name else int(sum(names.values()))
+    return names
 
 
 def cost_analysis(scene: Scene, *, key: PRNGKeyArray | int | None = None) -> dict:
@@ -208,6 +217,34 @@ def time_render(scene: Scene, *, key: PRNGKeyArray | int | None = None, repeats:
     :func:`render_program`)."""
     f, args = render_program(scene, key=key)
     return time_callable(f, *args, repeats=repeats)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    size: ProgramSize  # equations (and HLO ops of the same lowering)
+    timing: Timing
+
+
+def measure(scene: Scene, *, key: PRNGKeyArray | int | None = None, repeats: int = 3) -> Measurement:
+    """Program size and timing of ``scene``'s render from one lowering: jaxpr equations
+    (recursive), StableHLO ops of the lowered module, compile time, best steady-state run."""
+    if repeats < 1:
+        raise ValueError(f"repeats: expected at least 1, got {repeats}")
+    f, args = render_program(scene, key=key)
+    counts = primitive_counts(jax.make_jaxpr(f)(*args))
+    lowered = jax.jit(f).lower(*args)
+    hlo = _count_hlo(lowered.as_text())
+    t0 = time.perf_counter()
+    compiled = lowered.compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t0)
+    size = ProgramSize(equations=int(sum(counts.values())), primitives=counts, hlo_ops=int(sum(hlo.values())))
+    return Measurement(size, Timing(compile_s=compile_s, run_s=float(np.min(runs)), runs=tuple(runs)))
 
 
 # ----------------------------------------------------------------------------------------------
