@@ -234,7 +234,7 @@ def test_no_light_leak_at_a_box_on_the_floor():
     exact = _exact(pts, tris, light)
     assert np.all(exact[:, 0] == 0) and np.all(vis[:, 0] == 0)  # contact strip dark
     # Exact shadow: x from -0.5 to -1.5 (box height 1 at 45 degrees).
-    for row_v, row_e in zip(vis, exact):
+    for row_v, row_e in zip(vis, exact, strict=True):
         edge_v = np.argmax(row_v > 0.5)
         edge_e = np.argmax(row_e > 0.5)
         assert abs(int(edge_v) - int(edge_e)) <= 1

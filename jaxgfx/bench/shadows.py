@@ -1,0 +1,149 @@
+"""``jaxgfx bench shadows``: shadow-map error and time against exact shadow rays.
+
+Scene: a unit sphere loaded as a mesh (icosphere) resting on a floor mesh, one shadow-casting
+light. Both shadow terms are evaluated at the *same* visible points (the camera's primary hits
+on those triangles) so that the table measures the shadow map's error, not tessellation or
+primary visibility:
+
+- exact: the ray tracer's shadow rays (``jaxgfx.intersect.occluded`` through the BVH),
+- shadow map: :func:`jaxgfx.shadows.shadow_visibility` (depth pass with the raster method's
+  rasterizer, then the lookup) for each map size and PCF width.
+
+Reported per row: the fraction of visible pixels whose shadow terms differ by more than 0.05,
+and the run time (compile excluded, best of ``--repeat``) as a ratio to the exact shadow rays
+measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["main", "bench_scene", "measure"]
+
+
+def bench_scene(*, light: str, level: int, width: int):
+    from ..geometry import icosphere, plane_mesh
+    from ..scene import load_scene
+
+    v, f = icosphere(level)
+    fv, ff = plane_mesh(4.0, 2)
+    fv = fv[:, [0, 2, 1]].copy()
+    fv[:, 1] = -1.0
+    if light == "directional":
+        lt = {"type": "directional", "direction": [-0.5, -1.0, -0.35], "color": [1, 1, 1], "cast_shadows": True}
+    else:
+        lt = {"type": "point", "position": [2.5, 4.0, 3.0], "color": [1, 1, 1], "cast_shadows": True}
+    d = {"render": {"method": "raster", "width": width, "height": width},
+         "camera": {"position": [0, 1.2, 4.5], "target": [0, -0.3, 0], "up": [0, 1, 0], "fov_y": 50},
+         "lights": [lt], "materials": {"m": {"diffuse": [0.8, 0.8, 0.8]}},
+         "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"},
+                     {"type": "mesh", "vertices": fv.tolist(), "faces": ff.tolist(), "material": "m"}]}
+    scene = load_scene(d)
+    positions = jnp.asarray(np.concatenate([v, fv]), jnp.float32)
+    faces = jnp.asarray(np.concatenate([f, ff + len(v)]), jnp.int32)
+    return scene, positions, faces
+
+
+def _primary(scene):
+    from ..camera import camera_rays
+    from ..intersect import closest_hit
+    from ..shading import face_forward
+    from ..world import flatten
+
+    r = scene.render
+    o, d = camera_rays(scene.camera, r.height, r.width)
+    world = flatten(scene)
+
+    def one(oo, dd):
+        h = closest_hit(world, scene.accel, oo, dd)
+        p = oo + jnp.where(h.hit, h.t, 0.0) * dd
+        return p, face_forward(h.normal, -dd), h.hit
+
+    return jax.jit(jax.vmap(jax.vmap(one)))(o, d)
+
+
+def _exact_fn(scene):
+    from ..intersect import occluded
+    from ..raytrace import _offset
+    from ..scene._types import PointLight
+    from ..world import flatten
+
+    light = scene.lights[0]
+
+    @jax.jit
+    def exact(points, normals):
+        world = flatten(scene)
+
+        def one(p, n):
+            p_off = _offset(p, n)
+            if isinstance(light, PointLight):
+                to = light.position - p_off
+                dist = jnp.linalg.norm(to)
+                wi = to / dist
+            else:
+                wi, dist = -light.direction, jnp.inf
+            return jnp.where(occluded(world, scene.accel, p_off, wi, dist), 0.0, 1.0)
+
+        return jax.vmap(jax.vmap(one))(points, normals)
+
+    return exact
+
+
+def _timed(fn, *args, repeat: int):
+    out = jax.block_until_ready(fn(*args))  # compile + first run
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return out, best
+
+
+def measure(*, light: str, sizes, pcfs, width: int, level: int, repeat: int, smooth: bool = False):
+    """Rows ``(size, pcf, frac_differ, seconds, ratio_to_exact)`` plus the exact time."""
+    from ..shadows import shadow_visibility
+
+    scene, positions, faces = bench_scene(light=light, level=level, width=width)
+    points, normals, hit = _primary(scene)
+    exact, t_exact = _timed(_exact_fn(scene), points, normals, repeat=repeat)
+    exact, hit = np.asarray(exact), np.asarray(hit)
+    rows = []
+    for size in sizes:
+        for pcf in pcfs:
+            sc = scene.replace_render(shadow_map_size=size, pcf=pcf, smooth_shadows=smooth)
+            fn = jax.jit(lambda s, p, n: shadow_visibility(s, positions, faces, p, n)[0])
+            vis, t = _timed(fn, sc, points, normals, repeat=repeat)
+            diff = np.abs(np.asarray(vis) - exact)[hit]
+            rows.append((size, pcf, float(np.mean(diff > 0.05)), t, t / t_exact))
+    return rows, t_exact, int(hit.sum())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="jaxgfx bench shadows", description=__doc__.split("\n")[0])
+    ap.add_argument("--light", choices=["directional", "point"], default="directional")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024, 2048, 4096])
+    ap.add_argument("--pcf", type=int, nargs="+", default=[1, 3, 5, 7])
+    ap.add_argument("--width", type=int, default=128, help="image width = height (default 128)")
+    ap.add_argument("--level", type=int, default=3, help="icosphere level of the sphere mesh")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--smooth", action="store_true", help="smooth (differentiable) shadows")
+    args = ap.parse_args(argv)
+    rows, t_exact, n = measure(light=args.light, sizes=args.sizes, pcfs=args.pcf, width=args.width,
+                               level=args.level, repeat=args.repeat, smooth=args.smooth)
+    print(f"# {args.light} light, {args.width}x{args.width} image ({n} visible pixels), icosphere level "
+          f"{args.level}, {'smooth' if args.smooth else 'hard'} comparisons, device {jax.devices()[0].platform}")
+    print(f"# exact shadow rays (BVH): {t_exact * 1e3:.1f} ms")
+    print("| map size | PCF | pixels differing > 0.05 | time (ms) | time / exact rays |")
+    print("| ---: | ---: | ---: | ---: | ---: |")
+    for size, pcf, frac, t, ratio in rows:
+        print(f"| {size} | {pcf} | {100 * frac:.2f}% | {t * 1e3:.1f} | {ratio:.2f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,116 @@
+"""Figures of docs/shadows.md: acne and bias, PCF, fitting. ``python -m jaxgfx.docs_figures.shadows``.
+
+Each panel shades the camera's primary hits (ray cast on the same triangles the shadow map
+rasterizes) with ``0.1 + 0.8 * vis * max(0, n.l)``, so only the shadow term differs.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..bench.shadows import _exact_fn, _primary, bench_scene
+from ..geometry import icosphere, plane_mesh
+from ..scene import load_scene
+from ..shadows import depth_pass, light_visibility
+
+OUT = Path(__file__).resolve().parents[2] / "docs" / "img"
+
+
+def _shade(vis, points, normals, hit, light_dir):
+    ndotl = np.clip(np.sum(np.asarray(normals) * -np.asarray(light_dir), -1), 0, 1)
+    img = 0.1 + 0.8 * np.asarray(vis) * ndotl
+    return np.where(np.asarray(hit), img, 0.02)
+
+
+def _save(path: Path, panels, labels):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 2.6), dpi=80)
+    for ax, img, lab in zip(axes, panels, labels, strict=True):
+        ax.imshow(np.clip(img, 0, 1) ** (1 / 2.2), cmap="gray", vmin=0, vmax=1)
+        ax.set_title(lab, fontsize=8)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    print(f"wrote {path} ({path.stat().st_size // 1024} KB)")
+
+
+def acne_and_pcf(width: int = 128) -> None:
+    scene, positions, faces = bench_scene(light="directional", level=3, width=width)
+    points, normals, hit = _primary(scene)
+    light = scene.lights[0]
+    d = light.direction
+
+    def vis(size, *, bias, pcf, receiver="plane", smooth=False):
+        sm = depth_pass(light, positions, faces, size=size, receivers=points.reshape(-1, 3),
+                        receiver_mask=hit.reshape(-1), pcf=pcf)
+        return light_visibility(sm, points, normals, bias=bias, pcf=pcf, receiver=receiver, smooth=smooth)
+
+    run = jax.jit(vis, static_argnames=("size", "pcf", "receiver", "smooth"))
+    exact = _exact_fn(scene)(points, normals)
+    shade = lambda v: _shade(v, points, normals, hit, d)  # noqa: E731
+    _save(OUT / "shadows_acne.png",
+          [shade(run(512, bias=0.0, pcf=1, receiver="point")),
+           shade(run(512, bias=0.005, pcf=3, receiver="point")),
+           shade(run(512, bias=0.0, pcf=3)),
+           shade(run(512, bias=0.005, pcf=3)),
+           shade(exact)],
+          ["own depth, bias 0", "own depth, bias 0.005, PCF 3", "receiver plane, bias 0",
+           "receiver plane, 0.005, PCF 3", "exact shadow rays"])
+    _save(OUT / "shadows_pcf.png",
+          [shade(run(128, bias=0.005, pcf=1)), shade(run(128, bias=0.005, pcf=3)),
+           shade(run(128, bias=0.005, pcf=7)), shade(run(128, bias=0.005, pcf=3, smooth=True)),
+           shade(exact)],
+          ["128 map, PCF 1", "PCF 3", "PCF 7", "smooth, pcf 3", "exact"])
+
+
+def fitting(width: int = 128) -> None:
+    """A large floor (half-extent 40) of which the camera sees a few units: the same 256 map
+    fitted to all geometry or to the visible points."""
+    v, f = icosphere(3)
+    fv, ff = plane_mesh(40.0, 8)
+    fv = fv[:, [0, 2, 1]].copy()
+    fv[:, 1] = -1.0
+    lt = {"type": "directional", "direction": [-0.5, -1.0, -0.35], "color": [1, 1, 1], "cast_shadows": True}
+    d = {"render": {"method": "raster", "width": width, "height": width},
+         "camera": {"position": [0, 1.2, 4.5], "target": [0, -0.3, 0], "up": [0, 1, 0], "fov_y": 50},
+         "lights": [lt], "materials": {"m": {"diffuse": [0.8, 0.8, 0.8]}},
+         "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"},
+                     {"type": "mesh", "vertices": fv.tolist(), "faces": ff.tolist(), "material": "m"}]}
+    scene = load_scene(d)
+    positions = jnp.asarray(np.concatenate([v, fv]), jnp.float32)
+    faces = jnp.asarray(np.concatenate([f, ff + len(v)]), jnp.int32)
+    points, normals, hit = _primary(scene)
+    light = scene.lights[0]
+
+    def vis(fit_receivers):
+        sm = depth_pass(light, positions, faces, size=256, pcf=1,
+                        receivers=points.reshape(-1, 3) if fit_receivers else None,
+                        receiver_mask=hit.reshape(-1) if fit_receivers else None)
+        return light_visibility(sm, points, normals, bias=0.005, pcf=1)
+
+    run = jax.jit(vis, static_argnums=0)
+    exact = _exact_fn(scene)(points, normals)
+    shade = lambda v: _shade(v, points, normals, hit, light.direction)  # noqa: E731
+    _save(OUT / "shadows_fitting.png", [shade(run(False)), shade(run(True)), shade(exact)],
+          ["256 map fitted to all geometry", "256 map fitted to visible points", "exact"])
+
+
+def main(argv=None) -> int:
+    OUT.mkdir(parents=True, exist_ok=True)
+    acne_and_pcf()
+    fitting()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
