@@ -123,6 +123,49 @@ def measure(*, light: str, sizes, pcfs, width: int, level: int, repeat: int, smo
     return rows, t_exact, int(hit.sum())
 
 
+def footprints(name: str, size: int):
+    """Texel footprint / pixel footprint on the visible surfaces of a built-in scene: how many
+    pixels one shadow-map texel covers (percentiles 50, 95, 99 over visible pixels and lights)."""
+    from ..camera import camera_rays
+    from ..intersect import closest_hit
+    from ..scene import load_scene
+    from ..shading import face_forward
+    from ..shadows import ShadowMap, casts_shadows, cube_faces, fit_directional, texel_footprint
+    from ..tessellate import scene_triangles
+    from ..world import flatten
+
+    scene = load_scene(name)
+    r = scene.render
+    o, d = camera_rays(scene.camera, r.height, r.width)
+    world = flatten(scene)
+    hits = jax.vmap(jax.vmap(lambda oo, dd: closest_hit(world, scene.accel, oo, dd)))(o, d)
+    ok = np.asarray(hits.hit)
+    t = jnp.where(hits.hit, hits.t, 0.0)
+    p = o + t[..., None] * d
+    n = face_forward(hits.normal, -d)
+    # Pixel footprint: side of the pixel's square at distance t, stretched by 1/|cos| on the surface.
+    ry = np.tan(np.deg2rad(float(scene.camera.fov_y)) / 2)
+    pixel = t * (2 * ry / r.height) / jnp.sqrt(jnp.maximum(jnp.abs(jnp.sum(n * d, -1)), 1e-3))
+    positions, _, faces, _ = scene_triangles(scene)
+    ratios = []
+    for light in scene.lights:
+        if not casts_shadows(light):
+            continue
+        if hasattr(light, "position"):
+            views, projs = cube_faces(light.position, positions)
+            sm = ShadowMap(views, projs, jnp.zeros((6, size, size), jnp.int32), positions[faces[:1]],
+                           jnp.zeros((1, 3), jnp.int32), light.position, kind="point")
+        else:
+            view, proj, eye = fit_directional(light.direction, positions, size=size,
+                                              receivers=p.reshape(-1, 3), receiver_mask=hits.hit.reshape(-1))
+            sm = ShadowMap(view[None], proj[None], jnp.zeros((1, size, size), jnp.int32), positions[faces[:1]],
+                           jnp.zeros((1, 3), jnp.int32), eye, kind="directional")
+        tex = jax.vmap(jax.vmap(lambda pp, nn: texel_footprint(sm, pp, nn)))(p, n)
+        ratios.append(np.asarray(tex / pixel)[ok])
+    q = np.percentile(np.concatenate(ratios), [50, 95, 99])
+    return q
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="jaxgfx bench shadows", description=__doc__.split("\n")[0])
     ap.add_argument("--light", choices=["directional", "point"], default="directional")
@@ -132,7 +175,17 @@ def main(argv=None) -> int:
     ap.add_argument("--level", type=int, default=3, help="icosphere level of the sphere mesh")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--smooth", action="store_true", help="smooth (differentiable) shadows")
+    ap.add_argument("--footprint", nargs="*", metavar="SCENE",
+                    help="instead: texel/pixel footprint ratios of built-in scenes at --sizes")
     args = ap.parse_args(argv)
+    if args.footprint is not None:
+        print("| scene | map size | texel / pixel footprint: median | 95th percentile | 99th percentile |")
+        print("| --- | ---: | ---: | ---: | ---: |")
+        for name in args.footprint or ["default", "cornell"]:
+            for size in args.sizes:
+                q = footprints(name, size)
+                print(f"| {name} | {size} | {q[0]:.2f} | {q[1]:.2f} | {q[2]:.2f} |", flush=True)
+        return 0
     rows, t_exact, n = measure(light=args.light, sizes=args.sizes, pcfs=args.pcf, width=args.width,
                                level=args.level, repeat=args.repeat, smooth=args.smooth)
     print(f"# {args.light} light, {args.width}x{args.width} image ({n} visible pixels), icosphere level "
