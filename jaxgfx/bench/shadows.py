@@ -160,7 +160,7 @@ def footprints(name: str, size: int):
                                               receivers=p.reshape(-1, 3), receiver_mask=hits.hit.reshape(-1))
             sm = ShadowMap(view[None], proj[None], jnp.zeros((1, size, size), jnp.int32), positions[faces[:1]],
                            jnp.zeros((1, 3), jnp.int32), eye, kind="directional")
-        tex = jax.vmap(jax.vmap(lambda pp, nn: texel_footprint(sm, pp, nn)))(p, n)
+        tex = jax.vmap(jax.vmap(texel_footprint, (None, 0, 0)), (None, 0, 0))(sm, p, n)
         ratios.append(np.asarray(tex / pixel)[ok])
     q = np.percentile(np.concatenate(ratios), [50, 95, 99])
     return q
