@@ -164,6 +164,9 @@ def _pair_sums_fwd(pair_fn, config, boxes, ints, diff, pixel):
 def _pair_sums_bwd(pair_fn, config, residuals, cotangents):
     boxes, ints, diff, pixel = residuals
     width, n_pix, budget = config
+    # A constant leaf of ``diff`` (e.g. a Python-float sigma) made XLA compile this loop ~30x
+    # slower (measured); the barrier keeps every leaf a runtime value.
+    diff = jax.lax.optimization_barrier(diff)
 
     def body(acc, t, i, j, valid):
         pix = _pixel_of(i, j, valid, width, n_pix)
@@ -218,9 +221,14 @@ def soft_silhouette(
     """
     clip, faces = check_mesh_args("soft_silhouette", clip, faces, height, width)
     _check_sigma("soft_silhouette: sigma", sigma)
-    sigma = jnp.asarray(sigma, clip.dtype)
     if faces.shape[0] == 0:
         return jnp.zeros((height, width), clip.dtype)
+    # Compiled once per image size and mesh shape, also when called eagerly; sigma is an argument.
+    return _silhouette(clip, faces, jnp.asarray(sigma, clip.dtype), height=height, width=width)
+
+
+@functools.partial(jax.jit, static_argnames=("height", "width"))
+def _silhouette(clip, faces, sigma, *, height, width):
     boxes = _soft_boxes(clip[faces], sigma, height=height, width=width)
 
     def pair_fn(ints, diff, pixel, t, i, j, valid):

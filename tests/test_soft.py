@@ -1,0 +1,175 @@
+"""Soft rasterizer: an independent float64 SoftRas reference, the sigma -> 0 limit, stability at
+sigma = gamma = 1e-9, gradients against central differences, and a silhouette fit."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgfx import transforms as T
+from jaxgfx.geometry.mesh import icosphere
+from jaxgfx.raster import rasterize, render_raster
+from jaxgfx.scene import load_scene
+from jaxgfx.soft import PROBABILITY_THRESHOLD, render_soft, soft_silhouette
+
+H, W = 24, 32
+PROJ = np.asarray(T.perspective_fov(50.0, W / H, 0.5, 20.0) @ T.look_at(
+    jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0])), np.float64)
+_sil = jax.jit(lambda c, f, s: soft_silhouette(c, f, height=H, width=W, sigma=s))
+
+
+def sphere_clip(offset=(0.0, 0.0, 0.0), level=1, radius=0.9):
+    v, f = icosphere(level)
+    p = radius * v + np.asarray(offset)
+    return np.concatenate([p, np.ones((len(p), 1))], 1) @ PROJ.T, f
+
+
+# --- Reference: SoftRas coverage from its definition, float64, every triangle ------------------
+
+def _dist_point_segment(px, py, ax, ay, bx, by):
+    dx, dy = bx - ax, by - ay
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy), 0, 1)
+    return (px - ax - t * dx) ** 2 + (py - ay - t * dy) ** 2
+
+
+def reference_silhouette(clip, faces, sigma):
+    """``1 - prod(1 - D_j)`` over all triangles (all in front of the camera), and the largest
+    D of a triangle that is outside and beyond the cut-off (what the library may leave out)."""
+    px, py = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    x, y = 2 * px / W - 1, 1 - 2 * py / H
+    keep = np.ones((H, W))
+    omitted = np.zeros((H, W))
+    cut2 = sigma * np.log(1 / PROBABILITY_THRESHOLD - 1)
+    for face in faces:
+        c = clip[face]
+        assert np.all(c[:, 2] + c[:, 3] > 0)
+        nx, ny = c[:, 0] / c[:, 3], c[:, 1] / c[:, 3]
+        d2 = np.minimum.reduce([_dist_point_segment(x, y, nx[k], ny[k], nx[(k + 1) % 3], ny[(k + 1) % 3])
+                                for k in range(3)])
+        e = [(nx[(k + 1) % 3] - nx[k]) * (y - ny[k]) - (ny[(k + 1) % 3] - ny[k]) * (x - nx[k]) for k in range(3)]
+        inside = (np.sign(e[0]) == np.sign(e[1])) & (np.sign(e[1]) == np.sign(e[2]))
+        prob = 1 / (1 + np.exp(-np.where(inside, 1, -1) * d2 / sigma))  # sigmoid(delta d^2 / sigma)
+        keep *= 1 - prob
+        omitted += np.where(~inside & (d2 >= cut2), prob, 0.0)
+    return 1 - keep, omitted
+
+
+def test_silhouette_matches_reference():
+    clip, faces = sphere_clip((0.2, -0.1, 0.0))
+    for sigma in (1e-2, 1e-4):
+        ours = np.asarray(_sil(jnp.asarray(clip, jnp.float32), jnp.asarray(faces), jnp.float32(sigma)))
+        ref, omitted = reference_silhouette(clip, faces, sigma)
+        # Leaving out triangles with D < 1e-4 changes 1 - prod(1 - D) by at most their sum;
+        # float32 adds ~1e-6 (sums of ~80 log terms of size <= 10, each good to 1e-7 relative).
+        assert np.all(np.abs(ours - ref) <= omitted + 2e-5), np.abs(ours - ref - omitted).max()
+        assert ref.max() > 0.99 and ref.min() < 1e-3
+
+
+def test_iou_with_hard_coverage_tends_to_one():
+    clip, faces = sphere_clip((0.3, 0.1, 0.0), level=2)
+    c32, f32 = jnp.asarray(clip, jnp.float32), jnp.asarray(faces)
+    hard = np.asarray(rasterize(c32, f32, height=H, width=W).tri_id >= 0)
+    ious = []
+    for sigma in (1e-2, 1e-3, 1e-5, 1e-7):
+        soft = np.asarray(_sil(c32, f32, jnp.float32(sigma))) > 0.5
+        ious.append((soft & hard).sum() / (soft | hard).sum())
+    assert ious == sorted(ious)
+    # At sigma = 1e-7 the cut-off is 1e-3 NDC = 0.016 px: D = 1/2 only on an edge, so the 0.5
+    # level set is the hard coverage except for centres within rounding of an edge.
+    assert ious[-1] >= 0.99 and ious[0] < 0.9, ious
+
+
+def _soft_scene(**render):
+    return {
+        "render": {"method": "soft", "width": 24, "height": 20, "sigma": 1e-3, "gamma": 1e-2,
+                   "background": [0.1, 0.2, 0.3], **render},
+        "camera": {"position": [0, 0.3, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40},
+        "lights": [{"type": "point", "position": [1.2, 2.0, 1.3], "color": [1, 1, 1]}],
+        "materials": {"m": {"ambient": [0.2, 0.1, 0.1], "diffuse": [0.6, 0.5, 0.4],
+                            "specular": [0.3, 0.3, 0.3], "shininess": 5.0}},
+        "objects": [{"type": "sphere", "center": [0.1, 0, 0], "radius": 0.8, "material": "m",
+                     "tessellation": 1}],
+    }
+
+
+def test_gradients_match_central_differences_float64():
+    with jax.enable_x64(True):
+        s = load_scene(_soft_scene(), dtype=jnp.float64)
+        weights = jnp.asarray(np.random.default_rng(1).uniform(size=(20, 24, 3)))
+        paths = ["objects[0].center", "lights[0].position", "materials.m.diffuse", "render.sigma"]
+        x0 = [s.get(p) for p in paths]
+
+        @jax.jit
+        def loss(xs):
+            sc = s
+            for p, x in zip(paths, xs, strict=True):
+                sc = sc.with_value(p, x)
+            return jnp.sum(render_soft(sc) * weights)
+
+        grads = jax.grad(loss)(x0)
+        h = 1e-6  # O(h^2) truncation ~1e-10 relative; round-off 1e-16 |loss| / h ~ 1e-8
+        for k in range(len(paths)):
+            x = np.atleast_1d(np.asarray(x0[k]))
+            for e in range(x.size):
+                xp, xm = list(x0), list(x0)
+                step = np.zeros(x.size)
+                step[e] = h * max(1.0, abs(x[e]) if paths[k] != "render.sigma" else 1e-3)
+                xp[k] = jnp.asarray((x + step).reshape(np.shape(x0[k])))
+                xm[k] = jnp.asarray((x - step).reshape(np.shape(x0[k])))
+                fd = (loss(xp) - loss(xm)) / (2 * step[e])
+                g = np.atleast_1d(np.asarray(grads[k]))[e]
+                np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6, err_msg=f"{paths[k]}[{e}]")
+
+        # The silhouette's gradient in the clip coordinates themselves.
+        clip, faces = sphere_clip((0.2, 0.0, 0.0))
+        clip = jnp.asarray(clip)
+        f = jax.jit(lambda c: jnp.sum(soft_silhouette(c, faces, height=H, width=W, sigma=1e-3) *
+                                      weights[:, :1, 0].mean()))
+        g = jax.grad(f)(clip)
+        for v, comp in ((3, 0), (7, 1), (11, 3)):
+            e = jnp.zeros_like(clip).at[v, comp].set(1e-6)
+            np.testing.assert_allclose(g[v, comp], (f(clip + e) - f(clip - e)) / 2e-6, rtol=1e-5, atol=1e-7)
+
+
+def test_tiny_sigma_and_gamma_stay_finite_and_tend_to_raster():
+    s = load_scene(_soft_scene(sigma=1e-9, gamma=1e-9))
+    soft_fn = eqx.filter_jit(render_soft)
+    img = np.asarray(soft_fn(s))
+    assert np.all(np.isfinite(img))
+    # Gradient at sigma = 1e-9 in float32: log-space coverage keeps it finite (and non-zero at
+    # the pixels within the 1e-4 NDC cut-off of an edge).
+    clip, faces = sphere_clip((0.2, 0.0, 0.0))
+    grad = jax.grad(lambda c: jnp.sum(_sil(c, jnp.asarray(faces), jnp.float32(1e-9))))(jnp.asarray(clip, jnp.float32))
+    assert np.all(np.isfinite(np.asarray(grad)))
+    hard = np.asarray(eqx.filter_jit(render_raster)(s))
+    # sigma = 1e-9: the cut-off is 1e-4 NDC (1e-3 px), gamma = 1e-9: the nearest surface takes all
+    # the weight (depth gaps here are > 1e-3). Only centres within 1e-3 px of an edge may differ.
+    close = np.abs(img - hard).max(-1) < 1e-4
+    assert close.mean() >= 0.99, close.mean()
+
+
+def test_fit_translation_to_a_target_silhouette():
+    v, faces = icosphere(1)
+    target_offset = np.array([0.35, -0.2, 0.0])
+    proj = jnp.asarray(PROJ, jnp.float32)
+
+    def silhouette(t):
+        p = 0.7 * jnp.asarray(v, jnp.float32) + t
+        clip = jnp.concatenate([p, jnp.ones((len(v), 1))], 1) @ proj.T
+        return soft_silhouette(clip, faces, height=H, width=W, sigma=3e-3)
+
+    target = silhouette(jnp.asarray(target_offset, jnp.float32))
+    loss_grad = jax.jit(jax.value_and_grad(lambda t: jnp.sum((silhouette(t) - target) ** 2)))
+    t = jnp.zeros(3)
+    # Plain gradient descent on x, y with a normalised step (the loss is O(100) pixels).
+    first = None
+    for _ in range(15):
+        loss, g = loss_grad(t)
+        first = loss if first is None else first
+        g = g.at[2].set(0.0)
+        t = t - 0.05 * g / (jnp.linalg.norm(g) + 1e-12)
+    err0 = np.linalg.norm(target_offset[:2])
+    err = np.linalg.norm(np.asarray(t)[:2] - target_offset[:2])
+    assert float(loss) < 0.1 * float(first) and err < 0.25 * err0, (float(first), float(loss), err)
