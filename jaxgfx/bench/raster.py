@@ -1,0 +1,220 @@
+"""``jaxgfx bench raster``: the hard rasterizer against OpenGL (Mesa llvmpipe) in the same run.
+
+    jaxgfx bench raster                       # 10k and 100k triangles at 256x256, Phong
+    jaxgfx bench raster --tessellation-table  # seed sphere error and time per icosphere level
+    jaxgfx bench raster --memory              # peak memory of the compiled program, 100k @ 512^2
+
+Both renderers draw the same mesh (a bumpy latitude-longitude sphere) from the same camera with
+per-pixel Phong and read the colour back (``fbo.read`` for OpenGL). Times are medians of steady
+state runs; JAX's compile time is reported separately. moderngl is optional: without it (or
+without EGL) the OpenGL column says "unavailable".
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ..geometry.mesh import uv_sphere
+
+SIZES = {"10k": (51, 100), "100k": (251, 200)}  # uv_sphere(n_lat, n_lon): 2 n_lon (n_lat - 1) faces
+
+
+def bumpy_sphere(n_lat: int, n_lon: int) -> tuple[np.ndarray, np.ndarray]:
+    v, f = uv_sphere(n_lat, n_lon)
+    theta = np.arccos(np.clip(v[:, 2], -1, 1))
+    phi = np.arctan2(v[:, 1], v[:, 0])
+    r = 1.0 + 0.08 * np.sin(6 * theta) * np.cos(5 * phi)
+    return (v * r[:, None]).astype(np.float64), f
+
+
+def mesh_scene(vertices, faces, size: int) -> dict:
+    return {
+        "render": {"method": "raster", "width": size, "height": size, "background": [0, 0, 0]},
+        "camera": {"position": [0.0, 0.6, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45.0,
+                   "near": 0.1, "far": 100.0},
+        "lights": [{"type": "point", "position": [2.0, 3.0, 3.0], "color": [1, 1, 1]}],
+        "materials": {"m": {"diffuse": [0.7, 0.5, 0.3], "specular": [0.4, 0.4, 0.4], "shininess": 16.0}},
+        "objects": [{"type": "mesh", "vertices": vertices.tolist(), "faces": faces.tolist(), "material": "m"}],
+    }
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def time_jax(scene, repeats: int = 7) -> tuple[float, float, np.ndarray]:
+    """``(compile seconds, steady-state seconds, image)`` of ``render_raster`` under jit."""
+    from ..raster import render_raster
+
+    f = eqx.filter_jit(render_raster)
+    key = jax.random.key(0)
+    t0 = time.perf_counter()
+    img = jax.block_until_ready(f(scene, key))
+    compile_s = time.perf_counter() - t0
+    return compile_s, _median_time(lambda: f(scene, key), repeats), np.asarray(img)
+
+
+_VERT = """#version 330
+uniform mat4 mvp; in vec3 in_pos; in vec3 in_nrm; out vec3 v_pos; out vec3 v_nrm;
+void main() { v_pos = in_pos; v_nrm = in_nrm; gl_Position = mvp * vec4(in_pos, 1.0); }"""
+_FRAG = """#version 330
+in vec3 v_pos; in vec3 v_nrm; out vec4 colour;
+uniform vec3 eye; uniform vec3 light; uniform vec3 cd; uniform vec3 cs; uniform float shininess;
+void main() {
+  vec3 n = normalize(v_nrm); vec3 v = normalize(eye - v_pos);
+  if (dot(n, v) < 0.0) n = -n;
+  vec3 wi = normalize(light - v_pos); float nl = dot(n, wi);
+  vec3 wr = 2.0 * nl * n - wi;
+  float s = nl > 0.0 ? pow(max(dot(v, wr), 0.0), shininess) : 0.0;
+  colour = vec4(cd * max(nl, 0.0) + cs * s, 1.0);
+}"""
+
+
+def time_llvmpipe(scene_obj, positions, normals, faces, size: int, repeats: int = 7):
+    """Seconds per frame of Mesa's llvmpipe for the same mesh, or ``None`` if unavailable."""
+    try:
+        import moderngl
+
+        ctx = moderngl.create_standalone_context(backend="egl")
+    except Exception:  # noqa: BLE001 - optional peer: any failure means "unavailable"
+        return None, None
+    from ..raster import view_projection
+
+    prog = ctx.program(vertex_shader=_VERT, fragment_shader=_FRAG)
+    mvp = np.asarray(view_projection(scene_obj), np.float32)
+    prog["mvp"].write(mvp.T.copy().tobytes())  # GLSL matrices are column-major
+    prog["eye"].value = tuple(np.asarray(scene_obj.camera.position, float))
+    prog["light"].value = tuple(np.asarray(scene_obj.lights[0].position, float))
+    mat = scene_obj.materials["m"]
+    prog["cd"].value = tuple(np.asarray(mat.diffuse, float))
+    prog["cs"].value = tuple(np.asarray(mat.specular, float))
+    prog["shininess"].value = float(mat.shininess)
+    data = np.concatenate([positions, normals], 1).astype("f4")[np.asarray(faces).reshape(-1)]
+    vbo = ctx.buffer(data.tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_nrm")])
+    fbo = ctx.framebuffer(color_attachments=[ctx.texture((size, size), 4, dtype="f4")],
+                          depth_attachment=ctx.depth_renderbuffer((size, size)))
+    fbo.use()
+    ctx.enable(moderngl.DEPTH_TEST)
+
+    def frame():
+        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        vao.render()
+        return np.frombuffer(fbo.read(components=3, dtype="f4"), np.float32)
+
+    frame()
+    t = _median_time(frame, repeats)
+    img = frame().reshape(size, size, 3)[::-1]
+    ctx.release()
+    return t, img
+
+
+def bench_speed(size: int, repeats: int) -> list[dict]:
+    from ..scene import load_scene
+    from ..tessellate import scene_triangles
+
+    rows = []
+    for name, (n_lat, n_lon) in SIZES.items():
+        v, f = bumpy_sphere(n_lat, n_lon)
+        scene = load_scene(mesh_scene(v, f, size))
+        compile_s, jax_s, img = time_jax(scene, repeats)
+        pos, nrm, faces, _ = scene_triangles(scene)
+        gl_s, gl_img = time_llvmpipe(scene, np.asarray(pos), np.asarray(nrm), np.asarray(faces), size, repeats)
+        row = dict(mesh=name, faces=len(f), jax_ms=jax_s * 1e3, compile_s=compile_s,
+                   gl_ms=None if gl_s is None else gl_s * 1e3)
+        if gl_s is not None:
+            row["ratio"] = jax_s / gl_s
+            row["mean_abs_diff"] = float(np.abs(gl_img - img).mean())
+        rows.append(row)
+    return rows
+
+
+def bench_tessellation(levels=range(0, 7)) -> list[dict]:
+    """Seed sphere through ``raster``: centre pixel error against 1/sqrt(2) and the mean
+    absolute error against the ray traced (exact sphere) image, per icosphere level."""
+    from ..render import render
+    from ..scene import load_scene
+
+    exact = np.asarray(render(load_scene("seed-sphere")))
+    rows = []
+    for level in levels:
+        s = load_scene("seed-sphere", overrides={"render": {"method": "raster", "tessellation": level}})
+        compile_s, t, img = time_jax(s, repeats=5)
+        both = (img.sum(-1) > 0) & (exact.sum(-1) > 0)
+        rows.append(dict(level=level, faces=20 * 4**level, centre_error=float(abs(img[32, 32, 0] - 2**-0.5)),
+                         mean_abs_error=float(np.abs(img - exact)[both].mean()),
+                         silhouette_pixels=int(((img.sum(-1) > 0) != (exact.sum(-1) > 0)).sum()),
+                         ms=t * 1e3, compile_s=compile_s))
+    return rows
+
+
+def bench_memory(size: int = 512) -> dict:
+    """Peak temporary memory of the compiled 100k-triangle program (XLA's memory analysis) and
+    the process's peak resident set size."""
+    import resource
+
+    from ..raster import render_raster
+    from ..scene import load_scene
+
+    v, f = bumpy_sphere(*SIZES["100k"])
+    scene = load_scene(mesh_scene(v, f, size))
+    compiled = eqx.filter_jit(render_raster).lower(scene, jax.random.key(0)).compile()
+    mem = compiled.memory_analysis()
+    jax.block_until_ready(compiled(scene, jax.random.key(0)))
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out = dict(size=size, faces=len(f), rss_peak_mb=rss)
+    if mem is not None:
+        out.update(temp_mb=mem.temp_size_in_bytes / 2**20, argument_mb=mem.argument_size_in_bytes / 2**20,
+                   output_mb=mem.output_size_in_bytes / 2**20)
+    out["pixels_x_triangles_mb"] = size * size * len(f) * 4 / 2**20
+    return out
+
+
+def _fmt(v):
+    if v is None:
+        return "unavailable"
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def _table(rows: list[dict]) -> str:
+    keys = list(rows[0])
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="jaxgfx bench raster", description=__doc__.split("\n")[0])
+    p.add_argument("--size", type=int, default=256)
+    p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--tessellation-table", action="store_true")
+    p.add_argument("--memory", action="store_true")
+    a = p.parse_args(argv)
+    print(f"device: {jax.devices()[0].device_kind}, {jax.device_count()} device(s)")
+    if a.tessellation_table:
+        print(_table(bench_tessellation()))
+    elif a.memory:
+        print(_table([bench_memory()]))
+    else:
+        rows = bench_speed(a.size, a.repeats)
+        if rows[0]["gl_ms"] is None:
+            print("llvmpipe: unavailable (pip install moderngl; needs EGL: libegl1 libgl1-mesa-dri)")
+        print(_table(rows))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
