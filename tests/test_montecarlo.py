@@ -72,7 +72,7 @@ def test_standard_error_is_honest():
     n = jnp.asarray([0.0, 1.0, 0.0])
     sky = lambda w: 1.0 + 3.0 * jnp.maximum(w[:, 0], 0.0) ** 3  # noqa: E731
     f = jax.jit(lambda key: estimate_irradiance(key, 1024, n, sky, estimator="uniform"))
-    es, ses = zip(*[f(jax.random.key(i)) for i in range(16)])
+    es, ses = zip(*[f(jax.random.key(i)) for i in range(16)], strict=True)
     spread = np.std(np.asarray(es), ddof=1)
     ratio = spread / np.mean(np.asarray(ses))
     assert 0.6 < ratio < 1.6, ratio

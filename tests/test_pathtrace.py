@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgfx.pathtrace import plan, render_pathtrace, render_progressive
+from jaxgfx.pathtrace import render_pathtrace, render_progressive
 from jaxgfx.scene import load_scene
 
 ESTIMATORS = ("uniform", "cosine", "brdf", "nee", "mis")
@@ -79,11 +79,12 @@ def test_closed_emissive_sphere_stiff(est, rho):
     _check_unbiased(means, le / (1 - rho), floor_rel=1e-5, what=f"closed sphere, {est}")
 
 
-@pytest.mark.parametrize("est", ("cosine", "nee", "mis"))
+@pytest.mark.parametrize("est", ("cosine", "mis"))
 def test_closed_sphere_depth_counting(est):
     """max_depth = D counts segments as Mitsuba 3 does: the camera sees emitters on segments
     1..D, i.e. L_D = Le (1 + rho + ... + rho^(D-1)). Cosine sampling makes every path exactly
-    that (zero variance); NEE/MIS reach the same mean through light samples."""
+    that (zero variance); MIS reaches the same mean through light samples and BRDF hits
+    ("nee" is the same code with other weights and is covered by the stiff case)."""
     rho, le, depth = 0.5, 1.0, 4
     sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "wall"}],
                 {"wall": {"diffuse": [rho] * 3, "emission": [le] * 3}}, est=est, depth=depth, spp=4)
@@ -94,11 +95,14 @@ def test_closed_sphere_depth_counting(est):
         assert means.std() < 1e-5 * exact  # deterministic: every path's value is exact
 
 
-@pytest.mark.parametrize("est", ESTIMATORS)
+@pytest.mark.parametrize("est", ("uniform", "mis"))
 def test_energy_conserving_scene_in_uniform_environment(est):
     """With albedo 1 everywhere (Lambertian rho = 1; 50 % mirror + 50 % white Lambertian; a
     clear glass sphere, whose Fresnel split conserves energy) and environment radiance Le, the
-    constant L = Le solves the rendering equation for any geometry, so every pixel is Le."""
+    constant L = Le solves the rendering equation for any geometry, so every pixel is Le.
+
+    Only "uniform" and "mis" differ here: with no emitters and no delta lights there is nothing
+    to sample by NEE, and without a Phong lobe "cosine", "brdf", "nee" and "mis" sample alike."""
     le = 0.7
     objs = [
         {"type": "sphere", "center": [-0.6, -0.5, -3.0], "radius": 0.5, "material": "white"},
@@ -114,70 +118,55 @@ def test_energy_conserving_scene_in_uniform_environment(est):
     _check_unbiased(means, le, floor_rel=1e-5, what=f"albedo-1 scene, {est}")
 
 
-def test_convex_sphere_in_furnace():
-    """A convex diffuse sphere filling the view in a uniform environment: L = rho Le exactly
-    (the reflected ray always escapes). Uniform sampling has variance; cosine none."""
-    rho, le = 0.6, 2.0
-    cam = {"position": [0, 0, 3], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 10}
-    for est in ("uniform", "cosine"):
-        sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}],
-                    {"m": {"diffuse": [rho] * 3}}, est=est, depth=8, spp=4, env=(le,) * 3, camera=cam)
-        means = _key_means(sc, keys=KEYS if est == "uniform" else 2)
-        _check_unbiased(means, rho * le, floor_rel=1e-5, what=f"furnace, {est}")
-
-
 def test_point_and_directional_lights_by_next_event_estimation():
-    """Delta lights, which no ray can hit, reach every estimator through NEE.
+    """Delta lights, which no ray can hit, reach every estimator through NEE (here "cosine",
+    which samples no area light). Both cases are deterministic per pixel at max_depth 2
+    (direct light only), so they are checked to float32 rounding; multiple bounces under NEE
+    are covered by the closed emissive sphere.
 
     Point light of intensity I at the centre of a closed diffuse sphere of radius r: every wall
-    point gets irradiance I / r^2 at normal incidence, so after one bounce L1 = rho/pi I/r^2, and
-    with all bounces L = L1 / (1 - rho). A directional light of irradiance E on a floor that
-    fills the view gives L = rho/pi E cos(theta) (only the floor, black sky, max_depth 2)."""
+    point gets irradiance I / r^2 at normal incidence, so L = rho/pi I/r^2. A directional light
+    of irradiance E at 30 degrees from the normal of a floor that fills the view:
+    L = rho/pi E cos(30 deg)."""
     rho, intensity, r = 0.5, 3.0, 2.0
-    for est, depth in (("cosine", 2), ("mis", -1)):
-        sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": r, "material": "wall"}],
-                    {"wall": {"diffuse": [rho] * 3}}, est=est, depth=depth, spp=4,
-                    lights=[{"type": "point", "position": [0, 0, 0], "color": [intensity] * 3}],
-                    camera={"position": [0, 0, 0.5], "target": [0, 0, -1], "up": [0, 1, 0], "fov_y": 60})
-        l1 = rho / np.pi * intensity / r**2
-        exact = l1 if depth == 2 else l1 / (1 - rho)
-        means = _key_means(sc, keys=2 if depth == 2 else KEYS)
-        # depth 2 with NEE to a point light is deterministic per pixel: float32 rounding only.
-        _check_unbiased(means, exact, floor_rel=1e-5, what=f"point light, {est}, depth {depth}")
+    sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": r, "material": "wall"}],
+                {"wall": {"diffuse": [rho] * 3}}, est="cosine", depth=2, spp=1,
+                lights=[{"type": "point", "position": [0, 0, 0], "color": [intensity] * 3}],
+                camera={"position": [0, 0, 0.5], "target": [0, 0, -1], "up": [0, 1, 0], "fov_y": 60})
+    img = np.asarray(_render(sc, jax.random.key(0)), np.float64)
+    np.testing.assert_allclose(img, rho / np.pi * intensity / r**2, rtol=1e-5)
 
     e, tilt = 2.0, np.deg2rad(30)
     d = [0.0, -np.cos(tilt), -np.sin(tilt)]
     sc = _scene([{"type": "plane", "point": [0, 0, 0], "normal": [0, 1, 0], "material": "floor"}],
-                {"floor": {"diffuse": [rho] * 3}}, est="mis", depth=2, spp=1,
+                {"floor": {"diffuse": [rho] * 3}}, est="cosine", depth=2, spp=1,
                 lights=[{"type": "directional", "direction": d, "color": [e] * 3}],
                 camera={"position": [0, 1, 0], "target": [0, 0, 0], "up": [0, 0, -1], "fov_y": 60})
     img = np.asarray(_render(sc, jax.random.key(0)), np.float64)
-    assert np.allclose(img, rho / np.pi * e * np.cos(tilt), rtol=1e-5)
+    np.testing.assert_allclose(img, rho / np.pi * e * np.cos(tilt), rtol=1e-5)
 
 
 # ----------------------------------------------------------------------------------------------
 # Samplers
 
 
-def test_samplers_unbiased_and_lower_variance():
-    """Stratified and Owen-scrambled Sobol samples keep the furnace estimate unbiased (a convex
-    sphere of albedo rho filling the view in a uniform environment: L = rho Le) and, on this
-    smooth integrand (uniform hemisphere sampling: each path is 2 rho Le cos(theta)), reduce
-    the spread of the image means compared with independent samples. With 16 samples per pixel
-    stratification of the one 2D bounce is worth far more than the 1.5x margin asserted (the
-    spreads themselves are estimated from 8 keys, ~25 % uncertain)."""
-    rho, le = 0.6, 2.0
+@pytest.mark.parametrize("sampler", ("stratified", "sobol"))
+def test_samplers_unbiased_and_lower_variance(sampler):
+    """A convex sphere of albedo rho filling the view in a uniform environment Le: L = rho Le,
+    and with uniform hemisphere sampling every sample is X = 2 rho Le cos(theta), cos(theta)
+    uniform on [0, 1], whatever the pixel. So with independent samples the image mean of
+    P pixels x S samples has standard deviation 2 rho Le / sqrt(12 P S) exactly. Stratified and
+    Owen-scrambled Sobol samples must stay unbiased and, on this smooth 1D integrand, beat that
+    spread clearly (asserted: by 2x; the observed spread of 8 keys is ~25 % uncertain)."""
+    rho, le, size, spp = 0.6, 2.0, 8, 16
     cam = {"position": [0, 0, 3], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 10}
-    spreads = {}
-    for smp in ("independent", "stratified", "sobol"):
-        sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}],
-                    {"m": {"diffuse": [rho] * 3}}, est="uniform", depth=2, spp=16, size=8,
-                    env=(le,) * 3, camera=cam, sampler=smp)
-        means = _key_means(sc)
-        _check_unbiased(means, rho * le, what=f"{smp} sampler")
-        spreads[smp] = means.std(ddof=1)
-    assert spreads["stratified"] * 1.5 <= spreads["independent"], spreads
-    assert spreads["sobol"] * 1.5 <= spreads["independent"], spreads
+    sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}],
+                {"m": {"diffuse": [rho] * 3}}, est="uniform", depth=2, spp=spp, size=size,
+                env=(le,) * 3, camera=cam, sampler=sampler)
+    means = _key_means(sc)
+    _check_unbiased(means, rho * le, what=f"{sampler} sampler")
+    independent = 2 * rho * le / np.sqrt(12 * size * size * spp)
+    assert means.std(ddof=1) * 2 <= independent, (means.std(ddof=1), independent)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -185,47 +174,43 @@ def test_samplers_unbiased_and_lower_variance():
 
 
 def _small_bench_scene(**render):
-    over = {"render": {"width": 16, "height": 16, "spp": 8, **render}}
+    over = {"render": {"width": 16, "height": 16, "spp": 8, "max_depth": 3, **render}}
     return load_scene("sphere-on-floor", overrides=over)
 
 
+_render_chunk2 = jax.jit(lambda sc, key: render_pathtrace(sc, key, chunk=2))
+
+
 def test_progressive_matches_full_render_and_stops_early():
-    sc = _small_bench_scene(spp=8, max_depth=3)
+    sc = _small_bench_scene()
     key = jax.random.key(7)
-    p = plan(sc, chunk=2)
-    full = np.asarray(render_pathtrace(sc, key, chunk=2))
+    full = np.asarray(_render_chunk2(sc, key))
     seen = []
-    img, stats = render_progressive(sc, key=key, progress=False, batch_spp=p.chunk, chunk=2,
-                                    callback=lambda im, st: seen.append(st["spp_done"]))
+    img, stats = render_progressive(sc, key=key, progress=False, batch_spp=2, chunk=2,
+                                    callback=lambda im, st: seen.append((st["spp_done"], im)))
     for k in ("compile_s", "render_s", "spp_done", "rel_stderr", "interrupted"):
         assert k in stats
-    assert stats["spp_done"] == 8 and not stats["interrupted"]
+    assert stats["spp_done"] == 8 and not stats["interrupted"] and stats["batch_spp"] == 2
     assert np.isfinite(stats["rel_stderr"]) and stats["rel_stderr"] > 0
-    assert seen == list(range(p.chunk, 9, p.chunk))
-    # Same per-sample keys, same order of additions: the same image (bit for bit in practice;
-    # asserted to 1 float32 ulp per addition to allow a different fusion of the final divide).
-    np.testing.assert_allclose(np.asarray(img), full, rtol=1e-6, atol=1e-7)
+    assert [n for n, _ in seen] == [2, 4, 6, 8]
+    # Same per-sample keys and the same order of additions: the same image. (The two programs
+    # run the same per-sample code; 1 float32 ulp is allowed for a different fusion of it.)
+    np.testing.assert_allclose(np.asarray(img), full, rtol=2e-7, atol=1e-7)
 
-    # Ctrl-C after the first batch keeps the mean of the finished batches: that is the render
-    # of the first batch's samples alone (same per-sample keys).
+    # Ctrl-C after the first batch keeps the mean of the finished batches: the image the
+    # uninterrupted run showed after its first batch. The compiled batch program is reused.
     def stop(im, st):
         raise KeyboardInterrupt
 
-    img2, st2 = render_progressive(sc, key=key, progress=False, batch_spp=p.chunk, chunk=2,
-                                   callback=stop)
-    assert st2["interrupted"] and st2["spp_done"] == p.chunk
-    first = np.asarray(render_pathtrace(sc.replace_render(spp=p.chunk), key, chunk=2))
-    np.testing.assert_allclose(np.asarray(img2), first, rtol=1e-6, atol=1e-7)
+    img2, st2 = render_progressive(sc, key=key, progress=False, batch_spp=2, chunk=2, callback=stop)
+    assert st2["interrupted"] and st2["spp_done"] == 2 and st2["compile_s"] == 0.0
+    np.testing.assert_array_equal(np.asarray(img2), seen[0][1].astype(np.float32))
 
-
-def test_same_key_same_image_and_keys_differ():
-    sc = _small_bench_scene(spp=2, max_depth=3)
-    a = np.asarray(_render(sc, jax.random.key(3)))
-    b = np.asarray(_render(sc, jax.random.key(3)))
-    c = np.asarray(_render(sc, jax.random.key(4)))
-    assert np.array_equal(a, b)
-    assert not np.array_equal(a, c)
-    assert a.dtype == np.float32 and a.shape == (16, 16, 3) and np.all(np.isfinite(a))
+    # And the key decides the image: same key, same image; another key, another image.
+    again = np.asarray(_render_chunk2(sc, key))
+    other = np.asarray(_render_chunk2(sc, jax.random.key(8)))
+    assert np.array_equal(full, again) and not np.array_equal(full, other)
+    assert full.dtype == np.float32 and full.shape == (16, 16, 3) and np.all(np.isfinite(full))
 
 
 def test_bad_settings_raise_before_tracing():
@@ -234,29 +219,30 @@ def test_bad_settings_raise_before_tracing():
         render_pathtrace(sc.replace_render(estimator="magic"), jax.random.key(0))
     with pytest.raises(ValueError, match="render.sampler"):
         render_pathtrace(sc.replace_render(sampler="halton"), jax.random.key(0))
+    with pytest.raises(ValueError, match="chunk"):
+        render_pathtrace(sc, jax.random.key(0), chunk=3)
     with pytest.raises(ValueError, match="batch_spp"):
         render_progressive(sc, key=jax.random.key(0), progress=False, batch_spp=0)
 
 
 def test_gradient_matches_finite_differences():
-    """With a fixed key and bounded depth the estimate is a smooth function of the albedo
-    (diffuse-only scene: the sampled directions do not depend on it), so reverse-mode AD must
-    match central differences. float64; h = 1e-4 makes the FD truncation error ~h^2 ~ 1e-8."""
-    with jax.enable_x64(True):
-        sc = load_scene("sphere-on-floor", dtype=jnp.float64,
-                        overrides={"render": {"width": 8, "height": 8, "spp": 2, "max_depth": 3}})
-        key = jax.random.key(1)
+    """Direct lighting only (max_depth 2) with MIS on the benchmark scene is linear in the
+    diffuse albedo for a fixed key (the sampled directions and MIS weights of a purely diffuse
+    material do not depend on it), so a central difference with h = 0.1 is exact up to float32
+    rounding of the image sums (~1e-6 relative): it must match reverse-mode AD to 1e-4."""
+    sc = load_scene("sphere-on-floor", overrides={"render": {"width": 8, "height": 8, "spp": 2, "max_depth": 2}})
+    key = jax.random.key(1)
 
-        def loss(a):
-            img = render_pathtrace(sc.with_value("materials.diffuse.diffuse", a), key)
-            return jnp.mean(img)
+    @jax.jit
+    def loss(a):
+        return jnp.mean(render_pathtrace(sc.with_value("materials.diffuse.diffuse", a), key))
 
-        a0 = jnp.asarray([0.5, 0.4, 0.3])
-        g = jax.grad(loss)(a0)
-        h = 1e-4
-        fd = [(loss(a0.at[i].add(h)) - loss(a0.at[i].add(-h))) / (2 * h) for i in range(3)]
-        np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-6, atol=1e-9)
-        assert np.all(np.asarray(g) > 0)  # brighter walls, brighter image
+    a0 = jnp.asarray([0.5, 0.4, 0.3])
+    g = np.asarray(jax.jit(jax.grad(loss))(a0))
+    h = 0.1
+    fd = np.array([(float(loss(a0.at[i].add(h))) - float(loss(a0.at[i].add(-h)))) / (2 * h) for i in range(3)])
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
+    assert np.all(g > 0)  # brighter walls, brighter image
 
 
 def test_sharded_render_equals_single_device():
@@ -267,13 +253,15 @@ def test_sharded_render_equals_single_device():
         from jaxgfx.scene import load_scene
         from jaxgfx.pathtrace import render_pathtrace, render_pathtrace_sharded, plan
         assert len(jax.devices()) == 2, jax.devices()
-        sc = load_scene("sphere-on-floor", overrides={"render": {"width": 16, "height": 16,
-                        "spp": 6, "max_depth": 3}})
+        sc = load_scene("furnace", overrides={"render": {"width": 8, "height": 8, "spp": 6,
+                        "max_depth": 3, "estimator": "uniform"}})
         key = jax.random.key(5)
         a = np.asarray(jax.jit(render_pathtrace, static_argnames="chunk")(sc, key, chunk=2))
         b = np.asarray(render_pathtrace_sharded(sc, key, chunk=2))
         print("chunks", plan(sc, chunk=2).n_chunks, "maxdiff", float(np.abs(a - b).max()))
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+        # 3 chunks over 2 devices (one padded chunk dropped); same per-sample code and the same
+        # order of additions, so equal up to 1 float32 ulp from a different fusion.
+        np.testing.assert_allclose(a, b, rtol=2e-7, atol=1e-7)
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
