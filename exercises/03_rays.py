@@ -14,6 +14,9 @@ Graded tests (10 points; run ``jaxgfx grade`` to check your work):
 - ``ray_sphere``: ray_sphere.values (2), ray_sphere.inside (1), ray_sphere.grazing (1)
 """
 
+import functools  # noqa: F401 (for your solution)
+
+import jax  # noqa: F401 (for your solution)
 import jax.numpy as jnp  # noqa: F401 (for your solution)
 
 

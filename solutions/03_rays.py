@@ -7,9 +7,13 @@ of the camera; in camera coordinates the centre's film point is (x rx, y ry, -1)
 ry = tan(fov_y / 2), rx = (W / H) ry.
 """
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
 
+@functools.partial(jax.jit, static_argnames=("height", "width"))  # one program per image size
 def pixel_centers(height, width):
     """NDC (x, y) of every pixel centre, shape (H, W, 2); row 0 is the top of the image.
 
@@ -29,6 +33,7 @@ def ray_point(a, p, t):
     return a + (jnp.asarray(p) - a) * t
 
 
+@functools.partial(jax.jit, static_argnames=("height", "width"))
 def primary_rays(eye, target, up, fov_y_deg, height, width):
     """Origins and unit directions of the rays through every pixel centre.
 

@@ -473,6 +473,11 @@ def worker_main(conn, job: dict) -> None:
         pass
     capture = _Capture(int(job.get("output_cap", 16384)))
     signal.signal(signal.SIGALRM, _on_alarm)
+    if job.get("fast_compile", True):
+        # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations
+        # (about 20% less CPU for the whole suite). Read when the backend starts, just below.
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+                                   " --xla_llvm_disable_expensive_passes=true").strip()
     jnp.zeros(()).block_until_ready()  # start the backend before the memory limit
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     mem = job.get("memory_mb")

@@ -133,14 +133,14 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     t_b = np.array([[-0.75, 0.75, 0.25], [0.0, -0.75, 0.25], [0.75, 0.75, 0.25]])
     tie_tris = f32([t_a, t_b])
     tie_cols = f32([[1, 0, 0], [0, 0, 1]])
-    timg, _, tie_source = _raster_reference(tie_tris.astype(np.float64), tie_cols.astype(np.float64), 16, 16)
+    timg, _, tie_source = _raster_reference(tie_tris.astype(np.float64), tie_cols.astype(np.float64), h, w)
     cases.append(Case(
-        "rasterize.ties", "rasterize", 0.5, [call(tie_tris, tie_cols, height=16, width=16)], [timg],
+        "rasterize.ties", "rasterize", 0.5, [call(tie_tris, tie_cols, height=h, width=w)], [timg],
         {"kind": "allclose", "atol": 1e-6, "select": 0, "returns": ["image", "depth"], "image": True},
         description="equal depths: the triangle with the lower index stays", reference=tie_source,
     ))
     cases.append(Case(
-        "rasterize.jit", "rasterize", 0.5, [call(tie_tris, tie_cols, height=8, width=8)], None,
+        "rasterize.jit", "rasterize", 0.5, [call(tie_tris, tie_cols, height=h, width=w)], None,
         {"kind": "consistent", "atol": 1e-6}, mode="jit", tags=("contract",),
         description="traceable under jax.jit (sizes static)",
     ))
