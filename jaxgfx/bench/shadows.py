@@ -104,7 +104,8 @@ def _timed(fn, *args, repeat: int):
     return out, best
 
 
-def measure(*, light: str, sizes, pcfs, width: int, level: int, repeat: int, smooth: bool = False):
+def measure(*, light: str, sizes, pcfs, width: int, level: int, repeat: int, smooth: bool = False,
+            on_row=None):
     """Rows ``(size, pcf, frac_differ, seconds, ratio_to_exact)`` plus the exact time."""
     from ..shadows import shadow_visibility
 
@@ -120,6 +121,8 @@ def measure(*, light: str, sizes, pcfs, width: int, level: int, repeat: int, smo
             vis, t = _timed(fn, sc, points, normals, repeat=repeat)
             diff = np.abs(np.asarray(vis) - exact)[hit]
             rows.append((size, pcf, float(np.mean(diff > 0.05)), t, t / t_exact))
+            if on_row is not None:
+                on_row(rows[-1], t_exact, int(hit.sum()))
     return rows, t_exact, int(hit.sum())
 
 
@@ -186,15 +189,23 @@ def main(argv=None) -> int:
                 q = footprints(name, size)
                 print(f"| {name} | {size} | {q[0]:.2f} | {q[1]:.2f} | {q[2]:.2f} |", flush=True)
         return 0
-    rows, t_exact, n = measure(light=args.light, sizes=args.sizes, pcfs=args.pcf, width=args.width,
-                               level=args.level, repeat=args.repeat, smooth=args.smooth)
-    print(f"# {args.light} light, {args.width}x{args.width} image ({n} visible pixels), icosphere level "
-          f"{args.level}, {'smooth' if args.smooth else 'hard'} comparisons, device {jax.devices()[0].platform}")
-    print(f"# exact shadow rays (BVH): {t_exact * 1e3:.1f} ms")
-    print("| map size | PCF | pixels differing > 0.05 | time (ms) | time / exact rays |")
-    print("| ---: | ---: | ---: | ---: | ---: |")
-    for size, pcf, frac, t, ratio in rows:
+    def header(t_exact, n):
+        print(f"# {args.light} light, {args.width}x{args.width} image ({n} visible pixels), icosphere level "
+              f"{args.level}, {'smooth' if args.smooth else 'hard'} comparisons, device {jax.devices()[0].platform}")
+        print(f"# exact shadow rays (BVH): {t_exact * 1e3:.1f} ms")
+        print("| map size | PCF | pixels differing > 0.05 | time (ms) | time / exact rays |")
+        print("| ---: | ---: | ---: | ---: | ---: |", flush=True)
+
+    def on_row(row, t_exact, n):
+        if not printed:
+            header(t_exact, n)
+            printed.append(True)
+        size, pcf, frac, t, ratio = row
         print(f"| {size} | {pcf} | {100 * frac:.2f}% | {t * 1e3:.1f} | {ratio:.2f} |", flush=True)
+
+    printed: list = []
+    measure(light=args.light, sizes=args.sizes, pcfs=args.pcf, width=args.width, level=args.level,
+            repeat=args.repeat, smooth=args.smooth, on_row=on_row)
     return 0
 
 
