@@ -169,9 +169,11 @@ def bench_memory(size: int = 512) -> dict:
 
     v, f = bumpy_sphere(*SIZES["100k"])
     scene = load_scene(mesh_scene(v, f, size))
-    compiled = eqx.filter_jit(render_raster).lower(scene, jax.random.key(0)).compile()
+    dyn, static = eqx.partition(scene, eqx.is_array)
+    compiled = jax.jit(lambda d, k: render_raster(eqx.combine(d, static), k)).lower(
+        dyn, jax.random.key(0)).compile()
     mem = compiled.memory_analysis()
-    jax.block_until_ready(compiled(scene, jax.random.key(0)))
+    jax.block_until_ready(compiled(dyn, jax.random.key(0)))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out = dict(size=size, faces=len(f), rss_peak_mb=rss)
     if mem is not None:
