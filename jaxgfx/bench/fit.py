@@ -6,10 +6,14 @@ Cases (each skipped with a note when its renderer is not in this checkout):
 * **material + light** through ``raytrace`` and ``raster``: diffuse and specular colours,
   shininess (truths 1, 10, 50, 200, started at 20) and the point light's position, 10 numbers at
   once, Levenberg-Marquardt.
+* **solvers on one case**: the raytrace case with f = 50 through LM, Gauss-Newton, BFGS and Adam.
+* **pose from a silhouette** through ``soft``: a box's rotation and translation (BFGS).
+* **a light from its shadow** through ``raster`` with ``smooth_shadows``: a point light's position.
 * **albedo through the path tracer**: a sphere on a plane under a small spherical lamp; the target
   is rendered with another key and 4x the samples, the fit uses one fixed key (common random
-  numbers). Levenberg-Marquardt against Adam (learning rate 0.05 with decay, the setting of the
-  Mitsuba 3 gradient-based optimisation tutorial) run in the same process.
+  numbers). Levenberg-Marquardt (when the path tracer has forward-mode derivatives) and BFGS
+  against Adam (learning rate 0.05, with and without decay: the setting of the Mitsuba 3
+  gradient-based optimisation tutorial) run in the same process.
 
 The error of a parameter is ``|fit - truth| / |truth|`` (2-norm for vectors).
 ``--docs FILE`` (default ``docs/inverse.md``) replaces the table between the markers
@@ -102,6 +106,78 @@ SOLVER_RUNS = (("lm", 80, {}), ("gauss_newton", 80, {}), ("bfgs", 400, {}),
                ("adam", 400, {"learning_rate": 0.05, "decay": 0.995}))
 
 
+# --- pose from a silhouette (soft) ----------------------------------------------------------------
+
+POSE_TRUTH = [0.3, -0.4, 0.2, 0.1, -0.05, 0.1]  # rotation vector (rad), translation
+
+
+def box_scene(*, size: int = 32, sigma: float = 1e-3) -> dict:
+    """A 1.2 x 0.7 x 0.4 box (no small-angle symmetry), flat white, in front of the camera."""
+    from ..geometry.mesh import cube
+
+    v, f = cube()
+    v = v * np.array([0.6, 0.35, 0.2])
+    return {"render": {"method": "soft", "width": size, "height": size, "sigma": sigma},
+            "camera": {"position": [0, 0, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40.0},
+            "materials": {"white": {"emission": [1, 1, 1], "diffuse": [0, 0, 0]}},
+            "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "white"}]}
+
+
+def pose_case(*, size: int = 32, sigma: float = 1e-3, max_steps: int = 150, solver: str = "bfgs"):
+    """Fit ``objects[0].pose`` from the box's silhouette; returns ``(result, truth_scene, row)``."""
+    import jax.numpy as jnp
+
+    from ..fit import fit, posed_vertices, rotation_matrix, silhouette
+    from ..scene import load_scene
+
+    base = load_scene(box_scene(size=size, sigma=sigma))
+    truth = base.with_value("objects[0].vertices", posed_vertices(base.objects[0].vertices,
+                                                                  jnp.asarray(POSE_TRUTH, base.dtype)))
+    target = np.asarray(silhouette(truth))
+    res = fit(base, target, ["objects[0].pose"], solver=solver, output="silhouette", max_steps=max_steps)
+    got = np.asarray(res.values["objects[0].pose"], np.float64)
+    R = np.asarray(rotation_matrix(jnp.asarray(got[:3]))).T @ np.asarray(rotation_matrix(jnp.asarray(POSE_TRUTH[:3])))
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    shift = float(np.linalg.norm(got[3:] - np.asarray(POSE_TRUTH[3:])))
+    row = [f"{size}x{size}", f"{sigma:g}", solver, str(res.steps), f"{res.seconds:.1f}",
+           f"{res.seconds - res.compile_seconds:.1f}", f"{angle:.2e}", f"{shift:.1e}", res.stopped]
+    return res, truth, row
+
+
+# --- a light from its shadow (raster, smooth shadow map) ---------------------------------------
+
+SHADOW_LIGHT_TRUTH = [1.0, 3.0, 0.5]
+SHADOW_LIGHT_START = [0.3, 2.5, 1.2]
+
+
+def shadow_scene(light, *, size: int = 48, shadow_map_size: int = 1024) -> dict:
+    """A ball on a square floor, one point light casting a smooth (differentiable) shadow."""
+    return {"render": {"method": "raster", "width": size, "height": size, "smooth_shadows": True,
+                       "shadow_map_size": shadow_map_size, "pcf": 3, "tessellation": 3},
+            "camera": {"position": [0, 3.0, 3.5], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40.0},
+            "lights": [{"type": "point", "position": list(light), "color": [1, 1, 1], "cast_shadows": True}],
+            "materials": {"floor": {"diffuse": [0.8, 0.8, 0.8]}, "ball": {"diffuse": [0.8, 0.3, 0.2]}},
+            "objects": [{"type": "plane", "point": [0, 0, 0], "normal": [0, 1, 0], "tangent": [1, 0, 0],
+                         "size": 2.0, "material": "floor"},
+                        {"type": "sphere", "center": [0, 0.6, 0], "radius": 0.5, "material": "ball"}]}
+
+
+def shadow_case(*, size: int = 48, shadow_map_size: int = 1024, max_steps: int = 80):
+    """Fit ``lights[0].position``; returns ``(result, row)``."""
+    from ..fit import fit
+    from ..render import render
+    from ..scene import load_scene
+
+    target = np.asarray(render(load_scene(shadow_scene(SHADOW_LIGHT_TRUTH, size=size,
+                                                        shadow_map_size=shadow_map_size))))
+    start = load_scene(shadow_scene(SHADOW_LIGHT_START, size=size, shadow_map_size=shadow_map_size))
+    res = fit(start, target, ["lights[0].position"], max_steps=max_steps)
+    err = rel_err(res.values["lights[0].position"], SHADOW_LIGHT_TRUTH)
+    row = [f"{size}x{size}", str(shadow_map_size), "lm", str(res.steps), f"{res.seconds:.1f}",
+           f"{res.seconds - res.compile_seconds:.1f}", f"{err:.1e}", res.stopped]
+    return res, row
+
+
 # --- path tracer --------------------------------------------------------------------------------
 
 ALBEDO_TRUTH = [0.7, 0.45, 0.25]
@@ -138,13 +214,20 @@ def albedo_case(*, size: int = 32, spp: int = 32, target_spp: int = 128, lm_step
     start = load_scene(albedo_scene(ALBEDO_START, size=size, spp=spp))
     path = "materials.ball.diffuse"
     runs = [("lm", k, dict(solver="lm", max_steps=lm_steps)) for k in lm_keys]
+    runs += [("bfgs", k, dict(solver="bfgs", max_steps=3 * lm_steps)) for k in lm_keys]
     # Mitsuba's tutorial optimises the reflectance itself (no sigmoid) with Adam, lr = 0.05; the
     # identity map here (bounds None, None) gives Adam the same coordinates.
     adam = dict(solver="adam", learning_rate=0.05, max_steps=adam_steps, bounds={path: (None, None)})
     runs += [("adam lr 0.05", 0, dict(adam, decay=1.0)), ("adam lr 0.05, decay 0.99/step", 0, dict(adam, decay=0.99))]
     rows, results = [], {}
     for name, k, kw in runs:
-        res = fit(start, target, {path: ALBEDO_START}, key=jax.random.key(k), **kw)
+        try:
+            res = fit(start, target, {path: ALBEDO_START}, key=jax.random.key(k), **kw)
+        except ValueError as e:  # a renderer that differentiates in reverse mode only: no LM
+            if "reverse mode" not in str(e):
+                raise
+            rows.append([name, str(k), "-", "-", "-", "-", "-", "-", "n/a: reverse-mode renderer"])
+            continue
         errs = np.array([rel_err(v[path], ALBEDO_TRUTH) for v in res.value_history])
 
         def first_below(t, errs=errs):
@@ -168,7 +251,8 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, pathtrace: bool = True,
-        solvers: bool = True, max_steps: int = 80, log=print) -> str:
+        solvers: bool = True, pose: bool = True, shadow: bool = True, max_steps: int = 80,
+        log=print) -> str:
     """Run the cases and return the Markdown block."""
     out = []
     header = ["method", "f (truth)", "image", "solver", "steps", "seconds", "seconds after compile",
@@ -196,6 +280,27 @@ def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, 
             log("  " + " | ".join(row))
             srows.append(row)
         out.append(_table(["solver", "steps", "seconds", "seconds after compile", "max error", "stopped"], srows))
+    if pose:
+        out.append("\n**Mesh pose from a silhouette** (soft rasteriser coverage, box 1.2 x 0.7 x 0.4; "
+                   "truth: rotation vector (0.3, -0.4, 0.2) rad = 31 degrees, translation (0.1, -0.05, 0.1); "
+                   "start: the box as loaded)\n")
+        if available("soft"):
+            _, _, row = pose_case()
+            log("  " + " | ".join(row))
+            out.append(_table(["image", "sigma", "solver", "steps", "seconds", "seconds after compile",
+                               "rotation error (deg)", "translation error", "stopped"], [row]))
+        else:
+            out.append("Not run: `jaxgfx.soft` is not in this checkout.")
+    if shadow:
+        out.append("\n**A light's position from its shadow** (raster with `smooth_shadows`, point light "
+                   "(cube shadow map), ball on a floor; truth (1, 3, 0.5), start (0.3, 2.5, 1.2): 0.93 away)\n")
+        if available("shadows"):
+            _, row = shadow_case()
+            log("  " + " | ".join(row))
+            out.append(_table(["image", "shadow map", "solver", "steps", "seconds", "seconds after compile",
+                               "err light pos", "stopped"], [row]))
+        else:
+            out.append("Not run: `jaxgfx.shadows` is not in this checkout.")
     if pathtrace:
         out.append("\n**Albedo through the path tracer** (sphere on a plane, 32x32; every fit render "
                    "uses 32 spp with one fixed key; the target has 128 spp with another key; "
@@ -236,12 +341,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=80)
     parser.add_argument("--no-pathtrace", action="store_true")
     parser.add_argument("--no-solvers", action="store_true", help="skip the solver comparison")
+    parser.add_argument("--no-pose", action="store_true", help="skip the soft-silhouette pose case")
+    parser.add_argument("--no-shadow", action="store_true", help="skip the light-from-its-shadow case")
     parser.add_argument("--docs", default="docs/inverse.md", help="Markdown file to update")
     parser.add_argument("--no-docs", action="store_true")
     args = parser.parse_args(argv)
     block = run(size=args.size, methods=tuple(m for m in args.methods.split(",") if m),
                 shininess=tuple(float(f) for f in args.shininess.split(",")),
-                pathtrace=not args.no_pathtrace, solvers=not args.no_solvers, max_steps=args.max_steps,
+                pathtrace=not args.no_pathtrace, solvers=not args.no_solvers, pose=not args.no_pose, shadow=not args.no_shadow,
+                max_steps=args.max_steps,
                 log=lambda s: print(s, file=sys.stderr, flush=True))
     print(block)
     if not args.no_docs:

@@ -6,7 +6,9 @@ from the values the fit recorded (``FitResult.value_history``).
 
 * ``fit_material.png``: diffuse, specular, shininess and light position through ``raytrace``.
 * ``fit_shininess.png``: loss curves for shininess truths 1..200 through ``raytrace`` and ``raster``.
-* ``fit_albedo.png``: an albedo through ``pathtrace``, Levenberg-Marquardt against Adam.
+* ``fit_pose.png``: a box's pose from its soft silhouette (``soft``), BFGS.
+* ``fit_shadow.png``: a point light's position from its shadow (``raster``, smooth shadow map).
+* ``fit_albedo.png``: an albedo through ``pathtrace``, Levenberg-Marquardt / BFGS against Adam.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from ..bench import fit as cases
 from ..fit import linear_to_srgb
 
-FIGURES = ("material", "shininess", "albedo")
+FIGURES = ("material", "shininess", "pose", "shadow", "albedo")
 
 
 def _render_values(scene, values, key=None):
@@ -88,22 +90,78 @@ def shininess(out: str) -> None:
     _save(fig, out, "fit_shininess.png")
 
 
+def pose(out: str) -> None:
+    import jax.numpy as jnp
+    import matplotlib.pyplot as plt
+
+    from ..fit import posed_vertices, silhouette
+    from ..scene import load_scene
+
+    res, truth, _ = cases.pose_case()
+    base = load_scene(cases.box_scene())
+    v0 = base.objects[0].vertices
+
+    def sil(p):
+        s = base.with_value("objects[0].vertices", posed_vertices(v0, jnp.asarray(p, base.dtype)))
+        return np.repeat(np.asarray(silhouette(s))[..., None], 3, axis=-1)
+
+    k = min(10, res.steps)
+    imgs = [np.repeat(np.asarray(silhouette(truth))[..., None], 3, -1)] + [
+        sil(res.value_history[i]["objects[0].pose"]) for i in (0, k, res.steps)]
+    fig, axes = plt.subplots(1, 5, figsize=(10, 2.3), gridspec_kw={"width_ratios": [1, 1, 1, 1, 1.6]})
+    _strip(axes[:4], imgs, ["target silhouette", "step 0 (as loaded)", f"step {k}", f"step {res.steps} (final)"])
+    ax = axes[4]
+    ax.semilogy(np.arange(len(res.history)), res.history, "o-", ms=2.5)
+    ax.set_xlabel("step", fontsize=8)
+    ax.set_ylabel("mean squared error", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.set_title("BFGS, 6 numbers (rotation, translation)", fontsize=8)
+    fig.tight_layout()
+    _save(fig, out, "fit_pose.png")
+
+
+def shadow(out: str) -> None:
+    import matplotlib.pyplot as plt
+
+    from ..scene import load_scene
+
+    res, _ = cases.shadow_case()
+    target = _render_values(load_scene(cases.shadow_scene(cases.SHADOW_LIGHT_TRUTH)), {})
+    scene = load_scene(cases.shadow_scene(cases.SHADOW_LIGHT_START))
+    k = min(12, res.steps)
+    imgs = [target] + [_render_values(scene, res.value_history[i]) for i in (0, k, res.steps)]
+    fig, axes = plt.subplots(1, 5, figsize=(10, 2.3), gridspec_kw={"width_ratios": [1, 1, 1, 1, 1.6]})
+    _strip(axes[:4], imgs, ["target", "step 0 (start)", f"step {k}", f"step {res.steps} (final)"])
+    ax = axes[4]
+    ax.semilogy(np.arange(len(res.history)), res.history, "o-", ms=2.5)
+    ax.set_xlabel("step", fontsize=8)
+    ax.set_ylabel("mean squared error", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.set_title("Levenberg-Marquardt, light position", fontsize=8)
+    fig.tight_layout()
+    _save(fig, out, "fit_shadow.png")
+
+
 def albedo(out: str) -> None:
     import matplotlib.pyplot as plt
 
     from ..scene import load_scene
 
     _, results = cases.albedo_case(lm_keys=(0,))
-    lm, lm_err = results[("lm", 0)]
+    first = "lm" if ("lm", 0) in results else "bfgs"
+    lm, lm_err = results[(first, 0)]
     scene = load_scene(cases.albedo_scene(cases.ALBEDO_TRUTH, spp=128))
     target = _render_values(scene, {}, key=jax.random.key(1234))
     fit_scene = load_scene(cases.albedo_scene(cases.ALBEDO_START, spp=32))
     key = jax.random.key(0)
     imgs = [target] + [_render_values(fit_scene, lm.value_history[i], key) for i in (0, 2, lm.steps)]
     fig, axes = plt.subplots(1, 5, figsize=(10, 2.3), gridspec_kw={"width_ratios": [1, 1, 1, 1, 1.6]})
-    _strip(axes[:4], imgs, ["target (128 spp)", "LM step 0", "LM step 2", f"LM step {lm.steps}"])
+    label = {"lm": "LM", "bfgs": "BFGS"}[first]
+    _strip(axes[:4], imgs, ["target (128 spp)", f"{label} step 0", f"{label} step 2", f"{label} step {lm.steps}"])
     ax = axes[4]
-    ax.semilogy(lm_err, "o-", ms=3, label="Levenberg-Marquardt")
+    for name in ("lm", "bfgs"):
+        if (name, 0) in results:
+            ax.semilogy(results[(name, 0)][1], "o-", ms=3, label={"lm": "Levenberg-Marquardt", "bfgs": "BFGS"}[name])
     for name in ("adam lr 0.05", "adam lr 0.05, decay 0.99/step"):
         _, err = results[(name, 0)]
         ax.semilogy(err, "-", lw=1, label=name)
@@ -123,8 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     for name in args.only or FIGURES:
-        if name == "albedo" and not cases.available("pathtrace"):
-            print("skipped fit_albedo.png: jaxgfx.pathtrace is not in this checkout")
+        needs = {"albedo": "pathtrace", "pose": "soft", "shadow": "shadows"}.get(name)
+        if needs and not cases.available(needs):
+            print(f"skipped fit_{name}.png: jaxgfx.{needs} is not in this checkout")
             continue
         globals()[name](args.out)
     return 0
