@@ -6,7 +6,7 @@ import fnmatch
 from collections.abc import Callable
 from pathlib import Path
 
-from ._runner import GradeResult, TestResult, run_submission
+from ._runner import GradeResult, TestResult, run_submission, start_zygote
 from .references import ReferenceError, TestSpec, load_tests, public_dir
 
 __all__ = ["grade", "select_tests"]
@@ -57,6 +57,7 @@ def grade(
         raise ValueError(f"timeout must be > 0 seconds, got {timeout}")
     if memory_mb is not None and memory_mb < 64:
         raise ValueError(f"memory_mb must be at least 64 (or None for no limit), got {memory_mb}")
+    start_zygote()  # overlaps the zygote's imports with loading the references
     tests: list[TestSpec] = []
     if public:
         tests += load_tests(public_dir())

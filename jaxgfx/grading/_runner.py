@@ -111,6 +111,15 @@ def _context():
     return _CTX
 
 
+def start_zygote() -> None:
+    """Start the zygote now (it imports jax and jaxgfx in the background while the grader loads
+    the references); the first worker waits for it either way."""
+    from multiprocessing import forkserver
+
+    _context()
+    forkserver.ensure_running()
+
+
 @contextlib.contextmanager
 def _clean_preparation():
     """Start workers without the grader's ``__main__`` and ``sys.argv``.
