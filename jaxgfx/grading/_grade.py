@@ -12,6 +12,18 @@ from .references import ReferenceError, TestSpec, load_tests, public_dir
 __all__ = ["grade", "select_tests"]
 
 
+def _not_dumpable() -> None:
+    """Linux: forbid other processes of the same user to ptrace this one or read its memory
+    (/proc/PID/mem), where the hidden references are once loaded. Workers are forked from the
+    zygote, which was started with exec and is unaffected."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(4, 0, 0, 0, 0)  # PR_SET_DUMPABLE = 4
+    except (OSError, AttributeError):
+        pass
+
+
 def select_tests(
     tests: list[TestSpec], *, only: list[str] | None = None, modules: list[str] | None = None,
 ) -> list[TestSpec]:
@@ -58,6 +70,8 @@ def grade(
     if memory_mb is not None and memory_mb < 64:
         raise ValueError(f"memory_mb must be at least 64 (or None for no limit), got {memory_mb}")
     start_zygote()  # overlaps the zygote's imports with loading the references
+    if hidden is not None:
+        _not_dumpable()
     tests: list[TestSpec] = []
     if public:
         tests += load_tests(public_dir())

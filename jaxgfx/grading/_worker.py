@@ -478,6 +478,9 @@ def worker_main(conn, job: dict) -> None:
         # (about 20% less CPU for the whole suite). Read when the backend starts, just below.
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
                                    " --xla_llvm_disable_expensive_passes=true").strip()
+    # Grading is small arrays: the CPU backend, also on machines with a GPU (two workers would
+    # each try to reserve most of its memory, and RLIMIT_AS does not mix with GPU drivers).
+    jax.config.update("jax_platforms", job.get("platform", "cpu"))
     jnp.zeros(()).block_until_ready()  # start the backend before the memory limit
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     mem = job.get("memory_mb")
