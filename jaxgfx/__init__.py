@@ -66,6 +66,9 @@ __version__ = "0.1.0"
 _LAZY = {
     "rasterize": ("raster", "rasterize"),
     "interpolate": ("raster", "interpolate"),
+    "Fragments": ("raster", "Fragments"),
+    "overdraw": ("raster", "overdraw"),
+    "scene_triangles": ("tessellate", "scene_triangles"),
     "soft_silhouette": ("soft", "soft_silhouette"),
     "loop_subdivide": ("geometry", "loop_subdivide"),
     "cardinal_spline": ("geometry", "cardinal_spline"),
