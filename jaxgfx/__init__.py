@@ -78,6 +78,7 @@ _LAZY = {
     "read_obj": ("geometry", "read_obj"),
     "write_obj": ("geometry", "write_obj"),
     "fit": ("fit", "fit"),
+    "grade": ("grading", "grade"),
 }
 
 
