@@ -69,6 +69,8 @@ _LAZY = {
     "Fragments": ("raster", "Fragments"),
     "overdraw": ("raster", "overdraw"),
     "scene_triangles": ("tessellate", "scene_triangles"),
+    "shadow_visibility": ("shadows", "shadow_visibility"),
+    "depth_pass": ("shadows", "depth_pass"),
     "soft_silhouette": ("soft", "soft_silhouette"),
     "loop_subdivide": ("geometry", "loop_subdivide"),
     "cardinal_spline": ("geometry", "cardinal_spline"),
