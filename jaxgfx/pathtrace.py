@@ -59,6 +59,7 @@ summed in sample order, in groups of ``chunk`` (``acc = acc + (x_0 + ... + x_{c-
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -97,11 +98,13 @@ __all__ = [
     "V3",
     "RR_START",
     "RAYS_PER_WAVEFRONT",
+    "QUEUE_LANES",
     "MAX_UNBOUNDED_DEPTH",
 ]
 
 RR_START = 3  # Russian roulette from the 3rd bounce on (max_depth = -1 only)
 RAYS_PER_WAVEFRONT = 1 << 15  # samples x pixels per scan wavefront; sets the chunk size
+QUEUE_LANES = 1 << 13  # lanes of the work queue (8192 ran 15 % faster than 32768 on 2 cores)
 MAX_UNBOUNDED_DEPTH = 1 << 20  # safety net for max_depth = -1; P(reaching it) is negligible
 
 
@@ -311,16 +314,22 @@ def _sphere_t(c: V3, r, o: V3, d: V3, t_min):
     return jnp.where(ok, t, jnp.inf)
 
 
-def _intersect(sp: Plan, world: World, accel, o: V3, d: V3, t_min, t_max) -> _Hit:
-    """Closest hit with t in (t_min, t_max); ``d`` a unit vector."""
+def _intersect(sp: Plan, world: World, accel, o: V3, d: V3, t_min, t_max, *, skip: int | None = None) -> _Hit:
+    """Closest hit with t in (t_min, t_max); ``d`` a unit vector. Object id ``skip`` (a sphere
+    or plane, static) is left out: a shadow ray towards a point on a convex emitter cannot be
+    blocked by that emitter."""
     dtype = o.x.dtype
     inf = jnp.asarray(jnp.inf, dtype)
     best_t, best_obj, best_tri = inf, jnp.int32(-1), jnp.int32(0)
     for k in range(sp.n_spheres):
+        if k == skip:
+            continue
         t = _sphere_t(V3.of(world.sphere_center[k]), world.sphere_radius[k], o, d, t_min)
         take = t < best_t
         best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(k), best_obj)
     for k in range(sp.n_planes):
+        if sp.n_spheres + k == skip:
+            continue
         n = V3.of(world.plane_normal[k])
         pt = V3.of(world.plane_point[k])
         denom = n.dot(d)
@@ -386,10 +395,10 @@ def _geometric_normal(sp: Plan, world: World, h: _Hit, p: V3) -> V3:
     return n
 
 
-def _occluded(sp, world, accel, o: V3, d: V3, dist):
+def _occluded(sp, world, accel, o: V3, d: V3, dist, *, skip: int | None = None):
     """Whether anything lies between ``o`` and ``o + dist d`` (the end point excluded)."""
     eps = ray_epsilon(o.x.dtype)
-    return _intersect(sp, world, accel, o, d, eps, dist * (1 - 10 * eps)).obj >= 0
+    return _intersect(sp, world, accel, o, d, eps, dist * (1 - 10 * eps), skip=skip).obj >= 0
 
 
 def _offset(p: V3, n: V3) -> V3:
@@ -703,7 +712,12 @@ def _next_event(sp, scene, world, accel, mat: _Mat, u, p: V3, n: V3, wo: V3, obj
     if sp.estimator == "mis":
         pdf_b = mat.p_smooth * _pdf_smooth(sp.estimator, terms, mat, n, wo, wi)
         w = w * jnp.where(delta, 1.0, _power_heuristic(pdf_l, pdf_b))
-    blocked = _occluded(sp, world, accel, _offset(p, n), wi, dist)
+    # With a single light that is a sphere or a bounded plane, the shadow ray ends on that
+    # convex emitter, which cannot block it: leave it out of the test (statically).
+    skip = None
+    if len(sp.nee_lights) == 1 and sp.nee_lights[0][0] in ("sphere", "plane"):
+        skip = sp.emitter_object(*sp.nee_lights[0])
+    blocked = _occluded(sp, world, accel, _offset(p, n), wi, dist, skip=skip)
     w = jnp.where(blocked, 0.0, w)
     lit = beta.times(colour)
     pairs = []
@@ -927,7 +941,7 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
     cam = _camera_setup(scene, sp)
     pixels = sp.height * sp.width
     items = n_samples * pixels
-    n_lanes = min(items, RAYS_PER_WAVEFRONT if n_lanes is None else n_lanes)
+    n_lanes = min(items, QUEUE_LANES if n_lanes is None else n_lanes)
     first = jnp.asarray(first_sample, jnp.uint32)
     seeds = S.sample_seeds(key, first + jnp.arange(n_samples, dtype=jnp.uint32))
     base = S.key_to_seed(key)
@@ -998,16 +1012,18 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         next_item: Array
         buf: Array
 
-    item0 = jnp.arange(n_lanes, dtype=jnp.int32)
-    path0, stream0 = start_items(item0)
+    # Every lane starts idle and "wanting work" (item -2), so that the first iteration hands
+    # out the first items through the same code as later ones (no second copy to compile).
     zero = jnp.zeros((n_lanes,), dtype)
-    lane0 = Lane(path0, intersect(path0.origin, path0.direction), jnp.ones((n_lanes,), jnp.int32), item0,
-                 stream0, jax.vmap(lambda _: _zero_pairs(sp, dtype))(zero),
-                 jnp.full((n_lanes,), -1, jnp.int32), V3(zero, zero, zero))
-    q0 = Q(lane0, jnp.int32(n_lanes), jnp.zeros((items, 3), dtype))
+    z3 = V3(zero, zero, zero)
+    lane0 = Lane(jax.vmap(_start)(z3, z3), _Hit(jnp.full((n_lanes,), jnp.inf, dtype), jnp.full((n_lanes,), -1, jnp.int32),
+                                                jnp.zeros((n_lanes,), jnp.int32)),
+                 jnp.ones((n_lanes,), jnp.int32), jnp.full((n_lanes,), -2, jnp.int32), jnp.zeros((n_lanes,), jnp.uint32),
+                 jax.vmap(lambda _: _zero_pairs(sp, dtype))(zero), jnp.full((n_lanes,), -1, jnp.int32), z3)
+    q0 = Q(lane0, jnp.int32(0), jnp.zeros((items, 3), dtype))
 
     def cond(q):
-        return jnp.any(q.lane.item >= 0) | jnp.any(q.lane.out_item >= 0)
+        return jnp.any(q.lane.item >= 0) | jnp.any(q.lane.out_item >= 0) | jnp.any(q.lane.item == -2)
 
     def body(q):
         lane = q.lane
@@ -1015,16 +1031,18 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         # Paths that ended last step are written now, with their last direct light (a scatter,
         # not an add: the sums happen later, in the canonical order).
         buf = q.buf.at[jnp.where(has_out, lane.out_item, items)].set(out_value.stack(), mode="drop")
-        # Lanes whose path ended take the next items, in lane order.
-        taken = ended.astype(jnp.int32)
+        # Lanes whose path ended (or that wait for their first item) take the next items, in
+        # lane order.
+        wants = ended | (lane.item == -2)
+        taken = wants.astype(jnp.int32)
         # Exclusive prefix sum by a log-depth scan (XLA's CPU cumsum is a slow reduce-window).
         new_item = q.next_item + jax.lax.associative_scan(jnp.add, taken) - taken
-        item = jnp.where(ended, jnp.where(new_item < items, new_item, -1), lane.item)
+        item = jnp.where(wants, jnp.where(new_item < items, new_item, -1), lane.item)
         fresh, fresh_stream = start_items(item)
-        path = jax.tree.map(lambda a, b: jnp.where(ended, a, b), fresh, new)
-        stream = jnp.where(ended, fresh_stream, lane.stream)
+        path = jax.tree.map(lambda a, b: jnp.where(wants, a, b), fresh, new)
+        stream = jnp.where(wants, fresh_stream, lane.stream)
         hit = intersect(path.origin, path.direction)
-        lane = Lane(path, hit, jnp.where(ended, 1, lane.k + 1), item, stream, pending,
+        lane = Lane(path, hit, jnp.where(wants, 1, lane.k + 1), item, stream, pending,
                     jnp.where(ended, lane.item, -1), _sel(ended, new.radiance, out_value))
         return Q(lane, q.next_item + jnp.sum(taken, dtype=jnp.int32), buf)
 
@@ -1190,7 +1208,10 @@ _COMPILED: dict = {}  # compiled batch programs by static signature (reuse, not 
 
 def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
     leaves, treedef = jax.tree.flatten(dynamic)
-    sig = (sp, per_batch, treedef, jax.tree.structure(static), tuple(jax.tree.leaves(static)),
+    # The batch program depends on spp only through the stratified and Sobol samplers; the
+    # independent sampler's program is shared by renders of any sample count.
+    sp_sig = dataclasses.replace(sp, spp=0) if sp.sampler == "independent" else sp
+    sig = (sp_sig, per_batch, treedef, jax.tree.structure(static), tuple(jax.tree.leaves(static)),
            tuple((x.shape, x.dtype) for x in leaves), str(jax.eval_shape(lambda: key)))
     try:
         hash(sig)

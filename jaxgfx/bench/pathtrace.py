@@ -1,0 +1,519 @@
+"""``jaxgfx bench pathtrace``: error against samples and against seconds, our estimators and Mitsuba 3.
+
+The scene is the built-in ``sphere-on-floor`` (issue 5): 128 x 128, box filter, max_depth 8,
+45 degree vertical field of view, a diffuse sphere on a diffuse square floor under a small
+spherical area light, black environment. Mitsuba 3, when installed, renders the same scene
+(built from a Python dict: ``fov_axis = "y"``, box ``rfilter``, ``path`` integrator with the
+same ``max_depth``, independent sampler); it is a benchmark peer only, never a dependency.
+
+What is measured, all in one run so that ratios compare like with like:
+
+1. A reference image: Mitsuba at ``--ref-spp`` (or, without Mitsuba, our MIS estimator at that
+   count, which then cannot check agreement). Our MIS image at ``--check-spp`` is compared with
+   it (mean relative difference of the image means, and the RMSE between the two images against
+   the RMSE their own noise predicts).
+2. For each estimator and for Mitsuba, at each sample count of ``--spp``: the render time
+   (compiled programs reused; best of ``--repeat``), the wall and process CPU time, and the
+   RMSE against the reference. Log-log slopes of RMSE against spp and against seconds (Monte
+   Carlo: -1/2), and the *time to equal error* relative to Mitsuba: with RMSE^2 * t constant
+   for an unbiased estimator, ours needs (RMSE_ours^2 t_ours) / (RMSE_mi^2 t_mi) times
+   Mitsuba's time to reach the same error.
+3. Compile time of the first image against the render time of 1024 spp (MIS), and samples
+   per second.
+4. ``--ablations``: what the speed-ups bought, timed in the same run: the fixed-length scan
+   against the work queue, JAX's threefry against the hash generator, XLA's ``sin``/``cos``
+   against the polynomial, and arrays of (N, 3) vectors against structure of arrays (on the
+   intersection kernel alone).
+
+Writes a table and a plot: ``--md`` (the ``## Path tracer`` section of docs/benchmarks.md
+is replaced, other sections are left alone) and ``--plot`` (PNG).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ESTIMATORS = ("uniform", "cosine", "brdf", "nee", "mis")
+
+
+# ----------------------------------------------------------------------------------------------
+# Mitsuba peer
+
+
+def mitsuba_available() -> str | None:
+    """The Mitsuba variant to use (``llvm_ad_rgb`` if it runs, else ``scalar_rgb``), or None."""
+    try:
+        import mitsuba as mi
+    except Exception:  # noqa: BLE001 - any import failure means "unavailable"
+        return None
+    for variant in ("llvm_ad_rgb", "scalar_rgb"):
+        try:
+            mi.set_variant(variant)
+            return variant
+        except Exception:  # noqa: BLE001 - e.g. llvm without libLLVM
+            continue
+    return None
+
+
+def mitsuba_scene(scene, variant: str):
+    """The same scene for Mitsuba 3, from our Scene (camera, spheres, one bounded plane)."""
+    import mitsuba as mi
+
+    from ..scene._types import Plane, Sphere
+
+    mi.set_variant(variant)
+    r, cam = scene.render, scene.camera
+    T = mi.ScalarTransform4f
+    d = {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": int(r.max_depth)},
+        "sensor": {
+            "type": "perspective", "fov": float(cam.fov_y), "fov_axis": "y",
+            "near_clip": float(cam.near), "far_clip": float(cam.far),
+            "to_world": T().look_at(origin=np.asarray(cam.position).tolist(),
+                                    target=np.asarray(cam.target).tolist(), up=np.asarray(cam.up).tolist()),
+            "film": {"type": "hdrfilm", "width": r.width, "height": r.height, "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": 1},
+        },
+    }
+    env = np.asarray(scene.environment.radiance, np.float64)
+    if np.any(env > 0):
+        d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": env.tolist()}}
+    for i, o in enumerate(scene.objects):
+        m = scene.materials[o.material]
+        bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": np.asarray(m.diffuse).tolist()}}
+        if isinstance(o, Sphere):
+            obj = {"type": "sphere", "center": np.asarray(o.center).tolist(), "radius": float(o.radius), "bsdf": bsdf}
+        elif isinstance(o, Plane) and o.bounded:
+            n, t = np.asarray(o.normal, np.float64), np.asarray(o.tangent, np.float64)
+            b = np.cross(n, t)
+            s = float(o.size)
+            m4 = np.eye(4)
+            m4[:3, 0], m4[:3, 1], m4[:3, 2], m4[:3, 3] = t * s, b * s, n, np.asarray(o.point)
+            obj = {"type": "rectangle", "to_world": T(m4.tolist()), "bsdf": bsdf}
+        else:
+            raise ValueError(f"objects[{i}]: the Mitsuba peer handles spheres and bounded planes only")
+        if "emission" in m.terms:
+            obj["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": np.asarray(m.emission).tolist()}}
+        d[f"shape{i}"] = obj
+    return mi.load_dict(d)
+
+
+def mitsuba_render(mscene, spp: int, seed: int) -> tuple[np.ndarray, float, float]:
+    """``(image, wall s, cpu s)``; the image is row 0 at the top, linear RGB."""
+    import mitsuba as mi
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    img = np.asarray(mi.render(mscene, spp=spp, seed=seed), np.float64)
+    return img, time.perf_counter() - t0, time.process_time() - c0
+
+
+# ----------------------------------------------------------------------------------------------
+# Ours
+
+
+def ours_render(scene, spp: int, seed: int, *, batch_spp: int | None = None):
+    """``(image, wall s, cpu s, compile s)`` through render_progressive (compiled batches are
+    reused across calls with the same structure)."""
+    from ..pathtrace import render_progressive
+
+    sc = scene.replace_render(spp=spp)
+    c0 = time.process_time()
+    img, st = render_progressive(sc, key=jax.random.key(seed), progress=False,
+                                 batch_spp=batch_spp if batch_spp else min(spp, 16))
+    cpu = time.process_time() - c0
+    return np.asarray(img, np.float64), st["render_s"], cpu, st["compile_s"]
+
+
+def rmse(a, b) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
+
+
+def loglog_slope(x, y) -> float:
+    x, y = np.log(np.asarray(x, float)), np.log(np.asarray(y, float))
+    return float(np.polyfit(x, y, 1)[0])
+
+
+# ----------------------------------------------------------------------------------------------
+# Ablations: the same render with one part swapped for its naive version
+
+
+def _ablations(scene, spp: int, repeat: int) -> list[dict]:
+    from .. import pathtrace as PT
+    from .. import sampling as S
+
+    rows = []
+    sc = scene.replace_render(spp=spp, estimator="mis")
+    key = jax.random.key(11)
+
+    def timed(fn, label):
+        c = jax.jit(fn).lower(sc, key).compile()
+        jax.block_until_ready(c(sc, key))
+        best_w, best_c = np.inf, np.inf
+        for _ in range(repeat):
+            w0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(c(sc, key))
+            best_w, best_c = min(best_w, time.perf_counter() - w0), min(best_c, time.process_time() - c0)
+        rows.append({"variant": label, "wall_s": best_w, "cpu_s": best_c})
+        print(f"  {label:58s} wall {best_w:7.3f} s  cpu {best_c:7.3f} s", flush=True)
+
+    timed(PT.render_pathtrace, "work queue, hash RNG, polynomial sincos (shipped)")
+    timed(PT.render_pathtrace_scan, "fixed-length scan over 8 bounces (the backward pass)")
+
+    # Threefry: every pad's four numbers from jax.random on a key folded from the counters.
+    orig_pad = S.sample_pad
+
+    def threefry_pad(kind, *, stream, pixel_seed, sample_index, spp, pad, dtype=jnp.float32):
+        k = jax.random.fold_in(jax.random.fold_in(jax.random.key(0), stream), pad)
+        u = jax.random.uniform(k, (4,), dtype)
+        return u[0], u[1], u[2], u[3]
+
+    S.sample_pad = threefry_pad
+    try:
+        timed(PT.render_pathtrace, "threefry instead of the hash generator")
+    finally:
+        S.sample_pad = orig_pad
+
+    orig_cs = S.cos_sin_2pi
+    S.cos_sin_2pi = lambda u: (jnp.cos(2 * np.pi * u), jnp.sin(2 * np.pi * u))
+    try:
+        timed(PT.render_pathtrace, "XLA cos/sin instead of the polynomial")
+    finally:
+        S.cos_sin_2pi = orig_cs
+
+    rows += _aos_vs_soa(repeat)
+    return rows
+
+
+def _aos_vs_soa(repeat: int) -> list[dict]:
+    """The closest-hit kernel of the benchmark scene (2 spheres + the floor) for 2^15 rays over
+    8 bounces, written on (3,) vectors and vmapped (arrays of shape (N, 3)) against written on
+    scalar triples and vmapped (three arrays of shape (N,))."""
+    n = 1 << 15
+    centres = jnp.asarray([[0.0, 0, 0], [2, 3, 2]])
+    radii = jnp.asarray([1.0, 0.25])
+
+    def aos(o, d):
+        oc = o - centres
+        b = jnp.sum(oc * d, -1)
+        c = jnp.sum(oc * oc, -1) - radii**2
+        disc = b * b - c
+        t = jnp.where(disc > 0, -b - jnp.sqrt(jnp.maximum(disc, 0)), jnp.inf)
+        t = jnp.where(t > 1e-4, t, jnp.inf)
+        k = jnp.argmin(t)
+        tp = (-1 - o[1]) / d[1]
+        tp = jnp.where(tp > 1e-4, tp, jnp.inf)
+        tb = jnp.minimum(t[k], tp)
+        p = o + jnp.where(jnp.isfinite(tb), tb, 0) * d
+        nrm = jnp.where(t[k] < tp, (p - centres[k]) / radii[k], jnp.asarray([0.0, 1, 0]))
+        nd = jnp.roll(d, 1) * 0.5 + nrm
+        return p + 1e-4 * nrm, nd / jnp.linalg.norm(nd)
+
+    def soa(o, d):
+        (ox, oy, oz), (dx, dy, dz) = o, d
+        best, nx, ny, nz = jnp.inf, 0.0, 1.0, 0.0
+        for k in range(2):
+            cx, cy, cz = centres[k]
+            r = radii[k]
+            ax, ay, az = ox - cx, oy - cy, oz - cz
+            b = ax * dx + ay * dy + az * dz
+            disc = b * b - (ax * ax + ay * ay + az * az - r * r)
+            t = jnp.where(disc > 0, -b - jnp.sqrt(jnp.maximum(disc, 0)), jnp.inf)
+            t = jnp.where(t > 1e-4, t, jnp.inf)
+            take = t < best
+            best = jnp.where(take, t, best)
+            nx = jnp.where(take, (ax + t * dx) / r, nx)
+            ny = jnp.where(take, (ay + t * dy) / r, ny)
+            nz = jnp.where(take, (az + t * dz) / r, nz)
+        tp = (-1 - oy) / dy
+        tp = jnp.where(tp > 1e-4, tp, jnp.inf)
+        take = tp < best
+        best = jnp.where(take, tp, best)
+        nx, ny, nz = jnp.where(take, 0.0, nx), jnp.where(take, 1.0, ny), jnp.where(take, 0.0, nz)
+        tb = jnp.where(jnp.isfinite(best), best, 0)
+        px, py, pz = ox + tb * dx, oy + tb * dy, oz + tb * dz
+        ex, ey, ez = dz * 0.5 + nx, dx * 0.5 + ny, dy * 0.5 + nz
+        inv = jax.lax.rsqrt(ex * ex + ey * ey + ez * ez)
+        return (px + 1e-4 * nx, py + 1e-4 * ny, pz + 1e-4 * nz), (ex * inv, ey * inv, ez * inv)
+
+    o = jnp.tile(jnp.asarray([0.0, 1.5, 5.0]), (n, 1))
+    d = jax.random.normal(jax.random.key(0), (n, 3))
+    d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+
+    @jax.jit
+    def run_aos(o, d):
+        return jax.lax.scan(lambda c, _: (jax.vmap(aos)(*c), None), (o, d), None, length=8)[0]
+
+    @jax.jit
+    def run_soa(o, d):
+        return jax.lax.scan(lambda c, _: (jax.vmap(soa)(*c), None), (tuple(o.T), tuple(d.T)), None, length=8)[0]
+
+    rows = []
+    for label, f in (("intersection kernel on (N, 3) arrays (vmapped 3-vectors)", run_aos),
+                     ("intersection kernel on scalar triples (structure of arrays)", run_soa)):
+        jax.block_until_ready(f(o, d))
+        best_w, best_c = np.inf, np.inf
+        for _ in range(max(repeat, 3)):
+            w0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(f(o, d))
+            best_w, best_c = min(best_w, time.perf_counter() - w0), min(best_c, time.process_time() - c0)
+        rows.append({"variant": label, "wall_s": best_w, "cpu_s": best_c})
+        print(f"  {label:58s} wall {best_w:7.3f} s  cpu {best_c:7.3f} s", flush=True)
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# The run
+
+
+def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
+        estimators=ESTIMATORS, use_mitsuba=True, ablations=False, first_spp=1024) -> dict:
+    from ..scene import load_scene
+
+    scene = load_scene("sphere-on-floor")
+    r = scene.render
+    out: dict = {"scene": "sphere-on-floor", "size": [r.width, r.height], "max_depth": r.max_depth,
+                 "spp": list(spp_list), "ref_spp": ref_spp, "device": str(jax.devices()[0]),
+                 "rows": [], "time": time.strftime("%Y-%m-%d %H:%M")}
+    try:
+        out["load_average"] = list(np.round(np.asarray(__import__("os").getloadavg()), 2))
+    except OSError:  # pragma: no cover
+        pass
+    variant = mitsuba_available() if use_mitsuba else None
+    out["mitsuba"] = variant or "unavailable"
+    print(f"mitsuba: {out['mitsuba']}", flush=True)
+
+    # 1. First image: compile time against the render time of first_spp samples (MIS).
+    from .. import pathtrace as PT
+
+    PT._COMPILED.clear()
+    img, w, c, comp = ours_render(scene, first_spp, 1, batch_spp=max(1, first_spp // 8))
+    out["first"] = {"spp": first_spp, "compile_s": comp, "render_s": w, "render_cpu_s": c,
+                    "samples_per_s": first_spp * r.width * r.height / w}
+    print(f"first image: compile {comp:.2f} s, {first_spp} spp render {w:.2f} s "
+          f"({out['first']['samples_per_s']:.3g} samples/s)", flush=True)
+
+    # 2. Reference and agreement.
+    mscene = None
+    if variant:
+        mscene = mitsuba_scene(scene, variant)
+        t0 = time.perf_counter()
+        mitsuba_render(mscene, 1, 0)
+        out["mitsuba_first_render_s"] = time.perf_counter() - t0
+        ref, w, c = mitsuba_render(mscene, ref_spp, 12345)
+        out["reference"] = {"by": f"mitsuba {variant}", "spp": ref_spp, "wall_s": w}
+        ours_hi, w2, _, _ = ours_render(scene, check_spp, 999, batch_spp=min(check_spp, 128))
+        # Two independent estimates: RMSE(ours, ref)^2 = var(ours) + var(ref) if both are unbiased;
+        # each image's variance is predicted from the lower-spp RMSEs below (RMSE^2 * spp).
+        out["agreement"] = {"ours_spp": check_spp, "ours_mean": float(ours_hi.mean()), "ref_mean": float(ref.mean()),
+                            "mean_rel_diff": float(ours_hi.mean() / ref.mean() - 1),
+                            "rmse": rmse(ours_hi, ref), "ours_wall_s": w2}
+        print(f"agreement: our MIS {check_spp} spp mean {ours_hi.mean():.5f} vs Mitsuba {ref_spp} spp "
+              f"{ref.mean():.5f} ({out['agreement']['mean_rel_diff']:+.2%}), RMSE {out['agreement']['rmse']:.4g}",
+              flush=True)
+    else:
+        ref, w, _, _ = ours_render(scene.replace_render(estimator="mis"), ref_spp, 12345,
+                                   batch_spp=min(ref_spp, 128))
+        out["reference"] = {"by": "ours (mis)", "spp": ref_spp, "wall_s": w}
+
+    # 3. Error against samples and seconds.
+    def record(name, spp, img, wall, cpu):
+        row = {"method": name, "spp": spp, "wall_s": wall, "cpu_s": cpu, "rmse": rmse(img, ref),
+               "mean": float(img.mean())}
+        out["rows"].append(row)
+        print(f"  {name:14s} {spp:5d} spp  wall {wall:8.3f} s  cpu {cpu:8.3f} s  RMSE {row['rmse']:.4g}", flush=True)
+
+    for est in estimators:
+        sc = scene.replace_render(estimator=est)
+        for spp in spp_list:
+            ours_render(sc, spp, 7)  # compile / warm up this batch size
+            best = None
+            for rep in range(repeat):
+                img, w, c, _ = ours_render(sc, spp, 100 + spp + 1000 * rep)
+                if best is None or w < best[1]:
+                    best = (img, w, c)
+            record(est, spp, *best)
+    if mscene is not None:
+        for spp in spp_list:
+            mitsuba_render(mscene, spp, 1)  # kernels for this size
+            best = None
+            for rep in range(repeat):
+                img, w, c = mitsuba_render(mscene, spp, 100 + spp + 1000 * rep)
+                if best is None or w < best[1]:
+                    best = (img, w, c)
+            record("mitsuba", spp, *best)
+
+    # 4. Slopes and time to equal error.
+    out["summary"] = summarize(out)
+    if ablations:
+        print("ablations (MIS, 64 spp):", flush=True)
+        out["ablations"] = _ablations(scene, 64, repeat)
+    return out
+
+
+def summarize(out: dict) -> dict:
+    rows = out["rows"]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    summ = {}
+    mi = {r["spp"]: r for r in rows if r["method"] == "mitsuba"}
+    for m in methods:
+        rs = sorted((r for r in rows if r["method"] == m), key=lambda r: r["spp"])
+        s = {"slope_spp": loglog_slope([r["spp"] for r in rs], [r["rmse"] for r in rs]),
+             "slope_s": loglog_slope([r["wall_s"] for r in rs], [r["rmse"] for r in rs])}
+        # Inverse efficiency RMSE^2 * t at the counts where per-call overheads are small.
+        big = [r for r in rs if r["spp"] >= 16] or rs
+        s["rmse2_t"] = float(np.median([r["rmse"] ** 2 * r["wall_s"] for r in big]))
+        s["rmse2_cpu"] = float(np.median([r["rmse"] ** 2 * r["cpu_s"] for r in big]))
+        if mi:
+            ratios = [(r["rmse"] ** 2 * r["wall_s"]) / (mi[r["spp"]]["rmse"] ** 2 * mi[r["spp"]]["wall_s"])
+                      for r in big if r["spp"] in mi]
+            ratios_c = [(r["rmse"] ** 2 * r["cpu_s"]) / (mi[r["spp"]]["rmse"] ** 2 * mi[r["spp"]]["cpu_s"])
+                        for r in big if r["spp"] in mi]
+            s["time_to_equal_error_vs_mitsuba"] = float(np.median(ratios))
+            s["cpu_to_equal_error_vs_mitsuba"] = float(np.median(ratios_c))
+            s["time_per_sample_vs_mitsuba"] = float(np.median([r["wall_s"] / mi[r["spp"]]["wall_s"]
+                                                                for r in big if r["spp"] in mi]))
+        summ[m] = s
+    return summ
+
+
+# ----------------------------------------------------------------------------------------------
+# Reporting
+
+
+def markdown(out: dict, plot_name: str | None) -> str:
+    s = out["summary"]
+    lines = ["## Path tracer", ""]
+    lines.append(f"`jaxgfx bench pathtrace` on `{out['scene']}` ({out['size'][0]}x{out['size'][1]}, box filter, "
+                 f"max_depth {out['max_depth']}); reference: {out['reference']['by']} at "
+                 f"{out['reference']['spp']} spp. Mitsuba: {out['mitsuba']}. Measured {out['time']} on "
+                 f"{out['device']}, load average {out.get('load_average', '?')} (the 2 cores were shared with "
+                 "other jobs: absolute seconds are inflated, ratios measured in the same run much less).")
+    lines.append("")
+    if "agreement" in out:
+        a = out["agreement"]
+        lines.append(f"Agreement: our MIS image at {a['ours_spp']} spp has mean {a['ours_mean']:.5f}, Mitsuba's "
+                     f"{a['ref_mean']:.5f} ({a['mean_rel_diff']:+.2%}); RMSE between the two images "
+                     f"{a['rmse']:.4g}.")
+        lines.append("")
+    f = out["first"]
+    lines.append(f"First image: compile {f['compile_s']:.2f} s; {f['spp']} spp then render in {f['render_s']:.2f} s "
+                 f"({f['samples_per_s']:.3g} pixel samples/s, MIS).")
+    lines.append("")
+    lines.append("| method | spp | seconds | CPU s | RMSE |")
+    lines.append("|---|---:|---:|---:|---:|")
+    for r in out["rows"]:
+        lines.append(f"| {r['method']} | {r['spp']} | {r['wall_s']:.3f} | {r['cpu_s']:.3f} | {r['rmse']:.4g} |")
+    lines.append("")
+    has_mi = any("time_to_equal_error_vs_mitsuba" in v for v in s.values())
+    head = "| method | slope vs spp | slope vs s | RMSE² · s |"
+    if has_mi:
+        head += " time to equal error / Mitsuba | CPU to equal error / Mitsuba | time per sample / Mitsuba |"
+    lines.append(head)
+    lines.append("|---|---:|---:|---:|" + ("---:|---:|---:|" if has_mi else ""))
+    for m, v in s.items():
+        row = f"| {m} | {v['slope_spp']:.2f} | {v['slope_s']:.2f} | {v['rmse2_t']:.3g} |"
+        if has_mi:
+            row += (f" {v.get('time_to_equal_error_vs_mitsuba', float('nan')):.2f} |"
+                    f" {v.get('cpu_to_equal_error_vs_mitsuba', float('nan')):.2f} |"
+                    f" {v.get('time_per_sample_vs_mitsuba', float('nan')):.2f} |")
+        lines.append(row)
+    lines.append("")
+    lines.append("Time to equal error: an unbiased estimator's RMSE² · t is constant, so the ratio of "
+                 "RMSE² · t (median over 16 spp and up) is the ratio of the times both need for the same error.")
+    if "ablations" in out:
+        lines.append("")
+        lines.append("Ablations (MIS, 64 spp, same run): one part swapped for its naive version.")
+        lines.append("")
+        lines.append("| variant | seconds | CPU s |")
+        lines.append("|---|---:|---:|")
+        for r in out["ablations"]:
+            lines.append(f"| {r['variant']} | {r['wall_s']:.3f} | {r['cpu_s']:.3f} |")
+    if plot_name:
+        lines.append("")
+        lines.append(f"![RMSE against samples and seconds](img/{plot_name})")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def plot(out: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    methods = list(dict.fromkeys(r["method"] for r in out["rows"]))
+    for m in methods:
+        rs = sorted((r for r in out["rows"] if r["method"] == m), key=lambda r: r["spp"])
+        style = dict(marker="o", ms=3, lw=1.5 if m in ("mis", "mitsuba") else 1, ls="--" if m == "mitsuba" else "-")
+        axes[0].loglog([r["spp"] for r in rs], [r["rmse"] for r in rs], label=m, **style)
+        axes[1].loglog([r["wall_s"] for r in rs], [r["rmse"] for r in rs], label=m, **style)
+    axes[0].set_xlabel("samples per pixel")
+    axes[1].set_xlabel("seconds")
+    for ax in axes:
+        ax.set_ylabel("RMSE")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{out['scene']}: error against samples and time (reference {out['reference']['by']})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def replace_section(md_path: str, section: str) -> None:
+    """Replace the ``## Path tracer`` section of ``md_path`` (create the file if absent)."""
+    p = Path(md_path)
+    text = p.read_text() if p.exists() else "# Benchmarks\n\n"
+    start = text.find("## Path tracer")
+    if start < 0:
+        text = text.rstrip() + "\n\n" + section
+    else:
+        nxt = text.find("\n## ", start + 1)
+        text = text[:start] + section.rstrip() + "\n" + ("\n" + text[nxt + 1:] if nxt >= 0 else "")
+    p.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="jaxgfx bench pathtrace", description=__doc__.split("\n")[0])
+    ap.add_argument("--spp", default="1,4,16,64,256", help="comma-separated sample counts")
+    ap.add_argument("--ref-spp", type=int, default=8192)
+    ap.add_argument("--check-spp", type=int, default=2048, help="our MIS image compared with the reference")
+    ap.add_argument("--first-spp", type=int, default=1024, help="render time compared with the compile time")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument("--no-mitsuba", action="store_true")
+    ap.add_argument("--ablations", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="spp 1,4,16,64; reference 2048; repeat 1")
+    ap.add_argument("--md", help="markdown file whose '## Path tracer' section is replaced")
+    ap.add_argument("--plot", help="PNG of RMSE against spp and seconds")
+    ap.add_argument("--json", help="write all numbers as JSON")
+    a = ap.parse_args(argv)
+    spp = [int(x) for x in a.spp.split(",")]
+    ref_spp, check_spp, repeat = a.ref_spp, a.check_spp, a.repeat
+    if a.quick:
+        spp, ref_spp, check_spp, repeat = [1, 4, 16, 64], 2048, 512, 1
+    ests = tuple(e for e in a.estimators.split(",") if e)
+    bad = [e for e in ests if e not in ESTIMATORS]
+    if bad:
+        ap.error(f"--estimators: unknown {bad}; choose from {ESTIMATORS}")
+    out = run(spp_list=spp, ref_spp=ref_spp, check_spp=check_spp, repeat=repeat, estimators=ests,
+              use_mitsuba=not a.no_mitsuba, ablations=a.ablations, first_spp=a.first_spp)
+    print(json.dumps(out["summary"], indent=1))
+    if a.plot:
+        plot(out, a.plot)
+        print(f"wrote {a.plot}")
+    if a.md:
+        replace_section(a.md, markdown(out, Path(a.plot).name if a.plot else None))
+        print(f"wrote the Path tracer section of {a.md}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    return 0
