@@ -245,6 +245,33 @@ def test_gradient_matches_finite_differences():
     assert np.all(g > 0)  # brighter walls, brighter image
 
 
+def test_distribution_ray_tracer():
+    """The branching tracer: its ray counts are pixels * spp * N^(k-1) per level; on the closed
+    emissive sphere (cosine-like BRDF sampling, light sampled by area from inside: every
+    estimate is exact) it gives Le (1 + rho + rho^2) at depth 3; and on the benchmark scene its
+    image mean agrees with the path tracer's (both unbiased for the same max_depth) within 5
+    combined standard errors over 4 keys each."""
+    from jaxgfx.distribution import ray_counts, render_distribution
+
+    counts = ray_counts(64, 2, 3, 3)
+    assert counts["per_level"] == [128, 384, 1152] and counts["shadow_rays"] == 512
+    rho, le = 0.5, 1.0
+    sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "wall"}],
+                {"wall": {"diffuse": [rho] * 3, "emission": [le] * 3}}, est="mis", depth=3, spp=2, size=8)
+    img, st = render_distribution(sc, jax.random.key(0), branching=3)
+    assert st["per_level"] == [128, 384, 1152]
+    np.testing.assert_allclose(np.asarray(img), le * (1 + rho + rho**2), rtol=1e-5)
+    with pytest.raises(ValueError, match="bounded depth"):
+        render_distribution(sc.replace_render(max_depth=-1))
+
+    sc = _small_bench_scene()
+    dist = np.array([float(np.mean(np.asarray(render_distribution(sc, jax.random.key(20 + i), branching=2)[0])))
+                     for i in range(4)])
+    path = np.array([float(np.mean(np.asarray(_render_chunk2(sc, jax.random.key(30 + i))))) for i in range(4)])
+    se = np.sqrt(dist.var(ddof=1) / 4 + path.var(ddof=1) / 4)
+    assert abs(dist.mean() - path.mean()) <= 5 * se, (dist.mean(), path.mean(), se)
+
+
 def test_sharded_render_equals_single_device():
     """Two host CPU devices (XLA_FLAGS) in a subprocess: sharding the sample chunks gives the
     single-device image."""
