@@ -298,9 +298,13 @@ def cases(*, size: int = 32, spp: int = 4) -> list[LeaveOutCase]:
             f"shadows ({method})", "no shadow-casting light: no shadow pass",
             _default(method, size, lights=_default_lights(True)),
             _default(method, size, lights=_default_lights(False))))
+        # Without shadows, so that shading is a visible part of the time (the raster's shadow
+        # pass would otherwise dwarf the specular term).
+        no_shadow = _default_lights(False)
         out.append(LeaveOutCase(
             f"specular ({method})", "no specular colour in any material: no specular term",
-            _default(method, size), _default(method, size, materials={"plastic": {"specular": [0, 0, 0]}})))
+            _default(method, size, lights=no_shadow),
+            _default(method, size, lights=no_shadow, materials={"plastic": {"specular": [0, 0, 0]}})))
     on, off = _emitter_scenes(size, spp)
     out.append(LeaveOutCase("emitters (pathtrace)", "no emissive object: no emitter sampling", on, off))
     return out

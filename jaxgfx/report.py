@@ -1,0 +1,784 @@
+"""``jaxgfx report``: error against run time for every approximate method, the stability suite's
+measured errors, and what leaving out unused features saves. Writes ``docs/report.md`` and
+``docs/img/report_*.png``.
+
+Sections (``--only NAME``, repeatable):
+
+- ``montecarlo``: path-traced error against samples per pixel and time, per estimator, against a
+  high-spp reference;
+- ``antialias``: ray-traced antialiasing (jittered spp) against a high-spp reference;
+- ``soft``: the soft rasterizer's sigma and gamma against the hard rasterizer's image;
+- ``shadows``: shadow-map size and PCF against exact shadow rays at the same visible points;
+- ``tessellation``: icosphere level of the rasterizer against the ray-traced analytic sphere;
+- ``precision``: float32 against float64 (error and time);
+- ``stability``: runs ``tests/test_stability.py`` and lists every case with its measured error;
+- ``leaveout``: program size and time with a feature on and off, and hidden-triangle culling.
+
+Every timed program is compiled first (``jax.jit(f).lower(...).compile()``, timed apart) and then
+called; the times are steady-state calls. Monte Carlo sweeps compile one program per estimator
+and reach higher sample counts by averaging independent batches (keys ``fold_in(key, i)``), so
+a curve's time is the time its samples took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["main", "SECTIONS", "Curve", "relative_rmse", "loglog_slope", "run_sections"]
+
+SECTIONS = ("montecarlo", "antialias", "soft", "shadows", "tessellation", "precision", "stability",
+            "leaveout")
+
+
+# ----------------------------------------------------------------------------------------------
+# Measurements
+
+
+def relative_rmse(img, ref) -> float:
+    """``sqrt(mean((img - ref)^2)) / sqrt(mean(ref^2))`` over pixels and channels."""
+    img, ref = np.asarray(img, np.float64), np.asarray(ref, np.float64)
+    den = np.sqrt(np.mean(ref * ref))
+    return float(np.sqrt(np.mean((img - ref) ** 2)) / den) if den > 0 else float("nan")
+
+
+def loglog_slope(x, y) -> float:
+    """Least-squares slope of ``log y`` against ``log x`` (points with x, y > 0)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    ok = (x > 0) & (y > 0) & np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+@dataclass
+class Curve:
+    """One error-against-time curve: parameter values, errors, cumulative run times."""
+
+    label: str
+    param: str  # what the x values are ("spp", "sigma", "level", ...)
+    values: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+    times: list = field(default_factory=list)
+    compile_s: float = float("nan")
+
+    def add(self, value, error, seconds):
+        self.values.append(value)
+        self.errors.append(float(error))
+        self.times.append(float(seconds))
+
+    @property
+    def slope_time(self) -> float:
+        return loglog_slope(self.times, self.errors)
+
+    @property
+    def slope_param(self) -> float:
+        return loglog_slope(self.values, self.errors)
+
+
+_PROGRAMS: dict = {}  # (tree structure, leaf shapes and dtypes) -> (compiled, compile_s, hlo_ops)
+
+
+class _Program:
+    """A render program compiled once (timed) and called with new arrays or keys.
+
+    Programs are cached by the scene's structure (static fields included) and its leaves'
+    shapes and dtypes, so sections that render the same kind of scene share one compilation;
+    ``compile_s`` is always the time of that one compilation."""
+
+    def __init__(self, scene):
+        from .leaveout import _count_hlo, render_program
+
+        f, (dynamic, key) = render_program(scene)
+        self.dynamic, self.key = dynamic, key
+        leaves = jax.tree_util.tree_leaves((dynamic, key))
+        cache_key = (jax.tree_util.tree_structure(scene), scene.dtype,
+                     tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves))
+        if cache_key not in _PROGRAMS:
+            lowered = jax.jit(f).lower(dynamic, key)
+            hlo = int(sum(_count_hlo(lowered.as_text()).values()))
+            t0 = time.perf_counter()
+            compiled = lowered.compile()
+            _PROGRAMS[cache_key] = (compiled, time.perf_counter() - t0, hlo)
+        self.compiled, self.compile_s, self.hlo_ops = _PROGRAMS[cache_key]
+
+    def __call__(self, *, key=None, scene=None) -> tuple[np.ndarray, float]:
+        dynamic = self.dynamic if scene is None else eqx.partition(scene, eqx.is_array)[0]
+        key = self.key if key is None else key
+        t0 = time.perf_counter()
+        img = jax.block_until_ready(self.compiled(dynamic, key))
+        return np.asarray(img, np.float64), time.perf_counter() - t0
+
+    def warm(self):
+        self()
+        return self
+
+    def best(self, repeats: int, *, min_seconds: float = 0.5, max_calls: int = 100, **kw):
+        """The image and the best (minimum) of at least ``repeats`` timed calls, repeated until
+        ``min_seconds`` have passed (at most ``max_calls``): on a shared machine the minimum of
+        many calls is the time the program needs, the other calls measure the neighbours."""
+        out, best, spent, calls = None, np.inf, 0.0, 0
+        while calls < repeats or (spent < min_seconds and calls < max_calls):
+            out, t = self(**kw)
+            best, spent, calls = min(best, t), spent + t, calls + 1
+        return out, best
+
+
+def _batched_mean(program: _Program, key, n_batches: int, checkpoints, on_checkpoint):
+    """Average ``n_batches`` independent renders (keys ``fold_in(key, i)``); at every batch
+    count in ``checkpoints`` call ``on_checkpoint(mean_image, batches, seconds)``."""
+    acc, seconds = None, 0.0
+    for i in range(1, n_batches + 1):
+        img, dt = program(key=jax.random.fold_in(key, i))
+        seconds += dt
+        acc = img if acc is None else acc + img
+        if i in checkpoints:
+            on_checkpoint(acc / i, i, seconds)
+    return acc / n_batches, seconds
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration
+
+
+@dataclass(frozen=True)
+class Config:
+    quick: bool
+    size: int  # image side of most sections
+    mc_size: int
+    mc_batch_spp: int
+    mc_spp: tuple
+    mc_ref_spp: int
+    aa_spp: tuple
+    aa_ref_spp: int
+    soft_values: tuple
+    shadow_sweeps: tuple  # ((pcf, (sizes...)), ...)
+    levels: tuple
+    hidden: int
+    hidden_sizes: tuple
+    leaveout_size: int
+    repeats: int
+
+
+def config(quick: bool) -> Config:
+    if quick:
+        return Config(quick=True, size=16, mc_size=16, mc_batch_spp=4, mc_spp=(4, 8, 16), mc_ref_spp=64,
+                      aa_spp=(1, 4, 16), aa_ref_spp=64, soft_values=(1e-3, 1e-5, 1e-7),
+                      shadow_sweeps=((1, (16, 32)),), levels=(0, 1, 2), hidden=2000,
+                      hidden_sizes=(16,), leaveout_size=16, repeats=1)
+    return Config(quick=False, size=32, mc_size=32, mc_batch_spp=16, mc_spp=(16, 32, 64, 128, 256, 512),
+                  mc_ref_spp=4096, aa_spp=(1, 4, 8, 16, 32, 64), aa_ref_spp=1024,
+                  soft_values=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9),
+                  shadow_sweeps=((1, (64, 128, 256, 512, 1024)), (3, (64, 256, 1024))), levels=(1, 2, 3, 4, 5),
+                  hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, repeats=3)
+
+
+class _Progress:
+    """Step messages of one section: to a tqdm bar, to a queue (worker processes), or nowhere."""
+
+    def __init__(self, total: int = 0, enabled: bool = False, queue=None, section: str = ""):
+        self.bar, self.queue, self.section = None, queue, section
+        if enabled and queue is None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, unit="step", desc="report", file=sys.stderr)
+
+    def step(self, what: str, n: int = 1):
+        if self.queue is not None:
+            self.queue.put((self.section, what, n))
+        elif self.bar is not None:
+            self.bar.set_postfix_str(what[:40])
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+@dataclass
+class Section:
+    name: str
+    title: str
+    markdown: str
+    figure: str | None = None
+    seconds: float = 0.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Plots
+
+
+def _figure(path: Path, curves: list[Curve], *, xlabel: str, ylabel: str = "relative RMSE",
+            x: str = "time", title: str = "") -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 3.4), dpi=90)
+    for c in curves:
+        xs = c.times if x == "time" else c.values
+        ax.loglog(xs, c.errors, "o-", ms=3, lw=1.2, label=c.label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    ax.legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path.name
+
+
+def _fmt(x, digits=3) -> str:
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    if x is None or not np.isfinite(x):
+        return "–"
+    return f"{x:.{digits}g}"
+
+
+def _curve_table(curves: list[Curve], param: str, error: str = "relative RMSE") -> str:
+    rows = [f"| curve | {param} | {error} | run time (s) | compile (s) |", "|---|---:|---:|---:|---:|"]
+    for c in curves:
+        for k, (v, e, t) in enumerate(zip(c.values, c.errors, c.times, strict=True)):
+            rows.append(f"| {c.label if k == 0 else ''} | {_fmt(v)} | {_fmt(e)} | {_fmt(t)} | "
+                        f"{_fmt(c.compile_s) if k == 0 else ''} |")
+    return "\n".join(rows)
+
+
+def _slope_table(curves: list[Curve], param: str, expected: str) -> str:
+    rows = [f"| curve | slope of log error vs log time | slope vs log {param} | expected |", "|---|---:|---:|---|"]
+    for c in curves:
+        rows.append(f"| {c.label} | {_fmt(c.slope_time)} | {_fmt(c.slope_param)} | {expected} |")
+    return "\n".join(rows)
+
+
+# ----------------------------------------------------------------------------------------------
+# Sections
+
+
+def _load(src, **render):
+    from .scene import load_scene
+
+    return load_scene(src, overrides={"render": render})
+
+
+def _default_no_shadows(size: int, method: str, **render):
+    from .scene import load_scene
+
+    return load_scene("default", overrides={
+        "render": {"method": method, "width": size, "height": size, **render},
+        "lights": [{"type": "point", "position": [2.5, 4, 3], "color": [0.9, 0.9, 0.85]},
+                   {"type": "ambient", "color": [0.15, 0.15, 0.18]}]})
+
+
+def section_montecarlo(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    from .scene._types import ESTIMATORS
+
+    n = cfg.mc_size
+    key = jax.random.key(2024)
+    ref_key = jax.random.key(7)  # independent of the sweep's samples
+    programs = {}
+    for est in ESTIMATORS:
+        programs[est] = _Program(_load("sphere-on-floor", width=n, height=n, spp=cfg.mc_batch_spp,
+                                       estimator=est)).warm()
+        bar.step(f"compile pathtrace {est}")
+    ref_batches = cfg.mc_ref_spp // cfg.mc_batch_spp
+    ref, ref_s = _batched_mean(programs["mis"], ref_key, ref_batches, set(), None)
+    bar.step("reference")
+    curves = []
+    checkpoints = {s // cfg.mc_batch_spp: s for s in cfg.mc_spp}
+    for est in ESTIMATORS:
+        c = Curve(est, "spp", compile_s=programs[est].compile_s)
+        _batched_mean(programs[est], key, max(checkpoints), set(checkpoints),
+                      lambda img, b, t, c=c: c.add(checkpoints[b], relative_rmse(img, ref), t))
+        curves.append(c)
+        bar.step(f"sweep {est}")
+    fig = _figure(img_dir / "report_montecarlo.png", curves, xlabel="run time (s)",
+                  title=f"path tracing, sphere-on-floor {n}x{n}, vs {cfg.mc_ref_spp} spp (mis)")
+    md = (f"Scene `sphere-on-floor` at {n}x{n} (an emissive sphere is the only light), max_depth 8. "
+          f"Reference: the `mis` estimator at {cfg.mc_ref_spp} spp with other random numbers "
+          f"({ref_s:.1f} s). Each estimator is one compiled program of {cfg.mc_batch_spp} spp; higher "
+          "counts average independent batches, so the time column is the time those samples took. "
+          "An unbiased estimator's error falls as spp^-1/2, i.e. slope -0.5 against time at a fixed "
+          "cost per sample; the curves flatten once they reach the reference's own noise (the "
+          f"reference has {cfg.mc_ref_spp // cfg.mc_spp[-1]}x the samples of the last point). "
+          "`uniform`, `cosine` and `brdf` find the small lamp only by hitting it, which is why their "
+          "errors are two orders of magnitude above `nee` and `mis`. In this all-diffuse scene `brdf` "
+          "sampling *is* cosine sampling (same numbers, the same errors), and a BRDF-sampled ray "
+          "hits the lamp so rarely that `mis` differs from `nee` only in a few pixels (their errors "
+          "agree to three digits); `mis` pays off on glossy surfaces and large lights.\n\n"
+          f"![montecarlo]({'img/' + fig})\n\n" + _slope_table(curves, "spp", "-0.5") + "\n\n"
+          + _curve_table(curves, "spp"))
+    return Section("montecarlo", "Monte Carlo estimators: error against samples and time", md, fig)
+
+
+def section_antialias(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    n = cfg.size
+    scene_of = lambda spp: _load("default", width=n, height=n, spp=spp)  # noqa: E731
+    batch = 4
+    prog = _Program(scene_of(batch)).warm()
+    bar.step("compile raytrace spp 4")
+    ref, ref_s = _batched_mean(prog, jax.random.key(99), cfg.aa_ref_spp // batch, set(), None)
+    bar.step("reference")
+    c = Curve("raytrace, stratified jitter", "spp", compile_s=prog.compile_s)
+    if 1 in cfg.aa_spp:
+        p1 = _Program(scene_of(1)).warm()
+        img, t = p1()
+        c.add(1, relative_rmse(img, ref), t)
+    checkpoints = {s // batch: s for s in cfg.aa_spp if s >= batch}
+    _batched_mean(prog, jax.random.key(5), max(checkpoints), set(checkpoints),
+                  lambda img, b, t: c.add(checkpoints[b], relative_rmse(img, ref), t))
+    bar.step("sweep")
+    fig = _figure(img_dir / "report_antialias.png", [c], xlabel="run time (s)",
+                  title=f"ray-traced antialiasing, default {n}x{n}, vs {cfg.aa_ref_spp} spp")
+    md = (f"Scene `default` at {n}x{n}; the reference averages {cfg.aa_ref_spp} jittered samples per "
+          f"pixel ({ref_s:.2f} s). spp = 1 is the pinhole image (pixel centres, its own program); the "
+          "others average batches of 4 stratified samples. Edges are step functions of the sample "
+          "position, so the error of a pixel on an edge falls like a Monte Carlo estimate of its "
+          "coverage (slope -0.5; stratification helps towards -0.75 inside a batch only).\n\n"
+          f"![antialias]({'img/' + fig})\n\n" + _slope_table([c], "spp", "-0.5 (stratified: steeper)")
+          + "\n\n" + _curve_table([c], "spp"))
+    return Section("antialias", "Ray-traced antialiasing: error against spp and time", md, fig)
+
+
+def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    n = cfg.size
+    hard = _Program(_default_no_shadows(n, "raster")).warm()
+    ref, ref_t = hard()
+    bar.step("compile raster")
+    soft_scene = _default_no_shadows(n, "soft")
+    prog = _Program(soft_scene).warm()
+    bar.step("compile soft")
+    fixed = 1e-9
+    curves = []
+    for name, path, other in (("sigma (gamma 1e-9)", "render.sigma", "render.gamma"),
+                              ("gamma (sigma 1e-9)", "render.gamma", "render.sigma")):
+        c = Curve(name, name.split()[0], compile_s=prog.compile_s)
+        for v in cfg.soft_values:
+            sc = soft_scene.with_value(path, jnp.float32(v)).with_value(other, jnp.float32(fixed))
+            img, best = prog.best(cfg.repeats, scene=sc)
+            c.add(v, relative_rmse(img, ref), best)
+        curves.append(c)
+        bar.step(f"sweep {name}")
+    fig = _figure(img_dir / "report_soft.png", curves, x="param", xlabel="sigma or gamma",
+                  title=f"soft rasterizer vs hard raster, default (no shadows) {n}x{n}")
+    md = (f"Scene `default` without shadows (the soft rasterizer computes none) at {n}x{n}. "
+          f"Reference: the hard rasterizer's image ({ref_t * 1e3:.1f} ms). sigma and gamma are "
+          "leaves of the scene, so one compiled program serves the whole sweep; the run time grows "
+          "with sigma because the cut-off distance sqrt(sigma log(1e4)) widens every triangle's box. "
+          "The error is dominated by silhouette pixels for sigma and by the depth blend of the "
+          "sphere with the floor behind it for gamma; both vanish as the parameter goes to 0, "
+          "where the soft image becomes the hard one.\n\n"
+          f"![soft]({'img/' + fig})\n\n" + _slope_table(curves, "parameter", "> 0 (error falls with the parameter)")
+          + "\n\n" + _curve_table(curves, "value"))
+    return Section("soft", "Soft rasterizer: sigma and gamma against the hard image", md, fig)
+
+
+def _shadow_program(scene):
+    """A jitted ``scene -> (shadow-map visibility, exact visibility, covered)`` at the camera's
+    visible points: the rasterizer's fragments, the shadow-map pass of ``jaxgfx.shadows``, and a
+    shadow ray per pixel against the same triangles (brute force, Moller-Trumbore)."""
+    from ._safe import safe_normalize
+    from .accel import moller_trumbore
+    from .raster import interpolate, rasterize, vertex_stage, view_projection
+    from .shading import face_forward
+    from .shadows import shadow_visibility
+    from .tessellate import scene_triangles
+
+    r = scene.render
+    dynamic, static = eqx.partition(scene, eqx.is_array)
+
+    def f(dynamic):
+        sc = eqx.combine(dynamic, static)
+        positions, normals, faces, _ = scene_triangles(sc)
+        clip = vertex_stage(positions, view_projection(sc))
+        frags = rasterize(clip, faces, height=r.height, width=r.width)
+        p = interpolate(positions, faces, frags)
+        n = safe_normalize(interpolate(normals, faces, frags))
+        n = face_forward(n, safe_normalize(sc.camera.position - p))
+        vis_map = shadow_visibility(sc, positions, faces, p, n)[0]
+        light = sc.lights[0].position
+        tris = positions[faces]
+
+        def exact(p, n):
+            o = p + n * 1e-4 * jnp.maximum(1.0, jnp.max(jnp.abs(p)))
+            to_light = light - o
+            dist = jnp.linalg.norm(to_light)
+            t, _, _ = moller_trumbore(o, to_light / dist, tris, 1e-9)
+            return jnp.where(jnp.any((t > 1e-6) & (t < dist * (1 - 1e-6))), 0.0, 1.0)
+
+        vis_exact = jax.vmap(jax.vmap(exact))(p, n)
+        # Visibility only matters where the point faces the light (n.wi > 0); elsewhere the
+        # Phong terms are 0 whatever the shadow test says.
+        facing = jnp.sum(n * (light - p), -1) > 0
+        return vis_map, vis_exact, frags.mask & facing
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(f).lower(dynamic).compile()
+    return compiled, dynamic, time.perf_counter() - t0
+
+
+def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    n = cfg.size
+    curves = []
+    for pcf, sizes in cfg.shadow_sweeps:
+        c = Curve(f"pcf {pcf}", "shadow_map_size")
+        for size in sizes:
+            scene = _load("default", method="raster", width=n, height=n, shadow_map_size=size, pcf=pcf)
+            compiled, dynamic, comp_s = _shadow_program(scene)
+            jax.block_until_ready(compiled(dynamic))
+            best = np.inf
+            for _ in range(cfg.repeats):
+                t0 = time.perf_counter()
+                vis_map, vis_exact, mask = jax.block_until_ready(compiled(dynamic))
+                best = min(best, time.perf_counter() - t0)
+            m = np.asarray(mask)
+            err = float(np.mean(np.abs(np.asarray(vis_map) - np.asarray(vis_exact))[m]))
+            c.add(size, err, best)
+            c.compile_s = comp_s if not np.isfinite(c.compile_s) else c.compile_s
+            bar.step(f"shadow map {size} pcf {pcf}")
+        curves.append(c)
+    fig = _figure(img_dir / "report_shadows.png", curves, x="param", xlabel="shadow_map_size (texels per side)",
+                  ylabel="mean |visibility error|", title=f"shadow maps vs shadow rays, default {n}x{n}")
+    md = (f"Scene `default` (point light with shadows: a cube map) rasterized at {n}x{n}. At every "
+          "visible point that faces the light the shadow-map visibility is compared with an exact "
+          "shadow ray against the same triangles (mean absolute difference over those pixels, so "
+          "0.01 means 1 % of them are wrong on average; points facing away are dark whatever the "
+          "test says). The time is the camera's rasterization plus the shadow "
+          "pass (depth pass from the light and the lookups) at that map size; the compile column is "
+          "the first size's. Error falls like the texel size, 1/size (slope -1), until it reaches "
+          "the pixels that the bias leaves lit next to contact points.\n\n"
+          f"![shadows]({'img/' + fig})\n\n" + _slope_table(curves, "size", "-1 (vs size)")
+          + "\n\n" + _curve_table(curves, "map size", "mean abs visibility error"))
+    return Section("shadows", "Shadow maps: size and PCF against exact shadows", md, fig)
+
+
+def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    n = cfg.size
+    ref_prog = _Program(_default_no_shadows(n, "raytrace")).warm()
+    ref, ref_t = ref_prog()
+    bar.step("raytrace reference")
+    c = Curve("raster", "sphere triangles")
+    rows = []
+    for level in cfg.levels:
+        from .scene._types import Sphere
+
+        scene = _default_no_shadows(n, "raster")
+        # default.toml gives its sphere its own level (4); set that field to the level swept.
+        scene = eqx.tree_at(lambda s: s.objects, scene, tuple(
+            dataclasses.replace(o, tessellation=level) if isinstance(o, Sphere) else o for o in scene.objects))
+        prog = _Program(scene).warm()
+        img, best = prog.best(cfg.repeats)
+        c.add(20 * 4**level, relative_rmse(img, ref), best)
+        rows.append((level, 20 * 4**level, prog.compile_s))
+        bar.step(f"level {level}")
+    c.compile_s = rows[0][2]
+    fig = _figure(img_dir / "report_tessellation.png", [c], x="param", xlabel="sphere triangles (icosphere 20 x 4^level)",
+                  title=f"tessellated vs analytic sphere, default {n}x{n}")
+    tri_rows = "\n".join(f"| {lv} | {tris} | {_fmt(cs)} |" for lv, tris, cs in rows)
+    md = (f"Scene `default` without shadows at {n}x{n}: the rasterizer draws the sphere as an "
+          "icosphere of the given level (smooth vertex normals), the ray tracer (reference, "
+          f"{ref_t * 1e3:.1f} ms) intersects the analytic sphere. Each level is its own program. The "
+          "polygon's distance to the sphere shrinks like the square of the edge length, i.e. like "
+          "1/triangles (slope -1 against the triangle count). At this image size the error is made "
+          "of whole silhouette pixels flipping while the polygon's edge is farther than rounding from "
+          "pixel centres (levels 1 to 3), then of the interpolated normals only (levels 4 and 5), so "
+          "the curve falls in steps rather than along a line. The run time barely moves: the "
+          f"per-pixel work dominates {n}x{n}.\n\n"
+          f"![tessellation]({'img/' + fig})\n\n" + _slope_table([c], "triangles", "-1 vs triangles")
+          + "\n\n" + _curve_table([c], "sphere triangles")
+          + "\n\n| level | sphere triangles | compile (s) |\n|---:|---:|---:|\n" + tri_rows)
+    return Section("tessellation", "Tessellation level against the analytic sphere", md, fig)
+
+
+def section_precision(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    n = cfg.size
+    rows = []
+    for method in ("raytrace", "raster"):
+        p32 = _Program(_load("default", method=method, width=n, height=n)).warm()
+        img32, t32 = p32.best(cfg.repeats)
+        with jax.enable_x64(True):
+            from .scene import load_scene
+
+            s64 = load_scene("default", dtype=jnp.float64,
+                             overrides={"render": {"method": method, "width": n, "height": n}})
+            p64 = _Program(s64).warm()
+            img64, t64 = p64.best(cfg.repeats)
+        rows.append((method, float(np.max(np.abs(img32 - img64))), relative_rmse(img32, img64), t32, t64,
+                     p32.compile_s, p64.compile_s))
+        bar.step(f"precision {method}")
+    table = ["| method | max abs error (f32 vs f64) | relative RMSE | f32 run (s) | f64 run (s) | "
+             "f64 / f32 time | f32 compile (s) | f64 compile (s) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for m, e, r, t32, t64, c32, c64 in rows:
+        table.append(f"| {m} | {_fmt(e)} | {_fmt(r)} | {_fmt(t32)} | {_fmt(t64)} | {_fmt(t64 / t32)} | "
+                     f"{_fmt(c32)} | {_fmt(c64)} |")
+    md = (f"Scene `default` at {n}x{n}, loaded once in float32 and once in float64 "
+          "(`load_scene(..., dtype=jnp.float64)` under `jax.enable_x64`), same method and settings. "
+          "The float32 image's error is a few float32 roundings amplified by the specular exponent "
+          "(40); single pixels can differ by more where a silhouette or shadow edge passes within "
+          "rounding of a pixel centre.\n\n" + "\n".join(table))
+    return Section("precision", "Float32 against float64", md)
+
+
+class _StabilityRun:
+    """``tests/test_stability.py`` in a pytest subprocess, started early so that it runs while
+    the timed sections run (its own wall time is reported; it times nothing itself)."""
+
+    def __init__(self):
+        self.tests = Path(__file__).resolve().parent.parent / "tests" / "test_stability.py"
+        self.proc = None
+        if self.tests.exists():
+            self.tmp = tempfile.TemporaryDirectory()
+            self.out = Path(self.tmp.name) / "stability.json"
+            env = dict(os.environ, JAXGFX_STABILITY_JSON=str(self.out),
+                       JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+            self.t0 = time.perf_counter()
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "pytest", str(self.tests), "-rA", "-p", "no:cacheprovider"],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                cwd=self.tests.parent.parent)
+
+    def section(self, bar: _Progress) -> Section:
+        if self.proc is None:
+            bar.step("stability (no tests)")
+            return Section("stability", "Stability on stiff and extreme cases",
+                           f"`{self.tests}` not found: run `jaxgfx report` from a source checkout.")
+        stdout, _ = self.proc.communicate()
+        seconds = time.perf_counter() - self.t0
+        records = json.loads(self.out.read_text()) if self.out.exists() else []
+        self.tmp.cleanup()
+        bar.step("stability suite")
+        return _stability_section(stdout, records, seconds)
+
+
+def _stability_section(stdout: str, records: list[dict], seconds: float) -> Section:
+    outcome, reason = {}, {}
+    for line in stdout.splitlines():
+        for status in ("PASSED", "FAILED", "XFAIL", "XPASS", "ERROR"):
+            if line.startswith(status + " "):
+                node, _, why = line[len(status) + 1:].partition(" - ")
+                outcome[node.strip()] = status
+                reason[node.strip()] = why.strip()
+    counts = {}
+    for st in outcome.values():
+        counts[st] = counts.get(st, 0) + 1
+    summary = ", ".join(f"{v} {k.lower()}" for k, v in sorted(counts.items())) or "no results"
+    rows = ["| case | measured error | tolerance | within | test outcome |", "|---|---:|---:|:---:|---|"]
+    for r in records:
+        note = f" {r['note']}" if r.get("note") else ""
+        rows.append(f"| {r['case']}{note} | {_fmt(r['error'])} | {_fmt(r['tol'])} | "
+                    f"{'yes' if r['passed'] else '**no**'} | {outcome.get(r.get('test', ''), '?')} |")
+    xfails = sorted({(n, reason[n]) for n, st in outcome.items() if st == "XFAIL"})
+    xf = "\n".join(f"- `{n.split('::')[-1]}`: {why}" for n, why in xfails) or "- none"
+    bad = sorted(n for n, st in outcome.items() if st in ("FAILED", "ERROR", "XPASS"))
+    bad_md = ("\n\n**Unexpected outcomes:** " + ", ".join(f"`{n}` ({outcome[n]})" for n in bad)) if bad else ""
+    md = (f"`tests/test_stability.py`, run by the report ({summary}; {seconds:.0f} s wall, "
+          "in parallel with the timed sections). Every row is one check: the measured error "
+          "against an independent reference (float64 numpy, an analytic value, another method, the "
+          "unscaled scene, or finite differences) and the tolerance derived in the test's comments; "
+          "counts (pixels, leaves) have tolerance 0. Rows marked **no** belong to tests marked as "
+          "expected failures (`xfail(strict=True)`): known defects of the module named, reported to "
+          "its owner. [stability.md](stability.md) explains each case and how it is handled."
+          + bad_md + "\n\n" + "\n".join(rows) + "\n\nExpected failures (what still fails, and why):\n\n" + xf)
+    return Section("stability", "Stability on stiff and extreme cases", md)
+
+
+def _two_k_scene(size: int):
+    """About 2000 triangles for the raster: an icosphere of level 3 (1280) on a 19 x 19 quad
+    grid floor (722), lit by a point light (no shadows: the culling is what is measured)."""
+    from .geometry.mesh import icosphere, plane_mesh
+    from .scene import load_scene
+
+    v, f = icosphere(3)
+    pv, pf = plane_mesh(4.0, 19)
+    pv = pv[:, [0, 2, 1]] * np.array([1, 1, -1]) + np.array([0, -1, 0])  # z = 0 -> y = -1, facing +y
+    pf = pf[:, [0, 2, 1]]
+    return load_scene({
+        "render": {"method": "raster", "width": size, "height": size},
+        "camera": {"position": [0, 1.2, 4.5], "target": [0, 0.1, 0], "up": [0, 1, 0], "fov_y": 40.0},
+        "lights": [{"type": "point", "position": [2.5, 4, 3]}, {"type": "ambient", "color": [0.15, 0.15, 0.18]}],
+        "materials": {"m": {"ambient": [0.6, 0.6, 0.6], "diffuse": [0.6, 0.6, 0.6]}},
+        "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"},
+                    {"type": "mesh", "vertices": pv.tolist(), "faces": pf.tolist(), "material": "m"}],
+    })
+
+
+def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
+    from . import leaveout as L
+
+    rows = ["| case | left out | equations on | off | HLO ops on | off | compile on (s) | off (s) | "
+            "run on (s) | off (s) | speed-up |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for case in L.cases(size=cfg.leaveout_size, spp=cfg.mc_batch_spp):
+        on, off = L.program_size(case.on), L.program_size(case.off)
+        p_on, p_off = _Program(case.on).warm(), _Program(case.off).warm()
+        _, r_on = p_on.best(cfg.repeats)
+        _, r_off = p_off.best(cfg.repeats)
+        rows.append(f"| {case.name} | {case.feature} | {on.equations} | {off.equations} | {p_on.hlo_ops} | "
+                    f"{p_off.hlo_ops} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | {_fmt(r_on)} | "
+                    f"{_fmt(r_off)} | {_fmt(r_on / r_off)}x |")
+        bar.step(case.name)
+    hid = ["| image | scene | triangles | compile (s) | run (s) | run / base run |",
+           "|---|---|---:|---:|---:|---:|"]
+    ratios = {}
+    for size in cfg.hidden_sizes:
+        base = _two_k_scene(size)
+        n_base = sum(int(o.faces.shape[0]) for o in base.objects)
+        p_base = _Program(base).warm()
+        _, t_base = p_base.best(cfg.repeats)
+        hid.append(f"| {size}x{size} | base | {n_base} | {_fmt(p_base.compile_s)} | {_fmt(t_base)} | 1 |")
+        for where in ("behind", "offscreen"):
+            sc = L.hidden_triangles(base, cfg.hidden, where=where)
+            prog = _Program(sc).warm()
+            _, t = prog.best(cfg.repeats)
+            _, t_base2 = p_base.best(cfg.repeats)  # the base again, right after: same conditions
+            ratios[(size, where)] = t / min(t_base, t_base2)
+            label = "behind the camera" if where == "behind" else "in front of the camera, off screen"
+            hid.append(f"| {size}x{size} | base + {cfg.hidden} triangles {label} | {n_base + cfg.hidden} | "
+                       f"{_fmt(prog.compile_s)} | {_fmt(t)} | {_fmt(ratios[(size, where)])} |")
+        bar.step(f"hidden triangles {size}")
+    judged = max(cfg.hidden_sizes)
+    ratio = ratios[(judged, "behind")]
+    verdict = "meets" if ratio < 3 else "**misses**"
+    md = (f"Each case renders the same scene ({cfg.leaveout_size}x{cfg.leaveout_size}, pathtrace "
+          f"{cfg.mc_batch_spp} spp) with the feature on and with it "
+          "off; the static fields (which lights cast shadows, which material terms are non-zero, "
+          "which objects emit) decide what is traced. Equations: jaxpr equations of the render "
+          "program counted recursively through scan, while, cond and pjit bodies "
+          "(`jaxgfx.leaveout.program_size`); HLO ops: operations of the lowered StableHLO module. "
+          "Run times are the best of "
+          f"{cfg.repeats} steady-state calls after compilation (timed apart).\n\n" + "\n".join(rows)
+          + "\n\n**Hidden triangles (raster).** A scene of about 2000 triangles (an icosphere of level 3 "
+          "on a gridded floor), alone and with "
+          f"{cfg.hidden} small triangles added behind the camera or off screen. Such triangles are "
+          "clipped away or get empty screen boxes before binning, so they generate no (triangle, "
+          "pixel) pairs (`tests/test_leaveout.py` checks the pair count); what they still cost is "
+          "the per-triangle work before binning: vertex stage, near clipping, box computation and "
+          "the compaction of the live triangles, which does not depend on the image size. Target: "
+          f"{cfg.hidden} triangles behind the camera cost less than 3x the base scene's time. "
+          f"Measured at {judged}x{judged} (the size of the built-in scenes): {ratio:.2f}x ({verdict} "
+          "the target); the smaller image shows how the fixed per-triangle cost weighs when the "
+          "base render itself takes only milliseconds.\n\n" + "\n".join(hid))
+    return Section("leaveout", "Leaving out what a scene does not need", md)
+
+
+_SECTION_FNS: dict[str, Callable] = {
+    "montecarlo": section_montecarlo, "antialias": section_antialias, "soft": section_soft,
+    "shadows": section_shadows, "tessellation": section_tessellation, "precision": section_precision,
+    "leaveout": section_leaveout,
+}
+
+
+def _steps(cfg: Config, name: str) -> int:
+    from .scene._types import ESTIMATORS
+
+    return {"montecarlo": 2 * len(ESTIMATORS) + 1, "antialias": 3, "soft": 4,
+            "shadows": sum(len(sz) for _, sz in cfg.shadow_sweeps), "tessellation": len(cfg.levels) + 1,
+            "precision": 2, "stability": 1, "leaveout": 5 + len(cfg.hidden_sizes)}[name]
+
+
+def _run_one(name: str, cfg: Config, img_dir: Path, bar: _Progress, stability=None) -> Section:
+    t0 = time.perf_counter()
+    try:
+        sec = stability.section(bar) if name == "stability" else _SECTION_FNS[name](cfg, bar, img_dir)
+    except Exception as e:  # noqa: BLE001 - one broken part must not hide the others
+        import traceback
+
+        tb = traceback.format_exc(limit=4)
+        sec = Section(name, name, f"This section failed: `{type(e).__name__}: {e}`\n\n```\n{tb}\n```")
+    sec.seconds = time.perf_counter() - t0
+    return sec
+
+
+def run_sections(names, cfg: Config, img_dir: Path, *, progress: bool = True) -> list[Section]:
+    """Run the named sections in one process (so that programs are compiled once and shared),
+    with the stability suite in a subprocess alongside; a section that raises is reported in
+    its place, not fatal. Returns the sections in ``names`` order."""
+    names = list(names)
+    bar = _Progress(sum(_steps(cfg, n) for n in names), progress)
+    stability = _StabilityRun() if "stability" in names else None
+    done = {}
+    try:
+        for n in names:
+            if n != "stability":
+                done[n] = _run_one(n, cfg, img_dir, bar)
+        if stability is not None:
+            done["stability"] = _run_one("stability", cfg, img_dir, bar, stability)
+            done["stability"].seconds = time.perf_counter() - stability.t0 if stability.proc else 0.0
+    finally:
+        bar.close()
+        if stability is not None and stability.proc is not None and stability.proc.poll() is None:
+            stability.proc.kill()
+    return [done[n] for n in names]
+
+
+def _header(cfg: Config, sections: list[Section], wall_s: float, argv: list[str]) -> str:
+    dev = jax.devices()[0]
+    lines = [
+        "# Report: error against run time, stability, leaving out",
+        "",
+        "Generated by `jaxgfx report" + (" " + " ".join(argv) if argv else "") + "` "
+        f"({'quick sizes' if cfg.quick else 'full sizes'}); do not edit by hand.",
+        "",
+        f"- **wall time of this run: {wall_s / 60:.1f} min** ({wall_s:.0f} s); the timed sections run "
+        "one after another in one process (each program compiled once and shared between "
+        "sections), the stability suite in a pytest subprocess alongside",
+        f"- machine: {platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} on "
+        f"{jax.default_backend()} ({dev.device_kind}); other jobs shared the cores, so times are "
+        "comparable within a table (same run), not across machines",
+        f"- date: {time.strftime('%Y-%m-%d %H:%M')}",
+        "",
+        "| section | time (s) |",
+        "|---|---:|",
+    ]
+    lines += [f"| [{s.title}](#{s.name}) | {s.seconds:.0f}{' (in parallel)' if s.name == 'stability' else ''} |"
+              for s in sections]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="jaxgfx report", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="tiny sizes (tests, CI)")
+    p.add_argument("--only", action="append", choices=SECTIONS, metavar="SECTION",
+                   help=f"run only this section (repeatable): {', '.join(SECTIONS)}")
+    p.add_argument("-o", "--output", default="docs/report.md", help="Markdown file to write (default docs/report.md)")
+    p.add_argument("--img-dir", default=None, help="where the PNGs go (default: img/ beside the output)")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    cfg = config(a.quick)
+    out = Path(a.output)
+    img_dir = Path(a.img_dir) if a.img_dir else out.parent / "img"
+    names = [s for s in SECTIONS if a.only is None or s in a.only]
+    t0 = time.perf_counter()
+    sections = run_sections(names, cfg, img_dir, progress=not a.no_progress)
+    wall = time.perf_counter() - t0
+    body = [_header(cfg, sections, wall, argv)]
+    for s in sections:
+        body.append(f'\n<a id="{s.name}"></a>\n\n## {s.title}\n\n_{s.seconds:.0f} s_\n\n{s.markdown}\n')
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(body))
+    print(f"wrote {out} ({len(sections)} sections, {wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
