@@ -31,7 +31,7 @@ material ``shininess``, ``ior``; light ``color``;      ``(0, inf)``             
 ``render.background``, ``sigma``, ``gamma``;
 sphere ``radius``, plane ``size``; camera ``near/far``
 ``camera.fov_y``                                       ``(0, 180)`` degrees         scaled sigmoid
-directional light ``direction``, plane ``normal``      unit vectors                 two angles
+directional light ``direction``, plane ``normal``      unit vectors                 tangent offsets
 positions, ``camera.target/up``, mesh ``vertices``     free                         identity
 ``objects[i].pose`` (virtual: a mesh's rigid motion)   rotation vector, translation identity
 ``bounds={path: (lo, hi)}``                            ``(lo, hi)``, ``(lo, inf)``  sigmoid / exp
@@ -42,10 +42,12 @@ well scaled. A starting value on the boundary of its domain (a colour of exactly
 inside by ``1e-3`` so that its ``z`` is finite.
 
 **Scaling.** Before the first step a probe computes the Jacobian ``J = dr/dz`` at the start
-(forward mode, one column per number fitted) and the solver works on ``u = |J_j| z_j``, so that
-every column has unit norm (the diagonal scaling of Marquardt 1963 / More 1978). The same probe
-refuses parameters with no effect on the image: a column that is exactly zero raises
-``ValueError`` before any iteration.
+(forward mode, one column per number fitted; or, for renderers that differentiate in reverse mode
+only, the column norms estimated from ``J^T w`` for a few random ``w``) and LM, Gauss-Newton and
+BFGS work on ``u = |J_j| z_j``, so that every column has unit norm (the diagonal scaling of
+Marquardt 1963 / More 1978). The same probe refuses parameters with no effect on the image: a
+column that is exactly zero raises ``ValueError`` before any iteration (Adam, which has no probe,
+checks its first gradient the same way).
 
 **Robust losses.** ``loss="huber"`` or ``"cauchy"`` with ``loss_scale = c`` replaces each residual
 by ``sign(r) sqrt(2 rho(r))`` so that ``0.5 |r~|^2 = sum rho(r)`` (iteratively reweighted least
@@ -72,7 +74,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from .scene._paths import get_path, parse_path
-from .scene._types import DirectionalLight, Mesh, Scene
+from .scene._types import Mesh, Scene
 
 __all__ = [
     "fit",
@@ -116,12 +118,12 @@ class _Param:
 
     @property
     def size(self) -> int:
-        """Number of unconstrained numbers (a direction has 2 angles for 3 components)."""
+        """Number of unconstrained numbers (a direction has 2 tangent offsets for 3 components)."""
         return 2 if self.kind == "direction" else int(np.prod(self.shape, dtype=np.int64))
 
     def labels(self) -> list[str]:
         if self.kind == "direction":
-            return [f"{self.path}(theta)", f"{self.path}(phi)"]
+            return [f"{self.path}(tangent 1)", f"{self.path}(tangent 2)"]
         if self.shape == ():
             return [self.path]
         return [f"{self.path}[{', '.join(map(str, idx))}]" for idx in np.ndindex(*self.shape)]
@@ -131,12 +133,20 @@ class _Param:
         hi = None if self.hi is None else jnp.asarray(np.reshape(self.hi, self.shape), dtype)
         return lo, hi
 
-    def to_value(self, z: Float[Array, " n"]) -> Array:
-        """Unconstrained ``z`` (flat) -> the leaf value."""
+    def to_value(self, z: Float[Array, " n"], start: Array | None = None) -> Array:
+        """Unconstrained ``z`` (flat) -> the leaf value. A direction is
+        ``normalize(d0 + z_1 t_1 + z_2 t_2)`` in a tangent frame of its start ``d0`` (smooth for
+        every direction within 90 degrees of the start, no pole to fall into); ``z = 0`` is the start."""
         dtype = z.dtype
         if self.kind == "direction":
-            theta, phi = z[0], z[1]
-            return jnp.stack([jnp.sin(theta) * jnp.cos(phi), jnp.sin(theta) * jnp.sin(phi), jnp.cos(theta)])
+            d0 = start / jnp.linalg.norm(start)
+            # helper axis: the coordinate axis least aligned with d0 (never parallel to it)
+            helper = jnp.eye(3, dtype=dtype)[jnp.argmin(jnp.abs(d0))]
+            t1 = jnp.cross(d0, helper)
+            t1 = t1 / jnp.linalg.norm(t1)
+            t2 = jnp.cross(d0, t1)
+            v = d0 + z[0] * t1 + z[1] * t2  # |v| >= 1: the normalisation is safe
+            return v / jnp.linalg.norm(v)
         z = z.reshape(self.shape)
         lo, hi = self._bounds(dtype)
         if self.kind in ("free", "pose"):
@@ -160,8 +170,7 @@ class _Param:
         lo = None if self.lo is None else np.reshape(self.lo, self.shape).astype(np.float64)
         hi = None if self.hi is None else np.reshape(self.hi, self.shape).astype(np.float64)
         if self.kind == "direction":
-            d = x / np.linalg.norm(x)
-            return np.array([math.acos(float(np.clip(d[2], -1.0, 1.0))), math.atan2(d[1], d[0])])
+            return np.zeros(2)  # the start itself (the problem's scene holds it as d0)
         if self.kind in ("free", "pose"):
             z = x
         elif self.kind == "unit":
@@ -255,7 +264,7 @@ def _make_param(scene: Scene, path: str, bounds) -> _Param:
         lo_t = None if lo is None else tuple(np.broadcast_to(np.asarray(lo, np.float64), shape).reshape(-1).tolist())
         hi_t = None if hi is None else tuple(np.broadcast_to(np.asarray(hi, np.float64), shape).reshape(-1).tolist())
         if lo_t is not None and hi_t is not None:
-            if not all(a < b for a, b in zip(lo_t, hi_t)):
+            if not all(a < b for a, b in zip(lo_t, hi_t, strict=True)):
                 raise ValueError(f"bounds[{path!r}]: need lo < hi, got {bounds}")
             return _Param(path, shape, "interval", lo_t, hi_t)
         if lo_t is not None:
@@ -266,9 +275,8 @@ def _make_param(scene: Scene, path: str, bounds) -> _Param:
     kind = _default_kind(scene, tokens)
     if kind == "direction" and shape != (3,):
         kind = "free"
-    if kind == "fov":
-        full = (0.0,) * max(1, len(shape)), (180.0,) * max(1, len(shape))
-        return _Param(path, shape, "interval", full[0][: len(shape) or 1], full[1][: len(shape) or 1])
+    if kind == "fov":  # a scalar in degrees
+        return _Param(path, shape, "interval", (0.0,) * max(1, math.prod(shape)), (180.0,) * max(1, math.prod(shape)))
     return _Param(path, shape, kind)
 
 
@@ -317,13 +325,17 @@ class FitProblem(eqx.Module):
     def size(self) -> int:
         return sum(p.size for p in self.params)
 
+    def _value(self, p: _Param, z: Float[Array, " n"]) -> Array:
+        start = self.scene.get(p.path) if p.kind == "direction" else None
+        return p.to_value(z[p.offset : p.offset + p.size], start)
+
     def values(self, z: Float[Array, " n"]) -> dict[str, Array]:
-        return {p.path: p.to_value(z[p.offset : p.offset + p.size]) for p in self.params}
+        return {p.path: self._value(p, z) for p in self.params}
 
     def scene_at(self, z: Float[Array, " n"]) -> Scene:
         s = self.scene
         for p in self.params:
-            v = p.to_value(z[p.offset : p.offset + p.size])
+            v = self._value(p, z)
             if p.kind == "pose":
                 i = int(_POSE.fullmatch(p.path).group(1))
                 s = s.with_value(f"objects[{i}].vertices", posed_vertices(self.scene.objects[i].vertices, v))
@@ -542,6 +554,11 @@ def fit_problem(
         z0.append(p.to_z(start))
     dtype = scene.dtype
     z0 = jnp.asarray(np.concatenate(z0), dtype)
+    # The problem's scene holds the starting values (a direction's tangent frame is built at its
+    # start); a pose starts from the vertices as loaded, its start is in z0.
+    for path, start in starts.items():
+        if not _POSE.fullmatch(path):
+            scene = scene.with_value(path, np.asarray(start, np.float64))
     # The file name is static metadata the renderers never read; dropping it lets fits of the same
     # scene loaded from different files share one compiled step.
     problem = FitProblem(scene=dataclasses.replace(scene, source=None), target=jnp.asarray(target, dtype), weights=weights,
@@ -908,21 +925,21 @@ def fit(
     opt = _make_solver(solver, rtol, atol, learning_rate, decay)
 
     labels = _labels(problem)
-    least_squares = solver in ("lm", "gauss_newton")
-    if least_squares:
+    if solver != "adam":
         # Probe: loss, Jacobian column norms and finiteness at the start; then scale
         # u = |J_j| z_j (unit Jacobian columns), the scale rounded to a power of two so that
-        # u / scale gives back z exactly in floating point.
+        # u / scale gives back z exactly in floating point. BFGS gains as much as LM: its first
+        # steps use an identity Hessian, which is only sensible in scaled coordinates (in the
+        # benchmark's solver table unscaled BFGS needed 30-80 steps more on the same cases).
         r0, norms, finite = _probe_checked(problem, z0, jac, solver)
         _check_start_derivatives(problem, z0, labels, r0, norms, finite, "Jacobian")
         scale = np.exp2(np.round(np.log2(norms)))
         problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
         history = [float(problem.mean_loss(jnp.asarray(r0)))]
     else:
-        # BFGS and Adam need one gradient per step; their first step evaluates the loss and the
-        # gradient at the start, which is checked like the probe's Jacobian (a parameter with no
-        # effect has an exactly zero gradient). They run unscaled: Adam is invariant to a diagonal
-        # scaling and its learning rate is in z units; BFGS learns the curvature.
+        # Adam is invariant to a diagonal scaling and its learning rate is stated in z units, so
+        # it runs unscaled and needs no probe: its first step evaluates the loss and gradient at
+        # the start, checked like the probe's Jacobian (no effect = an exactly zero gradient).
         history = []
     y = z0 * problem.scale
     value_history = [_values_np(problem, z0)]
@@ -941,7 +958,7 @@ def fit(
             ok, done, result, half_ss = jax.device_get((ok, done, result, half_ss))
             if compile_seconds is None:
                 compile_seconds = time.perf_counter() - t_start
-            if not history:  # a minimiser's first step: the start's loss and gradient
+            if not history:  # Adam's first step: the loss and gradient at the start
                 loss0 = 2 * float(half_ss) / n_values
                 g = np.asarray(grad)
                 # (at an exact optimum every gradient is 0: nothing to check, nothing to do)

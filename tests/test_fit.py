@@ -13,9 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxgfx
-from jaxgfx.render import render
 from jaxgfx.fit import fit, fit_problem, linear_to_srgb, srgb_to_linear
+from jaxgfx.render import render
 from jaxgfx.scene import load_scene
 
 PARAMS = ["materials.ball.diffuse", "materials.ball.specular", "materials.ball.shininess",
