@@ -312,6 +312,21 @@ def test_rotation_matrix_is_rodrigues_with_finite_gradient_at_identity():
         np.testing.assert_allclose(np.linalg.norm(moved[:, None] - moved[None], axis=-1), d0, atol=1e-12)
 
 
+def test_direction_map_is_smooth_at_its_start_even_at_a_pole():
+    from jaxgfx.fit import _Param
+
+    p = _Param("lights[0].direction", (3,), "direction")
+    for d0 in ([0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [0.3, -0.4, -1.0]):
+        d0 = jnp.asarray(d0) / jnp.linalg.norm(jnp.asarray(d0))
+        np.testing.assert_allclose(np.asarray(p.to_value(jnp.zeros(2), d0)), np.asarray(d0), atol=1e-7)
+        J = np.asarray(jax.jacfwd(lambda z, d0=d0: p.to_value(z, d0))(jnp.zeros(2)))
+        # at z = 0 the two columns are the orthonormal tangents: unit, orthogonal, normal to d0
+        np.testing.assert_allclose(J.T @ J, np.eye(2), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(d0) @ J, [0, 0], atol=1e-6)
+        v = np.asarray(p.to_value(jnp.asarray([3.0, -2.0]), d0))
+        assert abs(np.linalg.norm(v) - 1) < 1e-6
+
+
 def box_dict(size=16):
     from jaxgfx.geometry.mesh import cube
 
@@ -344,7 +359,8 @@ def test_mesh_pose_from_a_soft_silhouette():
 
 
 def test_albedo_through_the_path_tracer_with_a_fixed_key():
-    d = {"render": {"method": "pathtrace", "width": 12, "height": 12, "spp": 4, "max_depth": 2},
+    d = {"render": {"method": "pathtrace", "width": 12, "height": 12, "spp": 4, "max_depth": 2,
+                    "estimator": "nee"},  # next-event estimation alone: a smaller program than MIS
          "camera": {"position": [0, 0, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45.0},
          "materials": {"ball": {"diffuse": [0.7, 0.45, 0.25]}, "lamp": {"emission": [40, 40, 40]}},
          "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "ball"},
