@@ -968,6 +968,7 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         pending: tuple  # direct light of the last vertex, not yet added
         out_item: Array  # an item that ended in the last step, to be written now (-1: none)
         out_value: V3
+        u_next: tuple  # the 8 numbers (pads 2k-1, 2k) of the current vertex, drawn last step
 
     def start_item(item):
         """Camera ray of work ``item`` (its sample's stream and pixel)."""
@@ -985,8 +986,10 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         with_pending = _add_pairs(lane.path.radiance, lane.pending)
         out_value = _add_pairs(lane.out_value, lane.pending)
         path = lane.path._replace(radiance=_sel(has_out, lane.path.radiance, with_pending))
-        s, pixel, _, _, pseed, _ = item_constants(jnp.maximum(lane.item, 0))
-        new, pending, u_rr = kernel.vertex(path, lane.hit, random_for(lane.stream, pseed, s), lane.k)
+        # The vertex's random numbers were drawn at the end of the last step (computed once
+        # there, instead of inside every fused loop that uses them).
+        pads = iter((lane.u_next[:4], lane.u_next[4:]))
+        new, pending, u_rr = kernel.vertex(path, lane.hit, lambda pad: next(pads), lane.k)
         if depth > 0:
             last = lane.k >= depth
             ended = last | ~new.alive
@@ -1003,8 +1006,14 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         ended = busy & ended
         return new, pending, ended, out_value, has_out
 
+    def draw(item, stream, k):
+        s, _, _, _, pseed, _ = item_constants(jnp.maximum(item, 0))
+        random = random_for(stream, pseed, s)
+        return tuple(random(2 * k - 1)) + tuple(random(2 * k))
+
     steps = jax.vmap(lane_step)
     start_items = jax.vmap(start_item)
+    draw_next = jax.vmap(draw)
     intersect = jax.vmap(kernel.intersect)
 
     class Q(NamedTuple):
@@ -1019,7 +1028,8 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
     lane0 = Lane(jax.vmap(_start)(z3, z3), _Hit(jnp.full((n_lanes,), jnp.inf, dtype), jnp.full((n_lanes,), -1, jnp.int32),
                                                 jnp.zeros((n_lanes,), jnp.int32)),
                  jnp.ones((n_lanes,), jnp.int32), jnp.full((n_lanes,), -2, jnp.int32), jnp.zeros((n_lanes,), jnp.uint32),
-                 jax.vmap(lambda _: _zero_pairs(sp, dtype))(zero), jnp.full((n_lanes,), -1, jnp.int32), z3)
+                 jax.vmap(lambda _: _zero_pairs(sp, dtype))(zero), jnp.full((n_lanes,), -1, jnp.int32), z3,
+                 (zero,) * 8)
     q0 = Q(lane0, jnp.int32(0), jnp.zeros((items, 3), dtype))
 
     def cond(q):
@@ -1042,8 +1052,10 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         path = jax.tree.map(lambda a, b: jnp.where(wants, a, b), fresh, new)
         stream = jnp.where(wants, fresh_stream, lane.stream)
         hit = intersect(path.origin, path.direction)
-        lane = Lane(path, hit, jnp.where(wants, 1, lane.k + 1), item, stream, pending,
-                    jnp.where(ended, lane.item, -1), _sel(ended, new.radiance, out_value))
+        k = jnp.where(wants, 1, lane.k + 1)
+        lane = Lane(path, hit, k, item, stream, pending,
+                    jnp.where(ended, lane.item, -1), _sel(ended, new.radiance, out_value),
+                    draw_next(item, stream, k))
         return Q(lane, q.next_item + jnp.sum(taken, dtype=jnp.int32), buf)
 
     q = jax.lax.while_loop(cond, body, q0)

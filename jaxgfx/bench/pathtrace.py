@@ -155,7 +155,9 @@ def _ablations(scene, spp: int, repeat: int) -> list[dict]:
     key = jax.random.key(11)
 
     def timed(fn, label):
-        c = jax.jit(fn).lower(sc, key).compile()
+        # A new function object each time, so that JAX traces again (and sees the swapped part)
+        # instead of reusing the cached trace of the shipped version.
+        c = jax.jit(lambda s, k: fn(s, k)).lower(sc, key).compile()
         jax.block_until_ready(c(sc, key))
         best_w, best_c = np.inf, np.inf
         for _ in range(repeat):
@@ -284,7 +286,7 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
                  "spp": list(spp_list), "ref_spp": ref_spp, "device": str(jax.devices()[0]),
                  "rows": [], "time": time.strftime("%Y-%m-%d %H:%M")}
     try:
-        out["load_average"] = list(np.round(np.asarray(__import__("os").getloadavg()), 2))
+        out["load_average"] = [round(float(x), 2) for x in __import__("os").getloadavg()]
     except OSError:  # pragma: no cover
         pass
     variant = mitsuba_available() if use_mitsuba else None
