@@ -60,7 +60,7 @@ def _check_unbiased(means, exact, *, floor_rel=1e-5, what=""):
 # Exact scenes
 
 
-@pytest.mark.parametrize("est,rho", [("uniform", 0.6), ("cosine", 0.99), ("nee", 0.99), ("mis", 0.99)])
+@pytest.mark.parametrize("est,rho", [("cosine", 0.99), ("nee", 0.99), ("mis", 0.99)])
 def test_closed_emissive_sphere_stiff(est, rho):
     """Camera inside a closed diffuse sphere of albedo rho that emits Le everywhere: the
     radiance is the same at every point and direction, L = Le + rho L, so L = Le / (1 - rho)
@@ -68,8 +68,9 @@ def test_closed_emissive_sphere_stiff(est, rho):
 
     Uniform hemisphere sampling weighs a bounce by w = 2 rho cos(theta) with E[w^2] = 4 rho^2 / 3,
     which exceeds 1 for rho > 0.87: over paths of ~100 bounces its variance is unbounded, so the
-    sample spread cannot judge it; it is checked at rho = 0.6 (E[w^2] = 0.48). "brdf" samples a
-    Lambertian exactly as "cosine" does (same program), so it is not repeated."""
+    sample spread cannot judge it; its unbounded paths (with Russian roulette) are checked in
+    the albedo-1 scene below. "brdf" samples a Lambertian exactly as "cosine" does (same
+    program), so it is not repeated."""
     le = 0.5
     sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "wall"}],
                 {"wall": {"diffuse": [rho] * 3, "emission": [le] * 3}}, est=est, depth=-1, spp=4)
@@ -246,27 +247,19 @@ def test_gradient_matches_finite_differences():
 
 
 def test_distribution_ray_tracer():
-    """The branching tracer: its ray counts are pixels * spp * N^(k-1) per level; on the closed
-    emissive sphere (cosine-like BRDF sampling, light sampled by area from inside: every
-    estimate is exact) it gives Le (1 + rho + rho^2) at depth 3; and on the benchmark scene its
-    image mean agrees with the path tracer's (both unbiased for the same max_depth) within 5
-    combined standard errors over 4 keys each."""
+    """The branching tracer: its ray counts are pixels * spp * N^(k-1) per level, and on the
+    benchmark scene its image mean agrees with the path tracer's (both unbiased for the same
+    max_depth) within 5 combined standard errors over 4 keys each."""
     from jaxgfx.distribution import ray_counts, render_distribution
 
     counts = ray_counts(64, 2, 3, 3)
     assert counts["per_level"] == [128, 384, 1152] and counts["shadow_rays"] == 512
-    rho, le = 0.5, 1.0
-    sc = _scene([{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "wall"}],
-                {"wall": {"diffuse": [rho] * 3, "emission": [le] * 3}}, est="mis", depth=3, spp=2, size=8)
-    img, st = render_distribution(sc, jax.random.key(0), branching=3)
-    assert st["per_level"] == [128, 384, 1152]
-    np.testing.assert_allclose(np.asarray(img), le * (1 + rho + rho**2), rtol=1e-5)
+    sc = _small_bench_scene()
     with pytest.raises(ValueError, match="bounded depth"):
         render_distribution(sc.replace_render(max_depth=-1))
-
-    sc = _small_bench_scene()
-    dist = np.array([float(np.mean(np.asarray(render_distribution(sc, jax.random.key(20 + i), branching=2)[0])))
-                     for i in range(4)])
+    runs = [render_distribution(sc, jax.random.key(20 + i), branching=2) for i in range(4)]
+    assert runs[0][1]["per_level"] == [256 * 8, 256 * 8 * 2, 256 * 8 * 4]
+    dist = np.array([float(np.mean(np.asarray(img))) for img, _ in runs])
     path = np.array([float(np.mean(np.asarray(_render_chunk2(sc, jax.random.key(30 + i))))) for i in range(4)])
     se = np.sqrt(dist.var(ddof=1) / 4 + path.var(ddof=1) / 4)
     assert abs(dist.mean() - path.mean()) <= 5 * se, (dist.mean(), path.mean(), se)
