@@ -172,6 +172,7 @@ class Config:
     hidden: int
     hidden_sizes: tuple
     leaveout_size: int
+    shadow_size: int
     repeats: int
 
 
@@ -180,12 +181,12 @@ def config(quick: bool) -> Config:
         return Config(quick=True, size=16, mc_size=16, mc_batch_spp=4, mc_spp=(4, 8, 16), mc_ref_spp=64,
                       aa_spp=(1, 4, 16), aa_ref_spp=64, soft_values=(1e-3, 1e-5, 1e-7),
                       shadow_sweeps=((1, (16, 32)),), levels=(0, 1, 2), hidden=2000,
-                      hidden_sizes=(16,), leaveout_size=16, repeats=1)
+                      hidden_sizes=(16,), leaveout_size=16, shadow_size=16, repeats=1)
     return Config(quick=False, size=32, mc_size=32, mc_batch_spp=16, mc_spp=(16, 32, 64, 128, 256, 512),
                   mc_ref_spp=4096, aa_spp=(1, 4, 8, 16, 32, 64), aa_ref_spp=1024,
                   soft_values=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9),
                   shadow_sweeps=((1, (64, 128, 256, 512, 1024)), (3, (64, 256, 1024))), levels=(1, 2, 3, 4, 5),
-                  hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, repeats=3)
+                  hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, shadow_size=64, repeats=3)
 
 
 class _Progress:
@@ -394,11 +395,10 @@ def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
 
 
 def _shadow_program(scene):
-    """A jitted ``scene -> (shadow-map visibility, exact visibility, covered)`` at the camera's
-    visible points: the rasterizer's fragments, the shadow-map pass of ``jaxgfx.shadows``, and a
-    shadow ray per pixel against the same triangles (brute force, Moller-Trumbore)."""
+    """A jitted ``scene -> (shadow-map visibility, points, normals, covered, triangles)`` at the
+    camera's visible points: the rasterizer's fragments and the shadow-map pass of
+    ``jaxgfx.shadows`` (the exact reference is computed from the points in float64 numpy)."""
     from ._safe import safe_normalize
-    from .accel import moller_trumbore
     from .raster import interpolate, rasterize, vertex_stage, view_projection
     from .shading import face_forward
     from .shadows import shadow_visibility
@@ -416,30 +416,47 @@ def _shadow_program(scene):
         n = safe_normalize(interpolate(normals, faces, frags))
         n = face_forward(n, safe_normalize(sc.camera.position - p))
         vis_map = shadow_visibility(sc, positions, faces, p, n)[0]
-        light = sc.lights[0].position
-        tris = positions[faces]
-
-        def exact(p, n):
-            o = p + n * 1e-4 * jnp.maximum(1.0, jnp.max(jnp.abs(p)))
-            to_light = light - o
-            dist = jnp.linalg.norm(to_light)
-            t, _, _ = moller_trumbore(o, to_light / dist, tris, 1e-9)
-            return jnp.where(jnp.any((t > 1e-6) & (t < dist * (1 - 1e-6))), 0.0, 1.0)
-
-        vis_exact = jax.vmap(jax.vmap(exact))(p, n)
-        # Visibility only matters where the point faces the light (n.wi > 0); elsewhere the
-        # Phong terms are 0 whatever the shadow test says.
-        facing = jnp.sum(n * (light - p), -1) > 0
-        return vis_map, vis_exact, frags.mask & facing
+        return vis_map, p, n, frags.mask, positions[faces]
 
     t0 = time.perf_counter()
     compiled = jax.jit(f).lower(dynamic).compile()
     return compiled, dynamic, time.perf_counter() - t0
 
 
+def exact_visibility(points, normals, mask, triangles, light) -> np.ndarray:
+    """Float64 shadow rays (Moller and Trumbore 1997) from every covered point, offset by 1e-4
+    along its normal, to a point light: 1 where nothing is hit before the light, else 0."""
+    p = np.asarray(points, np.float64)[mask]
+    n = np.asarray(normals, np.float64)[mask]
+    tri = np.asarray(triangles, np.float64)
+    light = np.asarray(light, np.float64)
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    out = np.ones(len(p))
+    for k in range(len(p)):
+        o = p[k] + 1e-4 * max(1.0, np.max(np.abs(p[k]))) * n[k]
+        to = light - o
+        dist = np.linalg.norm(to)
+        d = to / dist
+        pv = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, pv)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        s = o - v0
+        u = np.einsum("ij,ij->i", s, pv) * inv
+        q = np.cross(s, e1)
+        v = (q @ d) * inv
+        t = np.einsum("ij,ij->i", e2, q) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & (t < dist * (1 - 1e-9))
+        out[k] = 0.0 if hit.any() else 1.0
+    img = np.zeros(np.shape(mask))
+    img[np.asarray(mask)] = out
+    return img
+
+
 def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
-    n = cfg.size
+    n = cfg.shadow_size
     curves = []
+    exact = facing = None
     for pcf, sizes in cfg.shadow_sweeps:
         c = Curve(f"pcf {pcf}", "shadow_map_size")
         for size in sizes:
@@ -449,10 +466,15 @@ def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
             best = np.inf
             for _ in range(cfg.repeats):
                 t0 = time.perf_counter()
-                vis_map, vis_exact, mask = jax.block_until_ready(compiled(dynamic))
+                vis_map, p, nrm, mask, tris = jax.block_until_ready(compiled(dynamic))
                 best = min(best, time.perf_counter() - t0)
-            m = np.asarray(mask)
-            err = float(np.mean(np.abs(np.asarray(vis_map) - np.asarray(vis_exact))[m]))
+            if exact is None:  # the same points for every map size: one reference
+                exact = exact_visibility(p, nrm, mask, tris, scene.lights[0].position)
+                light = np.asarray(scene.lights[0].position, np.float64)
+                # Visibility only matters where the point faces the light (n.wi > 0); elsewhere
+                # the Phong terms are 0 whatever the shadow test says.
+                facing = np.asarray(mask) & (np.sum(np.asarray(nrm) * (light - np.asarray(p)), -1) > 0)
+            err = float(np.mean(np.abs(np.asarray(vis_map, np.float64) - exact)[facing]))
             c.add(size, err, best)
             c.compile_s = comp_s if not np.isfinite(c.compile_s) else c.compile_s
             bar.step(f"shadow map {size} pcf {pcf}")
@@ -461,12 +483,15 @@ def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
                   ylabel="mean |visibility error|", title=f"shadow maps vs shadow rays, default {n}x{n}")
     md = (f"Scene `default` (point light with shadows: a cube map) rasterized at {n}x{n}. At every "
           "visible point that faces the light the shadow-map visibility is compared with an exact "
-          "shadow ray against the same triangles (mean absolute difference over those pixels, so "
+          "float64 shadow ray against the same triangles (mean absolute difference over those pixels, so "
           "0.01 means 1 % of them are wrong on average; points facing away are dark whatever the "
           "test says). The time is the camera's rasterization plus the shadow "
           "pass (depth pass from the light and the lookups) at that map size; the compile column is "
-          "the first size's. Error falls like the texel size, 1/size (slope -1), until it reaches "
-          "the pixels that the bias leaves lit next to contact points.\n\n"
+          "the first size's. The error is the fraction of pixels near shadow edges that land on the "
+          "wrong side, so it falls like the texel size, 1/size (slope -1). Percentage-closer "
+          "filtering averages pcf x pcf texels: it turns the staircase of a hard edge into a ramp "
+          "pcf texels wide, which looks better but is farther from the exact hard shadow, hence the "
+          "larger error of pcf 3 at every size.\n\n"
           f"![shadows]({'img/' + fig})\n\n" + _slope_table(curves, "size", "-1 (vs size)")
           + "\n\n" + _curve_table(curves, "map size", "mean abs visibility error"))
     return Section("shadows", "Shadow maps: size and PCF against exact shadows", md, fig)
@@ -664,8 +689,12 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "which objects emit) decide what is traced. Equations: jaxpr equations of the render "
           "program counted recursively through scan, while, cond and pjit bodies "
           "(`jaxgfx.leaveout.program_size`); HLO ops: operations of the lowered StableHLO module. "
-          "Run times are the best of "
-          f"{cfg.repeats} steady-state calls after compilation (timed apart).\n\n" + "\n".join(rows)
+          "Run times are the minimum over at least "
+          f"{cfg.repeats} steady-state calls and 0.5 s of calls, after compilation (timed apart). "
+          "Dropping the specular term removes a few dozen equations and a handful of operations per "
+          "pixel and light next to the intersection or rasterization work, so its speed-up is within "
+          "the timing noise of this shared machine (a few percent either way between runs); the "
+          "shadow pass and emitter sampling are whole passes and show clearly.\n\n" + "\n".join(rows)
           + "\n\n**Hidden triangles (raster).** A scene of about 2000 triangles (an icosphere of level 3 "
           "on a gridded floor), alone and with "
           f"{cfg.hidden} small triangles added behind the camera or off screen. Such triangles are "

@@ -48,6 +48,8 @@ def _record(case: str, error: float, tol: float, *, note: str = "") -> None:
 def _write_records():
     yield
     path = os.environ.get("JAXGFX_STABILITY_JSON")
+    if path and os.environ.get("PYTEST_XDIST_WORKER"):  # pytest -n: one file per worker
+        path = f"{path}.{os.environ['PYTEST_XDIST_WORKER']}"
     if path:
         with open(path, "w") as fh:
             json.dump(_RECORDS, fh, indent=1)
@@ -597,9 +599,9 @@ def _furnace_room(max_depth, spp, *, rho=0.999, n=8):
     })
 
 
-_PT_LEAK = pytest.mark.xfail(strict=True, reason="pathtrace: sphere normal (p - c) / r is not "
-                             "renormalised, |d| drifts over ~1000 bounces and 1.6e-4 of the rays "
-                             "per bounce escape the closed sphere (jaxgfx/pathtrace.py _intersect)")
+_PT_LEAK = pytest.mark.xfail(strict=True, reason="pathtrace: the sphere normal (p - c) / r is not "
+                             "renormalised, so direction lengths drift over hundreds of bounces and "
+                             "paths escape the closed sphere (jaxgfx/pathtrace.py, sphere hit normal)")
 
 
 @_PT_LEAK
