@@ -293,7 +293,7 @@ def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, 
             out.append("Not run: `jaxgfx.soft` is not in this checkout.")
     if shadow:
         out.append("\n**A light's position from its shadow** (raster with `smooth_shadows`, point light "
-                   "(cube shadow map), ball on a floor; truth (1, 3, 0.5), start (0.3, 2.5, 1.2): 0.93 away)\n")
+                   "(cube shadow map), ball on a floor; truth (1, 3, 0.5), start (0.3, 2.5, 1.2): 1.11 away)\n")
         if available("shadows"):
             _, row = shadow_case()
             log("  " + " | ".join(row))
