@@ -78,6 +78,12 @@ def test_recovers_material_and_light_through_raytrace(ball):
     np.testing.assert_allclose(np.asarray(res.scene.get("lights[0].position")),
                                res.values["lights[0].position"])
     assert res.seconds >= res.compile_seconds > 0
+    # throw=True: anything but convergence raises, with the result attached (same compiled step)
+    from jaxgfx.fit import FitError
+
+    with pytest.raises(FitError, match="max_steps=2") as info:
+        fit(truth, target, START, max_steps=2, throw=True)
+    assert info.value.result.stopped == "max_steps" and info.value.result.steps == 2
 
 
 # --- Gradients -----------------------------------------------------------------------------------
@@ -120,8 +126,8 @@ def test_robust_residuals_sum_to_rho(loss):
     else:  # Cauchy / Lorentzian
         rho = 0.5 * c**2 * np.log1p((r / c) ** 2)
     with jax.enable_x64(True):
-        rt = np.asarray(_robust(jnp.asarray(r), loss, c))
-        g = np.asarray(jax.vmap(jax.grad(lambda x: _robust(x, loss, c)))(jnp.asarray(r)))
+        rt = np.asarray(jax.jit(lambda x: _robust(x, loss, c))(jnp.asarray(r)))
+        g = np.asarray(jax.jit(jax.vmap(jax.grad(lambda x: _robust(x, loss, c))))(jnp.asarray(r)))
     np.testing.assert_allclose(0.5 * rt**2, rho, rtol=1e-12, atol=1e-18)
     assert np.all(np.sign(rt) == np.sign(r))
     assert np.all(np.isfinite(g)) and abs(g[41] - 1.0) < 1e-12  # slope 1 at r = 0, no NaN
@@ -297,15 +303,16 @@ def test_rotation_matrix_is_rodrigues_with_finite_gradient_at_identity():
         return out
 
     with jax.enable_x64(True):
+        rotation = jax.jit(rotation_matrix)  # one compile instead of one per operation
         for w in ([0.3, -0.4, 0.2], [1e-5, 2e-5, -1e-5], [0.0, 0.0, 0.0], [2.0, 0.5, -1.0]):
-            np.testing.assert_allclose(np.asarray(rotation_matrix(jnp.asarray(w))), rodrigues(np.array(w)),
+            np.testing.assert_allclose(np.asarray(rotation(jnp.asarray(w))), rodrigues(np.array(w)),
                                        atol=1e-12)
-        J = np.asarray(jax.jacfwd(rotation_matrix)(jnp.zeros(3)))
+        J = np.asarray(jax.jit(jax.jacfwd(rotation_matrix))(jnp.zeros(3)))
         # d R / d w_k at 0 is the generator [e_k]x (so d R[2,1] / d w_0 = 1).
         assert np.all(np.isfinite(J)) and abs(J[2, 1, 0] - 1) < 1e-12 and abs(J[1, 2, 0] + 1) < 1e-12
         v = jnp.asarray(np.random.default_rng(0).normal(size=(5, 3)))
         pose = jnp.asarray([0.3, -0.4, 0.2, 0.1, -0.05, 0.1])
-        moved = np.asarray(posed_vertices(v, pose))
+        moved = np.asarray(jax.jit(posed_vertices)(v, pose))
         # rigid: centroid moves by the translation, pairwise distances are kept
         np.testing.assert_allclose(moved.mean(0), np.asarray(v).mean(0) + [0.1, -0.05, 0.1], atol=1e-12)
         d0 = np.linalg.norm(np.asarray(v)[:, None] - np.asarray(v)[None], axis=-1)
@@ -316,14 +323,16 @@ def test_direction_map_is_smooth_at_its_start_even_at_a_pole():
     from jaxgfx.fit import _Param
 
     p = _Param("lights[0].direction", (3,), "direction")
+    value = jax.jit(p.to_value)
+    jac = jax.jit(jax.jacfwd(p.to_value))
     for d0 in ([0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [0.3, -0.4, -1.0]):
         d0 = jnp.asarray(d0) / jnp.linalg.norm(jnp.asarray(d0))
-        np.testing.assert_allclose(np.asarray(p.to_value(jnp.zeros(2), d0)), np.asarray(d0), atol=1e-7)
-        J = np.asarray(jax.jacfwd(lambda z, d0=d0: p.to_value(z, d0))(jnp.zeros(2)))
+        np.testing.assert_allclose(np.asarray(value(jnp.zeros(2), d0)), np.asarray(d0), atol=1e-7)
+        J = np.asarray(jac(jnp.zeros(2), d0))
         # at z = 0 the two columns are the orthonormal tangents: unit, orthogonal, normal to d0
         np.testing.assert_allclose(J.T @ J, np.eye(2), atol=1e-6)
         np.testing.assert_allclose(np.asarray(d0) @ J, [0, 0], atol=1e-6)
-        v = np.asarray(p.to_value(jnp.asarray([3.0, -2.0]), d0))
+        v = np.asarray(value(jnp.asarray([3.0, -2.0]), d0))
         assert abs(np.linalg.norm(v) - 1) < 1e-6
 
 
