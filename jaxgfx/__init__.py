@@ -90,7 +90,10 @@ def __getattr__(name: str):
         import importlib
 
         mod, attr = _LAZY[name]
-        return getattr(importlib.import_module(f".{mod}", __name__), attr)
+        value = getattr(importlib.import_module(f".{mod}", __name__), attr)
+        # Cache it: importing submodule `fit` rebinds `jaxgfx.fit` to the module otherwise.
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'jaxgfx' has no attribute {name!r}")
 
 
