@@ -25,7 +25,7 @@ from .camera import camera_rays, sample_offsets
 from .intersect import closest_hit, occluded, ray_epsilon
 from .scene._types import AmbientLight, DirectionalLight, PointLight, Scene
 from .shading import face_forward, phong, reflect, refract
-from .world import World, flatten
+from .world import World, flatten, scene_terms
 
 __all__ = ["render_raytrace", "trace_ray", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
 
@@ -39,7 +39,7 @@ def _depth(scene: Scene) -> int:
 
 def tree_steps(scene: Scene) -> tuple[int, bool]:
     """``(steps, complete)``: scan length and whether it covers the whole ray tree."""
-    terms = flatten_terms(scene)
+    terms = scene_terms(scene)
     depth = _depth(scene)
     branches = ("mirror" in terms) + ("transmission" in terms)
     if branches == 0 or depth == 1:
@@ -48,12 +48,6 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
         return depth, True
     full = 2**depth - 1
     return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
-
-
-def flatten_terms(scene: Scene) -> frozenset:
-    from .world import scene_terms
-
-    return scene_terms(scene)
 
 
 def _offset(p: Array, n: Array) -> Array:
