@@ -48,9 +48,11 @@ How the work is laid out (what made it fast on a CPU; see docs/pathtrace.md for 
 * Random numbers come from a counter-based integer hash (:mod:`jaxgfx.sampling`), not threefry.
 * :func:`render_progressive` keeps one *lane* per pixel busy: when a lane's path ends it starts
   its pixel's next sample in the same loop iteration (path regeneration), so no lane idles while
-  others finish long paths. :func:`render_pathtrace` traces ``chunk`` samples of every pixel in
-  a fixed-length ``lax.scan`` over bounces instead, which is reverse-differentiable with a fixed
-  key (unbounded depth uses the lanes: ``while_loop`` is not reverse-differentiable).
+  others finish long paths; :func:`render_pathtrace` renders with it too. Its derivatives (and
+  :func:`render_pathtrace_scan`) trace ``chunk`` samples of every pixel in a fixed-length
+  ``lax.scan`` over bounces instead, which is differentiable in both modes with a fixed key
+  (unbounded depth uses the lanes only: a ``while_loop`` has a jvp but no transpose, so it is
+  forward-differentiable only).
 
 Randomness and sums are defined per sample, so every layout gives the same image: sample ``s``
 of pixel ``p`` draws its numbers from ``fold_in(key, s)`` and ``p``, and a pixel's samples are
@@ -60,6 +62,7 @@ summed in sample order, in groups of ``chunk`` (``acc = acc + (x_0 + ... + x_{c-
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -383,7 +386,12 @@ def _geometric_normal(sp: Plan, world: World, h: _Hit, p: V3) -> V3:
     dtype = p.x.dtype
     n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
     for k in range(sp.n_spheres):
-        ns = (p - V3.of(world.sphere_center[k])).scale(1.0 / world.sphere_radius[k])
+        # (p - c) / |p - c|, not (p - c) / r: p carries the rounding of o + t d, and a normal of
+        # length |p - c| / r != 1 gives the next direction that length too, which the unit-d
+        # intersection turns into a hit point off the sphere again: over hundreds of bounces
+        # inside a closed sphere the error grows (|d| drifted to 0.94 in 400 bounces) until
+        # an origin lands outside and the path escapes (tests/test_stability.py, albedo 0.999).
+        ns = _safe_unit(p - V3.of(world.sphere_center[k]))
         n = _sel(h.obj == k, ns, n)
     for k in range(sp.n_planes):
         n = _sel(h.obj == sp.n_spheres + k, V3.of(world.plane_normal[k]), n)
@@ -1124,39 +1132,37 @@ def _split(scene):
     return floats, others, static
 
 
-@jax.custom_vjp
-def _differentiable_render(floats, others, key, meta):
+def _scan_render(floats, others, key, meta):
+    """The bounded-depth estimate as a fixed-length scan over bounces (plain JAX AD)."""
     sp, static = meta.value
     scene = eqx.combine(floats, others, static)
-    return _queue_render(scene, sp, key)
+    acc = jnp.zeros((sp.height, sp.width, 3), scene.dtype)
+    return _accumulate_scan(scene, sp, key, acc, 0, sp.n_chunks)
 
 
-def _render_fwd(floats, others, key, meta):
-    return _differentiable_render(floats, others, key, meta), (floats, others, key, meta)
-
-
-def _render_bwd(res, g):
-    # The forward pass ran the fast queue; the gradient is that of the same estimator (same
-    # per-sample random numbers, same sums) written as a fixed-length scan over bounces, which
-    # reverse-mode AD can go through. Its forward value equals the queue's up to float rounding.
-    floats, others, key, meta = res
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3,))
+def _differentiable_render(floats, others, key, meta):
     sp, static = meta.value
-
-    def scan_render(fl):
-        scene = eqx.combine(fl, others, static)
-        acc = jnp.zeros((sp.height, sp.width, 3), scene.dtype)
-        return _accumulate_scan(scene, sp, key, acc, 0, sp.n_chunks)
-
-    _, vjp = jax.vjp(scan_render, floats)
-    (g_floats,) = vjp(g)
-    return g_floats, None, None, None
+    return _queue_render(eqx.combine(floats, others, static), sp, key)
 
 
-_differentiable_render.defvjp(_render_fwd, _render_bwd)
+@_differentiable_render.defjvp
+def _render_jvp(meta, primals, tangents):
+    # The value is the fast work queue's; the tangent is the forward derivative of the same
+    # estimator (same per-sample random numbers, same sums) written as a fixed-length scan over
+    # bounces, whose value equals the queue's up to float rounding. The tangent is linear in
+    # ``t_floats`` and the scan is transposable, so reverse mode (grad, vjp) transposes it:
+    # forward (jvp, jacfwd) and reverse mode both work. (A while loop's jvp is not
+    # transposable, which is why the queue itself is not differentiated.)
+    floats, others, key = primals
+    t_floats = tangents[0]
+    primal = _differentiable_render(floats, others, key, meta)
+    _, tangent = jax.jvp(lambda fl: _scan_render(fl, others, key, meta), (floats,), (t_floats,))
+    return primal, tangent
 
 
 class _Static(eqx.Module):
-    """Carries non-array data through ``custom_vjp`` as a pytree with no leaves."""
+    """Carries non-array data through ``custom_jvp`` as a pytree with no leaves."""
 
     value: tuple = eqx.field(static=True)
 
@@ -1168,9 +1174,12 @@ def render_pathtrace(
 
     Pure and jittable (:func:`jaxgfx.render` jits it). The forward pass is the work-queue
     renderer (the same image as :func:`render_progressive` with the same key). With bounded
-    ``max_depth`` it is reverse-differentiable in the scene's float leaves with a fixed key:
-    the backward pass re-traces the same samples in a fixed-length ``lax.scan`` over bounces.
-    ``max_depth = -1`` is forward only (Russian roulette needs a ``while_loop``).
+    ``max_depth`` it is differentiable in the scene's float leaves with a fixed key, in both
+    modes (``jax.jvp``/``jacfwd`` and ``jax.grad``/``vjp``): a ``custom_jvp`` whose tangent
+    re-traces the same samples in a fixed-length ``lax.scan`` over bounces (reverse mode
+    transposes that linear tangent). With ``max_depth = -1`` (Russian roulette needs a
+    ``while_loop``) forward mode works through the loop and reverse mode raises JAX's
+    ``while_loop`` error.
 
     Args:
       chunk: samples per group of the canonical sum (a divisor of spp); the default fills
@@ -1179,7 +1188,9 @@ def render_pathtrace(
     sp = plan(scene, chunk=chunk)
     key = _default_key(scene, key)
     if sp.max_depth < 0:
-        img = _queue_render(jax.lax.stop_gradient(scene), sp, key)
+        # Forward mode goes through the queue's while loop itself (jvp of a while loop is
+        # defined; its transpose is not, so reverse mode raises JAX's while_loop error).
+        img = _queue_render(scene, sp, key)
     else:
         floats, others, static = _split(scene)
         img = _differentiable_render(floats, others, key, _Static((sp, static)))
