@@ -14,8 +14,12 @@ shared vertices included. Two details make it hold in floating point:
 
 - an edge function is computed from the edge's endpoints in a canonical (lexicographic) order
   and then negated as needed, so two triangles sharing an edge get exactly opposite values;
-- the depth ``z/w``, affine in screen space, is ``Z0 + dZ/dX (X - X0) + dZ/dY (Y - Y0)``, so a
-  triangle of constant depth gives exactly that depth and exact ties can go to the lower index.
+- the z-buffer compares clip-space ``z`` at the sample (:func:`depth_key`), the perspective-
+  correct interpolation of the corners' ``z_c``, written relative to corner 0 so that a triangle
+  of constant depth gives exactly that depth and exact ties can go to the lower index. (NDC
+  ``z/w`` orders fragments the same way but has no float32 precision left far from the near
+  plane; :func:`coverage_depth` still gives it, from the depth plane ``Z0 + dZ/dX (X - X0) +
+  dZ/dY (Y - Y0)``, affine in screen space.)
 
 Everything is recomputed per (triangle, pixel) pair from the triangle's clip coordinates: on a
 CPU that is cheaper than materialising a setup table per triangle, and it keeps the whole test
@@ -29,7 +33,7 @@ from jaxtyping import Array, Float, Int
 
 from ._clip import NearPolygon, near_polygon
 
-__all__ = ["coverage_depth", "bounding_boxes", "edge_setup", "polygon_drawn"]
+__all__ = ["coverage_depth", "coverage_key", "depth_key", "bounding_boxes", "edge_setup", "polygon_drawn"]
 
 
 def _cross(dx, dy, qx, qy):
@@ -97,6 +101,67 @@ def coverage_depth(
     depth = z0 + gx * (px - x0) + gy * (py - y0)
     # Far plane: GPUs clip z/w > 1 away; the near plane was clipped geometrically.
     return jnp.where(inside & (depth <= 1), depth, jnp.inf)
+
+
+def _covered(tri, px, py, *, height, width, cull_backfaces):
+    """The top-left coverage test of the sample ``(px, py)`` alone (no depth)."""
+    poly = near_polygon(tri, height=height, width=width)
+    edges, area2 = edge_setup(poly)
+    det = _depth_plane(poly)[-1]
+    inside = polygon_drawn(poly, area2, det, cull_backfaces=cull_backfaces)
+    for ux, uy, dx, dy, sign, top_left, valid in edges:
+        ef = sign * _cross(dx, dy, px - ux, py - uy)
+        inside = inside & ((ef > 0) | ((ef == 0) & top_left) | ~valid)
+    return inside
+
+
+def depth_key(
+    tri: Float[Array, "*B 3 4"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
+    height: int, width: int,
+) -> tuple[Float[Array, "*B"], Float[Array, "*B"]]:
+    """``(z_c, w_c)``: clip-space ``z`` and ``w`` of the triangle's point seen at pixel ``(px, py)``.
+
+    The z-buffer compares ``z_c`` instead of NDC ``z_c / w_c``. For the kit's projections both
+    grow with the distance along a pixel's ray (perspective: ``z_c = a w - b`` with ``a, b > 0``
+    and NDC ``a - b / w``; orthographic: ``w = 1``), so the nearest fragment is the same, but
+    ``z_c`` is affine in view depth and keeps float32's relative precision at every distance,
+    whereas NDC z crowds every depth beyond a few ``near`` against 1: at near/far = 1e-4/1e6,
+    depths 100 and 100.5 have NDC z ``1 - 2e-6`` and ``1 - 1.99e-6``, 1e-8 apart, under half an
+    ulp of 1 (6e-8), while their ``z_c`` differ by 0.5.
+
+    The point's clip coordinates are the perspective-correct interpolation of the corners',
+    with Olano and Greer's (1997) homogeneous barycentrics (as :func:`perspective_barycentrics`,
+    no divide by w, valid for triangles cut by the near plane). It is written as
+    ``z_0 + sum_k b_k (z_k - z_0)`` so that a triangle of constant ``z_c`` gives exactly that
+    value: coplanar overlaps at one depth tie exactly and go to the lower index.
+    """
+    x = px * (2.0 / width) - 1.0
+    y = 1.0 - py * (2.0 / height)
+    a = [tri[..., k, 0] - x * tri[..., k, 3] for k in range(3)]
+    b = [tri[..., k, 1] - y * tri[..., k, 3] for k in range(3)]
+    lam = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    s = lam[0] + lam[1] + lam[2]
+    s = jnp.where(s == 0, 1.0, s)  # degenerate: not drawn (polygon_drawn), keep it finite
+
+    def at(c):
+        v0 = tri[..., 0, c]
+        return v0 + (lam[1] * (tri[..., 1, c] - v0) + lam[2] * (tri[..., 2, c] - v0)) / s
+
+    return at(2), at(3)
+
+
+def coverage_key(
+    tri: Float[Array, "*B 3 4"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
+    height: int, width: int, cull_backfaces: bool = False,
+) -> Float[Array, "*B"]:
+    """The z-buffer key :func:`depth_key` ``z_c`` of a covered sample, ``+inf`` if not covered.
+
+    Covered: inside by the top-left rule and not beyond the far plane (``z_c <= w_c``, i.e.
+    NDC z <= 1, since ``w_c > 0`` in front of the near plane). Elementwise over leading dims.
+    """
+    inside = _covered(tri, px, py, height=height, width=width, cull_backfaces=cull_backfaces)
+    zc, wc = depth_key(tri, px, py, height=height, width=width)
+    return jnp.where(inside & (zc <= wc), zc, jnp.inf)
 
 
 def bounding_boxes(

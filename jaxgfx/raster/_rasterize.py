@@ -6,7 +6,10 @@ The stages of lecture notes 3.2 after the vertex shader:
 2. coverage of pixel centres by the clipped polygon with the top-left rule (``_coverage``);
 3. the z-buffer (lecture notes Algorithm 1, with the nearest fragment winning): binned by
    triangle size (``_bins``), each chunk of pairs merged with two scatter-min passes, depth then
-   triangle index, so ties go to the lower index exactly;
+   triangle index, so ties go to the lower index exactly. The depth compared is clip-space
+   ``z`` (``_coverage.depth_key``), not NDC ``z/w``: the same order, but float32 keeps it apart
+   at any near/far ratio (NDC z cannot tell 100 from 100.5 at near/far = 1e-4/1e6). The
+   fragments still return NDC depth, as SCENES.md documents;
 4. perspective-correct barycentrics of each pixel's winner with respect to the *original*
    triangle, from its homogeneous 2D coordinates (Olano and Greer 1997): no divide by w, so they
    are right for triangles that cross the near plane too, and differentiable in ``clip``.
@@ -25,7 +28,7 @@ from jaxtyping import Array, Float, Int
 
 from .._safe import safe_div
 from ._bins import DEFAULT_BUDGET, sweep
-from ._coverage import bounding_boxes, coverage_depth
+from ._coverage import bounding_boxes, coverage_key
 from ._fragments import Fragments
 
 __all__ = ["rasterize", "overdraw", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
@@ -110,8 +113,8 @@ def _visible_triangles(
         py = i.astype(tri.dtype) + 0.5
         if offsets is not None:
             px, py = px + off_x[pix], py + off_y[pix]
-        depth = coverage_depth(tri[t], px, py, height=height, width=width,
-                               cull_backfaces=cull_backfaces)
+        depth = coverage_key(tri[t], px, py, height=height, width=width,
+                             cull_backfaces=cull_backfaces)
         depth = jnp.where(valid, depth, jnp.inf)
         ok = depth < jnp.inf
         pix = jnp.where(ok, pix, n_pix)
@@ -202,8 +205,8 @@ def overdraw(
     boxes = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces)
 
     def body(count, t, i, j, valid):
-        depth = coverage_depth(tri[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5,
-                               height=height, width=width, cull_backfaces=cull_backfaces)
+        depth = coverage_key(tri[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5,
+                             height=height, width=width, cull_backfaces=cull_backfaces)
         hit = valid & (depth < jnp.inf)
         return count.at[jnp.where(hit, i * width + j, n_pix)].add(1)
 
