@@ -50,11 +50,14 @@ __all__ = [
     "cost_analysis",
     "time_render",
     "time_callable",
+    "PairTiming",
+    "time_pair",
     "Measurement",
     "measure",
     "LeaveOutCase",
     "cases",
     "hidden_triangles",
+    "shading_scene",
 ]
 
 
@@ -220,6 +223,65 @@ def time_render(scene: Scene, *, key: PRNGKeyArray | int | None = None, repeats:
 
 
 @dataclass(frozen=True)
+class PairTiming:
+    """Two programs timed against each other in the same run, interleaved (:func:`time_pair`).
+
+    ``ratio`` is ``a_s / b_s`` (best against best); ``ratio_lo`` and ``ratio_hi`` are the lowest
+    and highest of the per-round ratios ``a_i / b_i``, where round ``i`` timed ``a`` and ``b`` back
+    to back: a slow neighbour slows both calls of a round alike, so the spread of the per-round
+    ratios is the spread the comparison has on this machine."""
+
+    a_s: float  # best (minimum) time of one call of a
+    b_s: float  # best time of one call of b
+    ratio: float  # a_s / b_s
+    ratio_lo: float  # lowest per-round a_i / b_i
+    ratio_hi: float  # highest per-round a_i / b_i
+    ratio_median: float  # median per-round a_i / b_i
+    rounds: int
+    calls: int  # calls of each program per timed sample (fast programs are timed in batches)
+
+    @property
+    def spread(self) -> str:
+        return f"{self.ratio_lo:.3g}-{self.ratio_hi:.3g}"
+
+
+def _sample(f: Callable, calls: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        out = f()
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / calls
+
+
+def time_pair(a: Callable, b: Callable, *, rounds: int = 7, min_sample_s: float = 0.02,
+              max_calls: int = 1000) -> PairTiming:
+    """Time two zero-argument callables (compiled programs with their arguments bound) against
+    each other: ``rounds`` rounds, each timing ``a`` and ``b`` back to back, the order alternating
+    between rounds so that neither always runs first. A program faster than ``min_sample_s`` is
+    called ``calls`` times per sample (the same count for both, chosen from a warm-up call of
+    each) so that a sample is long against the clock's resolution and the call overhead.
+
+    Returns best-against-best and the range of the per-round ratios (see :class:`PairTiming`)."""
+    if rounds < 1:
+        raise ValueError(f"rounds: expected at least 1, got {rounds}")
+    warm = min(_sample(a, 1), _sample(b, 1))  # also the warm-up call of each
+    calls = int(min(max_calls, max(1, np.ceil(min_sample_s / max(warm, 1e-9)))))
+    ta, tb = [], []
+    for i in range(rounds):
+        if i % 2 == 0:
+            ta.append(_sample(a, calls))
+            tb.append(_sample(b, calls))
+        else:
+            tb.append(_sample(b, calls))
+            ta.append(_sample(a, calls))
+    ta, tb = np.asarray(ta), np.asarray(tb)
+    per_round = ta / tb
+    return PairTiming(a_s=float(ta.min()), b_s=float(tb.min()), ratio=float(ta.min() / tb.min()),
+                      ratio_lo=float(per_round.min()), ratio_hi=float(per_round.max()),
+                      ratio_median=float(np.median(per_round)), rounds=rounds, calls=calls)
+
+
+@dataclass(frozen=True)
 class Measurement:
     size: ProgramSize  # equations (and HLO ops of the same lowering)
     timing: Timing
@@ -290,21 +352,52 @@ def _emitter_scenes(size: int, spp: int):
     return on, off
 
 
-def cases(*, size: int = 32, spp: int = 4) -> list[LeaveOutCase]:
-    """The leave-out cases of issue 9 at ``size`` x ``size`` pixels (``spp`` for pathtrace)."""
+def shading_scene(method: str, size: int, *, specular: bool = True, lights: int = 8) -> Scene:
+    """A scene whose render time is mostly shading: the camera looks straight down at a bounded
+    plane (two triangles for the raster) that fills the whole image, lit by ``lights`` point
+    lights without shadows, so every pixel evaluates the Phong model ``lights`` times; with
+    ``specular`` the plane's material has a specular colour (shininess 40), else none."""
+    from .scene import load_scene
+
+    if lights < 1:
+        raise ValueError(f"lights: expected at least one light, got {lights}")
+    ring = [(2.0 * np.cos(2 * np.pi * k / lights), 1.0 + 0.25 * (k % 3), 2.0 * np.sin(2 * np.pi * k / lights))
+            for k in range(lights)]
+    material = {"ambient": [0.2, 0.2, 0.2], "diffuse": [0.5, 0.5, 0.5], "shininess": 40.0,
+                "specular": [0.5, 0.5, 0.5] if specular else [0.0, 0.0, 0.0]}
+    return load_scene({
+        "render": {"method": method, "width": size, "height": size, "background": [0, 0, 0]},
+        # Straight down (up is -z so that it is not parallel to the view direction).
+        "camera": {"position": [0, 5, 0], "target": [0, 0, 0], "up": [0, 0, -1], "fov_y": 40.0},
+        "lights": [{"type": "point", "position": list(p), "color": [0.2, 0.2, 0.2]} for p in ring]
+                  + [{"type": "ambient", "color": [0.1, 0.1, 0.1]}],
+        "materials": {"floor": material},
+        # Half-extent 3 > 5 tan(20 deg) = 1.82, the half-width of the view at the plane.
+        "objects": [{"type": "plane", "point": [0, 0, 0], "normal": [0, 1, 0], "tangent": [1, 0, 0],
+                     "size": 3.0, "material": "floor"}],
+    })
+
+
+def cases(*, size: int = 32, spp: int = 4, shading_size: int | None = None) -> list[LeaveOutCase]:
+    """The leave-out cases of issue 9 at ``size`` x ``size`` pixels (``spp`` for pathtrace; the
+    specular cases at ``shading_size``, default ``size``).
+
+    Shadows: the default scene with its point light casting shadows or not. Specular: the
+    shading-bound :func:`shading_scene` (eight lights over a plane that fills the image), where
+    the specular term is a visible part of the time; in the default scene it is a few operations
+    per pixel next to the intersection or rasterization work and its saving is below the timing
+    noise. Emitters: the path tracer's sphere-on-floor, lit by its emissive sphere or by a point
+    light in its place."""
     out = []
     for method in ("raytrace", "raster"):
         out.append(LeaveOutCase(
             f"shadows ({method})", "no shadow-casting light: no shadow pass",
             _default(method, size, lights=_default_lights(True)),
             _default(method, size, lights=_default_lights(False))))
-        # Without shadows, so that shading is a visible part of the time (the raster's shadow
-        # pass would otherwise dwarf the specular term).
-        no_shadow = _default_lights(False)
         out.append(LeaveOutCase(
             f"specular ({method})", "no specular colour in any material: no specular term",
-            _default(method, size, lights=no_shadow),
-            _default(method, size, lights=no_shadow, materials={"plastic": {"specular": [0, 0, 0]}})))
+            shading_scene(method, shading_size or size, specular=True),
+            shading_scene(method, shading_size or size, specular=False)))
     on, off = _emitter_scenes(size, spp)
     out.append(LeaveOutCase("emitters (pathtrace)", "no emissive object: no emitter sampling", on, off))
     return out

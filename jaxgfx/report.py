@@ -91,7 +91,12 @@ class Curve:
         return loglog_slope(self.values, self.errors)
 
 
-_PROGRAMS: dict = {}  # (tree structure, leaf shapes and dtypes) -> (compiled, compile_s, hlo_ops)
+_PROGRAMS: dict = {}  # (tree structure, leaf shapes and dtypes, options) -> (compiled, compile_s, hlo_ops)
+_COMPILER_OPTIONS: dict = {}  # XLA options of every compilation of this run (``--tiny``: optimisation off)
+
+
+def _compile(lowered):
+    return lowered.compile(compiler_options=dict(_COMPILER_OPTIONS)) if _COMPILER_OPTIONS else lowered.compile()
 
 
 class _Program:
@@ -108,12 +113,13 @@ class _Program:
         self.dynamic, self.key = dynamic, key
         leaves = jax.tree_util.tree_leaves((dynamic, key))
         cache_key = (jax.tree_util.tree_structure(scene), scene.dtype,
-                     tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves))
+                     tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves),
+                     tuple(sorted(_COMPILER_OPTIONS.items())))
         if cache_key not in _PROGRAMS:
             lowered = jax.jit(f).lower(dynamic, key)
             hlo = int(sum(_count_hlo(lowered.as_text()).values()))
             t0 = time.perf_counter()
-            compiled = lowered.compile()
+            compiled = _compile(lowered)
             _PROGRAMS[cache_key] = (compiled, time.perf_counter() - t0, hlo)
         self.compiled, self.compile_s, self.hlo_ops = _PROGRAMS[cache_key]
 
@@ -127,6 +133,11 @@ class _Program:
     def warm(self):
         self()
         return self
+
+    def bound(self) -> Callable:
+        """A zero-argument call of the compiled program with this scene's arrays (for timing)."""
+        compiled, dynamic, key = self.compiled, self.dynamic, self.key
+        return lambda: compiled(dynamic, key)
 
     def best(self, repeats: int, *, min_seconds: float = 0.5, max_calls: int = 100, **kw):
         """The image and the best (minimum) of at least ``repeats`` timed calls, repeated until
@@ -156,9 +167,15 @@ def _batched_mean(program: _Program, key, n_batches: int, checkpoints, on_checkp
 # Configuration
 
 
+# A fast subset of tests/test_stability.py for --quick and --tiny: the shading-level cases (no
+# render program is compiled), a few seconds instead of the suite's minutes.
+QUICK_STABILITY = "shininess or tangent_plane_shading"
+MODES = ("full", "quick", "tiny")
+
+
 @dataclass(frozen=True)
 class Config:
-    quick: bool
+    mode: str  # "full", "quick" (small sizes) or "tiny" (smallest, XLA optimisation off: tests)
     size: int  # image side of most sections
     mc_size: int
     mc_batch_spp: int
@@ -174,36 +191,79 @@ class Config:
     leaveout_size: int
     shadow_size: int
     repeats: int
+    estimators: tuple = ("uniform", "cosine", "brdf", "nee", "mis")
+    precision_methods: tuple = ("raytrace", "raster")
+    leaveout_cases: tuple | None = None  # names of jaxgfx.leaveout.cases to run (None: all)
+    shading_size: int = 32  # image side of the shading-bound specular leave-out cases
+    rounds: int = 5  # interleaved rounds of each leave-out timing pair
+    stability_k: str | None = None  # pytest -k expression for the stability suite (None: all)
+    compiler_options: tuple = ()  # XLA compiler options, (name, value) pairs
+    min_seconds: float = 0.5  # each best-of timing keeps calling until this much time is spent
+
+    @property
+    def quick(self) -> bool:
+        return self.mode != "full"
 
 
-def config(quick: bool) -> Config:
-    if quick:
-        return Config(quick=True, size=16, mc_size=16, mc_batch_spp=4, mc_spp=(4, 8, 16), mc_ref_spp=64,
-                      aa_spp=(1, 4, 16), aa_ref_spp=64, soft_values=(1e-3, 1e-5, 1e-7),
-                      shadow_sweeps=((1, (16, 32)),), levels=(0, 1, 2), hidden=2000,
-                      hidden_sizes=(16,), leaveout_size=16, shadow_size=16, repeats=1)
-    return Config(quick=False, size=32, mc_size=32, mc_batch_spp=16, mc_spp=(16, 32, 64, 128, 256, 512),
-                  mc_ref_spp=4096, aa_spp=(1, 4, 8, 16, 32, 64), aa_ref_spp=1024,
-                  soft_values=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9),
-                  shadow_sweeps=((1, (64, 128, 256, 512, 1024)), (3, (64, 256, 1024))), levels=(1, 2, 3, 4, 5),
-                  hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, shadow_size=64, repeats=3)
+_TINY_XLA = (("xla_backend_optimization_level", 0), ("xla_llvm_disable_expensive_passes", True))
+
+
+def config(mode: str | bool = "full", *, stability_k: str | None = None) -> Config:
+    """The sizes of a run: ``"full"`` (docs/report.md), ``"quick"`` (small sizes, every case,
+    a fast stability subset) or ``"tiny"`` (the smallest that still gives every table, plot and
+    slope: a subset of estimators and cases, programs compiled without XLA optimisation: for
+    tests of the report itself; its numbers mean nothing). ``True``/``False`` mean quick/full.
+    ``stability_k`` overrides the pytest ``-k`` selection of the stability suite."""
+    if isinstance(mode, bool):
+        mode = "quick" if mode else "full"
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if mode == "tiny":
+        cfg = Config(mode="tiny", size=8, mc_size=8, mc_batch_spp=4, mc_spp=(4, 8, 16), mc_ref_spp=64,
+                     aa_spp=(4, 8, 16), aa_ref_spp=64, soft_values=(1e-3, 1e-5), shadow_sweeps=((1, (4, 8)),),
+                     # Level 4 is the default scene's own: its program is soft's hard reference too.
+                     levels=(1, 4), hidden=200, hidden_sizes=(8,), leaveout_size=8, shadow_size=8, repeats=1,
+                     estimators=("cosine",), precision_methods=("raytrace",),
+                     leaveout_cases=("shadows (raytrace)", "specular (raytrace)"), shading_size=8, rounds=3,
+                     stability_k=QUICK_STABILITY, compiler_options=_TINY_XLA, min_seconds=0.0)
+    elif mode == "quick":
+        cfg = Config(mode="quick", size=16, mc_size=16, mc_batch_spp=4, mc_spp=(4, 8, 16), mc_ref_spp=64,
+                     aa_spp=(1, 4, 16), aa_ref_spp=64, soft_values=(1e-3, 1e-5, 1e-7),
+                     shadow_sweeps=((1, (16, 32)),), levels=(0, 1, 2), hidden=2000,
+                     hidden_sizes=(16,), leaveout_size=16, shadow_size=16, repeats=1, shading_size=32,
+                     rounds=3, stability_k=QUICK_STABILITY)
+    else:
+        cfg = Config(mode="full", size=32, mc_size=32, mc_batch_spp=16, mc_spp=(16, 32, 64, 128, 256, 512),
+                     mc_ref_spp=4096, aa_spp=(1, 4, 8, 16, 32, 64), aa_ref_spp=1024,
+                     soft_values=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9),
+                     shadow_sweeps=((1, (64, 128, 256, 512, 1024)), (3, (64, 256, 1024))), levels=(1, 2, 3, 4, 5),
+                     hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, shadow_size=64, repeats=3,
+                     shading_size=256, rounds=9)
+    if stability_k is not None:
+        cfg = dataclasses.replace(cfg, stability_k=stability_k or None)
+    return cfg
 
 
 class _Progress:
-    """Step messages of one section: to a tqdm bar, to a queue (worker processes), or nowhere."""
+    """One progress bar per section (tqdm on stderr): its steps, and what is running now."""
 
-    def __init__(self, total: int = 0, enabled: bool = False, queue=None, section: str = ""):
-        self.bar, self.queue, self.section = None, queue, section
-        if enabled and queue is None:
+    def __init__(self, total: int = 0, enabled: bool = False, section: str = ""):
+        self.bar, self.section = None, section
+        if enabled:
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=total, unit="step", desc="report", file=sys.stderr)
+            self.bar = tqdm(total=total, unit="step", desc=f"{section:<12}", file=sys.stderr,
+                            bar_format="{desc} {bar:20} {n_fmt}/{total_fmt} [{elapsed}]{postfix}")
+
+    def running(self, what: str):
+        """Say what the section is doing now (before a long step)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(what[:48])
 
     def step(self, what: str, n: int = 1):
-        if self.queue is not None:
-            self.queue.put((self.section, what, n))
-        elif self.bar is not None:
-            self.bar.set_postfix_str(what[:40])
+        """One step done (``what``)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(what[:48])
             self.bar.update(n)
 
     def close(self):
@@ -246,6 +306,13 @@ def _figure(path: Path, curves: list[Curve], *, xlabel: str, ylabel: str = "rela
     fig.savefig(path)
     plt.close(fig)
     return path.name
+
+
+_IMG_LINK = ["img"]  # how the Markdown file links to the image folder (set by run_sections)
+
+
+def _link(name: str) -> str:
+    return f"{_IMG_LINK[0]}/{name}" if _IMG_LINK[0] else name
 
 
 def _fmt(x, digits=3) -> str:
@@ -294,29 +361,36 @@ def _default_no_shadows(size: int, method: str, **render):
 def section_montecarlo(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     from .scene._types import ESTIMATORS
 
+    unknown = [e for e in cfg.estimators if e not in ESTIMATORS]
+    if unknown:
+        raise ValueError(f"estimators: unknown {unknown}; expected some of {ESTIMATORS}")
     n = cfg.mc_size
     key = jax.random.key(2024)
     ref_key = jax.random.key(7)  # independent of the sweep's samples
+    ref_est = "mis" if "mis" in cfg.estimators else ("nee" if "nee" in cfg.estimators else cfg.estimators[-1])
     programs = {}
-    for est in ESTIMATORS:
+    for est in cfg.estimators:
+        bar.running(f"compiling pathtrace ({est})")
         programs[est] = _Program(_load("sphere-on-floor", width=n, height=n, spp=cfg.mc_batch_spp,
                                        estimator=est)).warm()
         bar.step(f"compile pathtrace {est}")
     ref_batches = cfg.mc_ref_spp // cfg.mc_batch_spp
-    ref, ref_s = _batched_mean(programs["mis"], ref_key, ref_batches, set(), None)
+    bar.running(f"reference: {cfg.mc_ref_spp} spp ({ref_est})")
+    ref, ref_s = _batched_mean(programs[ref_est], ref_key, ref_batches, set(), None)
     bar.step("reference")
     curves = []
     checkpoints = {s // cfg.mc_batch_spp: s for s in cfg.mc_spp}
-    for est in ESTIMATORS:
+    for est in cfg.estimators:
         c = Curve(est, "spp", compile_s=programs[est].compile_s)
+        bar.running(f"sweep {est} to {max(cfg.mc_spp)} spp")
         _batched_mean(programs[est], key, max(checkpoints), set(checkpoints),
                       lambda img, b, t, c=c: c.add(checkpoints[b], relative_rmse(img, ref), t))
         curves.append(c)
         bar.step(f"sweep {est}")
     fig = _figure(img_dir / "report_montecarlo.png", curves, xlabel="run time (s)",
-                  title=f"path tracing, sphere-on-floor {n}x{n}, vs {cfg.mc_ref_spp} spp (mis)")
+                  title=f"path tracing, sphere-on-floor {n}x{n}, vs {cfg.mc_ref_spp} spp ({ref_est})")
     md = (f"Scene `sphere-on-floor` at {n}x{n} (an emissive sphere is the only light), max_depth 8. "
-          f"Reference: the `mis` estimator at {cfg.mc_ref_spp} spp with other random numbers "
+          f"Reference: the `{ref_est}` estimator at {cfg.mc_ref_spp} spp with other random numbers "
           f"({ref_s:.1f} s). Each estimator is one compiled program of {cfg.mc_batch_spp} spp; higher "
           "counts average independent batches, so the time column is the time those samples took. "
           "An unbiased estimator's error falls as spp^-1/2, i.e. slope -0.5 against time at a fixed "
@@ -327,7 +401,7 @@ def section_montecarlo(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "sampling *is* cosine sampling (same numbers, the same errors), and a BRDF-sampled ray "
           "hits the lamp so rarely that `mis` differs from `nee` only in a few pixels (their errors "
           "agree to three digits); `mis` pays off on glossy surfaces and large lights.\n\n"
-          f"![montecarlo]({'img/' + fig})\n\n" + _slope_table(curves, "spp", "-0.5") + "\n\n"
+          f"![montecarlo]({_link(fig)})\n\n" + _slope_table(curves, "spp", "-0.5") + "\n\n"
           + _curve_table(curves, "spp"))
     return Section("montecarlo", "Monte Carlo estimators: error against samples and time", md, fig)
 
@@ -336,6 +410,7 @@ def section_antialias(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     n = cfg.size
     scene_of = lambda spp: _load("default", width=n, height=n, spp=spp)  # noqa: E731
     batch = 4
+    bar.running("compiling raytrace (spp 4)")
     prog = _Program(scene_of(batch)).warm()
     bar.step("compile raytrace spp 4")
     ref, ref_s = _batched_mean(prog, jax.random.key(99), cfg.aa_ref_spp // batch, set(), None)
@@ -356,17 +431,19 @@ def section_antialias(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "others average batches of 4 stratified samples. Edges are step functions of the sample "
           "position, so the error of a pixel on an edge falls like a Monte Carlo estimate of its "
           "coverage (slope -0.5; stratification helps towards -0.75 inside a batch only).\n\n"
-          f"![antialias]({'img/' + fig})\n\n" + _slope_table([c], "spp", "-0.5 (stratified: steeper)")
+          f"![antialias]({_link(fig)})\n\n" + _slope_table([c], "spp", "-0.5 (stratified: steeper)")
           + "\n\n" + _curve_table([c], "spp"))
     return Section("antialias", "Ray-traced antialiasing: error against spp and time", md, fig)
 
 
 def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     n = cfg.size
+    bar.running("compiling raster (hard reference)")
     hard = _Program(_default_no_shadows(n, "raster")).warm()
     ref, ref_t = hard()
     bar.step("compile raster")
     soft_scene = _default_no_shadows(n, "soft")
+    bar.running("compiling soft")
     prog = _Program(soft_scene).warm()
     bar.step("compile soft")
     fixed = 1e-9
@@ -376,7 +453,7 @@ def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
         c = Curve(name, name.split()[0], compile_s=prog.compile_s)
         for v in cfg.soft_values:
             sc = soft_scene.with_value(path, jnp.float32(v)).with_value(other, jnp.float32(fixed))
-            img, best = prog.best(cfg.repeats, scene=sc)
+            img, best = prog.best(cfg.repeats, min_seconds=cfg.min_seconds, scene=sc)
             c.add(v, relative_rmse(img, ref), best)
         curves.append(c)
         bar.step(f"sweep {name}")
@@ -389,7 +466,7 @@ def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "The error is dominated by silhouette pixels for sigma and by the depth blend of the "
           "sphere with the floor behind it for gamma; both vanish as the parameter goes to 0, "
           "where the soft image becomes the hard one.\n\n"
-          f"![soft]({'img/' + fig})\n\n" + _slope_table(curves, "parameter", "> 0 (error falls with the parameter)")
+          f"![soft]({_link(fig)})\n\n" + _slope_table(curves, "parameter", "> 0 (error falls with the parameter)")
           + "\n\n" + _curve_table(curves, "value"))
     return Section("soft", "Soft rasterizer: sigma and gamma against the hard image", md, fig)
 
@@ -419,7 +496,7 @@ def _shadow_program(scene):
         return vis_map, p, n, frags.mask, positions[faces]
 
     t0 = time.perf_counter()
-    compiled = jax.jit(f).lower(dynamic).compile()
+    compiled = _compile(jax.jit(f).lower(dynamic))
     return compiled, dynamic, time.perf_counter() - t0
 
 
@@ -460,6 +537,7 @@ def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     for pcf, sizes in cfg.shadow_sweeps:
         c = Curve(f"pcf {pcf}", "shadow_map_size")
         for size in sizes:
+            bar.running(f"shadow map {size} pcf {pcf}: compiling")
             scene = _load("default", method="raster", width=n, height=n, shadow_map_size=size, pcf=pcf)
             compiled, dynamic, comp_s = _shadow_program(scene)
             jax.block_until_ready(compiled(dynamic))
@@ -492,13 +570,14 @@ def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "filtering averages pcf x pcf texels: it turns the staircase of a hard edge into a ramp "
           "pcf texels wide, which looks better but is farther from the exact hard shadow, hence the "
           "larger error of pcf 3 at every size.\n\n"
-          f"![shadows]({'img/' + fig})\n\n" + _slope_table(curves, "size", "-1 (vs size)")
+          f"![shadows]({_link(fig)})\n\n" + _slope_table(curves, "size", "-1 (vs size)")
           + "\n\n" + _curve_table(curves, "map size", "mean abs visibility error"))
     return Section("shadows", "Shadow maps: size and PCF against exact shadows", md, fig)
 
 
 def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     n = cfg.size
+    bar.running("compiling raytrace (analytic sphere)")
     ref_prog = _Program(_default_no_shadows(n, "raytrace")).warm()
     ref, ref_t = ref_prog()
     bar.step("raytrace reference")
@@ -511,8 +590,9 @@ def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
         # default.toml gives its sphere its own level (4); set that field to the level swept.
         scene = eqx.tree_at(lambda s: s.objects, scene, tuple(
             dataclasses.replace(o, tessellation=level) if isinstance(o, Sphere) else o for o in scene.objects))
+        bar.running(f"level {level}: compiling raster")
         prog = _Program(scene).warm()
-        img, best = prog.best(cfg.repeats)
+        img, best = prog.best(cfg.repeats, min_seconds=cfg.min_seconds)
         c.add(20 * 4**level, relative_rmse(img, ref), best)
         rows.append((level, 20 * 4**level, prog.compile_s))
         bar.step(f"level {level}")
@@ -529,7 +609,7 @@ def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "pixel centres (levels 1 to 3), then of the interpolated normals only (levels 4 and 5), so "
           "the curve falls in steps rather than along a line. The run time barely moves: the "
           f"per-pixel work dominates {n}x{n}.\n\n"
-          f"![tessellation]({'img/' + fig})\n\n" + _slope_table([c], "triangles", "-1 vs triangles")
+          f"![tessellation]({_link(fig)})\n\n" + _slope_table([c], "triangles", "-1 vs triangles")
           + "\n\n" + _curve_table([c], "sphere triangles")
           + "\n\n| level | sphere triangles | compile (s) |\n|---:|---:|---:|\n" + tri_rows)
     return Section("tessellation", "Tessellation level against the analytic sphere", md, fig)
@@ -538,16 +618,17 @@ def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
 def section_precision(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     n = cfg.size
     rows = []
-    for method in ("raytrace", "raster"):
+    for method in cfg.precision_methods:
+        bar.running(f"{method} float32 and float64")
         p32 = _Program(_load("default", method=method, width=n, height=n)).warm()
-        img32, t32 = p32.best(cfg.repeats)
+        img32, t32 = p32.best(cfg.repeats, min_seconds=cfg.min_seconds)
         with jax.enable_x64(True):
             from .scene import load_scene
 
             s64 = load_scene("default", dtype=jnp.float64,
                              overrides={"render": {"method": method, "width": n, "height": n}})
             p64 = _Program(s64).warm()
-            img64, t64 = p64.best(cfg.repeats)
+            img64, t64 = p64.best(cfg.repeats, min_seconds=cfg.min_seconds)
         rows.append((method, float(np.max(np.abs(img32 - img64))), relative_rmse(img32, img64), t32, t64,
                      p32.compile_s, p64.compile_s))
         bar.step(f"precision {method}")
@@ -565,37 +646,69 @@ def section_precision(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
 
 
 class _StabilityRun:
-    """``tests/test_stability.py`` in a pytest subprocess, started early so that it runs while
-    the timed sections run (its own wall time is reported; it times nothing itself)."""
+    """``tests/test_stability.py`` (all of it, or the tests selected by ``-k``) in a pytest
+    subprocess, started first so that it runs while the timed sections run (its own wall time is
+    reported; it times nothing itself)."""
 
-    def __init__(self):
+    def __init__(self, k: str | None = None):
         self.tests = Path(__file__).resolve().parent.parent / "tests" / "test_stability.py"
-        self.proc = None
+        self.k, self.proc = k, None
         if self.tests.exists():
             self.tmp = tempfile.TemporaryDirectory()
             self.out = Path(self.tmp.name) / "stability.json"
-            env = dict(os.environ, JAXGFX_STABILITY_JSON=str(self.out),
-                       JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+            self.log = open(Path(self.tmp.name) / "pytest.txt", "w+")  # noqa: SIM115 - read at the end
+            # A clean pytest environment: under an outer pytest-xdist worker the suite would
+            # otherwise write its records to a per-worker file name.
+            env = {k_: v for k_, v in os.environ.items() if not k_.startswith("PYTEST_")}
+            env.update(JAXGFX_STABILITY_JSON=str(self.out), JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+            cmd = [sys.executable, "-m", "pytest", str(self.tests), "-rA", "-p", "no:cacheprovider"]
+            if k:
+                cmd += ["-k", k]
             self.t0 = time.perf_counter()
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "pytest", str(self.tests), "-rA", "-p", "no:cacheprovider"],
-                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                cwd=self.tests.parent.parent)
+            self.t1 = None  # when pytest exited (a watcher thread notes it)
+            self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, text=True, env=env,
+                                         cwd=self.tests.parent.parent)
+            import threading
+
+            def watch():
+                self.proc.wait()
+                self.t1 = time.perf_counter()
+
+            threading.Thread(target=watch, daemon=True).start()
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of the pytest run (so far, while it runs)."""
+        if self.proc is None:
+            return 0.0
+        return (self.t1 if self.t1 is not None else time.perf_counter()) - self.t0
+
+    def describe(self) -> str:
+        return ("the whole of `tests/test_stability.py`" if not self.k
+                else f"a subset of `tests/test_stability.py` (`pytest -k \"{self.k}\"`), not the whole suite")
 
     def section(self, bar: _Progress) -> Section:
         if self.proc is None:
             bar.step("stability (no tests)")
             return Section("stability", "Stability on stiff and extreme cases",
                            f"`{self.tests}` not found: run `jaxgfx report` from a source checkout.")
-        stdout, _ = self.proc.communicate()
-        seconds = time.perf_counter() - self.t0
+        bar.running("waiting for pytest")
+        self.proc.wait()
+        while self.t1 is None:  # the watcher notes the exit time right after wait returns
+            time.sleep(0.01)
+        seconds = self.seconds
+        self.log.seek(0)
+        stdout = self.log.read()
+        self.log.close()
         records = json.loads(self.out.read_text()) if self.out.exists() else []
         self.tmp.cleanup()
         bar.step("stability suite")
-        return _stability_section(stdout, records, seconds)
+        sec = _stability_section(stdout, records, seconds, what=self.describe())
+        return sec
 
 
-def _stability_section(stdout: str, records: list[dict], seconds: float) -> Section:
+def _stability_section(stdout: str, records: list[dict], seconds: float, *,
+                       what: str = "the whole of `tests/test_stability.py`") -> Section:
     outcome, reason = {}, {}
     for line in stdout.splitlines():
         for status in ("PASSED", "FAILED", "XFAIL", "XPASS", "ERROR"):
@@ -616,7 +729,7 @@ def _stability_section(stdout: str, records: list[dict], seconds: float) -> Sect
     xf = "\n".join(f"- `{n.split('::')[-1]}`: {why}" for n, why in xfails) or "- none"
     bad = sorted(n for n, st in outcome.items() if st in ("FAILED", "ERROR", "XPASS"))
     bad_md = ("\n\n**Unexpected outcomes:** " + ", ".join(f"`{n}` ({outcome[n]})" for n in bad)) if bad else ""
-    md = (f"`tests/test_stability.py`, run by the report ({summary}; {seconds:.0f} s wall, "
+    md = (f"Run by the report: {what} ({summary}; {seconds:.0f} s wall, "
           "in parallel with the timed sections). Every row is one check: the measured error "
           "against an independent reference (float64 numpy, an analytic value, another method, the "
           "unscaled scene, or finite differences) and the tolerance derived in the test's comments; "
@@ -647,65 +760,106 @@ def _two_k_scene(size: int):
     })
 
 
+def _ratio_cells(pt) -> str:
+    """``best/best | median [min-max]`` of a :class:`jaxgfx.leaveout.PairTiming`."""
+    return f"{_fmt(pt.ratio)}x | {_fmt(pt.ratio_median)}x [{_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)}]"
+
+
+def _faster(pt) -> str:
+    """Verdict on "the feature-off program is faster": every interleaved round agrees, or not."""
+    if pt.ratio_lo > 1:
+        return "yes (every round)"
+    if pt.ratio > 1 and pt.ratio_median > 1:
+        return "probably (most rounds; within the spread)"
+    return "**no** (not measurable)"
+
+
 def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     from . import leaveout as L
 
-    rows = ["| case | left out | equations on | off | HLO ops on | off | compile on (s) | off (s) | "
-            "run on (s) | off (s) | speed-up |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for case in L.cases(size=cfg.leaveout_size, spp=cfg.mc_batch_spp):
+    all_cases = L.cases(size=cfg.leaveout_size, spp=cfg.mc_batch_spp, shading_size=cfg.shading_size)
+    chosen = [c for c in all_cases if cfg.leaveout_cases is None or c.name in cfg.leaveout_cases]
+    rows = ["| case | image | left out | equations on | off | HLO ops on | off | compile on (s) | off (s) | "
+            "run on (s) | off (s) | speed-up on/off, best vs best | per round: median [min-max] | faster |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    not_faster = []
+    for case in chosen:
+        bar.running(f"{case.name}: compiling, timing")
         on, off = L.program_size(case.on), L.program_size(case.off)
         p_on, p_off = _Program(case.on).warm(), _Program(case.off).warm()
-        _, r_on = p_on.best(cfg.repeats)
-        _, r_off = p_off.best(cfg.repeats)
-        rows.append(f"| {case.name} | {case.feature} | {on.equations} | {off.equations} | {p_on.hlo_ops} | "
-                    f"{p_off.hlo_ops} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | {_fmt(r_on)} | "
-                    f"{_fmt(r_off)} | {_fmt(r_on / r_off)}x |")
+        pt = L.time_pair(p_on.bound(), p_off.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
+        verdict = _faster(pt)
+        if not verdict.startswith("yes"):
+            not_faster.append(f"{case.name} ({_fmt(pt.ratio)}x, rounds {_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)})")
+        r = case.on.render
+        rows.append(f"| {case.name} | {r.width}x{r.height} | {case.feature} | {on.equations} | {off.equations} | "
+                    f"{p_on.hlo_ops} | {p_off.hlo_ops} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | "
+                    f"{_fmt(pt.a_s)} | {_fmt(pt.b_s)} | {_ratio_cells(pt)} | {verdict} |")
         bar.step(case.name)
-    hid = ["| image | scene | triangles | compile (s) | run (s) | run / base run |",
-           "|---|---|---:|---:|---:|---:|"]
+    hid = ["| image | scene | triangles | compile (s) | run (s) | run / base run, best vs best | "
+           "per round: median [min-max] | < 3x |", "|---|---|---:|---:|---:|---:|---:|---|"]
     ratios = {}
     for size in cfg.hidden_sizes:
+        bar.running(f"hidden triangles {size}x{size}")
         base = _two_k_scene(size)
         n_base = sum(int(o.faces.shape[0]) for o in base.objects)
         p_base = _Program(base).warm()
-        _, t_base = p_base.best(cfg.repeats)
-        hid.append(f"| {size}x{size} | base | {n_base} | {_fmt(p_base.compile_s)} | {_fmt(t_base)} | 1 |")
+        base_rows = []
         for where in ("behind", "offscreen"):
             sc = L.hidden_triangles(base, cfg.hidden, where=where)
-            prog = _Program(sc).warm()
-            _, t = prog.best(cfg.repeats)
-            _, t_base2 = p_base.best(cfg.repeats)  # the base again, right after: same conditions
-            ratios[(size, where)] = t / min(t_base, t_base2)
+            prog = _Program(sc).warm()  # behind and off screen: the same shapes, one program
+            pt = L.time_pair(prog.bound(), p_base.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
+            ratios[(size, where)] = pt
+            base_rows.append(pt.b_s)
             label = "behind the camera" if where == "behind" else "in front of the camera, off screen"
             hid.append(f"| {size}x{size} | base + {cfg.hidden} triangles {label} | {n_base + cfg.hidden} | "
-                       f"{_fmt(prog.compile_s)} | {_fmt(t)} | {_fmt(ratios[(size, where)])} |")
+                       f"{_fmt(prog.compile_s)} | {_fmt(pt.a_s)} | {_ratio_cells(pt)} | "
+                       f"{'yes' if pt.ratio < 3 else '**no**'} |")
+        hid.insert(len(hid) - 2, f"| {size}x{size} | base | {n_base} | {_fmt(p_base.compile_s)} | "
+                   f"{_fmt(min(base_rows))} | 1 | | |")
         bar.step(f"hidden triangles {size}")
     judged = max(cfg.hidden_sizes)
-    ratio = ratios[(judged, "behind")]
-    verdict = "meets" if ratio < 3 else "**misses**"
-    md = (f"Each case renders the same scene ({cfg.leaveout_size}x{cfg.leaveout_size}, pathtrace "
-          f"{cfg.mc_batch_spp} spp) with the feature on and with it "
-          "off; the static fields (which lights cast shadows, which material terms are non-zero, "
-          "which objects emit) decide what is traced. Equations: jaxpr equations of the render "
-          "program counted recursively through scan, while, cond and pjit bodies "
-          "(`jaxgfx.leaveout.program_size`); HLO ops: operations of the lowered StableHLO module. "
-          "Run times are the minimum over at least "
-          f"{cfg.repeats} steady-state calls and 0.5 s of calls, after compilation (timed apart). "
-          "Dropping the specular term removes a few dozen equations and a handful of operations per "
-          "pixel and light next to the intersection or rasterization work, so its speed-up is within "
-          "the timing noise of this shared machine (a few percent either way between runs); the "
-          "shadow pass and emitter sampling are whole passes and show clearly.\n\n" + "\n".join(rows)
+    verdicts = []
+    for where, label in (("behind", "behind the camera"), ("offscreen", "off screen")):
+        pt = ratios[(judged, where)]
+        verdicts.append(f"{label} {pt.ratio:.2f}x (rounds {pt.ratio_lo:.2f}-{pt.ratio_hi:.2f}x: "
+                        f"{'meets' if pt.ratio < 3 else '**misses**'} the target)")
+    nf = ("Not measurably faster in this run: " + "; ".join(not_faster) + ". For these the program is "
+          "smaller, but the work left out is a small share of the render and the saving is within the "
+          "spread of the interleaved rounds on this shared machine." if not_faster
+          else "Every case was faster in every interleaved round.")
+    md = (f"Each case renders the same scene with the feature on and with it off; the static fields "
+          "(which lights cast shadows, which material terms are non-zero, which objects emit) decide "
+          "what is traced. Shadows: the scene `default` ("
+          f"{cfg.leaveout_size}x{cfg.leaveout_size}) with its point light casting shadows or not. "
+          "Specular: a shading-bound scene (`jaxgfx.leaveout.shading_scene`: eight point lights over a "
+          f"plane that fills the {cfg.shading_size}x{cfg.shading_size} image, seen from straight "
+          "above), its material with a specular colour or without; in the scene `default` the "
+          "specular term is a few operations per pixel and light beside the intersection or "
+          "rasterization work, and no saving can be measured there. Emitters: `sphere-on-floor` "
+          f"(pathtrace {cfg.mc_batch_spp} spp) lit by its emissive sphere, or by a point light in its "
+          "place.\n\n"
+          "Equations: jaxpr equations of the render program counted recursively through scan, while, "
+          "cond and pjit bodies (`jaxgfx.leaveout.program_size`); HLO ops: operations of the lowered "
+          "StableHLO module. Timing (`jaxgfx.leaveout.time_pair`): both compiled programs (compile "
+          f"timed apart) are called in {cfg.rounds} interleaved rounds, on and off back to back, the "
+          "order alternating between rounds (a fast program is called several times per sample); "
+          "the run columns are the best sample of each, the speed-up is best against best, and the "
+          "per-round ratios on/off give its spread: a neighbour that slows the machine slows both "
+          "calls of a round alike. *Faster* is claimed only when every round agrees.\n\n" + nf + "\n\n"
+          + "\n".join(rows)
           + "\n\n**Hidden triangles (raster).** A scene of about 2000 triangles (an icosphere of level 3 "
           "on a gridded floor), alone and with "
-          f"{cfg.hidden} small triangles added behind the camera or off screen. Such triangles are "
-          "clipped away or get empty screen boxes before binning, so they generate no (triangle, "
-          "pixel) pairs (`tests/test_leaveout.py` checks the pair count); what they still cost is "
-          "the per-triangle work before binning: vertex stage, near clipping, box computation and "
-          "the compaction of the live triangles, which does not depend on the image size. Target: "
+          f"{cfg.hidden} small triangles added behind the camera or off screen, each timed against the "
+          "base scene in interleaved rounds as above (the base row is its best time over both pairs). "
+          "Such triangles are clipped away or get empty screen boxes before binning, so they generate "
+          "no (triangle, pixel) pairs (`tests/test_leaveout.py` checks the pair count); what they still "
+          "cost is the per-triangle work before binning (vertex stage, near clipping, box computation, "
+          "the compaction of the live triangles), which does not depend on the image size. Target: "
           f"{cfg.hidden} triangles behind the camera cost less than 3x the base scene's time. "
-          f"Measured at {judged}x{judged} (the size of the built-in scenes): {ratio:.2f}x ({verdict} "
-          "the target); the smaller image shows how the fixed per-triangle cost weighs when the "
-          "base render itself takes only milliseconds.\n\n" + "\n".join(hid))
+          f"Measured at {judged}x{judged} (the size of the built-in scenes): " + "; ".join(verdicts)
+          + ". A smaller image shows how the fixed per-triangle cost weighs when the base render itself "
+          "takes only milliseconds.\n\n" + "\n".join(hid))
     return Section("leaveout", "Leaving out what a scene does not need", md)
 
 
@@ -717,11 +871,11 @@ _SECTION_FNS: dict[str, Callable] = {
 
 
 def _steps(cfg: Config, name: str) -> int:
-    from .scene._types import ESTIMATORS
-
-    return {"montecarlo": 2 * len(ESTIMATORS) + 1, "antialias": 3, "soft": 4,
+    n_cases = 5 if cfg.leaveout_cases is None else len(cfg.leaveout_cases)
+    return {"montecarlo": 2 * len(cfg.estimators) + 1, "antialias": 3, "soft": 4,
             "shadows": sum(len(sz) for _, sz in cfg.shadow_sweeps), "tessellation": len(cfg.levels) + 1,
-            "precision": 2, "stability": 1, "leaveout": 5 + len(cfg.hidden_sizes)}[name]
+            "precision": len(cfg.precision_methods), "stability": 1,
+            "leaveout": n_cases + len(cfg.hidden_sizes)}[name]
 
 
 def _run_one(name: str, cfg: Config, img_dir: Path, bar: _Progress, stability=None) -> Section:
@@ -737,35 +891,73 @@ def _run_one(name: str, cfg: Config, img_dir: Path, bar: _Progress, stability=No
     return sec
 
 
-def run_sections(names, cfg: Config, img_dir: Path, *, progress: bool = True) -> list[Section]:
+def _check_names(names) -> list[str]:
+    names = [names] if isinstance(names, str) else list(names)
+    bad = [n for n in names if n not in SECTIONS]
+    if bad:
+        raise ValueError(f"names: unknown section(s) {', '.join(map(repr, bad))}; "
+                         f"choose from {', '.join(SECTIONS)}")
+    if not names:
+        raise ValueError(f"names: no section to run; choose from {', '.join(SECTIONS)}")
+    return names
+
+
+def run_sections(names, cfg: Config, img_dir: Path, *, progress: bool = True,
+                 img_link: str = "img") -> list[Section]:
     """Run the named sections in one process (so that programs are compiled once and shared),
-    with the stability suite in a subprocess alongside; a section that raises is reported in
-    its place, not fatal. Returns the sections in ``names`` order."""
-    names = list(names)
-    bar = _Progress(sum(_steps(cfg, n) for n in names), progress)
-    stability = _StabilityRun() if "stability" in names else None
+    with the stability suite in a subprocess alongside (started first); a section that raises is
+    reported in its place, not fatal. One progress bar per section on stderr (``progress``).
+    Figures go to ``img_dir``; the Markdown links them as ``img_link/NAME.png``.
+    Returns the sections in ``names`` order."""
+    names = _check_names(names)
+    img_dir = Path(img_dir)
+    stability = _StabilityRun(cfg.stability_k) if "stability" in names else None
     done = {}
+    saved = dict(_COMPILER_OPTIONS), _IMG_LINK[0]
+    _COMPILER_OPTIONS.clear()
+    _COMPILER_OPTIONS.update(dict(cfg.compiler_options))
+    _IMG_LINK[0] = img_link.rstrip("/")
     try:
         for n in names:
             if n != "stability":
-                done[n] = _run_one(n, cfg, img_dir, bar)
+                bar = _Progress(_steps(cfg, n), progress, section=n)
+                try:
+                    done[n] = _run_one(n, cfg, img_dir, bar)
+                finally:
+                    bar.close()
         if stability is not None:
-            done["stability"] = _run_one("stability", cfg, img_dir, bar, stability)
-            done["stability"].seconds = time.perf_counter() - stability.t0 if stability.proc else 0.0
+            bar = _Progress(1, progress, section="stability")
+            try:
+                done["stability"] = _run_one("stability", cfg, img_dir, bar, stability)
+            finally:
+                bar.close()
+            done["stability"].seconds = stability.seconds
     finally:
-        bar.close()
+        _COMPILER_OPTIONS.clear()
+        _COMPILER_OPTIONS.update(saved[0])
+        _IMG_LINK[0] = saved[1]
         if stability is not None and stability.proc is not None and stability.proc.poll() is None:
             stability.proc.kill()
     return [done[n] for n in names]
 
 
-def _header(cfg: Config, sections: list[Section], wall_s: float, argv: list[str]) -> str:
+_MODE_TEXT = {
+    "full": "full sizes",
+    "quick": "quick sizes (`--quick`: small images and sweeps; numbers are rough)",
+    "tiny": "tiny sizes (`--tiny`: the smallest run that gives every table, for tests of the report; "
+            "a subset of estimators and cases, programs compiled with XLA optimisation off, so its "
+            "numbers mean nothing)",
+}
+
+
+def _header(cfg: Config, sections: list[Section], wall_s: float, argv: list[str], *,
+            load: tuple = (), stability: str = "") -> str:
     dev = jax.devices()[0]
     lines = [
         "# Report: error against run time, stability, leaving out",
         "",
         "Generated by `jaxgfx report" + (" " + " ".join(argv) if argv else "") + "` "
-        f"({'quick sizes' if cfg.quick else 'full sizes'}); do not edit by hand.",
+        f"({_MODE_TEXT[cfg.mode]}); do not edit by hand.",
         "",
         f"- **wall time of this run: {wall_s / 60:.1f} min** ({wall_s:.0f} s); the timed sections run "
         "one after another in one process (each program compiled once and shared between "
@@ -773,6 +965,13 @@ def _header(cfg: Config, sections: list[Section], wall_s: float, argv: list[str]
         f"- machine: {platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} on "
         f"{jax.default_backend()} ({dev.device_kind}); other jobs shared the cores, so times are "
         "comparable within a table (same run), not across machines",
+    ]
+    if load:
+        lines.append("- load average (1, 5, 15 min) at the start: " + ", ".join(f"{x:.1f}" for x in load[0])
+                     + "; at the end: " + ", ".join(f"{x:.1f}" for x in load[1]))
+    if stability:
+        lines.append(f"- stability: {stability}")
+    lines += [
         f"- date: {time.strftime('%Y-%m-%d %H:%M')}",
         "",
         "| section | time (s) |",
@@ -783,27 +982,62 @@ def _header(cfg: Config, sections: list[Section], wall_s: float, argv: list[str]
     return "\n".join(lines)
 
 
+def _writable_file(p: argparse.ArgumentParser, path: Path, what: str):
+    """``p.error`` (exit 2, before anything runs) unless ``path`` can be written as a file."""
+    if path.exists() and path.is_dir():
+        p.error(f"{what} {path}: is a folder; give a file name, e.g. {path / 'report.md'}")
+    if path.suffix.lower() != ".md":
+        p.error(f"{what} {path}: expected a Markdown file name ending in .md, e.g. docs/report.md")
+    _writable_dir(p, path.parent, what)
+
+
+def _writable_dir(p: argparse.ArgumentParser, folder: Path, what: str):
+    if folder.exists() and not folder.is_dir():
+        p.error(f"{what}: {folder} is a file, not a folder; choose another path")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        p.error(f"{what}: cannot create the folder {folder} ({e.strerror or e}); choose a writable path")
+    if not os.access(folder, os.W_OK):
+        p.error(f"{what}: the folder {folder} is not writable; choose a writable path")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="jaxgfx report", description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="tiny sizes (tests, CI)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true",
+                      help="small sizes and a fast subset of the stability suite (a few minutes)")
+    mode.add_argument("--tiny", action="store_true",
+                      help="the smallest run with every table and plot (tests of the report; numbers mean nothing)")
     p.add_argument("--only", action="append", choices=SECTIONS, metavar="SECTION",
                    help=f"run only this section (repeatable): {', '.join(SECTIONS)}")
-    p.add_argument("-o", "--output", default="docs/report.md", help="Markdown file to write (default docs/report.md)")
+    p.add_argument("--stability-k", default=None, metavar="EXPR",
+                   help="pytest -k expression selecting stability tests (default: all; with --quick or "
+                        f"--tiny: \"{QUICK_STABILITY}\"; '' for all)")
+    p.add_argument("-o", "--output", "--out", default="docs/report.md",
+                   help="Markdown file to write (default docs/report.md)")
     p.add_argument("--img-dir", default=None, help="where the PNGs go (default: img/ beside the output)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    cfg = config(a.quick)
+    cfg = config("tiny" if a.tiny else "quick" if a.quick else "full", stability_k=a.stability_k)
     out = Path(a.output)
+    _writable_file(p, out, "--output")
     img_dir = Path(a.img_dir) if a.img_dir else out.parent / "img"
+    _writable_dir(p, img_dir, "--img-dir")
+    link = Path(os.path.relpath(img_dir.resolve(), out.parent.resolve())).as_posix()
     names = [s for s in SECTIONS if a.only is None or s in a.only]
+    load0 = os.getloadavg()
     t0 = time.perf_counter()
-    sections = run_sections(names, cfg, img_dir, progress=not a.no_progress)
+    sections = run_sections(names, cfg, img_dir, progress=not a.no_progress, img_link="" if link == "." else link)
     wall = time.perf_counter() - t0
-    body = [_header(cfg, sections, wall, argv)]
+    stab = ""
+    if "stability" in names:
+        stab = ("the whole suite" if not cfg.stability_k else
+                f"only the tests matching `-k \"{cfg.stability_k}\"` (a fast subset; the full run has every case)")
+    body = [_header(cfg, sections, wall, argv, load=(load0, os.getloadavg()), stability=stab)]
     for s in sections:
         body.append(f'\n<a id="{s.name}"></a>\n\n## {s.title}\n\n_{s.seconds:.0f} s_\n\n{s.markdown}\n')
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(body))
     print(f"wrote {out} ({len(sections)} sections, {wall:.0f} s)")
     return 0

@@ -75,7 +75,7 @@ def test_hidden_triangles_are_culled_before_binning(where):
     from jaxgfx.raster._rasterize import bounding_boxes  # what rasterize bins with
     from jaxgfx.tessellate import scene_triangles
 
-    base = L.cases(size=16)[3].on  # the default scene, raster
+    base = next(c for c in L.cases(size=16) if c.name == "shadows (raster)").off  # default, raster
     hidden = L.hidden_triangles(base, 2000, where=where)
 
     def pairs(scene):
@@ -89,6 +89,31 @@ def test_hidden_triangles_are_culled_before_binning(where):
     assert p1 == p0
 
 
+def test_shading_scene_fills_the_image():
+    # The specular cases' scene: the plane must cover every pixel, so that every pixel shades.
+    # Camera 5 above the plane looking straight down: a pixel's ray meets the plane at 5 times
+    # its direction over unit depth, at most 5 (rx, ry) at the image corners.
+    for method in ("raytrace", "raster"):
+        on, off = L.shading_scene(method, 16), L.shading_scene(method, 16, specular=False)
+        rx, ry = (float(v) for v in on.camera.half_extents(1.0))
+        (plane,) = on.objects
+        assert plane.bounded and 5 * max(rx, ry) < float(plane.size)
+        assert len(on.lights) == 9 and not any(getattr(lt, "cast_shadows", False) for lt in on.lights)
+        assert "specular" in on.materials["floor"].terms and "specular" not in off.materials["floor"].terms
+
+
+def test_time_pair_reports_best_and_per_round_spread():
+    # Structure only (tests time nothing): best against best, and the per-round ratios' range.
+    f = jax.jit(lambda x: x * 2)
+    x = jnp.ones(8)
+    pt = L.time_pair(lambda: f(x), lambda: f(x), rounds=3, min_sample_s=0.0)
+    assert pt.rounds == 3 and pt.calls == 1
+    assert pt.ratio == pytest.approx(pt.a_s / pt.b_s)
+    assert pt.ratio_lo <= pt.ratio_median <= pt.ratio_hi
+    with pytest.raises(ValueError, match="rounds"):
+        L.time_pair(lambda: f(x), lambda: f(x), rounds=0)
+
+
 def test_bad_input():
     base = L.cases(size=16)[0].on
     with pytest.raises(ValueError, match="where"):
@@ -97,6 +122,8 @@ def test_bad_input():
         L.hidden_triangles(base, 0)
     with pytest.raises(ValueError, match="scene"):
         L.program_size({"not": "a scene"})
+    with pytest.raises(ValueError, match="lights"):
+        L.shading_scene("raster", 8, lights=0)
     with pytest.raises(ValueError, match="repeats"):
         L.time_callable(lambda x: x, jnp.ones(2), repeats=0)
     assert np.isfinite(L.time_callable(lambda x: x * 2, jnp.ones(2), repeats=1).run_s)
