@@ -8,6 +8,7 @@ branch that was not selected is still computed and multiplied by zero, and ``0 *
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -49,7 +50,11 @@ def safe_normalize(
     normalise correctly in float32 instead of underflowing or overflowing in ``x*x``.
     """
     x = jnp.asarray(x)
-    scale = jnp.max(jnp.abs(x), axis=axis, keepdims=True)
+    # x / |x| does not depend on the scale, so its gradient is stopped: exact, and it keeps the
+    # max reduction's tie-splitting out of the backward pass (with it, XLA's algebraic
+    # simplifier turned jit(grad(render)) of a sphere scene into NaN on the CPU; the eager
+    # evaluation of the same jaxpr is finite: tests/test_stability.py, the jit-grad case).
+    scale = jax.lax.stop_gradient(jnp.max(jnp.abs(x), axis=axis, keepdims=True))
     is_zero = scale <= _tiny(scale)
     safe_scale = jnp.where(is_zero, 1.0, scale)
     y = x / safe_scale

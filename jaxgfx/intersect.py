@@ -144,5 +144,8 @@ def occluded(
 ) -> Bool[Array, ""]:
     """Whether anything lies on the segment from ``o`` along unit ``d`` up to ``t_max``."""
     eps = ray_epsilon(o.dtype)
-    h = closest_hit(world, accel, o, d, t_min=eps, t_max=t_max * (1 - eps))
+    # t_min relative to the origin's magnitude, like the origin offset of secondary rays: an
+    # absolute 1e-4 would be the size of a whole scene scaled by 1e-4.
+    t_min = eps * jnp.maximum(jnp.max(jnp.abs(o)), jnp.finfo(o.dtype).tiny)
+    h = closest_hit(world, accel, o, d, t_min=t_min, t_max=t_max * (1 - eps))
     return h.hit

@@ -52,8 +52,9 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
 
 def _offset(p: Array, n: Array) -> Array:
     """Move a secondary ray's origin off the surface along ``n``, scaled to the coordinates'
-    magnitude so that a scene scaled by 1e4 does not self-intersect in float32."""
-    scale = jnp.maximum(1.0, jnp.max(jnp.abs(p)))
+    magnitude (relative, with no absolute floor): a scene scaled by 1e4 does not self-intersect
+    in float32, and one scaled by 1e-4 is not stepped over by an offset the size of itself."""
+    scale = jnp.maximum(jnp.max(jnp.abs(p)), jnp.finfo(p.dtype).tiny)
     return p + n * (ray_epsilon(p.dtype) * scale)
 
 

@@ -118,13 +118,19 @@ def test_shininess_extremes(f):
     tol = 0.5 * np.exp(-0.5 if f else 0.0) * max(f, 1.0) * 4 * EPS32 + 8 * EPS32
     _record(f"shading: shininess {f:g}, value vs float64 numpy", abs(float(val) - ref), tol)
     # Gradient in the light position against float64 central differences. The spec term's
-    # gradient is f x^(f-1) dx/dlight ~ f |dx/dlight|; float32 evaluates it with relative error
-    # ~ f * (4 eps) (the same conditioning as the value) plus rounding of dx/dlight (~10 eps).
+    # gradient is f x^(f-1) dx/dlight; float32 evaluates it with relative error ~ f * (4 eps)
+    # (the same conditioning as the value). Both terms' gradients are also projections
+    # (I - wi wi^T) c / |l| of O(1) vectors c nearly parallel to wi (alpha = 0.01 rad): a
+    # difference of terms of size P = (Cd + Cs f x^(f-1)) / |l| that cancel to ~ P sin(alpha),
+    # so its float32 rounding (~10 eps) is relative to P, not to the (100x smaller) result.
     fd = _fd(lambda x: _np_phong(p, n, v, x, 0.5, 0.5, f), light, 1e-6)
     scale = np.max(np.abs(fd)) + 1e-3
     err = np.max(np.abs(np.asarray(g_light, np.float64) - fd)) / scale
+    x_dot = np.cos(alpha)
+    big = (0.5 + (0.5 * f * x_dot ** (f - 1) if f else 0.0)) / np.linalg.norm(light - p)
+    tol_g = (max(f, 1.0) * 4 * EPS32 * np.max(np.abs(fd)) + 10 * EPS32 * big) / scale
     _record(f"shading: shininess {f:g}, d/d light vs float64 central differences", err,
-            (max(f, 1.0) * 4 + 10) * EPS32 + 1e-6)  # + FD truncation/rounding (h^2, 1e-16/h)
+            tol_g + 1e-6)  # + FD truncation/rounding (h^2, 1e-16/h)
     # d/df = Cs x^f ln x (0 where the term is off); for f = 0: Cs ln x.
     x = np.cos(alpha)
     dref = 0.5 * x**f * np.log(x)
@@ -198,12 +204,10 @@ def _light_grad(scene):
     return np.asarray(_scene_grad(scene).lights[0].position, np.float64)
 
 
-# Ray tracer: camera_rays builds directions as (position + offset) - position, which at 1e4 loses
-# the offset's low bits (ulp(4.5e4) = 4e-3), and the shadow-ray epsilons are absolute (t_min 1e-4,
-# offset 1e-4 * max(1, |p|)), which at 1e-4 is the size of the whole scene. Reported to the lead.
-_RT_SCALE = pytest.mark.xfail(strict=True, reason="raytrace: camera ray directions lose precision "
-                              "far from the origin and shadow-ray epsilons are absolute (lead's "
-                              "camera.py / raytrace.py / intersect.py)")
+# Ray tracer at 1e4 and 1e-4: camera ray directions are built in camera space and rotated (never
+# (position + offset) - position, which at 1e4 loses the offset's low bits: ulp(4.5e4) = 4e-3),
+# and secondary-ray offsets and shadow-ray t_min are relative to the coordinates' magnitude with
+# no absolute floor (an absolute 1e-4 is the size of the whole scene scaled by 1e-4).
 
 
 # Float32 error budget of one pixel of this scene, derived: the colour is Ca Ia + I (Cd n.wi +
@@ -214,7 +218,7 @@ _PIXEL_BUDGET = 400 * EPS32
 
 
 @pytest.mark.parametrize("method,s", [
-    pytest.param("raytrace", 1e4, marks=_RT_SCALE), pytest.param("raytrace", 1e-4, marks=_RT_SCALE),
+    ("raytrace", 1e4), ("raytrace", 1e-4),
     ("raster", 1e4), ("raster", 1e-4),
 ])
 def test_scaled_scene_matches_unscaled(method, s):
@@ -676,15 +680,11 @@ def test_zero_length_vertex_normals_raster():
     assert _finite_tree(_scene_grad(scene))
 
 
-# Reverse mode *inside* one jit (jax.jit(jax.grad(...)), what an optimiser loop compiles) gives NaN
-# in the camera and sphere leaves of the sphere-on-floor scene at 16x16, where grad of the jitted
-# render (every other test here) is finite: an unguarded singular operation whose NaN XLA only
-# keeps when forward and backward are fused in one program.
-_JIT_GRAD = pytest.mark.xfail(strict=True, reason="raytrace: jit(grad(render)) has NaN camera/sphere "
-                              "gradients on the sphere-on-floor scene; grad(jit(render)) is finite")
-
-
-@_JIT_GRAD
+# Reverse mode *inside* one jit (jax.jit(jax.grad(...)), what an optimiser loop compiles). It gave
+# NaN in the camera and sphere leaves of this scene while the eager evaluation of the same jaxpr
+# was finite (XLA's algebraic simplifier, on the backward of safe_normalize's max-abs rescaling;
+# finite with --xla_disable_hlo_passes=algsimp). safe_normalize now stops the gradient of its
+# scale (x / |x| does not depend on it, so this is exact).
 def test_gradient_inside_jit_is_finite_raytrace():
     from jaxgfx.render import render_fn
 
