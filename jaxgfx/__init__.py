@@ -80,6 +80,8 @@ _LAZY = {
     "read_obj": ("geometry", "read_obj"),
     "write_obj": ("geometry", "write_obj"),
     "fit": ("fit", "fit"),
+    "FitResult": ("fit", "FitResult"),
+    "FitError": ("fit", "FitError"),
     "grade": ("grading", "grade"),
 }
 
