@@ -49,21 +49,28 @@ def sweep(
     carry,
     *,
     budget: int = DEFAULT_BUDGET,
+    compacted: bool = False,
 ):
     """Call ``body`` on every (triangle, pixel) pair of the boxes ``(i0, j0, rows, cols)``.
 
     Returns the final ``carry``. Rows or cols of 0 mean the triangle has no pixels (skipped).
+    With ``compacted`` the caller has already put every box with pixels first (any order) and
+    only empty boxes after them, and ``body`` gets row indices of ``boxes`` as ``tri``; this
+    skips the compaction pass over all ``N`` boxes.
     """
     n = boxes.shape[0]
     if n == 0:
         return carry
     area = boxes[:, 2] * boxes[:, 3]
-    # Keep only triangles with pairs, in order: then a block of ``budget`` pairs overlaps at most
-    # ``budget`` consecutive triangles, which is what makes the per-block search below cheap.
-    live = area > 0
-    n_live = jnp.sum(live)
-    order = jnp.nonzero(live, size=n, fill_value=0)[0].astype(jnp.int32)
-    area = jnp.where(jnp.arange(n) < n_live, area[order], 0)
+    if compacted:
+        order = jnp.arange(n, dtype=jnp.int32)
+    else:
+        # Keep only triangles with pairs, in order: then a block of ``budget`` pairs overlaps at
+        # most ``budget`` consecutive triangles, which is what makes the per-block search cheap.
+        live = area > 0
+        n_live = jnp.sum(live)
+        order = jnp.nonzero(live, size=n, fill_value=0)[0].astype(jnp.int32)
+        area = jnp.where(jnp.arange(n) < n_live, area[order], 0)
     end = jnp.cumsum(area)  # inclusive prefix sum over the kept triangles
     start = end - area
     total = end[-1]

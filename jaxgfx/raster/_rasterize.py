@@ -31,7 +31,7 @@ from ._bins import DEFAULT_BUDGET, sweep
 from ._coverage import bounding_boxes, coverage_key
 from ._fragments import Fragments
 
-__all__ = ["rasterize", "overdraw", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
+__all__ = ["rasterize", "overdraw", "outcodes", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
 
 _NO_TRIANGLE = np.iinfo(np.int32).max
 
@@ -94,26 +94,96 @@ def perspective_barycentrics(
     return bary, depth
 
 
+def outcodes(clip: Float[Array, "V 4"]) -> Int[Array, " V"]:
+    """Cohen-Sutherland outcodes in homogeneous clip space (Blinn and Newell 1978): one bit per
+    plane of the view volume the vertex is outside of: ``x < -w, x > w, y < -w, y > w,
+    z < -w`` (behind the near plane), ``z > w`` (beyond the far plane)."""
+    x, y, z, w = clip[:, 0], clip[:, 1], clip[:, 2], clip[:, 3]
+    bits = [x < -w, x > w, y < -w, y > w, z < -w, z > w]
+    return sum(b.astype(jnp.int32) << k for k, b in enumerate(bits))
+
+
+CULL_CHUNK = 4096  # faces per chunk of the trivial-reject pass
+
+
+def _compact_boxes(
+    clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], *, height: int, width: int,
+    cull_backfaces: bool, jitter: bool, chunk: int = CULL_CHUNK,
+):
+    """Trivial reject, then bounding boxes of the survivors only, compacted for :func:`sweep`.
+
+    A face whose three corners share an outcode bit lies wholly outside that plane of the view
+    volume (every point of it is a convex combination of its corners, and the planes are linear
+    in clip space), so no sample can see it: behind the camera or the near plane, beyond the far
+    plane, or off screen to one side. It costs an integer gather and an AND per face. Faces are
+    then taken in chunks of ``chunk``: a chunk without a survivor is never visited; a chunk with
+    some gets its clipping and box set-up and appends its faces with pixels to the output.
+
+    Returns ``(ids, tri, boxes)`` with ``ids`` the original face index, ``tri`` its clip-space
+    corners and ``boxes`` as :func:`bounding_boxes`, live rows first and zero boxes after.
+    """
+    n = faces.shape[0]
+    chunk = int(min(chunk, n))
+    n_chunks = -(-n // chunk)
+    codes = outcodes(clip)
+    cf = codes[faces]
+    live = (cf[:, 0] & cf[:, 1] & cf[:, 2]) == 0
+    # Only chunks with a survivor are visited (a while loop over their list): hidden chunks cost
+    # nothing past the outcode test. The last chunk is the last ``chunk`` faces (it overlaps the
+    # one before; faces already seen are masked), so nothing is padded or copied.
+    tail = n_chunks * chunk - n
+    chunk_live = jnp.any(jnp.pad(live, (0, tail)).reshape(n_chunks, chunk), axis=1)
+    n_live_chunks = jnp.sum(chunk_live).astype(jnp.int32)
+    live_chunks = jnp.nonzero(chunk_live, size=n_chunks, fill_value=0)[0].astype(jnp.int32)
+    size = n_chunks * chunk + chunk  # room for a whole chunk past the last survivor
+    lane = jnp.arange(chunk, dtype=jnp.int32)
+
+    def step(state):
+        k, ids, tris, boxes, n_out = state
+        c = live_chunks[k]
+        first = jnp.minimum(c * chunk, n - chunk).astype(jnp.int32)
+        zero = jnp.int32(0)
+        f = jax.lax.dynamic_slice(faces, (first, zero), (chunk, 3))
+        idx = first + lane
+        tri = clip[f]
+        box = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
+                             jitter=jitter)
+        ok = (jax.lax.dynamic_slice(live, (first,), (chunk,)) & (idx >= c * chunk)
+              & (box[:, 2] * box[:, 3] > 0))
+        pos = jnp.nonzero(ok, size=chunk, fill_value=0)[0]
+        ids = jax.lax.dynamic_update_slice(ids, idx[pos], (n_out,))
+        tris = jax.lax.dynamic_update_slice(tris, tri[pos], (n_out, zero, zero))
+        boxes = jax.lax.dynamic_update_slice(boxes, box[pos], (n_out, zero))
+        return k + 1, ids, tris, boxes, n_out + jnp.sum(ok).astype(jnp.int32)
+
+    init = (jnp.int32(0), jnp.zeros(size, jnp.int32), jnp.zeros((size, 3, 4), clip.dtype),
+            jnp.zeros((size, 4), jnp.int32), jnp.int32(0))
+    _, ids, tris, boxes, n_out = jax.lax.while_loop(lambda st: st[0] < n_live_chunks, step, init)
+    boxes = jnp.where((jnp.arange(size) < n_out)[:, None], boxes, 0)
+    return ids, tris, boxes
+
+
 def _visible_triangles(
-    tri: Float[Array, "F 3 4"], *, height: int, width: int, cull_backfaces: bool,
-    offsets: Float[Array, "H W 2"] | None, budget: int,
+    clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], *, height: int, width: int,
+    cull_backfaces: bool, offsets: Float[Array, "H W 2"] | None, budget: int,
 ) -> Int[Array, "H W"]:
     """The z-buffer pass: index of the nearest triangle per pixel sample, -1 where none."""
-    boxes = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
-                           jitter=offsets is not None)
+    ids, tri, boxes = _compact_boxes(clip, faces, height=height, width=width,
+                                     cull_backfaces=cull_backfaces, jitter=offsets is not None)
     n_pix = height * width
     if offsets is not None:
         off_x = jnp.append(offsets[..., 0].reshape(-1), 0.0).astype(tri.dtype)
         off_y = jnp.append(offsets[..., 1].reshape(-1), 0.0).astype(tri.dtype)
 
-    def body(carry, t, i, j, valid):
-        zbuf, ids = carry
+    def body(carry, row, i, j, valid):
+        zbuf, best = carry
+        t = ids[row]
         pix = jnp.where(valid, i * width + j, n_pix)  # the extra last slot swallows rejects
         px = j.astype(tri.dtype) + 0.5
         py = i.astype(tri.dtype) + 0.5
         if offsets is not None:
             px, py = px + off_x[pix], py + off_y[pix]
-        depth = coverage_key(tri[t], px, py, height=height, width=width,
+        depth = coverage_key(tri[row], px, py, height=height, width=width,
                              cull_backfaces=cull_backfaces)
         depth = jnp.where(valid, depth, jnp.inf)
         ok = depth < jnp.inf
@@ -123,14 +193,14 @@ def _visible_triangles(
         # among this block's pairs at exactly that depth wins (ties to the lower index).
         at_new = new[pix]
         dropped = ok & (at_new < zbuf[pix])
-        ids = ids.at[jnp.where(dropped, pix, n_pix)].set(_NO_TRIANGLE)
-        ids = ids.at[pix].min(jnp.where(ok & (depth == at_new), t, _NO_TRIANGLE))
-        return new, ids
+        best = best.at[jnp.where(dropped, pix, n_pix)].set(_NO_TRIANGLE)
+        best = best.at[pix].min(jnp.where(ok & (depth == at_new), t, _NO_TRIANGLE))
+        return new, best
 
     init = (jnp.full(n_pix + 1, jnp.inf, tri.dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
-    _, ids = sweep(boxes, body, init, budget=budget)
-    ids = ids[:n_pix].reshape(height, width)
-    return jnp.where(ids == _NO_TRIANGLE, -1, ids)
+    _, best = sweep(boxes, body, init, budget=budget, compacted=True)
+    best = best[:n_pix].reshape(height, width)
+    return jnp.where(best == _NO_TRIANGLE, -1, best)
 
 
 def rasterize(
@@ -165,12 +235,12 @@ def rasterize(
     if offsets is not None and jnp.shape(offsets) != (height, width, 2):
         raise ValueError(f"rasterize: offsets must have shape ({height}, {width}, 2), got "
                          f"{jnp.shape(offsets)}; pass one sample's offsets, e.g. sample_offsets(...)[s]")
-    tri = clip[faces]  # (F, 3, 4), differentiable
     if faces.shape[0] == 0:
         tri_id = jnp.full((height, width), -1, jnp.int32)
     else:
         tri_id = _visible_triangles(
-            jax.lax.stop_gradient(tri), height=height, width=width, cull_backfaces=cull_backfaces,
+            jax.lax.stop_gradient(clip), faces, height=height, width=width,
+            cull_backfaces=cull_backfaces,
             offsets=None if offsets is None else jax.lax.stop_gradient(offsets), budget=budget)
     mask = tri_id >= 0
     px, py = sample_positions(height, width, offsets, clip.dtype)
@@ -179,7 +249,8 @@ def rasterize(
     if faces.shape[0] == 0:
         return Fragments(tri_id, jnp.zeros((height, width, 3), clip.dtype),
                          jnp.full((height, width), jnp.inf, clip.dtype))
-    bary, depth = perspective_barycentrics(tri[jnp.maximum(tri_id, 0)], x, y)
+    # Differentiable in ``clip``: the winners' corners, gathered per pixel (never for all faces).
+    bary, depth = perspective_barycentrics(clip[faces[jnp.maximum(tri_id, 0)]], x, y)
     bary = jnp.where(mask[..., None], bary, 0.0)
     depth = jnp.where(mask, depth, jnp.inf)
     return Fragments(tri_id=tri_id, bary=bary, depth=depth)
