@@ -3,6 +3,7 @@
     jaxgfx bench raster                       # 10k and 100k triangles at 256x256, Phong
     jaxgfx bench raster --tessellation-table  # seed sphere error and time per icosphere level
     jaxgfx bench raster --memory              # peak memory of the compiled program, 100k @ 512^2
+    jaxgfx bench raster --hidden              # + 100k triangles behind / off screen vs a 2k scene
 
 Both renderers draw the same mesh (a bumpy latitude-longitude sphere) from the same camera with
 per-pixel Phong and read the colour back (``fbo.read`` for OpenGL). Times are medians of steady
@@ -183,6 +184,64 @@ def bench_memory(size: int = 512) -> dict:
     return out
 
 
+def two_k_scene(size: int):
+    """About 2000 triangles: an icosphere of level 3 (1280 faces) on a 19 x 19 quad floor (722),
+    a point light without shadows (the report's leave-out base scene)."""
+    from ..geometry.mesh import icosphere, plane_mesh
+    from ..scene import load_scene
+
+    v, f = icosphere(3)
+    pv, pf = plane_mesh(4.0, 19)
+    pv = pv[:, [0, 2, 1]] * np.array([1, 1, -1]) + np.array([0, -1, 0])  # z = 0 -> y = -1, facing +y
+    pf = pf[:, [0, 2, 1]]
+    return load_scene({
+        "render": {"method": "raster", "width": size, "height": size},
+        "camera": {"position": [0, 1.2, 4.5], "target": [0, 0.1, 0], "up": [0, 1, 0], "fov_y": 40.0},
+        "lights": [{"type": "point", "position": [2.5, 4, 3]}, {"type": "ambient", "color": [0.15, 0.15, 0.18]}],
+        "materials": {"m": {"ambient": [0.6, 0.6, 0.6], "diffuse": [0.6, 0.6, 0.6]}},
+        "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"},
+                    {"type": "mesh", "vertices": pv.tolist(), "faces": pf.tolist(), "material": "m"}],
+    })
+
+
+def bench_hidden(sizes=(64, 256), count: int = 100_000, rounds: int = 9) -> list[dict]:
+    """Render time of the 2k-triangle scene alone and with ``count`` triangles behind the camera
+    or off screen (``jaxgfx.leaveout.hidden_triangles``). The three programs are timed in
+    interleaved rounds (a busy neighbour slows a whole round alike); reported: the best time of
+    each and best / best of the base, with the range of the per-round ratios. ``normals_ms``: the
+    hidden mesh's vertex normals alone (``geometry.mesh.vertex_normals``), the part of the cost
+    that the rasterizer's cull does not reach (tessellation computes them before the camera)."""
+    from ..geometry.mesh import vertex_normals
+    from ..leaveout import hidden_triangles
+    from ..raster import render_raster
+
+    f = eqx.filter_jit(render_raster)
+    key = jax.random.key(0)
+    rows = []
+    for size in sizes:
+        base = two_k_scene(size)
+        scenes = {"base": base, **{w: hidden_triangles(base, count, where=w) for w in ("behind", "offscreen")}}
+        for sc in scenes.values():
+            jax.block_until_ready(f(sc, key))
+        times = {k: [] for k in scenes}
+        for _ in range(rounds):
+            for k, sc in scenes.items():
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(sc, key))
+                times[k].append(time.perf_counter() - t0)
+        mesh = scenes["behind"].objects[-1]
+        vn = jax.jit(lambda v, fc: vertex_normals(v, fc))
+        normals_s = min(_median_time(lambda: vn(mesh.vertices, mesh.faces), 1) for _ in range(rounds))
+        tb = np.asarray(times["base"])
+        for k in ("behind", "offscreen"):
+            tk = np.asarray(times[k])
+            per_round = tk / tb
+            rows.append(dict(size=f"{size}x{size}", hidden=k, base_ms=tb.min() * 1e3, with_hidden_ms=tk.min() * 1e3,
+                             ratio=tk.min() / tb.min(), round_ratio_lo=per_round.min(),
+                             round_ratio_hi=per_round.max(), normals_ms=normals_s * 1e3))
+    return rows
+
+
 def _fmt(v):
     if v is None:
         return "unavailable"
@@ -204,12 +263,17 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--tessellation-table", action="store_true")
     p.add_argument("--memory", action="store_true")
+    p.add_argument("--hidden", action="store_true",
+                   help="2k-triangle scene alone and with 100k triangles behind the camera / off screen")
+    p.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 256])
     a = p.parse_args(argv)
     print(f"device: {jax.devices()[0].device_kind}, {jax.device_count()} device(s)")
     if a.tessellation_table:
         print(_table(bench_tessellation()))
     elif a.memory:
         print(_table([bench_memory()]))
+    elif a.hidden:
+        print(_table(bench_hidden(tuple(a.hidden_sizes))))
     else:
         rows = bench_speed(a.size, a.repeats)
         if rows[0]["gl_ms"] is None:
