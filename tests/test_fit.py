@@ -380,10 +380,11 @@ def test_albedo_through_the_path_tracer_with_a_fixed_key():
     start = {"materials.ball.diffuse": [0.3, 0.3, 0.3]}
     # Common random numbers: with the target's own key the objective's minimum is the truth
     # exactly (max_depth 2 = direct light: the image is linear in the albedo), so the solver lands
-    # on it to float32 rounding. BFGS: the path tracer differentiates in reverse mode.
-    res = fit(scene, target, start, key=key, solver="bfgs", max_steps=40)
+    # on it to float32 rounding. Levenberg-Marquardt (the default): the path tracer's bounded-depth
+    # render differentiates in forward mode too (its Jacobian, one column per number fitted).
+    res = fit(scene, target, start, key=key, max_steps=40)
     assert res.converged, res
     assert rel_err(res.values["materials.ball.diffuse"], [0.7, 0.45, 0.25]) < 1e-4
     # The same key every step: re-running gives the same answer bit for bit.
-    again = fit(scene, target, start, key=key, solver="bfgs", max_steps=40)
+    again = fit(scene, target, start, key=key, max_steps=40)
     np.testing.assert_array_equal(again.values["materials.ball.diffuse"], res.values["materials.ball.diffuse"])
