@@ -14,10 +14,17 @@ Sections (``--only NAME``, repeatable):
 - ``stability``: runs ``tests/test_stability.py`` and lists every case with its measured error;
 - ``leaveout``: program size and time with a feature on and off, and hidden-triangle culling.
 
+Sizes (:func:`config`): the full run (default, under 15 minutes on a 2-core machine);
+``--quick`` (small images and sweeps, and only a fast subset of the stability suite, chosen by
+``--stability-k``, default :data:`QUICK_STABILITY`); ``--tiny`` (the smallest run that still
+writes every table, plot and slope, compiled with XLA optimisation off: for tests of the report).
+The header of the written file says which, and which stability tests ran.
+
 Every timed program is compiled first (``jax.jit(f).lower(...).compile()``, timed apart) and then
 called; the times are steady-state calls. Monte Carlo sweeps compile one program per estimator
 and reach higher sample counts by averaging independent batches (keys ``fold_in(key, i)``), so
-a curve's time is the time its samples took.
+a curve's time is the time its samples took. Leave-out pairs are timed against each other in
+interleaved rounds (:func:`jaxgfx.leaveout.time_pair`), their ratio given with its spread.
 """
 
 from __future__ import annotations
@@ -40,7 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["main", "SECTIONS", "Curve", "relative_rmse", "loglog_slope", "run_sections"]
+__all__ = ["main", "SECTIONS", "MODES", "QUICK_STABILITY", "Config", "config", "Curve", "Section",
+           "relative_rmse", "loglog_slope", "run_sections", "exact_visibility"]
 
 SECTIONS = ("montecarlo", "antialias", "soft", "shadows", "tessellation", "precision", "stability",
             "leaveout")
@@ -91,7 +99,7 @@ class Curve:
         return loglog_slope(self.values, self.errors)
 
 
-_PROGRAMS: dict = {}  # (tree structure, leaf shapes and dtypes, options) -> (compiled, compile_s, hlo_ops)
+_PROGRAMS: dict = {}  # (structure, leaf shapes and dtypes, options) -> (compiled, compile_s, hlo_ops, equations)
 _COMPILER_OPTIONS: dict = {}  # XLA options of every compilation of this run (``--tiny``: optimisation off)
 
 
@@ -116,12 +124,16 @@ class _Program:
                      tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves),
                      tuple(sorted(_COMPILER_OPTIONS.items())))
         if cache_key not in _PROGRAMS:
-            lowered = jax.jit(f).lower(dynamic, key)
+            from .leaveout import count_equations
+
+            traced = jax.jit(f).trace(dynamic, key)  # one trace: equations, HLO and the program
+            equations = count_equations(traced.jaxpr)
+            lowered = traced.lower()
             hlo = int(sum(_count_hlo(lowered.as_text()).values()))
             t0 = time.perf_counter()
             compiled = _compile(lowered)
-            _PROGRAMS[cache_key] = (compiled, time.perf_counter() - t0, hlo)
-        self.compiled, self.compile_s, self.hlo_ops = _PROGRAMS[cache_key]
+            _PROGRAMS[cache_key] = (compiled, time.perf_counter() - t0, hlo, equations)
+        self.compiled, self.compile_s, self.hlo_ops, self.equations = _PROGRAMS[cache_key]
 
     def __call__(self, *, key=None, scene=None) -> tuple[np.ndarray, float]:
         dynamic = self.dynamic if scene is None else eqx.partition(scene, eqx.is_array)[0]
@@ -238,7 +250,7 @@ def config(mode: str | bool = "full", *, stability_k: str | None = None) -> Conf
                      soft_values=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9),
                      shadow_sweeps=((1, (64, 128, 256, 512, 1024)), (3, (64, 256, 1024))), levels=(1, 2, 3, 4, 5),
                      hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, shadow_size=64, repeats=3,
-                     shading_size=256, rounds=9)
+                     shading_size=256, rounds=15)
     if stability_k is not None:
         cfg = dataclasses.replace(cfg, stability_k=stability_k or None)
     return cfg
@@ -785,14 +797,13 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     not_faster = []
     for case in chosen:
         bar.running(f"{case.name}: compiling, timing")
-        on, off = L.program_size(case.on), L.program_size(case.off)
         p_on, p_off = _Program(case.on).warm(), _Program(case.off).warm()
         pt = L.time_pair(p_on.bound(), p_off.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
         verdict = _faster(pt)
         if not verdict.startswith("yes"):
             not_faster.append(f"{case.name} ({_fmt(pt.ratio)}x, rounds {_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)})")
         r = case.on.render
-        rows.append(f"| {case.name} | {r.width}x{r.height} | {case.feature} | {on.equations} | {off.equations} | "
+        rows.append(f"| {case.name} | {r.width}x{r.height} | {case.feature} | {p_on.equations} | {p_off.equations} | "
                     f"{p_on.hlo_ops} | {p_off.hlo_ops} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | "
                     f"{_fmt(pt.a_s)} | {_fmt(pt.b_s)} | {_ratio_cells(pt)} | {verdict} |")
         bar.step(case.name)
@@ -836,11 +847,15 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           f"plane that fills the {cfg.shading_size}x{cfg.shading_size} image, seen from straight "
           "above), its material with a specular colour or without; in the scene `default` the "
           "specular term is a few operations per pixel and light beside the intersection or "
-          "rasterization work, and no saving can be measured there. Emitters: `sphere-on-floor` "
+          "rasterization work, and no saving can be measured there. In the raster, even in this "
+          "scene, rasterization (binning and coverage of every pixel) dominates the render and the "
+          "specular term is a few percent of it; the two programs are also fused differently by "
+          "XLA, so their times can differ either way by more than the term costs. Emitters: `sphere-on-floor` "
           f"(pathtrace {cfg.mc_batch_spp} spp) lit by its emissive sphere, or by a point light in its "
           "place.\n\n"
           "Equations: jaxpr equations of the render program counted recursively through scan, while, "
-          "cond and pjit bodies (`jaxgfx.leaveout.program_size`); HLO ops: operations of the lowered "
+          "cond and pjit bodies (`jaxgfx.leaveout.count_equations` of the traced program, as "
+          "`jaxgfx.leaveout.program_size` counts them); HLO ops: operations of the lowered "
           "StableHLO module. Timing (`jaxgfx.leaveout.time_pair`): both compiled programs (compile "
           f"timed apart) are called in {cfg.rounds} interleaved rounds, on and off back to back, the "
           "order alternating between rounds (a fast program is called several times per sample); "

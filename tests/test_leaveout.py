@@ -60,6 +60,14 @@ def test_what_is_left_out(sizes):
     assert off.count("sqrt") < on.count("sqrt")
 
 
+def test_traced_program_has_the_same_equation_count(sizes):
+    # jaxgfx report counts the equations of jax.jit(f).trace(...) (the trace it also lowers and
+    # compiles); that must be the count of program_size's make_jaxpr.
+    case = next(c for c in L.cases(size=16, spp=4) if c.name == "specular (raytrace)")
+    f, args = L.render_program(case.off)
+    assert L.count_equations(jax.jit(f).trace(*args).jaxpr) == sizes[case.name][1].equations
+
+
 def test_hlo_op_count_also_smaller():
     case = next(c for c in L.cases(size=16) if c.name == "shadows (raytrace)")
     assert L.hlo_op_count(case.off) < L.hlo_op_count(case.on)
