@@ -93,11 +93,32 @@ def _floor_points(y, half, n):
     return pts, np.broadcast_to([0.0, 1.0, 0.0], pts.shape).copy(), 2 * half / n
 
 
+# Compile time dominates these tests, so they share programs: every mesh is padded to the same
+# vertex and face counts (padding: copies of vertex 0 and faces (0, 0, 0), which have no area,
+# are never drawn and occlude nothing), every set of receivers is a 48 x 48 grid, and the light
+# kinds use one map size and PCF width each (directional 256, point 128, PCF 3).
+_PAD_V, _PAD_F = 361, 672  # the ring of spheres: 8 x 42 + 25 vertices, 8 x 80 + 32 faces
+GRID = 48
+DIR_MAP, POINT_MAP = {"shadow_map_size": 256, "pcf": 3}, {"shadow_map_size": 128, "pcf": 3}
+
+
+def _padded(meshes):
+    pos, fac = _merge(meshes)
+    assert len(pos) <= _PAD_V and len(fac) <= _PAD_F
+    pos = np.concatenate([pos, np.repeat(pos[:1], _PAD_V - len(pos), 0)])
+    fac = np.concatenate([fac, np.zeros((_PAD_F - len(fac), 3), np.int32)])
+    return pos, fac
+
+
+_shadow_visibility = eqx.filter_jit(S.shadow_visibility)
+
+
 def _visibility(lights, meshes, points, normals, dtype=jnp.float32, **render):
     sc = _scene(lights, render, dtype)
-    pos, fac = _merge(meshes)
-    f = jax.jit(lambda sc, p, n: S.shadow_visibility(sc, jnp.asarray(pos, dtype), jnp.asarray(fac), p, n))
-    out = f(sc, jnp.asarray(points, dtype), jnp.asarray(normals, dtype))
+    pos, fac = _padded(meshes)
+    assert np.shape(points) == (GRID, GRID, 3)
+    out = _shadow_visibility(sc, jnp.asarray(pos, dtype), jnp.asarray(fac), jnp.asarray(points, dtype),
+                             jnp.asarray(normals, dtype))
     return [None if v is None else np.asarray(v) for v in out], pos[fac]
 
 
@@ -127,19 +148,27 @@ def test_texel_rays_locate_their_own_texel(kind):
     light = S.PointLight(jnp.asarray([0.3, 2.0, -0.2]), jnp.ones(3)) if kind == "point" else \
         S.DirectionalLight(jnp.asarray(np.array([-0.4, -1, -0.3]) / np.linalg.norm([-0.4, -1, -0.3]), jnp.float32), jnp.ones(3))
     size = 8
-    views, projs = (S.cube_faces(light.position, jnp.asarray(pos, jnp.float32)) if kind == "point" else
-                    tuple(x[None] for x in S.fit_directional(light.direction, jnp.asarray(pos, jnp.float32), size=size)[:2]))
-    m_count = views.shape[0]
-    eye = light.position if kind == "point" else S.fit_directional(light.direction, jnp.asarray(pos, jnp.float32), size=size)[2]
-    sm = S.ShadowMap(views, projs, jnp.zeros((m_count, size, size), jnp.int32), jnp.zeros((1, 3, 3)),
-                     jnp.zeros((1, 3), jnp.int32), eye, kind=kind)
+    m_count = 6 if kind == "point" else 1
     m, i, j = np.meshgrid(np.arange(m_count), np.arange(size), np.arange(size), indexing="ij")
 
-    def back(m, i, j):
-        o, w = S.texel_ray(sm, m, i, j)
-        return S.locate(sm, o + 2.0 * w)
+    @jax.jit  # one program (eager calls would compile every small op on its own)
+    def run(light, pos, m, i, j):
+        if kind == "point":
+            views, projs = S.cube_faces(light.position, pos)
+            eye = light.position
+        else:
+            view, proj, eye = S.fit_directional(light.direction, pos, size=size)
+            views, projs = view[None], proj[None]
+        sm = S.ShadowMap(views, projs, jnp.zeros((m_count, size, size), jnp.int32), jnp.zeros((1, 3, 3)),
+                         jnp.zeros((1, 3), jnp.int32), eye, kind=kind)
 
-    mm, u, v = jax.jit(jax.vmap(back))(m.ravel(), i.ravel(), j.ravel())
+        def back(m, i, j):
+            o, w = S.texel_ray(sm, m, i, j)
+            return S.locate(sm, o + 2.0 * w)
+
+        return jax.vmap(back)(m, i, j)
+
+    mm, u, v = run(light, jnp.asarray(pos, jnp.float32), m.ravel(), i.ravel(), j.ravel())
     assert np.array_equal(np.asarray(mm), m.ravel())
     # Texel centres sit half a texel from every edge; float32 rounding is ~1e-5 texels.
     np.testing.assert_allclose(np.asarray(u), j.ravel() + 0.5, atol=1e-3)
@@ -149,7 +178,7 @@ def test_texel_rays_locate_their_own_texel(kind):
 def test_edge_neighbours_of_a_closed_mesh():
     """Every edge of a closed icosphere has exactly one neighbour, and it points back."""
     _, f = icosphere(1)
-    nb = np.asarray(S.edge_neighbours(jnp.asarray(f)))
+    nb = np.asarray(jax.jit(S.edge_neighbours)(jnp.asarray(f)))
     assert (nb >= 0).all()
     for t in range(len(f)):
         for k in range(3):
@@ -206,10 +235,12 @@ def test_depth_map_matches_ray_cast_depths(light):
 def test_no_acne_on_the_lit_floor(light):
     """At the default bias (0.005) and PCF 3, every floor point that the exact test says is lit,
     and whose neighbourhood is lit too (so the filter cannot reach a shadow), is exactly 1."""
-    pts, nrm, spacing = _floor_points(-1.0, 3.8, 48)
-    (vis,), tris = _visibility([light], SPHERE_ON_FLOOR, pts, nrm, shadow_map_size=128, pcf=3)
+    pts, nrm, spacing = _floor_points(-1.0, 3.8, GRID)
+    (vis,), tris = _visibility([light], SPHERE_ON_FLOOR, pts, nrm,
+                               **(DIR_MAP if light["type"] == "directional" else POINT_MAP))
     exact = _exact(pts, tris, light)
-    # A 128 map spans about 8 world units at distance ~5: 1.5 texels (PCF 3) is < 0.2 = 1.3 cells.
+    # The maps span about 8 world units (a 256 map fitted to the floor; a 128 cube face at
+    # distance ~3-6): 1.5 texels (PCF 3) is < 0.1, under a cell (0.16) of the grid.
     safe = ~_dilate(exact < 0.5, 2)
     assert safe.sum() > 1000
     assert np.all(vis[safe] == 1.0), np.sum(vis[safe] < 1)
@@ -229,8 +260,16 @@ def test_no_light_leak_at_a_box_on_the_floor():
     zs = np.linspace(-0.4, 0.4, 9)
     x, z = np.meshgrid(xs, zs)
     pts = np.stack([x, np.full_like(x, -1.0), z], -1)
-    nrm = np.broadcast_to([0.0, 1.0, 0.0], pts.shape).copy()
-    (vis,), tris = _visibility([light], meshes, pts, nrm, shadow_map_size=256, pcf=1)
+    # Into the shared 48 x 48 receiver grid: the 9 x 75 points, then copies of them (the same
+    # points, so the map is fitted to the same box).
+    flat = pts.reshape(-1, 3)
+    grid = flat[np.arange(GRID * GRID) % len(flat)].reshape(GRID, GRID, 3)
+    nrm = np.broadcast_to([0.0, 1.0, 0.0], grid.shape).copy()
+    # The map is fitted to these receivers: about 1.1 world units across the light in 256 texels,
+    # so a texel is ~0.006 on the floor and the PCF 3 kernel reaches 0.006 either side, under a
+    # third of the spacing of the points (0.02).
+    (vis,), tris = _visibility([light], meshes, grid, nrm, **DIR_MAP)
+    vis = vis.reshape(-1)[: len(flat)].reshape(pts.shape[:-1])
     exact = _exact(pts, tris, light)
     assert np.all(exact[:, 0] == 0) and np.all(vis[:, 0] == 0)  # contact strip dark
     # Exact shadow: x from -0.5 to -1.5 (box height 1 at 45 degrees).
@@ -248,9 +287,9 @@ def test_grazing_light_finite_and_no_acne():
     light = {"type": "directional", "direction": [-np.cos(elev), -np.sin(elev), 0.0], "color": [1, 1, 1],
              "cast_shadows": True}
     meshes = [_box([-0.2, -1.0, -0.2], [0.2, -0.8, 0.2]), _floor(-1.0, 4.0, 4)]
-    pts, nrm, _ = _floor_points(-1.0, 3.8, 40)
+    pts, nrm, _ = _floor_points(-1.0, 3.8, GRID)
     for smooth in (False, True):
-        (vis,), tris = _visibility([light], meshes, pts, nrm, shadow_map_size=128, pcf=3, smooth_shadows=smooth)
+        (vis,), tris = _visibility([light], meshes, pts, nrm, **DIR_MAP, smooth_shadows=smooth)
         exact = _exact(pts, tris, light)
         assert np.all(np.isfinite(vis))
         safe = ~_dilate(exact < 0.5, 2)
@@ -271,8 +310,8 @@ def test_point_light_in_a_ring_shadows_every_direction():
     angles = np.deg2rad(np.arange(8) * 45.0)
     ring = [_sphere([0.8 * np.cos(a), 0.5, 0.8 * np.sin(a)], 0.2, 1) for a in angles]
     meshes = ring + [_floor(0.0, 4.0, 4)]
-    pts, nrm, _ = _floor_points(0.0, 3.5, 56)
-    (vis,), tris = _visibility([light], meshes, pts, nrm, shadow_map_size=96, pcf=1)
+    pts, nrm, _ = _floor_points(0.0, 3.5, GRID)
+    (vis,), tris = _visibility([light], meshes, pts, nrm, **POINT_MAP)
     exact = _exact(pts, tris, light)
     # Each sphere's shadow centre is on the floor at radius 1.6 along its azimuth.
     for a in angles:
@@ -283,7 +322,8 @@ def test_point_light_in_a_ring_shadows_every_direction():
         b = a + np.deg2rad(22.5)
         k = np.argmin(np.linalg.norm(pts - [1.6 * np.cos(b), 0, 1.6 * np.sin(b)], axis=-1))
         assert exact.ravel()[k] == 1 and vis.ravel()[k] == 1, np.rad2deg(b)
-    # Overall: disagreements only on shadow boundaries (a 96 map: texel ~ 0.02-0.04 at the floor).
+    # Overall: disagreements only on shadow boundaries (a 128 map: texel ~ 0.015-0.03 at the
+    # floor, the PCF 3 kernel 1.5 texels either side, both under a cell of 0.15).
     wrong = np.abs(vis - exact) > 0.5
     edge = _dilate(exact < 0.5, 1) & _dilate(exact > 0.5, 1)
     assert np.all(~wrong | edge)
@@ -315,15 +355,17 @@ def test_smooth_shadow_gradient_matches_central_differences():
 
         x0 = sc.get("lights[0].position")
         h = 0.05
-        ts = jnp.linspace(-h, h, 7)
-        grad = jax.jit(jax.grad(loss))
-        f = jax.jit(loss)
-        g0 = np.asarray(grad(x0))
-        assert np.all(np.isfinite(g0))
+        ts = np.linspace(-h, h, 7)  # includes -h and +h: the central difference's two points
+        # Every light position the test needs (x0 + t e_k), through one compiled value-and-gradient
+        # program (lax.map: one call; vmap would batch the rasterizer's while loops, slower).
+        xs = jnp.asarray(np.concatenate([np.asarray(x0)[None] + ts[:, None] * np.eye(3)[k] for k in range(3)]))
+        values, grads = jax.jit(lambda xs: jax.lax.map(jax.value_and_grad(loss), xs))(xs)
+        values, grads = np.asarray(values).reshape(3, 7), np.asarray(grads).reshape(3, 7, 3)
+        g0 = grads[0, 3]  # t = 0
+        assert np.all(np.isfinite(grads))
         for k in range(3):
-            e = jnp.zeros(3).at[k].set(1.0)
-            fd = float((f(x0 + h * e) - f(x0 - h * e)) / (2 * h))
-            mean_grad = float(np.mean([grad(x0 + t * e)[k] for t in ts]))
+            fd = float((values[k, -1] - values[k, 0]) / (2 * h))
+            mean_grad = float(np.mean(grads[k, :, k]))
             assert np.sign(mean_grad) == np.sign(fd), (k, mean_grad, fd)
             assert abs(mean_grad - fd) <= 0.15 * abs(fd), (k, mean_grad, fd)
             assert np.sign(g0[k]) == np.sign(fd), (k, g0[k], fd)
