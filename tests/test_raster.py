@@ -358,18 +358,24 @@ def test_gradients_match_central_differences_float64():
             sc = s.with_value("lights[0].position", light).with_value("materials.m.diffuse", diffuse)
             return jnp.sum(jaxgfx.render(sc) * weights)
 
-        x0 = (jnp.asarray([1.5, 2.0, 2.0]), jnp.asarray([0.6, 0.5, 0.4]))
-        grads = jax.grad(loss, argnums=(0, 1))(*x0)
+        x0 = (np.array([1.5, 2.0, 2.0]), np.array([0.6, 0.5, 0.4]))
         h = 1e-6  # central differences: error O(h^2 f''') ~ 1e-12, round-off 1e-16 |f| / h ~ 1e-9
+        # x0, then x0 +- h e for each coordinate of each argument: all through one compiled
+        # value-and-gradient program (lax.map), instead of a gradient and a forward program.
+        points = [x0]
         for arg in (0, 1):
-            fd = []
             for e in np.eye(3):
-                xp = list(x0)
-                xm = list(x0)
-                xp[arg] = x0[arg] + h * e
-                xm[arg] = x0[arg] - h * e
-                fd.append((loss(*xp) - loss(*xm)) / (2 * h))
-            np.testing.assert_allclose(np.asarray(grads[arg]), np.asarray(fd), rtol=1e-6, atol=1e-7)
+                for sign in (1, -1):
+                    x = list(x0)
+                    x[arg] = x0[arg] + sign * h * e
+                    points.append(tuple(x))
+        lights, diffuses = (jnp.asarray(np.stack([p[k] for p in points])) for k in (0, 1))
+        values, (g_light, g_diffuse) = jax.jit(lambda xs: jax.lax.map(
+            lambda x: jax.value_and_grad(loss, argnums=(0, 1))(*x), xs))((lights, diffuses))
+        values = np.asarray(values)
+        fd = (values[1::2] - values[2::2]) / (2 * h)  # 6 central differences, light then diffuse
+        np.testing.assert_allclose(np.asarray(g_light[0]), fd[:3], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(g_diffuse[0]), fd[3:], rtol=1e-6, atol=1e-7)
 
 
 def test_supersampling_is_a_box_filter():
@@ -379,9 +385,11 @@ def test_supersampling_is_a_box_filter():
     x_edge = 2 * 16.5 / W - 1
     clip = jnp.asarray([[-2, -2, 0, 1], [x_edge, -2, 0, 1], [x_edge, 2, 0, 1], [-2, 2, 0, 1]], jnp.float32)
     faces = jnp.asarray([[0, 1, 2], [0, 2, 3]], jnp.int32)
-    offsets = jaxgfx.camera.sample_offsets(jax.random.key(3), 16, H, W)
-    one = jax.jit(lambda o: rasterize(clip, faces, height=H, width=W, offsets=o).tri_id >= 0)
-    frac = np.mean([np.asarray(one(o)) for o in offsets], axis=0)
+    # One program: the offsets and all 16 rasterizations (eager calls compile op by op).
+    covered = jax.jit(lambda key: jax.lax.map(
+        lambda o: rasterize(clip, faces, height=H, width=W, offsets=o).tri_id >= 0,
+        jaxgfx.camera.sample_offsets(key, 16, H, W)))(jax.random.key(3))
+    frac = np.mean(np.asarray(covered), axis=0)
     assert np.all(frac[:, :16] == 1) and np.all(frac[:, 17:] == 0)
     np.testing.assert_array_equal(frac[:, 16], 0.5)
 
@@ -403,16 +411,18 @@ def test_shadow_pass_only_for_shadow_casting_lights(monkeypatch):
 
     from jaxgfx.raster import render_raster
 
-    render_raster = eqx.filter_jit(render_raster)  # the fake pass runs at trace time
+    # The fake pass runs at trace time: tracing alone shows whether a shadow pass exists.
     s = load_scene(_small_scene())
-    lit = np.asarray(render_raster(s))
+    eqx.filter_make_jaxpr(render_raster)(s)
     assert calls == []  # no light casts shadows: no shadow pass at all
     d = _small_scene()
     d["lights"][0]["cast_shadows"] = True
-    dark = np.asarray(render_raster(load_scene(d)))
+    dark = np.asarray(eqx.filter_jit(render_raster)(load_scene(d)))
     assert calls == [(24, 32, 3)]
-    # Fully shadowed point light: only Ce + Ca Ia remains, Ca Ia = (0.03, 0.02, 0.01) here.
-    covered = lit.sum(-1) > 0
+    # Fully shadowed point light: only Ce + Ca Ia remains, Ca Ia = (0.03, 0.02, 0.01) here, on
+    # every pixel the sphere or the floor covers (most of the image; the background is black).
+    covered = dark.sum(-1) > 0
+    assert covered.mean() > 0.5
     np.testing.assert_allclose(dark[covered], np.broadcast_to([0.03, 0.02, 0.01], dark[covered].shape),
                                atol=1e-6)
 
