@@ -183,6 +183,30 @@ def _safe_unit(v: V3) -> V3:
     return v.scale(inv)
 
 
+def _no_share(*xs):
+    return xs
+
+
+def _share(one, *xs):
+    """The float values in ``xs``, divided by ``one``: a traced 1 that XLA cannot fold (see
+    :func:`_opaque_one`), so exact (x / 1 = x). XLA duplicates chains of cheap operations into
+    every fused loop that reads them, and on the CPU every SoA component (x, y, z, each colour
+    channel) is its own loop: a scalar weight shared by three channels was computed three
+    times. A division counts as expensive, so it is computed once, stored, and read by all.
+    The work queue uses it at the values read by many loops (faster by ~15 %, fewer
+    duplicated sub-programs); the scan layout (the derivatives) does not."""
+    def div(x):
+        x = jnp.asarray(x)
+        return x / one.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+    return jax.tree.map(div, xs)
+
+
+def _opaque_one(seed, dtype):
+    """1.0, computed from a traced uint32 in a way XLA does not simplify (x == x + 1 is never
+    true in modular arithmetic)."""
+    return jnp.where(seed == seed + jnp.uint32(1), 2.0, 1.0).astype(dtype)
+
+
 def _reflect(wo: V3, n: V3) -> V3:
     return n.scale(2.0 * n.dot(wo)) - wo
 
@@ -385,14 +409,19 @@ def _geometric_normal(sp: Plan, world: World, h: _Hit, p: V3) -> V3:
     """Unit geometric normal at the hit point ``p`` of object ``h.obj`` (not yet faced)."""
     dtype = p.x.dtype
     n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
-    for k in range(sp.n_spheres):
+    if sp.n_spheres:
+        # The hit sphere's centre first (selects of scalars), then one normalisation: the
+        # code is that of one sphere whatever their number (each SoA component is its own
+        # fused loop, so this chain is compiled and run once per component).
+        c = V3.of(world.sphere_center[0])
+        for k in range(1, sp.n_spheres):
+            c = _sel(h.obj == k, V3.of(world.sphere_center[k]), c)
         # (p - c) / |p - c|, not (p - c) / r: p carries the rounding of o + t d, and a normal of
         # length |p - c| / r != 1 gives the next direction that length too, which the unit-d
         # intersection turns into a hit point off the sphere again: over hundreds of bounces
         # inside a closed sphere the error grows (|d| drifted to 0.94 in 400 bounces) until
         # an origin lands outside and the path escapes (tests/test_stability.py, albedo 0.999).
-        ns = _safe_unit(p - V3.of(world.sphere_center[k]))
-        n = _sel(h.obj == k, ns, n)
+        n = _sel((h.obj >= 0) & (h.obj < sp.n_spheres), _safe_unit(p - c), n)
     for k in range(sp.n_planes):
         n = _sel(h.obj == sp.n_spheres + k, V3.of(world.plane_normal[k]), n)
     if sp.mesh_ranges:
@@ -523,7 +552,7 @@ class _Scatter(NamedTuple):
     ok: Array
 
 
-def _scatter(estimator, terms, mat: _Mat, u, p: V3, n: V3, ng: V3, d: V3) -> _Scatter:
+def _scatter(estimator, terms, mat: _Mat, u, p: V3, n: V3, ng: V3, d: V3, *, share=_no_share) -> _Scatter:
     """Sample the next direction at ``p`` (faced normal ``n``, geometric ``ng``, incoming ``d``).
 
     ``u`` = (two numbers for the direction, the lobe choice, the Fresnel choice)."""
@@ -552,7 +581,8 @@ def _scatter(estimator, terms, mat: _Mat, u, p: V3, n: V3, ng: V3, d: V3) -> _Sc
         pdf = mat.p_smooth * _pdf_smooth(estimator, terms, mat, n, wo, wi)
         f = _eval_smooth(terms, mat, n, wo, wi)
         good = (cos_i > 0) & (pdf > 0)
-        weight = f.scale(jnp.where(good, cos_i / jnp.where(good, pdf, 1.0), 0.0))
+        (w,) = share(jnp.where(good, cos_i / jnp.where(good, pdf, 1.0), 0.0))
+        weight = f.scale(w)
         out = _Scatter(p_off, wi, weight, jnp.where(good, pdf, 0.0), false, ok & good)
         if not has_delta:
             return out
@@ -706,7 +736,8 @@ def _power_heuristic(a, b):
     return jnp.where(s > 0, a2 / jnp.where(s > 0, s, 1.0), 0.0)
 
 
-def _next_event(sp, scene, world, accel, mat: _Mat, u, p: V3, n: V3, wo: V3, obj_here, beta: V3, alive):
+def _next_event(sp, scene, world, accel, mat: _Mat, u, p: V3, n: V3, wo: V3, obj_here, beta: V3, alive, *,
+                share=_no_share):
     """Direct light at vertex ``p`` from one sampled light, as pairs ``(colour, scalar)`` whose
     products sum to ``beta * f * cos * Le / pdf * visibility`` (times the light strategy's MIS
     weight): one pair per BRDF lobe. Keeping the geometry (light sample, shadow ray, MIS) in one
@@ -726,7 +757,7 @@ def _next_event(sp, scene, world, accel, mat: _Mat, u, p: V3, n: V3, wo: V3, obj
     if len(sp.nee_lights) == 1 and sp.nee_lights[0][0] in ("sphere", "plane"):
         skip = sp.emitter_object(*sp.nee_lights[0])
     blocked = _occluded(sp, world, accel, _offset(p, n), wi, dist, skip=skip)
-    w = jnp.where(blocked, 0.0, w)
+    (w,) = share(jnp.where(blocked, 0.0, w))
     lit = beta.times(colour)
     pairs = []
     if "diffuse" in terms:
@@ -781,11 +812,12 @@ class _Kernel:
     hit and the pending light to the next step; that order of additions is the same in both,
     and it keeps the two expensive parts (intersection, light sample) each computed once."""
 
-    def __init__(self, sp: Plan, scene: Scene, world: World):
+    def __init__(self, sp: Plan, scene: Scene, world: World, *, one=None):
         self.sp, self.scene, self.world = sp, scene, world
         self.accel = scene.accel
         self.consts = {m: _material_consts(sp, world, m) for m in sp.materials}
         self.env = V3.of(scene.environment.radiance)
+        self.share = _no_share if one is None else functools.partial(_share, one)
 
     def intersect(self, o: V3, d: V3) -> _Hit:
         return _intersect(self.sp, self.world, self.accel, o, d, 0.0, jnp.inf)
@@ -808,6 +840,7 @@ class _Kernel:
                 else:
                     wl = jnp.where(sampled, _power_heuristic(st.prev_pdf, pdf_l), 1.0)
                 w = w * jnp.where(st.prev_delta, 1.0, wl)
+            (w,) = self.share(w)
             e = e + mat.emission.scale(w)
         rad = st.radiance + st.beta.times(e).scale(jnp.where(st.alive, 1.0, 0.0))
         return x, ng, mat, rad
@@ -823,13 +856,14 @@ class _Kernel:
         d = st.direction
         alive = st.alive & (h.obj >= 0)
         n = _sel(ng.dot(d) > 0, -ng, ng)  # two-sided: face the viewer
+        p, ng, n = self.share(p, ng, n)
         u_scatter = random(2 * k - 1)  # (direction 2D, lobe choice, Fresnel choice)
         u_light = random(2 * k)  # (point on the light 2D, light choice, Russian roulette)
         pending = ()
         if sp.nee_lights:
             pending = _next_event(sp, self.scene, self.world, self.accel, mat, u_light, p, n, -d, h.obj,
-                                  st.beta, alive)
-        sc = _scatter(sp.estimator, sp.terms, mat, u_scatter, p, n, ng, d)
+                                  st.beta, alive, share=self.share)
+        sc = _scatter(sp.estimator, sp.terms, mat, u_scatter, p, n, ng, d, share=self.share)
         new = _Path(sc.origin, sc.direction, st.beta.times(sc.weight), rad, alive & sc.ok,
                     sc.pdf, sc.delta, p, h.obj)
         return new, pending, u_light[3]
@@ -945,13 +979,13 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
     """
     world = flatten(scene)
     dtype = scene.dtype
-    kernel = _Kernel(sp, scene, world)
+    first = jnp.asarray(first_sample, jnp.uint32)
+    seeds = S.sample_seeds(key, first + jnp.arange(n_samples, dtype=jnp.uint32))
+    kernel = _Kernel(sp, scene, world, one=_opaque_one(seeds[0], dtype))
     cam = _camera_setup(scene, sp)
     pixels = sp.height * sp.width
     items = n_samples * pixels
     n_lanes = min(items, QUEUE_LANES if n_lanes is None else n_lanes)
-    first = jnp.asarray(first_sample, jnp.uint32)
-    seeds = S.sample_seeds(key, first + jnp.arange(n_samples, dtype=jnp.uint32))
     base = S.key_to_seed(key)
     depth = sp.max_depth
 
@@ -983,7 +1017,8 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         s, pixel, row, col, pseed, seed = item_constants(jnp.maximum(item, 0))
         stream = S.path_stream(seed, pixel)
         u = random_for(stream, pseed, s)(0)
-        return _start(*_camera_ray(cam, sp, row, col, u[0], u[1])), stream
+        row, col, u0, u1 = kernel.share(row, col, u[0], u[1])
+        return _start(*_camera_ray(cam, sp, row, col, u0, u1)), stream
 
     def lane_step(lane: Lane):
         """One vertex of one lane; where its path ends, the lane's next path starts."""
@@ -1053,8 +1088,7 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         # lane order.
         wants = ended | (lane.item == -2)
         taken = wants.astype(jnp.int32)
-        # Exclusive prefix sum by a log-depth scan (XLA's CPU cumsum is a slow reduce-window).
-        new_item = q.next_item + jax.lax.associative_scan(jnp.add, taken) - taken
+        new_item = q.next_item + _exclusive_prefix_sum(taken)
         item = jnp.where(wants, jnp.where(new_item < items, new_item, -1), lane.item)
         fresh, fresh_stream = start_items(item)
         path = jax.tree.map(lambda a, b: jnp.where(wants, a, b), fresh, new)
@@ -1068,6 +1102,24 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
 
     q = jax.lax.while_loop(cond, body, q0)
     return q.buf.reshape(n_samples, pixels, 3)
+
+
+def _exclusive_prefix_sum(x: Int[Array, " n"]) -> Int[Array, " n"]:
+    """``out[i] = x[0] + ... + x[i-1]`` for small non-negative integers (sums below 2^24), as
+    two small matrix products with triangular 0/1 matrices: the entries are laid out as rows of
+    ``c``, summed within each row by ``rows @ strict_upper(c)`` and across rows by
+    ``totals @ strict_upper(r)``. Exact in float32 (every partial sum is an integer below 2^24).
+    XLA's CPU cumsum is a reduce-window (quadratic), and a log-depth
+    ``lax.associative_scan`` compiled to about 40 loops (a third of the queue body's kernels,
+    0.5 s of compile time); the products are 2 library calls, and faster at run time too
+    (32 vs 40 us per 8192 lanes)."""
+    n = x.shape[0]
+    c = min(128, n)
+    r = -(-n // c)
+    xf = jnp.pad(x.astype(jnp.float32), (0, r * c - n)).reshape(r, c)
+    within = xf @ jnp.asarray(np.triu(np.ones((c, c), np.float32), 1))
+    before = jnp.sum(xf, axis=1) @ jnp.asarray(np.triu(np.ones((r, r), np.float32), 1))
+    return (within + before[:, None]).reshape(-1)[:n].astype(x.dtype)
 
 
 def _chunk_sums(x, chunk: int):
