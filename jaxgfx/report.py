@@ -146,6 +146,13 @@ class _Program:
         self()
         return self
 
+    def cost(self) -> dict:
+        """XLA's cost estimate of the compiled program (``flops``, ``transcendentals``, ...)."""
+        ca = self.compiled.cost_analysis()
+        if isinstance(ca, (list, tuple)):
+            ca = ca[0] if ca else {}
+        return dict(ca or {})
+
     def bound(self) -> Callable:
         """A zero-argument call of the compiled program with this scene's arrays (for timing)."""
         compiled, dynamic, key = self.compiled, self.dynamic, self.key
@@ -791,9 +798,10 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
 
     all_cases = L.cases(size=cfg.leaveout_size, spp=cfg.mc_batch_spp, shading_size=cfg.shading_size)
     chosen = [c for c in all_cases if cfg.leaveout_cases is None or c.name in cfg.leaveout_cases]
-    rows = ["| case | image | left out | equations on | off | HLO ops on | off | compile on (s) | off (s) | "
-            "run on (s) | off (s) | speed-up on/off, best vs best | per round: median [min-max] | faster |",
-            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    rows = ["| case | image | left out | equations on | off | HLO ops on | off | XLA flops on | off | "
+            "compile on (s) | off (s) | run on (s) | off (s) | speed-up on/off, best vs best | "
+            "per round: median [min-max] | faster |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     not_faster = []
     for case in chosen:
         bar.running(f"{case.name}: compiling, timing")
@@ -804,7 +812,8 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
             not_faster.append(f"{case.name} ({_fmt(pt.ratio)}x, rounds {_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)})")
         r = case.on.render
         rows.append(f"| {case.name} | {r.width}x{r.height} | {case.feature} | {p_on.equations} | {p_off.equations} | "
-                    f"{p_on.hlo_ops} | {p_off.hlo_ops} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | "
+                    f"{p_on.hlo_ops} | {p_off.hlo_ops} | {_fmt(p_on.cost().get('flops', np.nan))} | "
+                    f"{_fmt(p_off.cost().get('flops', np.nan))} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | "
                     f"{_fmt(pt.a_s)} | {_fmt(pt.b_s)} | {_ratio_cells(pt)} | {verdict} |")
         bar.step(case.name)
     hid = ["| image | scene | triangles | compile (s) | run (s) | run / base run, best vs best | "
@@ -847,17 +856,21 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           f"plane that fills the {cfg.shading_size}x{cfg.shading_size} image, seen from straight "
           "above), its material with a specular colour or without; in the scene `default` the "
           "specular term is a few operations per pixel and light beside the intersection or "
-          "rasterization work, and no saving can be measured there. In the raster, even in this "
-          "scene, rasterization (binning and coverage of every pixel) dominates the render and the "
-          "specular term is a few percent of it; the two programs are also fused differently by "
-          "XLA, so their times can differ either way by more than the term costs. Emitters: `sphere-on-floor` "
+          "rasterization work, and no saving can be measured there. For the raster, even this "
+          "scene's program without the term, though smaller and estimated by XLA at fewer flops "
+          "(table), has not rendered measurably faster in any run so far: XLA fuses the two programs "
+          "differently, and the difference in time stays within the spread of the rounds, "
+          "sometimes in the other direction. Emitters: `sphere-on-floor` "
           f"(pathtrace {cfg.mc_batch_spp} spp) lit by its emissive sphere, or by a point light in its "
           "place.\n\n"
           "Equations: jaxpr equations of the render program counted recursively through scan, while, "
           "cond and pjit bodies (`jaxgfx.leaveout.count_equations` of the traced program, as "
           "`jaxgfx.leaveout.program_size` counts them); HLO ops: operations of the lowered "
-          "StableHLO module. Timing (`jaxgfx.leaveout.time_pair`): both compiled programs (compile "
-          f"timed apart) are called in {cfg.rounds} interleaved rounds, on and off back to back, the "
+          "StableHLO module; XLA flops: the compiled program's own cost estimate "
+          "(`compiled.cost_analysis()`; a loop body counts once, so it is a lower bound for the "
+          "tracers' loops, but it measures the work left out without timing noise). Timing "
+          "(`jaxgfx.leaveout.time_pair`): both compiled programs (compile timed apart) are called "
+          f"in {cfg.rounds} interleaved rounds, on and off back to back, the "
           "order alternating between rounds (a fast program is called several times per sample); "
           "the run columns are the best sample of each, the speed-up is best against best, and the "
           "per-round ratios on/off give its spread: a neighbour that slows the machine slows both "

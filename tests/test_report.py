@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import io
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,6 +72,7 @@ def test_every_section_is_written(run):
     rc, out, md, _ = run
     assert rc == 0
     assert "This section failed" not in md
+    assert not re.search(r"\{[a-z_]+[.}]", md), "an f-string placeholder was left unformatted"
     for name, title in TITLES.items():
         sec = _section(md, name)
         assert f"## {title}" in sec, name
@@ -120,16 +120,27 @@ def _curve_points(md: str, name: str) -> dict[str, tuple[list, list, list]]:
     return curves
 
 
-def _slope_tolerance(x, slope) -> float:
-    # The tables print 3 significant digits: a printed number is within a relative 5e-3 of the
-    # measured one (worst case just above a power of ten), i.e. each log within delta = 5e-3.
-    # A least-squares slope s = sum(dx_i ly_i) / sum(dx_i^2), dx_i = lx_i - mean(lx), moves by at
-    # most delta (1 + |s|) sum|dx_i| / sum(dx_i^2) when every log moves by delta, and the printed
-    # slope itself is within 5e-3 |s| of the computed one.
-    lx = np.log(np.asarray(x, np.float64))
+DELTA = 5e-3  # a number printed to 3 significant digits is within a relative 5e-3 of its value
+
+
+def _slope_tolerance(x, y, slope) -> float | None:
+    """How far the least-squares slope of the printed points may be from the printed slope.
+
+    Every printed number is within a relative DELTA of the measured one (worst case just above
+    a power of ten), so each log within DELTA. With dx_i = lx_i - mean(lx), residuals r_i and
+    the slope s = sum(dx_i ly_i) / sum(dx_i^2), moving every ly_i by at most DELTA moves s by at
+    most DELTA sum|dx_i| / sum(dx_i^2), and moving every lx_i by at most DELTA moves it, to first
+    order, by at most DELTA sum|r_i - s dx_i| / sum(dx_i^2). The first order holds within a
+    factor 1.5 when the logs span more than 10 DELTA; below that the comparison says nothing
+    (``None``: e.g. run times that agree to three digits). The printed slope itself is within
+    DELTA |s| of the computed one."""
+    lx, ly = np.log(np.asarray(x, np.float64)), np.log(np.asarray(y, np.float64))
+    if np.ptp(lx) <= 10 * DELTA:
+        return None
     dx = lx - lx.mean()
-    delta = 5e-3
-    return delta * (1 + abs(slope)) * np.abs(dx).sum() / (dx * dx).sum() + delta * abs(slope) + 1e-12
+    r = ly - ly.mean() - slope * dx
+    first_order = DELTA * (np.abs(dx).sum() + np.abs(r - slope * dx).sum()) / (dx * dx).sum()
+    return 1.5 * first_order + DELTA * abs(slope)
 
 
 @pytest.mark.parametrize("name", sorted(FIGURES))
@@ -144,8 +155,10 @@ def test_slopes_are_finite_and_fit_the_tabulated_points(run, name):
         assert np.isfinite(s_time) and np.isfinite(s_param), (name, label)
         values, errors, times = points[label]
         for x, printed in ((times, s_time), (values, s_param)):
-            fitted = R.loglog_slope(x, errors)
-            assert abs(fitted - printed) <= _slope_tolerance(x, printed), (name, label, fitted, printed)
+            tol = _slope_tolerance(x, errors, printed)
+            if tol is not None:
+                fitted = R.loglog_slope(x, errors)
+                assert abs(fitted - printed) <= tol, (name, label, fitted, printed, tol)
 
 
 def test_figures_exist_and_are_small_pngs(run):
@@ -178,12 +191,15 @@ def test_leaveout_tables(run):
     cases = _table(sec, "case")[0]
     assert [r[0] for r in cases[1:]] == list(R.config("tiny").leaveout_cases)
     head = cases[0]
-    col = {h: i for i, h in enumerate(head)}
+    # Each "... on" column is followed by its "off" column (headers "off", "off (s)").
+    col = {h: i for i, h in enumerate(head) if h not in ("off", "off (s)")}
     for row in cases[1:]:
         # Program size is deterministic: the feature-off program is smaller (tests/test_leaveout.py
         # checks the same on every case); the times are only required to be there.
-        assert int(row[col["off"]]) < int(row[col["equations on"]])
-        assert float(row[col["run on (s)"]]) > 0 and float(row[col["off (s)"]]) > 0
+        assert int(row[col["equations on"] + 1]) < int(row[col["equations on"]])
+        # XLA's own estimate of the compiled programs: less work without the feature.
+        assert float(row[col["XLA flops on"]]) > float(row[col["XLA flops on"] + 1]) > 0
+        assert float(row[col["run on (s)"]]) > 0 and float(row[col["run on (s)"] + 1]) > 0
         m = re.fullmatch(r"([\d.e+-]+)x \[([\d.e+-]+)-([\d.e+-]+)\]", row[col["per round: median [min-max]"]])
         lo, hi = float(m.group(2)), float(m.group(3))
         assert lo <= float(m.group(1)) <= hi
