@@ -12,14 +12,10 @@ triangle (clipped to the near plane, as in the hard rasterizer). The silhouette 
     C = (sum_j w_j c_j + w_b C_bg) / (sum_j w_j + w_b),   w_b = max(exp((eps - z_max)/gamma), eps),
 
 with ``z_j`` the view depth of the point of triangle j nearest the sample (barycentrics
-clamped to the triangle), ``c_j`` its Phong colour and ``eps = 1e-10``: PyTorch3D's
-``softmax_rgb_blend`` term for term, with the same sigma and gamma. As sigma, gamma -> 0 it
-tends to the hard rasterizer's image.
-
-Numerics, so that sigma and gamma down to 1e-9 stay finite in float32 (value and gradient):
-``log(1 - D) = -softplus(delta d^2 / sigma)`` (the product is a sum of logs, the silhouette
-``-expm1`` of it), the softmax is max-subtracted (``z_max`` per pixel, which makes every
-exponent <= 0), and divisions are guarded.
+clamped to the triangle), ``c_j`` its Phong colour, ``z_max = max(max_j z_inv_j, eps)`` and
+``eps = 1e-10``: PyTorch3D's ``softmax_rgb_blend`` term for term, with the same sigma and gamma
+(and, like PyTorch3D's autograd, with ``z_max`` differentiated as the maximum it is). As sigma,
+gamma -> 0 it tends to the hard rasterizer's image.
 
 Which triangles count: only those with ``D_j > 1e-4`` somewhere, i.e. within
 ``d_cut = sqrt(sigma log(1/1e-4 - 1))`` of a pixel (PyTorch3D's ``blur_radius``). Every such
@@ -28,16 +24,46 @@ by ``d_cut`` (``jaxgfx.raster._bins``), so *all* triangles within the cut-off ar
 the K nearest (PyTorch3D's ``faces_per_pixel``): the two agree whenever K is at least the
 number of triangles within the cut-off of a pixel.
 
-Gradients: the sweep is a while loop, so the sums over pairs are a ``jax.custom_vjp`` whose
-backward pass sweeps the same pairs again and pulls each block's cotangents back with
-``jax.vjp``. Memory stays at one block of pairs; nothing of size pixels x triangles exists.
-``z_max`` enters with its gradient stopped (the softmax does not depend on it except through
-the ``eps`` clamp of ``w_b``, a 1e-10 relative effect).
+**Numerics** (sigma and gamma down to 1e-9 in float32, values and gradients):
+
+- ``log(1 - D) = -softplus(delta d^2 / sigma)``: the product is a sum of logs, the silhouette
+  ``-expm1`` of it;
+- the softmax is max-subtracted, and the blend is written *relative to the winner* ``k`` (the
+  triangle with the largest ``z_inv``, lowest index on ties):
+
+      C = c_k + (sum_{j != k} w_j (c_j - c_k) + w_b (C_bg - c_k)) / (sum_j w_j + w_b),
+
+  the same number as the formula above, but its derivatives are sums of small, accurately
+  computed terms. In the plain form, d C / d z_inv_k is ``(w_k/gamma)(c_k - C)/W`` plus the
+  path through ``z_max``; both are ~1/gamma times a difference that is zero up to rounding, so at
+  gamma = 1e-9 float32 rounding of ``C`` (1e-8) came out as gradients of 10..1e3 per pixel.
+  Here ``c_j - c_k`` is exactly 0 for the winner and ``C - c_k`` is formed from it, so the 1/gamma
+  factors multiply quantities that are themselves accurate: they cancel analytically.
+- exponents are clamped at 0 (pairs that tie with the winner up to rounding must not overflow)
+  and every division is guarded.
+
+**Layout** (what makes it fast): everything a pair needs that depends only on its triangle is
+computed once per triangle before the sweep, as one row of a table (:func:`triangle_table`):
+the near-clipped polygon's four edges in NDC (start, direction, 1/length^2; oriented so that
+the inside is on the left, unused edges replaced by a copy of a used one), the perspective
+barycentric planes ``lambda = L0 + x Lx + y Ly`` (Olano and Greer 1997), the corners' clip ``w``
+and the Phong inputs (corner positions and normals). The per-pair body is then four
+point-segment distances, three plane evaluations and Phong. The sums over pairs are a
+``jax.custom_vjp`` whose backward sweeps the same pairs again and pulls each block back with
+``jax.vjp`` of that small body to the *rows* it used; the row cotangents are scatter-added per
+triangle and the table's own derivative (clipping, projection, normals) is taken once, outside
+the loop, by ordinary autodiff. Memory stays at one block of pairs; nothing of size pixels x
+triangles exists.
+
+**Forward mode**: ``mode="forward"`` runs the same sums as a plain loop (no custom VJP), which
+``jax.jvp`` / ``jax.jacfwd`` differentiate directly (Gauss-Newton and Levenberg-Marquardt build
+their Jacobian that way); ``mode="reverse"`` (default) is the one ``jax.grad`` needs.
 """
 
 from __future__ import annotations
 
 import functools
+from typing import Literal
 
 import equinox as eqx
 import jax
@@ -45,14 +71,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-from ._safe import safe_div
+from ._safe import safe_div, safe_normalize
 from .raster._bins import sweep
 from .raster._clip import near_polygon
 from .raster._coverage import bounding_boxes, edge_setup
 from .raster._fragments import Fragments
-from .raster._pipeline import shade_fragments, vertex_stage, view_projection
+from .raster._pipeline import vertex_stage, view_projection
 from .raster._rasterize import check_mesh_args, perspective_barycentrics
 from .scene._types import Scene
+from .shading import face_forward, phong
 from .tessellate import scene_triangles
 from .world import material_table
 
@@ -60,6 +87,7 @@ __all__ = [
     "soft_silhouette",
     "soft_fragments",
     "render_soft",
+    "triangle_table",
     "cutoff_distance",
     "PROBABILITY_THRESHOLD",
     "BLEND_EPS",
@@ -67,7 +95,9 @@ __all__ = [
 
 PROBABILITY_THRESHOLD = 1e-4  # D_j below this is treated as 0 (PyTorch3D's blur_radius rule)
 BLEND_EPS = 1e-10  # softmax_rgb_blend's eps: background depth and weight floor
-SOFT_BUDGET = 1 << 13  # pairs per block: the backward pass keeps Phong residuals per pair
+SOFT_BUDGET = 1 << 13  # pairs per block of the colour sums (measured: docs/soft.md)
+SILHOUETTE_BUDGET = 1 << 14  # pairs per block of the silhouette and the z_max pass
+MODES = ("reverse", "forward")
 
 
 def cutoff_distance(sigma: Float[Array, ""]) -> Float[Array, ""]:
@@ -81,6 +111,12 @@ def _check_sigma(name: str, value) -> None:
         if v.shape != () or not np.isfinite(v) or v <= 0:
             raise ValueError(f"{name} must be a positive finite scalar, got {value!r}; "
                              "typical values are 1e-5 .. 1e-3 (smaller is sharper)")
+
+
+def _check_mode(name: str, mode) -> None:
+    if mode not in MODES:
+        raise ValueError(f"{name}: mode must be 'reverse' (for jax.grad) or 'forward' (for "
+                         f"jax.jvp / jax.jacfwd), got {mode!r}")
 
 
 def _segment_dist2(px, py, ax, ay, bx, by):
@@ -106,6 +142,9 @@ def soft_fragments(
     ``fragments.depth`` the NDC depth and ``fragments.dist`` the signed squared NDC distance to
     the clipped triangle's boundary (negative inside); ``view_depth`` is ``sum b_k w_k``, the
     camera-space depth for a perspective projection. ``tri_id`` is left 0 (the caller knows it).
+
+    This is the direct, per-pair form of what the renderers compute from :func:`triangle_table`
+    rows (kept as the G-buffer API and as the tests' cross-check of the table).
     """
     poly = near_polygon(tri, height=height, width=width)
     edges, area2 = edge_setup(poly)
@@ -130,63 +169,180 @@ def soft_fragments(
     return frags, view_depth, inside
 
 
-# --- Sums over (triangle, pixel) pairs with a custom VJP ------------------------------------------
+# --- Per-triangle table ----------------------------------------------------------------------
+# Columns of a row: 4 edges x (ax, ay, dx, dy, 1/|d|^2) | L0 (3) | Lx (3) | Ly (3) | w (3) |
+# corner positions (9) | corner normals (9). The silhouette uses the edges only.
 
-def _pixel_of(i, j, valid, width, n_pix):
-    return jnp.where(valid, i * width + j, n_pix)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
-def _pair_sums(pair_fn, config, boxes, ints, diff, pixel):
-    """``sums[p] = sum over pairs (t, p) of pair_fn(...)``; a tuple of ``(H*W + 1, ...)`` arrays."""
-    return _forward(pair_fn, config, boxes, ints, diff, pixel)
+_N_EDGES = 4
+_EDGE_COLS = 5 * _N_EDGES
+_GEOM_COLS = _EDGE_COLS + 12  # + barycentric planes and w
+_SHADE_COLS = _GEOM_COLS + 18  # + positions and normals
 
 
-def _forward(pair_fn, config, boxes, ints, diff, pixel):
-    width, n_pix, budget = config
-    lanes = jnp.zeros(budget, jnp.int32)
-    shapes = jax.eval_shape(lambda d: pair_fn(ints, d, jax.tree.map(lambda a: a[lanes], pixel),
-                                              lanes, lanes, lanes, lanes > 0), diff)
-    init = tuple(jnp.zeros((n_pix + 1,) + s.shape[1:], s.dtype) for s in shapes)
-
-    def body(sums, t, i, j, valid):
-        pix = _pixel_of(i, j, valid, width, n_pix)
-        vals = pair_fn(ints, diff, jax.tree.map(lambda a: a[pix], pixel), t, i, j, valid)
-        return tuple(s.at[pix].add(v) for s, v in zip(sums, vals, strict=True))
-
-    return sweep(boxes, body, init, budget=budget)
-
-
-def _pair_sums_fwd(pair_fn, config, boxes, ints, diff, pixel):
-    return _forward(pair_fn, config, boxes, ints, diff, pixel), (boxes, ints, diff, pixel)
-
-
-def _pair_sums_bwd(pair_fn, config, residuals, cotangents):
-    boxes, ints, diff, pixel = residuals
-    width, n_pix, budget = config
-    # A constant leaf of ``diff`` (e.g. a Python-float sigma) made XLA compile this loop ~30x
-    # slower (measured); the barrier keeps every leaf a runtime value.
-    diff = jax.lax.optimization_barrier(diff)
-
-    def body(acc, t, i, j, valid):
-        pix = _pixel_of(i, j, valid, width, n_pix)
-        pix_data = jax.tree.map(lambda a: a[pix], pixel)
-        _, pull = jax.vjp(lambda d: pair_fn(ints, d, pix_data, t, i, j, valid), diff)
-        (grad,) = pull(tuple(g[pix] for g in cotangents))
-        return jax.tree.map(jnp.add, acc, grad)
-
-    grads = sweep(boxes, body, jax.tree.map(jnp.zeros_like, diff), budget=budget)
-    none = lambda tree: jax.tree.map(lambda _: None, tree)  # noqa: E731
-    return None, none(ints), grads, none(pixel)
+def _edge_columns(tri: Float[Array, "F 3 4"], *, height: int, width: int) -> list:
+    """The near-clipped polygon's edges in NDC, oriented so that inside is to the left; an edge
+    that is not used (both ends behind the near plane, or the near edge of an uncut triangle)
+    gets ``1/|d|^2 = -1`` as its mark."""
+    poly = near_polygon(tri, height=height, width=width)
+    _, area2 = edge_setup(poly)
+    sx, sy = 2.0 / width, -2.0 / height
+    # area2 > 0 in pixel coordinates (Y down) is clockwise in NDC (y up): reverse those edges so
+    # that cross(b - a, p - a) > 0 means inside for every triangle. Reversing every edge keeps
+    # each polygon vertex the start of exactly one used edge.
+    flip = area2 > 0
+    cols = []
+    for ax, ay, bx, by, valid in poly.edges:
+        ax, ay, bx, by = ax * sx - 1, ay * sy + 1, bx * sx - 1, by * sy + 1
+        ax, bx = jnp.where(flip, bx, ax), jnp.where(flip, ax, bx)
+        ay, by = jnp.where(flip, by, ay), jnp.where(flip, ay, by)
+        dx, dy = bx - ax, by - ay
+        len2 = dx * dx + dy * dy
+        # Double where: a zero-length edge (sliver) has 1/|d|^2 = 0 (its distance is to a point).
+        inv = jnp.where(len2 > 0, 1.0 / jnp.where(len2 > 0, len2, 1.0), 0.0)
+        cols += [ax, ay, dx, dy, jnp.where(valid, inv, -1.0)]
+    return cols
 
 
-_pair_sums.defvjp(_pair_sums_fwd, _pair_sums_bwd)
+def triangle_table(
+    clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], *, height: int, width: int,
+    positions: Float[Array, "V 3"] | None = None, normals: Float[Array, "V 3"] | None = None,
+    geometry: bool = True,
+) -> Float[Array, "F C"]:
+    """Per-triangle rows the soft rasterizer's pairs read (see the module docstring).
+
+    ``geometry=False`` gives only the 20 edge columns (the silhouette); with ``positions`` and
+    ``normals`` the 18 shading columns are appended. Differentiable by ordinary autodiff.
+    """
+    tri = clip[faces]
+    cols = _edge_columns(tri, height=height, width=width)
+    if geometry:
+        X, Y, W = tri[..., 0], tri[..., 1], tri[..., 3]
+        nxt = [(1, 2), (2, 0), (0, 1)]  # lambda_k = a_i b_j - a_j b_i, a = X - x W, b = Y - y W
+        cols += [X[:, i] * Y[:, j] - X[:, j] * Y[:, i] for i, j in nxt]
+        cols += [W[:, j] * Y[:, i] - W[:, i] * Y[:, j] for i, j in nxt]
+        cols += [X[:, j] * W[:, i] - X[:, i] * W[:, j] for i, j in nxt]
+        cols += [W[:, k] for k in range(3)]
+    table = jnp.stack(cols, axis=-1)
+    if positions is not None:
+        f = jnp.asarray(faces)
+        table = jnp.concatenate([table, positions[f].reshape(-1, 9), normals[f].reshape(-1, 9)], -1)
+    return table
+
+
+def _coverage(row, x, y, sigma):
+    """``(u, counts)`` of pairs: ``u = delta d^2 / sigma`` and whether the pair counts (inside,
+    or within the cut-off).
+
+    The squared distance to the boundary is the minimum over used edges of the distance to the
+    edge's line where the foot point falls inside the edge (``0 < t < 1``) and to the edge's
+    start otherwise: every polygon vertex is the start of one edge, so no two terms tie where
+    the nearest point is a corner. (A tie would split the derivative of the minimum between two
+    copies of the same quantity, and XLA's fusions do not always round the copies alike: they
+    were then counted twice.)
+    """
+    d2 = inside = None
+    for e in range(_N_EDGES):
+        ax, ay, dx, dy, inv = (row[:, 5 * e + c] for c in range(5))
+        used = inv >= 0
+        qx, qy = x - ax, y - ay
+        cross = dx * qy - dy * qx  # > 0 on the inner side
+        t = (qx * dx + qy * dy) * inv
+        s = jnp.where((t > 0) & (t < 1), cross * cross * inv, qx * qx + qy * qy)
+        s = jnp.where(used, s, jnp.inf)
+        left = (cross > 0) | ~used
+        d2 = s if d2 is None else jnp.minimum(d2, s)
+        inside = left if inside is None else inside & left
+    counts = inside | (d2 < cutoff_distance(sigma) ** 2)
+    return jnp.where(inside, d2, -d2) / sigma, counts
+
+
+def _clamped_barycentrics(row, x, y):
+    """Perspective-correct barycentrics of the sample, clamped to the triangle and renormalised
+    (PyTorch3D's ``clip_barycentric_coords``), and the view depth ``sum b_k w_k``."""
+    c = _EDGE_COLS
+    lam = [row[:, c + k] + x * row[:, c + 3 + k] + y * row[:, c + 6 + k] for k in range(3)]
+    # b = lam / sum(lam); clamping at 0 and renormalising only needs the sign of the sum.
+    sign = jnp.sign(lam[0] + lam[1] + lam[2])
+    lam = [jnp.maximum(sign * v, 0.0) for v in lam]
+    total = lam[0] + lam[1] + lam[2]
+    bary = jnp.stack([safe_div(v, total) for v in lam], -1)
+    view_depth = jnp.sum(bary * row[:, c + 9:c + 12], -1)
+    return bary, view_depth
+
+
+def _pair_colour(row, glob, statics, mat_idx, bary):
+    """Phong colour of the pairs' points, as ``shade_fragments`` computes it (two-sided)."""
+    c = _GEOM_COLS
+    corners_p = row[:, c:c + 9].reshape(-1, 3, 3)
+    corners_n = row[:, c + 9:c + 18].reshape(-1, 3, 3)
+    g = eqx.combine(glob, statics)
+    p = jnp.einsum("bk,bkc->bc", bary, corners_p)
+    n = safe_normalize(jnp.einsum("bk,bkc->bc", bary, corners_n))
+    v = safe_normalize(g["camera_position"] - p)
+    n = face_forward(n, v)
+    return phong(g["table"].at(mat_idx), p, n, v, g["lights"])
 
 
 def _sample_ndc(i, j, height, width, dtype):
     x = (j.astype(dtype) + 0.5) * (2.0 / width) - 1.0
     y = 1.0 - (i.astype(dtype) + 0.5) * (2.0 / height)
     return x, y
+
+
+def _pixel_of(i, j, valid, width, n_pix):
+    return jnp.where(valid, i * width + j, n_pix)
+
+
+# --- Sums over (triangle, pixel) pairs, with a custom VJP ------------------------------------
+
+def _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel):
+    """``sums[p] = sum over pairs (t, p) of value_fn(...)``: one ``(H*W + 1, K)`` array."""
+    width, n_pix, budget, k_out = config
+
+    def body(sums, t, i, j, valid):
+        pix = _pixel_of(i, j, valid, width, n_pix)
+        vals = value_fn(ints, rows[t], glob, pixel[pix], t, i, j, valid, pix)
+        return sums.at[pix].add(vals)
+
+    return sweep(boxes, body, jnp.zeros((n_pix + 1, k_out), rows.dtype), budget=budget)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
+def _pair_sums(value_fn, config, boxes, ints, rows, glob, pixel):
+    return _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel)
+
+
+def _pair_sums_fwd(value_fn, config, boxes, ints, rows, glob, pixel):
+    return _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel), (boxes, ints, rows, glob, pixel)
+
+
+def _pair_sums_bwd(value_fn, config, residuals, cotangent):
+    boxes, ints, rows, glob, pixel = residuals
+    width, n_pix, budget, _ = config
+    # A constant leaf (e.g. a Python-float sigma) made XLA compile the backward loop ~30x slower
+    # (measured in session 1); the barrier keeps every leaf a runtime value.
+    glob = jax.lax.optimization_barrier(glob)
+
+    def body(acc, t, i, j, valid):
+        acc_rows, acc_glob, acc_pixel = acc
+        pix = _pixel_of(i, j, valid, width, n_pix)
+        _, pull = jax.vjp(lambda r, g, p: value_fn(ints, r, g, p, t, i, j, valid, pix),
+                          rows[t], glob, pixel[pix])
+        g_rows, g_glob, g_pixel = pull(cotangent[pix])
+        return (acc_rows.at[t].add(g_rows), jax.tree.map(jnp.add, acc_glob, g_glob),
+                acc_pixel.at[pix].add(g_pixel))
+
+    init = (jnp.zeros_like(rows), jax.tree.map(jnp.zeros_like, glob), jnp.zeros_like(pixel))
+    g_rows, g_glob, g_pixel = sweep(boxes, body, init, budget=budget)
+    return None, jax.tree.map(lambda _: None, ints), g_rows, g_glob, g_pixel
+
+
+_pair_sums.defvjp(_pair_sums_fwd, _pair_sums_bwd)
+
+
+def _sums(mode, value_fn, config, boxes, ints, rows, glob, pixel):
+    fn = _pair_sums if mode == "reverse" else _sums_forward
+    return fn(value_fn, config, boxes, ints, rows, glob, pixel)
 
 
 def _soft_boxes(tri, sigma, *, height, width, cull_backfaces=False):
@@ -196,14 +352,7 @@ def _soft_boxes(tri, sigma, *, height, width, cull_backfaces=False):
                           margin_y=cut * (height / 2))
 
 
-def _coverage_terms(frags: Fragments, inside, sigma, valid):
-    """``(counts, log(1 - D))`` of pairs: counts = inside or within the cut-off."""
-    sigma = jnp.maximum(sigma, jnp.finfo(frags.dist.dtype).tiny)
-    d2 = jnp.abs(frags.dist)
-    counts = valid & (inside | (d2 < cutoff_distance(sigma) ** 2))
-    u = -frags.dist / sigma  # delta d^2 / sigma
-    return counts, jnp.where(counts, -jax.nn.softplus(u), 0.0), jax.nn.sigmoid(u)
-
+# --- Silhouette ------------------------------------------------------------------------------
 
 def soft_silhouette(
     clip: Float[Array, "V 4"],
@@ -212,107 +361,147 @@ def soft_silhouette(
     height: int,
     width: int,
     sigma: float | Float[Array, ""],
+    mode: Literal["reverse", "forward"] = "reverse",
 ) -> Float[Array, "H W"]:
     """SoftRas silhouette ``1 - prod_j (1 - D_j)`` of clip-space triangles (Liu et al. 2019).
 
-    Differentiable in ``clip`` (and ``sigma``). ``D_j = sigmoid(delta_j d_j^2 / sigma)`` with
-    ``d_j`` the NDC distance from pixel ``(i, j)``'s centre to triangle j (near-clipped),
-    computed as a sum of ``log(1 - D_j)`` so that it is exact for sigma down to 1e-9.
+    Differentiable in ``clip`` (and ``sigma``): in reverse mode (``jax.grad``) with the default
+    ``mode="reverse"``, in forward mode (``jax.jvp``, ``jax.jacfwd``) with ``mode="forward"``.
+    ``D_j = sigmoid(delta_j d_j^2 / sigma)`` with ``d_j`` the NDC distance from pixel
+    ``(i, j)``'s centre to triangle j (near-clipped), computed as a sum of ``log(1 - D_j)`` so
+    that it is exact for sigma down to 1e-9.
     """
     clip, faces = check_mesh_args("soft_silhouette", clip, faces, height, width)
     _check_sigma("soft_silhouette: sigma", sigma)
+    _check_mode("soft_silhouette", mode)
     if faces.shape[0] == 0:
         return jnp.zeros((height, width), clip.dtype)
     # Compiled once per image size and mesh shape, also when called eagerly; sigma is an argument.
-    return _silhouette(clip, faces, jnp.asarray(sigma, clip.dtype), height=height, width=width)
+    return _silhouette(clip, faces, jnp.asarray(sigma, clip.dtype), height=height, width=width,
+                       mode=mode)
 
 
-@functools.partial(jax.jit, static_argnames=("height", "width"))
-def _silhouette(clip, faces, sigma, *, height, width):
+@functools.partial(jax.jit, static_argnames=("height", "width", "mode"))
+def _silhouette(clip, faces, sigma, *, height, width, mode):
     boxes = _soft_boxes(clip[faces], sigma, height=height, width=width)
+    rows = triangle_table(clip, faces, height=height, width=width, geometry=False)
+    sigma = jnp.maximum(sigma, jnp.finfo(clip.dtype).tiny)
 
-    def pair_fn(ints, diff, pixel, t, i, j, valid):
-        c, s = diff
-        x, y = _sample_ndc(i, j, height, width, c.dtype)
-        frags, _, inside = soft_fragments(c[ints[t]], x, y, height=height, width=width)
-        _, log_q, _ = _coverage_terms(frags, inside, s, valid)
-        return (log_q,)
+    def value_fn(ints, row, s, pixel, t, i, j, valid, pix):
+        x, y = _sample_ndc(i, j, height, width, row.dtype)
+        u, counts = _coverage(row, x, y, s)
+        return jnp.where(valid & counts, -jax.nn.softplus(u), 0.0)[:, None]  # log(1 - D)
 
     n_pix = height * width
-    (log_sum,) = _pair_sums(pair_fn, (width, n_pix, 1 << 15), boxes, faces, (clip, sigma), ())
-    return -jnp.expm1(log_sum[:n_pix]).reshape(height, width)
+    config = (width, n_pix, SILHOUETTE_BUDGET, 1)
+    log_sum = _sums(mode, value_fn, config, boxes, (), rows, sigma, jnp.zeros((n_pix + 1, 0), clip.dtype))
+    return -jnp.expm1(log_sum[:n_pix, 0]).reshape(height, width)
 
 
-def render_soft(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array, "H W 3"]:
+# --- Colour ----------------------------------------------------------------------------------
+
+def _winners(boxes, rows, sigma, near, far, *, height, width):
+    """Per pixel the largest ``z_inv`` over the pairs that count and its triangle (lowest index
+    on ties; ``F`` where no pair counts). No gradient: the winner's values are recomputed."""
+    n_pix, n_tri = height * width, rows.shape[0]
+
+    def body(carry, t, i, j, valid):
+        zmax, win = carry
+        pix = _pixel_of(i, j, valid, width, n_pix)
+        x, y = _sample_ndc(i, j, height, width, rows.dtype)
+        row = rows[t]
+        _, counts = _coverage(row, x, y, sigma)
+        _, view_depth = _clamped_barycentrics(row, x, y)
+        z = jnp.where(valid & counts, (far - view_depth) / (far - near), -jnp.inf)
+        # One copy of z for the maximum and the comparison with it (fusions may round copies
+        # differently, and a winner that does not equal its own maximum would be lost).
+        z = jax.lax.optimization_barrier(z)
+        new = zmax.at[pix].max(z)
+        attains = (z == new[pix]) & (z > -jnp.inf)
+        # A pixel whose maximum rose in this block forgets its old winner.
+        win = jnp.where(new > zmax, n_tri, win).at[jnp.where(attains, pix, n_pix)].min(t)
+        return new, win
+
+    init = (jnp.full(n_pix + 1, -jnp.inf, rows.dtype), jnp.full(n_pix + 1, n_tri, jnp.int32))
+    return sweep(boxes, body, init, budget=SILHOUETTE_BUDGET)
+
+
+def render_soft(
+    scene: Scene, key: PRNGKeyArray | None = None, *, mode: Literal["reverse", "forward"] = "reverse",
+) -> Float[Array, "H W 3"]:
     """Render ``scene`` with the soft rasterizer (``method = "soft"``): Phong colours blended by
     ``softmax_rgb_blend`` with ``render.sigma``, ``render.gamma`` and the camera's near/far.
 
-    Differentiable in everything the scene holds, vertex positions included. Shadows are not
-    computed (every light is unoccluded), and one sample per pixel is taken (``spp`` ignored),
-    as in PyTorch3D.
+    Differentiable in everything the scene holds, vertex positions included: in reverse mode
+    (``jax.grad``) with the default ``mode="reverse"``, in forward mode (``jax.jvp``,
+    ``jax.jacfwd``) with ``mode="forward"``. Shadows are not computed (every light is
+    unoccluded), and one sample per pixel is taken (``spp`` ignored), as in PyTorch3D.
     """
     del key  # deterministic
+    _check_mode("render_soft", mode)
     r = scene.render
     height, width = r.height, r.width
     positions, normals, faces, face_material = scene_triangles(scene)
-    clip = vertex_stage(positions, view_projection(scene))
-    table = material_table(scene)
-    sigma = jnp.asarray(r.sigma, scene.dtype)
-    gamma = jnp.asarray(r.gamma, scene.dtype)
-    near, far = scene.camera.near, scene.camera.far
-    n_pix = height * width
     background = r.background.astype(scene.dtype)
     if faces.shape[0] == 0:
-        return jnp.broadcast_to(background, (height, width, 3)).astype(jnp.float32)
+        return jnp.broadcast_to(background, (height, width, 3)).astype(
+            jnp.float32 if scene.dtype == jnp.float32 else scene.dtype)
+    clip = vertex_stage(positions, view_projection(scene))
+    table = material_table(scene)
+    tiny = jnp.finfo(scene.dtype).tiny
+    sigma = jnp.maximum(jnp.asarray(r.sigma, scene.dtype), tiny)
+    gamma = jnp.maximum(jnp.asarray(r.gamma, scene.dtype), tiny)
+    near, far = scene.camera.near, scene.camera.far
+    n_pix = height * width
     boxes = _soft_boxes(clip[faces], sigma, height=height, width=width,
                         cull_backfaces=r.cull_backfaces)
+    rows = triangle_table(clip, faces, height=height, width=width, positions=positions, normals=normals)
+    glob, statics = eqx.partition(
+        dict(table=table, lights=scene.lights, camera_position=scene.camera.position,
+             near=near, far=far, sigma=sigma, gamma=gamma), eqx.is_inexact_array)
+    face_material = jnp.asarray(face_material, jnp.int32)
 
-    def inv_depth(view_depth, near, far):
-        return (far - view_depth) / (far - near)
+    # Pass 1 (no gradient): the winner of every pixel.
+    _, win = _winners(*jax.lax.stop_gradient((boxes, rows, sigma, near, far)), height=height, width=width)
+    win = win[:n_pix]
+    has = win < faces.shape[0]
 
-    # Pass 1 (no gradient): z_max per pixel over the pairs that count.
-    clip_ng, sigma_ng = jax.lax.stop_gradient((clip, sigma))
-    near_ng, far_ng = jax.lax.stop_gradient((near, far))
+    # The winners' values, per pixel (differentiable, ordinary autodiff).
+    ii, jj = jnp.divmod(jnp.arange(n_pix, dtype=jnp.int32), width)
+    x, y = _sample_ndc(ii, jj, height, width, scene.dtype)
+    k = jnp.where(has, win, 0)
+    row_k = rows[k]
+    u_k, _ = _coverage(row_k, x, y, sigma)
+    bary_k, depth_k = _clamped_barycentrics(row_k, x, y)
+    z_k = (far - depth_k) / (far - near)
+    c_k = _pair_colour(row_k, glob, statics, face_material[k], bary_k)
+    c_k = jnp.where(has[:, None], c_k, background)
+    z_max = jnp.where(has, jnp.maximum(z_k, BLEND_EPS), BLEND_EPS)
+    w_k = jnp.where(has, jax.nn.sigmoid(u_k) * jnp.exp(jnp.minimum((z_k - z_max) / gamma, 0.0)), 0.0)
 
-    def zmax_body(zmax, t, i, j, valid):
-        x, y = _sample_ndc(i, j, height, width, clip_ng.dtype)
-        frags, view_depth, inside = soft_fragments(clip_ng[faces[t]], x, y, height=height, width=width)
-        counts, _, _ = _coverage_terms(frags, inside, sigma_ng, valid)
-        pix = jnp.where(counts, _pixel_of(i, j, valid, width, n_pix), n_pix)
-        return zmax.at[pix].max(jnp.where(counts, inv_depth(view_depth, near_ng, far_ng), 0.0))
+    # Pass 2: the other pairs, relative to the winner, through the custom VJP.
+    def value_fn(ints, row, g, pixel, t, i, j, valid, pix):
+        win_, fmat = ints
+        gl = eqx.combine(g, statics)
+        xs, ys = _sample_ndc(i, j, height, width, row.dtype)
+        u, counts = _coverage(row, xs, ys, gl["sigma"])
+        bary, view_depth = _clamped_barycentrics(row, xs, ys)
+        z = (gl["far"] - view_depth) / (gl["far"] - gl["near"])
+        use = valid & counts & (t != win_[pix])
+        # Double where: pairs that do not count may sit far above z_max (exp overflow); pairs
+        # that tie with the winner up to rounding are clamped to its weight, never above it.
+        expo = jnp.where(use, jnp.minimum((z - pixel[:, 0]) / gl["gamma"], 0.0), -jnp.inf)
+        weight = jnp.where(use, jax.nn.sigmoid(u) * jnp.exp(expo), 0.0)
+        colour = _pair_colour(row, g, statics, fmat[t], bary)
+        rel = jnp.where(use[:, None], colour - pixel[:, 1:4], 0.0)
+        return jnp.concatenate([weight[:, None], weight[:, None] * rel], -1)
 
-    zmax = sweep(boxes, zmax_body, jnp.zeros(n_pix + 1, scene.dtype), budget=1 << 15)
-    zmax = jnp.maximum(zmax, BLEND_EPS)
-
-    # Pass 2: the sums, differentiable through the custom VJP.
-    diff_tree = dict(clip=clip, positions=positions, normals=normals, table=table, scene=scene,
-                     sigma=sigma, gamma=gamma)
-    diff, static = eqx.partition(diff_tree, eqx.is_inexact_array)
-    ints = (faces, face_material, static)
-
-    def pair_fn(ints, diff, pixel, t, i, j, valid):
-        faces_, face_material_, static_ = ints
-        d = eqx.combine(diff, static_)
-        (zmax_p,) = pixel
-        x, y = _sample_ndc(i, j, height, width, d["clip"].dtype)
-        frags, view_depth, inside = soft_fragments(d["clip"][faces_[t]], x, y,
-                                                   height=height, width=width)
-        frags = eqx.tree_at(lambda f: f.tri_id, frags, t)
-        counts, log_q, prob = _coverage_terms(frags, inside, d["sigma"], valid)
-        sc = d["scene"]
-        z_inv = inv_depth(view_depth, sc.camera.near, sc.camera.far)
-        g = jnp.maximum(d["gamma"], jnp.finfo(z_inv.dtype).tiny)
-        # Double where: pairs that do not count may have z_inv > z_max (exp overflow).
-        expo = jnp.where(counts, (z_inv - zmax_p) / g, -jnp.inf)
-        weight = jnp.where(counts, prob * jnp.exp(expo), 0.0)
-        colour, _, _ = shade_fragments(sc, d["table"], d["positions"], d["normals"], faces_,
-                                       face_material_, frags)
-        colour = jnp.where(counts[:, None], colour, 0.0)
-        return log_q, weight[:, None] * colour, weight
-
-    log_sum, num, den = _pair_sums(pair_fn, (width, n_pix, SOFT_BUDGET), boxes, ints, diff, (zmax,))
-    g = jnp.maximum(gamma, jnp.finfo(gamma.dtype).tiny)
-    delta = jnp.maximum(jnp.exp((BLEND_EPS - zmax) / g), BLEND_EPS)
-    img = (num + delta[:, None] * background) / (den + delta)[:, None]
-    img = img[:n_pix].reshape(height, width, 3)
+    pixel = jnp.concatenate([z_max[:, None], c_k], -1)
+    pixel = jnp.concatenate([pixel, jnp.zeros((1, 4), pixel.dtype)], 0)  # the reject slot
+    ints = (jnp.append(win, faces.shape[0]).astype(jnp.int32), face_material)
+    sums = _sums(mode, value_fn, (width, n_pix, SOFT_BUDGET, 4), boxes, ints, rows, glob, pixel)
+    others, rel = sums[:n_pix, 0], sums[:n_pix, 1:4]
+    delta = jnp.maximum(jnp.exp((BLEND_EPS - z_max) / gamma), BLEND_EPS)
+    img = c_k + (rel + delta[:, None] * (background - c_k)) / (w_k + others + delta)[:, None]
+    img = img.reshape(height, width, 3)
     return img.astype(jnp.float32) if scene.dtype == jnp.float32 else img
