@@ -52,7 +52,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from . import transforms as T
 from ._safe import safe_norm, safe_normalize, safe_sqrt
@@ -64,6 +64,8 @@ __all__ = [
     "CUBE_AXES",
     "CUBE_UPS",
     "shadow_visibility",
+    "shadow_maps",
+    "maps_visibility",
     "light_visibility",
     "depth_pass",
     "fit_directional",
@@ -639,6 +641,58 @@ def _check_inputs(scene, positions, faces, points, normals) -> None:
                          f"render.pcf + 2 ({r.pcf + 2}); use a larger map")
 
 
+def shadow_maps(
+    scene: Scene,
+    positions: Float[Array, "V 3"],
+    faces: Int[Array, "F 3"],
+    points: Float[Array, "... 3"],
+    *,
+    mask: Bool[Array, "..."] | None = None,
+) -> list[ShadowMap | None]:
+    """The depth pass of every light of ``scene``: a :class:`ShadowMap` per shadow-casting light,
+    ``None`` for the others (nothing is traced for them).
+
+    ``points`` are the camera's visible points (any leading shape: one image, or all the
+    supersamples of one), which a directional light's map is fitted to; ``mask`` says which are
+    fragments (default: all finite points inside the geometry's box). The maps depend on the
+    scene and on where the camera looks, not on a sample's offset, so a supersampled render
+    builds them once and looks every sample up in them (:func:`maps_visibility`).
+    """
+    r = scene.render
+    out: list = []
+    receivers = None
+    for light in scene.lights:
+        if isinstance(light, AmbientLight) or not casts_shadows(light):
+            out.append(None)
+            continue
+        if receivers is None:
+            lo, hi = jnp.min(positions, 0), jnp.max(positions, 0)
+            pad = 1e-2 * jnp.max(hi - lo)
+            flat = points.reshape(-1, 3)
+            # Background pixels carry no fragment; points outside the geometry's box are not
+            # receivers. (Keeping a few stray ones only loosens the fit.)
+            ok = jnp.all(jnp.isfinite(flat) & (flat >= lo - pad) & (flat <= hi + pad), -1)
+            if mask is not None:
+                ok = ok & mask.reshape(-1)
+            receivers = (flat, ok)
+        out.append(depth_pass(light, positions, faces, size=r.shadow_map_size, receivers=receivers[0],
+                              receiver_mask=receivers[1], pcf=r.pcf))
+    return out
+
+
+def maps_visibility(
+    scene: Scene,
+    maps: list[ShadowMap | None],
+    points: Float[Array, "... 3"],
+    normals: Float[Array, "... 3"],
+) -> list[Float[Array, "..."] | None]:
+    """The lookup of :func:`shadow_visibility` in maps built by :func:`shadow_maps`."""
+    r = scene.render
+    return [None if sm is None else light_visibility(sm, points, normals, bias=r.shadow_bias, pcf=r.pcf,
+                                                     smooth=r.smooth_shadows)
+            for sm in maps]
+
+
 def shadow_visibility(
     scene: Scene,
     positions: Float[Array, "V 3"],
@@ -655,30 +709,13 @@ def shadow_visibility(
     Returns one entry per light in ``scene.lights`` order: ``None`` for ambient lights and lights
     without ``cast_shadows`` (no depth pass is traced for them), else an (H, W) array in
     [0, 1], 1 = lit. Uses ``render.shadow_map_size``, ``render.shadow_bias`` (world units),
-    ``render.pcf`` and ``render.smooth_shadows``.
+    ``render.pcf`` and ``render.smooth_shadows``. The same as :func:`shadow_maps` followed by
+    :func:`maps_visibility`.
     """
     positions, faces = jnp.asarray(positions), jnp.asarray(faces)
     points, normals = jnp.asarray(points), jnp.asarray(normals)
     _check_inputs(scene, positions, faces, points, normals)
-    r = scene.render
-    out: list = []
-    receivers = None
-    for light in scene.lights:
-        if isinstance(light, AmbientLight) or not casts_shadows(light):
-            out.append(None)
-            continue
-        if receivers is None:
-            lo, hi = jnp.min(positions, 0), jnp.max(positions, 0)
-            pad = 1e-2 * jnp.max(hi - lo)
-            flat = points.reshape(-1, 3)
-            # Background pixels carry no fragment; points outside the geometry's box are not
-            # receivers. (Keeping a few stray ones only loosens the fit.)
-            receivers = (flat, jnp.all(jnp.isfinite(flat) & (flat >= lo - pad) & (flat <= hi + pad), -1))
-        sm = depth_pass(light, positions, faces, size=r.shadow_map_size, receivers=receivers[0],
-                        receiver_mask=receivers[1], pcf=r.pcf)
-        out.append(light_visibility(sm, points, normals, bias=r.shadow_bias, pcf=r.pcf,
-                                    smooth=r.smooth_shadows))
-    return out
+    return maps_visibility(scene, shadow_maps(scene, positions, faces, points), points, normals)
 
 
 def texel_footprint(sm: ShadowMap, p: Float[Array, "3"], n: Float[Array, "3"]) -> Float[Array, ""]:

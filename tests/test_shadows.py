@@ -422,3 +422,34 @@ def test_bad_inputs_raise_before_tracing():
         S.shadow_visibility(sc, jnp.asarray(pos), jnp.asarray(fac), p, jnp.zeros((4, 3)))
     with pytest.raises(ValueError, match="receiver"):
         S.visibility_at(None, jnp.zeros(3), jnp.zeros(3), bias=0.0, receiver="nope")
+
+
+def test_supersampling_runs_the_depth_pass_once_per_image():
+    """With spp > 1 the shadow maps are built once, outside the per-sample loop: the scans of
+    the program (lax.map over samples, and over points in the lookup) hold exactly as many
+    rasterizer while loops as those of the same scene without shadows (the camera's own), for a
+    directional light, whose map is fitted to the visible points (so XLA cannot hoist it)."""
+    from jax.extend import core as jcore
+
+    from jaxgfx.leaveout import iter_equations
+    from jaxgfx.raster import render_raster
+
+    def whiles_inside_scans(jaxpr):
+        n = 0
+        for eqn in iter_equations(jaxpr):
+            if eqn.primitive.name == "scan":
+                n += sum(e.primitive.name == "while" for sub in jcore.jaxprs_in_params(eqn.params)
+                         for e in iter_equations(sub))
+        return n
+
+    def program(cast):
+        sun = dict(SUN, cast_shadows=cast)
+        sc = _scene([sun], {"spp": 4, "shadow_map_size": 32, "tessellation": 1})
+        return eqx.filter_make_jaxpr(render_raster)(sc)[0]
+
+    with_shadows, without = program(True), program(False)
+    assert whiles_inside_scans(without) > 0  # the camera's rasterizer, once per sample
+    assert whiles_inside_scans(with_shadows) == whiles_inside_scans(without)
+    # ... and the depth pass is there, outside: more while loops in the whole program.
+    count = lambda j: sum(e.primitive.name == "while" for e in iter_equations(j))  # noqa: E731
+    assert count(with_shadows) > count(without)

@@ -6,7 +6,8 @@
    Phong model (``jaxgfx.shading.phong``, two-sided) with the winning triangle's material and,
    for lights that cast shadows, the shadow-map visibility of ``jaxgfx.shadows``;
 4. misses get ``render.background``; ``spp > 1`` averages supersamples taken at the sub-pixel
-   offsets of ``jaxgfx.camera.sample_offsets`` (box filter).
+   offsets of ``jaxgfx.camera.sample_offsets`` (box filter). The shadow maps are built once per
+   image (they do not depend on the offset), fitted to all samples' visible points.
 """
 
 from __future__ import annotations
@@ -67,20 +68,26 @@ def shade_fragments(
     *,
     visibility=None,
     shadows: bool = False,
+    maps=None,
 ) -> tuple[Float[Array, "*S 3"], Float[Array, "*S 3"], Float[Array, "*S 3"]]:
     """Course Phong colour of each fragment (any leading shape; hard or soft fragments).
 
     Returns ``(colour, points, normals)``: the colour where a triangle was drawn (undefined
     elsewhere; the caller blends in the background), and the world positions and unit shading
     normals (facing the viewer) the shadow pass needs. With ``shadows`` and no ``visibility``
-    the shadow-map pass of ``jaxgfx.shadows`` is run on these fragments.
+    the shadow-map pass of ``jaxgfx.shadows`` is run on these fragments, or, given ``maps``
+    (``jaxgfx.shadows.shadow_maps``), only its lookup in them.
     """
     p = interpolate(positions, faces, fragments)
     n = safe_normalize(interpolate(normals, faces, fragments))
     v = safe_normalize(scene.camera.position - p)
     n = face_forward(n, v)
     mat = table.at(face_material[jnp.maximum(fragments.tri_id, 0)])
-    if shadows and visibility is None:
+    if shadows and visibility is None and maps is not None:
+        from ..shadows import maps_visibility
+
+        visibility = maps_visibility(scene, maps, p, n)
+    elif shadows and visibility is None:
         shadow_visibility = _shadow_pass(scene)
         if shadow_visibility is not None:
             visibility = shadow_visibility(scene, positions, faces, p, n)
@@ -102,16 +109,27 @@ def render_raster(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array,
     shadows = casts_shadows(scene)
     background = scene.render.background.astype(scene.dtype)
 
-    def one_sample(offsets):
-        frags = rasterize(clip, faces, height=r.height, width=r.width,
-                          cull_backfaces=r.cull_backfaces, offsets=offsets)
+    def raster(offsets):
+        return rasterize(clip, faces, height=r.height, width=r.width,
+                         cull_backfaces=r.cull_backfaces, offsets=offsets)
+
+    def shade(frags, maps=None):
         colour, _, _ = shade_fragments(scene, table, positions, normals, faces, face_material,
-                                       frags, shadows=shadows)
+                                       frags, shadows=shadows, maps=maps)
         return jnp.where(frags.mask[..., None], colour, background)
 
     if r.spp == 1:
-        img = one_sample(None)
-    else:
+        img = shade(raster(None))
+    elif not shadows or _shadow_pass(scene) is None:
         offsets = sample_offsets(key, r.spp, r.height, r.width, dtype=scene.dtype)
-        img = jax.lax.map(one_sample, offsets).mean(0)
+        img = jax.lax.map(lambda o: shade(raster(o)), offsets).mean(0)
+    else:
+        # The shadow maps do not depend on the sample offset: one depth pass per light for the
+        # whole image, fitted to the visible points of all samples, then each sample's lookup.
+        from ..shadows import shadow_maps
+
+        offsets = sample_offsets(key, r.spp, r.height, r.width, dtype=scene.dtype)
+        frags = jax.lax.map(raster, offsets)
+        maps = shadow_maps(scene, positions, faces, interpolate(positions, faces, frags), mask=frags.mask)
+        img = jax.lax.map(lambda fr: shade(fr, maps), frags).mean(0)
     return img.astype(jnp.float32) if scene.dtype == jnp.float32 else img
