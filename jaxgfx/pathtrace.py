@@ -93,6 +93,7 @@ from .world import World, flatten, scene_terms
 __all__ = [
     "render_pathtrace",
     "render_progressive",
+    "rel_stderr_text",
     "render_pathtrace_sharded",
     "render_pathtrace_scan",
     "radiance_samples",
@@ -1334,15 +1335,20 @@ def render_progressive(
       ``(image, stats)``; ``stats`` has ``compile_s`` (0 when a compiled program was reused),
       ``render_s``, ``spp_done``, ``rel_stderr`` (RMS over pixels of the standard error of the
       pixel mean, estimated from the spread of the batch means, over the mean pixel value; NaN
-      with fewer than two batches), ``interrupted``, ``batch_spp`` and ``samples_per_s``
-      (pixel samples per second).
+      with fewer than two batches), ``rel_stderr_text`` (the same for display:
+      ``"n/a (one batch)"`` instead of NaN), ``batches``, ``interrupted``, ``batch_spp`` and
+      ``samples_per_s`` (pixel samples per second).
     """
     sp = plan(scene, chunk=chunk)
     key = _default_key(scene, key)
     per_batch = _batch_chunks(sp, batch_spp)
     n_batches = sp.n_chunks // per_batch
     b_spp = per_batch * sp.chunk
-    dynamic, static = eqx.partition(scene, eqx.is_array)
+    # The batch program reads the settings from the plan; the seed (the key is an argument)
+    # and, for the independent sampler, the sample count are left out of the scene's static
+    # part so that renders differing only in those share one compiled program.
+    generic = scene.replace_render(seed=0, **({"spp": 1} if sp.sampler == "independent" else {}))
+    dynamic, static = eqx.partition(generic, eqx.is_array)
     acc = jnp.zeros((sp.height * sp.width, 3), scene.dtype)
     compiled, compile_s = _compiled_batch(sp, per_batch, dynamic, static, key, acc)
 
@@ -1369,7 +1375,7 @@ def render_progressive(
             rel = _relative_stderr(sum_m, sum_m2, done)
             if bar is not None:
                 bar.update(b_spp)
-                bar.set_postfix(rel_err=f"{rel:.3g}")
+                bar.set_postfix(rel_err=rel_stderr_text(rel, done))
             if callback is not None:
                 callback(np.asarray(acc, np.float64).reshape(shape) / (done * b_spp),
                          {"spp_done": done * b_spp, "rel_stderr": rel})
@@ -1383,10 +1389,19 @@ def render_progressive(
     img = acc.reshape(shape) / max(spp_done, 1)
     stats = {
         "compile_s": compile_s, "render_s": render_s, "spp_done": spp_done, "rel_stderr": rel,
+        "rel_stderr_text": rel_stderr_text(rel, done), "batches": done,
         "interrupted": interrupted, "batch_spp": b_spp,
         "samples_per_s": spp_done * sp.height * sp.width / render_s if render_s > 0 else float("nan"),
     }
     return _finish(scene, img), stats
+
+
+def rel_stderr_text(rel: float, batches: int) -> str:
+    """The running relative standard error for display: ``"n/a (one batch)"`` (or ``"n/a (no
+    batch yet)"``) where the spread of batch means cannot estimate it, else 3 digits."""
+    if batches < 2:
+        return "n/a (one batch)" if batches == 1 else "n/a (no batch yet)"
+    return f"{rel:.3g}"
 
 
 def _relative_stderr(sum_m, sum_m2, n):

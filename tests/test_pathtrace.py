@@ -193,6 +193,7 @@ def test_progressive_matches_full_render_and_stops_early():
         assert k in stats
     assert stats["spp_done"] == 8 and not stats["interrupted"] and stats["batch_spp"] == 2
     assert np.isfinite(stats["rel_stderr"]) and stats["rel_stderr"] > 0
+    assert stats["rel_stderr_text"] == f"{stats['rel_stderr']:.3g}" and stats["batches"] == 4
     assert [n for n, _ in seen] == [2, 4, 6, 8]
     # Same per-sample keys and the same order of additions: the same image. (The two programs
     # run the same per-sample code; 1 float32 ulp is allowed for a different fusion of it.)
@@ -212,6 +213,20 @@ def test_progressive_matches_full_render_and_stops_early():
     other = np.asarray(_render_chunk2(sc, jax.random.key(8)))
     assert np.array_equal(full, again) and not np.array_equal(full, other)
     assert full.dtype == np.float32 and full.shape == (16, 16, 3) and np.all(np.isfinite(full))
+
+
+def test_progress_with_one_batch_shows_no_nan(capsys):
+    """With a single batch there is no spread of batch means to estimate the error from: the
+    bar and the stats say so instead of showing NaN. (spp 2 in one chunk of 2: the same
+    compiled batch program as above, which the independent sampler shares across spp.)"""
+    sc = _small_bench_scene(spp=2)
+    img, stats = render_progressive(sc, key=jax.random.key(7), progress=True, batch_spp=2, chunk=2)
+    err = capsys.readouterr().err
+    assert stats["batches"] == 1 and stats["spp_done"] == 2
+    assert np.isnan(stats["rel_stderr"]) and stats["rel_stderr"] is not None
+    assert stats["rel_stderr_text"] == "n/a (one batch)"
+    assert "rel_err=n/a (one batch)" in err and "nan" not in err.lower(), err
+    assert np.all(np.isfinite(np.asarray(img)))
 
 
 def test_bad_settings_raise_before_tracing():
@@ -244,6 +259,43 @@ def test_gradient_matches_finite_differences():
     fd = np.array([(float(loss(a0.at[i].add(h))) - float(loss(a0.at[i].add(-h)))) / (2 * h) for i in range(3)])
     np.testing.assert_allclose(g, fd, rtol=1e-4)
     assert np.all(g > 0)  # brighter walls, brighter image
+
+
+def test_forward_mode_equals_reverse_mode():
+    """render_pathtrace is a custom_jvp (the queue's value, the scan's tangent), so forward mode
+    works and reverse mode transposes the same linear map: for a random tangent t over two
+    leaves (the floor's albedo and the lamp's emission) and a random cotangent w of the image,
+    <w, J t> from jax.jvp must equal <J^T w, t> from jax.grad. Both are the same float64
+    products summed in another order: they agree to ~1e-14 relative; 1e-9 is asserted. (One
+    program for both. The tangent is the generic jvp of the scan estimator for any leaf;
+    geometry leaves such as the lamp's radius or the sphere's centre add 10-20 s of compile
+    time here, and their reverse-mode derivatives are checked in tests/test_stability.py.)"""
+    with jax.enable_x64(True):
+        sc = load_scene("sphere-on-floor", dtype=jnp.float64,
+                        overrides={"render": {"width": 4, "height": 4, "spp": 2, "max_depth": 3}})
+        key = jax.random.key(3)
+        paths = ("materials.diffuse.diffuse", "materials.light.emission")
+        x0 = tuple(sc.get(p) for p in paths)
+
+        def image(xs):
+            s = sc
+            for p, x in zip(paths, xs):
+                s = s.with_value(p, x)
+            return render_pathtrace(s, key)
+
+        rng = np.random.default_rng(0)
+        t = tuple(jnp.asarray(rng.normal(size=np.shape(x))) for x in x0)
+        w = jnp.asarray(rng.normal(size=(4, 4, 3)))
+
+        @jax.jit
+        def both(xs, ts):
+            _, ty = jax.jvp(image, (xs,), (ts,))
+            g = jax.grad(lambda xs: jnp.sum(w * image(xs)))(xs)
+            return jnp.sum(w * ty), sum(jnp.sum(a * b) for a, b in zip(g, ts))
+
+        fwd, rev = (float(v) for v in both(x0, t))
+        assert abs(fwd) > 1e-3  # not trivially zero
+        assert abs(fwd - rev) <= 1e-9 * abs(fwd), (fwd, rev)
 
 
 def test_distribution_ray_tracer():
