@@ -58,6 +58,7 @@ __all__ = [
     "cases",
     "hidden_triangles",
     "shading_scene",
+    "shading_program",
 ]
 
 
@@ -237,6 +238,8 @@ class PairTiming:
     ratio_lo: float  # lowest per-round a_i / b_i
     ratio_hi: float  # highest per-round a_i / b_i
     ratio_median: float  # median per-round a_i / b_i
+    ratio_q25: float  # lower quartile of the per-round ratios
+    ratio_q75: float  # upper quartile
     rounds: int
     calls: int  # calls of each program per timed sample (fast programs are timed in batches)
 
@@ -278,7 +281,8 @@ def time_pair(a: Callable, b: Callable, *, rounds: int = 7, min_sample_s: float 
     per_round = ta / tb
     return PairTiming(a_s=float(ta.min()), b_s=float(tb.min()), ratio=float(ta.min() / tb.min()),
                       ratio_lo=float(per_round.min()), ratio_hi=float(per_round.max()),
-                      ratio_median=float(np.median(per_round)), rounds=rounds, calls=calls)
+                      ratio_median=float(np.median(per_round)), ratio_q25=float(np.quantile(per_round, 0.25)),
+                      ratio_q75=float(np.quantile(per_round, 0.75)), rounds=rounds, calls=calls)
 
 
 @dataclass(frozen=True)
@@ -433,3 +437,27 @@ def hidden_triangles(scene: Scene, count: int, *, where: str = "behind", seed: i
                 faces=jnp.arange(3 * count, dtype=jnp.int32).reshape(count, 3),
                 material=scene.objects[0].material)
     return eqx.tree_at(lambda s: s.objects, scene, scene.objects + (mesh,))
+
+
+def shading_program(scene: Scene) -> tuple[Callable, tuple]:
+    """``(f, args)``: the Phong sum alone (``jaxgfx.shading.phong`` with the scene's lights) at
+    the points a :func:`shading_scene` image sees, one per pixel: the part of its render that
+    the specular term belongs to, timed without the renderer around it. The points are where
+    the pixel-centre rays meet the plane ``y = 0`` (normal +y, viewer direction back to the
+    camera), computed once here; ``f(p, n, v)`` is what is timed."""
+    from .camera import camera_rays
+    from .shading import phong
+
+    if not isinstance(scene, Scene) or len(scene.objects) != 1:
+        raise ValueError("scene: expected a scene made by jaxgfx.leaveout.shading_scene")
+    r, cam = scene.render, scene.camera
+    o, d = camera_rays(cam, r.height, r.width)
+    p = o + (-o[..., 1:2] / d[..., 1:2]) * d  # the plane y = 0 (every ray meets it: it looks down)
+    n = jnp.broadcast_to(jnp.asarray([0.0, 1.0, 0.0], p.dtype), p.shape)
+    v = -d
+    mat, lights = scene.materials["floor"], scene.lights
+
+    def f(p, n, v):
+        return phong(mat, p, n, v, lights)
+
+    return f, (p, n, v)

@@ -780,16 +780,19 @@ def _two_k_scene(size: int):
 
 
 def _ratio_cells(pt) -> str:
-    """``best/best | median [min-max]`` of a :class:`jaxgfx.leaveout.PairTiming`."""
-    return f"{_fmt(pt.ratio)}x | {_fmt(pt.ratio_median)}x [{_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)}]"
+    """``best/best | median [quartiles] (min-max)`` of a :class:`jaxgfx.leaveout.PairTiming`."""
+    return (f"{_fmt(pt.ratio)}x | {_fmt(pt.ratio_median)}x [{_fmt(pt.ratio_q25)}-{_fmt(pt.ratio_q75)}] "
+            f"({_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)})")
 
 
 def _faster(pt) -> str:
-    """Verdict on "the feature-off program is faster": every interleaved round agrees, or not."""
+    """Verdict on "the feature-off program is faster", from the interleaved rounds."""
     if pt.ratio_lo > 1:
         return "yes (every round)"
-    if pt.ratio > 1 and pt.ratio_median > 1:
-        return "probably (most rounds; within the spread)"
+    if pt.ratio_q25 > 1 and pt.ratio > 1:
+        return "yes (3 rounds in 4 or more)"
+    if pt.ratio_median > 1 and pt.ratio > 1:
+        return "probably (most rounds, within the spread)"
     return "**no** (not measurable)"
 
 
@@ -800,7 +803,7 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     chosen = [c for c in all_cases if cfg.leaveout_cases is None or c.name in cfg.leaveout_cases]
     rows = ["| case | image | left out | equations on | off | HLO ops on | off | XLA flops on | off | "
             "compile on (s) | off (s) | run on (s) | off (s) | speed-up on/off, best vs best | "
-            "per round: median [min-max] | faster |",
+            "per round: median [quartiles] (min-max) | faster |",
             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     not_faster = []
     for case in chosen:
@@ -809,15 +812,34 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
         pt = L.time_pair(p_on.bound(), p_off.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
         verdict = _faster(pt)
         if not verdict.startswith("yes"):
-            not_faster.append(f"{case.name} ({_fmt(pt.ratio)}x, rounds {_fmt(pt.ratio_lo)}-{_fmt(pt.ratio_hi)})")
+            not_faster.append(f"{case.name} ({_fmt(pt.ratio)}x, median round {_fmt(pt.ratio_median)}x, "
+                              f"quartiles {_fmt(pt.ratio_q25)}-{_fmt(pt.ratio_q75)})")
         r = case.on.render
         rows.append(f"| {case.name} | {r.width}x{r.height} | {case.feature} | {p_on.equations} | {p_off.equations} | "
                     f"{p_on.hlo_ops} | {p_off.hlo_ops} | {_fmt(p_on.cost().get('flops', np.nan))} | "
                     f"{_fmt(p_off.cost().get('flops', np.nan))} | {_fmt(p_on.compile_s)} | {_fmt(p_off.compile_s)} | "
                     f"{_fmt(pt.a_s)} | {_fmt(pt.b_s)} | {_ratio_cells(pt)} | {verdict} |")
         bar.step(case.name)
+    # The specular term's own cost: the Phong sum alone at the same pixels, on against off.
+    alone = ""
+    spec_cases = [c for c in chosen if c.name.startswith("specular")]
+    if spec_cases:
+        bar.running("specular: Phong alone")
+        progs = []
+        for sc in (spec_cases[0].on, spec_cases[0].off):
+            f, args = L.shading_program(sc)
+            compiled = _compile(jax.jit(f).lower(*args))
+            progs.append(lambda compiled=compiled, args=args: compiled(*args))
+        pt = L.time_pair(*progs, rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
+        bar.step("specular: Phong alone")
+        alone = (f"The term's own cost, as a control: `jaxgfx.shading.phong` alone with the scene's "
+                 f"eight lights at the {cfg.shading_size}x{cfg.shading_size} points the image sees "
+                 f"(`jaxgfx.leaveout.shading_program`), timed the same way: {_fmt(pt.a_s)} s with the "
+                 f"specular term, {_fmt(pt.b_s)} s without, {_fmt(pt.ratio)}x (median round "
+                 f"{_fmt(pt.ratio_median)}x, quartiles {_fmt(pt.ratio_q25)}-{_fmt(pt.ratio_q75)}x). Where a renderer's ratio falls short of "
+                 "this one, the renderer around the shading spends the difference.\n\n")
     hid = ["| image | scene | triangles | compile (s) | run (s) | run / base run, best vs best | "
-           "per round: median [min-max] | < 3x |", "|---|---|---:|---:|---:|---:|---:|---|"]
+           "per round: median [quartiles] (min-max) | < 3x |", "|---|---|---:|---:|---:|---:|---:|---|"]
     ratios = {}
     for size in cfg.hidden_sizes:
         bar.running(f"hidden triangles {size}x{size}")
@@ -842,7 +864,8 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     verdicts = []
     for where, label in (("behind", "behind the camera"), ("offscreen", "off screen")):
         pt = ratios[(judged, where)]
-        verdicts.append(f"{label} {pt.ratio:.2f}x (rounds {pt.ratio_lo:.2f}-{pt.ratio_hi:.2f}x: "
+        verdicts.append(f"{label} {pt.ratio:.2f}x (median round {pt.ratio_median:.2f}x, quartiles "
+                        f"{pt.ratio_q25:.2f}-{pt.ratio_q75:.2f}x: "
                         f"{'meets' if pt.ratio < 3 else '**misses**'} the target)")
     nf = ("Not measurably faster in this run: " + "; ".join(not_faster) + ". For these the program is "
           "smaller, but the work left out is a small share of the render and the saving is within the "
@@ -874,9 +897,11 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "order alternating between rounds (a fast program is called several times per sample); "
           "the run columns are the best sample of each, the speed-up is best against best, and the "
           "per-round ratios on/off give its spread: a neighbour that slows the machine slows both "
-          "calls of a round alike. *Faster* is claimed only when every round agrees.\n\n" + nf + "\n\n"
-          + "\n".join(rows)
-          + "\n\n**Hidden triangles (raster).** A scene of about 2000 triangles (an icosphere of level 3 "
+          "calls of a round alike. *Faster* is claimed when the lower quartile of the per-round "
+          "ratios is above 1 (three rounds in four or more agree; a single round can be an outlier "
+          "when other jobs take the cores).\n\n" + nf + "\n\n"
+          + "\n".join(rows) + "\n\n" + alone
+          + "**Hidden triangles (raster).** A scene of about 2000 triangles (an icosphere of level 3 "
           "on a gridded floor), alone and with "
           f"{cfg.hidden} small triangles added behind the camera or off screen, each timed against the "
           "base scene in interleaved rounds as above (the base row is its best time over both pairs). "
@@ -900,6 +925,7 @@ _SECTION_FNS: dict[str, Callable] = {
 
 def _steps(cfg: Config, name: str) -> int:
     n_cases = 5 if cfg.leaveout_cases is None else len(cfg.leaveout_cases)
+    n_cases += cfg.leaveout_cases is None or any(c.startswith("specular") for c in cfg.leaveout_cases)
     return {"montecarlo": 2 * len(cfg.estimators) + 1, "antialias": 3, "soft": 4,
             "shadows": sum(len(sz) for _, sz in cfg.shadow_sweeps), "tessellation": len(cfg.levels) + 1,
             "precision": len(cfg.precision_methods), "stability": 1,

@@ -110,6 +110,20 @@ def test_shading_scene_fills_the_image():
         assert "specular" in on.materials["floor"].terms and "specular" not in off.materials["floor"].terms
 
 
+def test_shading_program_is_the_shading_of_the_rendered_image():
+    # The report's control (Phong alone at the pixels a shading scene sees) must compute what the
+    # ray tracer's image holds: the same points (ray and plane), normals and viewer directions,
+    # so the same colours up to float32 rounding of the two ways to the hit point (a few eps on
+    # values below 1; 1e-5 is 80 eps).
+    from jaxgfx.render import render
+
+    scene = L.shading_scene("raytrace", 16)
+    f, args = L.shading_program(scene)
+    np.testing.assert_allclose(np.asarray(jax.jit(f)(*args)), np.asarray(render(scene)), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="shading_scene"):
+        L.shading_program(L.cases(size=16)[0].on)
+
+
 def test_time_pair_reports_best_and_per_round_spread():
     # Structure only (tests time nothing): best against best, and the per-round ratios' range.
     f = jax.jit(lambda x: x * 2)

@@ -202,9 +202,10 @@ def test_leaveout_tables(run):
         # XLA's own estimate of the compiled programs: less work without the feature.
         assert float(row[col["XLA flops on"]]) > float(row[col["XLA flops on"] + 1]) > 0
         assert float(row[col["run on (s)"]]) > 0 and float(row[col["run on (s)"] + 1]) > 0
-        m = re.fullmatch(r"([\d.e+-]+)x \[([\d.e+-]+)-([\d.e+-]+)\]", row[col["per round: median [min-max]"]])
-        lo, hi = float(m.group(2)), float(m.group(3))
-        assert lo <= float(m.group(1)) <= hi
+        num = r"(\d[\d.]*(?:e[+-]\d+)?)"
+        m = re.fullmatch(rf"{num}x \[{num}-{num}\] \({num}-{num}\)", row[col["per round: median [quartiles] (min-max)"]])
+        median, q25, q75, lo, hi = (float(g) for g in m.groups())
+        assert lo <= q25 <= median <= q75 <= hi
     hidden = _table(sec, "image")[0]
     scenes = [r[1] for r in hidden[1:]]
     assert scenes[0] == "base" and any("behind the camera" in s for s in scenes) and any("off screen" in s for s in scenes)
