@@ -257,7 +257,7 @@ def config(mode: str | bool = "full", *, stability_k: str | None = None) -> Conf
                      soft_values=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-9),
                      shadow_sweeps=((1, (64, 128, 256, 512, 1024)), (3, (64, 256, 1024))), levels=(1, 2, 3, 4, 5),
                      hidden=100_000, hidden_sizes=(64, 256), leaveout_size=128, shadow_size=64, repeats=3,
-                     shading_size=256, rounds=15)
+                     shading_size=256, rounds=31)
     if stability_k is not None:
         cfg = dataclasses.replace(cfg, stability_k=stability_k or None)
     return cfg
@@ -809,7 +809,7 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     for case in chosen:
         bar.running(f"{case.name}: compiling, timing")
         p_on, p_off = _Program(case.on).warm(), _Program(case.off).warm()
-        pt = L.time_pair(p_on.bound(), p_off.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
+        pt = L.time_pair(p_on.bound(), p_off.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 10)
         verdict = _faster(pt)
         if not verdict.startswith("yes"):
             not_faster.append(f"{case.name} ({_fmt(pt.ratio)}x, median round {_fmt(pt.ratio_median)}x, "
@@ -830,7 +830,7 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
             f, args = L.shading_program(sc)
             compiled = _compile(jax.jit(f).lower(*args))
             progs.append(lambda compiled=compiled, args=args: compiled(*args))
-        pt = L.time_pair(*progs, rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
+        pt = L.time_pair(*progs, rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 10)
         bar.step("specular: Phong alone")
         alone = (f"The term's own cost, as a control: `jaxgfx.shading.phong` alone with the scene's "
                  f"eight lights at the {cfg.shading_size}x{cfg.shading_size} points the image sees "
@@ -850,7 +850,7 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
         for where in ("behind", "offscreen"):
             sc = L.hidden_triangles(base, cfg.hidden, where=where)
             prog = _Program(sc).warm()  # behind and off screen: the same shapes, one program
-            pt = L.time_pair(prog.bound(), p_base.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 25)
+            pt = L.time_pair(prog.bound(), p_base.bound(), rounds=cfg.rounds, min_sample_s=cfg.min_seconds / 10)
             ratios[(size, where)] = pt
             base_rows.append(pt.b_s)
             label = "behind the camera" if where == "behind" else "in front of the camera, off screen"
