@@ -194,6 +194,8 @@ MODES = ("full", "quick", "tiny")
 
 @dataclass(frozen=True)
 class Config:
+    """The sizes and sweeps of one report run (made by :func:`config`)."""
+
     mode: str  # "full", "quick" (small sizes) or "tiny" (smallest, XLA optimisation off: tests)
     size: int  # image side of most sections
     mc_size: int
@@ -292,6 +294,8 @@ class _Progress:
 
 @dataclass
 class Section:
+    """One written section: its anchor name, title, Markdown body, figure and wall time."""
+
     name: str
     title: str
     markdown: str
@@ -1057,6 +1061,8 @@ def _writable_dir(p: argparse.ArgumentParser, folder: Path, what: str):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``jaxgfx report [--quick | --tiny] [--only SECTION ...] [-o FILE] [--img-dir DIR]``: check
+    the paths first (exit 2 with the reason), run the sections, write the Markdown."""
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="jaxgfx report", description=__doc__.split("\n\n")[0])
     mode = p.add_mutually_exclusive_group()
