@@ -511,12 +511,15 @@ def visibility_at(
     smooth: bool = False,
     temperature: Float[Array, ""] | None = None,
     receiver: str = "plane",
+    facing_check: bool = True,
 ) -> Float[Array, ""]:
     """Fraction of the light ``sm`` that reaches point ``p`` with unit normal ``n`` (one point;
     ``vmap`` over points). 1 = lit.
 
     Hard (``smooth=False``): the mean of the ``pcf x pcf`` depth comparisons
-    ``stored + b >= receiver`` over the texels nearest ``p``, ``b`` from :func:`slope_bias`.
+    ``stored + b >= receiver`` over the texels nearest ``p``, ``b`` from :func:`slope_bias`;
+    0 where ``n`` faces away from the light (the receiver's own surface blocks it, as an exact
+    shadow ray leaving the viewer's side of the surface finds).
 
     Smooth (``smooth=True``, differentiable in the light and the geometry): the winners of the
     ``(pcf + 4)^2`` texels around ``p`` and their mesh neighbours are candidate occluders, and
@@ -534,6 +537,8 @@ def visibility_at(
 
     ``receiver``: ``"plane"`` (default) compares along each tap's ray with the point's tangent
     plane; ``"point"`` with the point's own depth (the textbook test, which needs a larger bias).
+    ``facing_check=False`` leaves out the facing-away rule of the hard test (for pictures that
+    show what the depth comparisons alone give).
     """
     if receiver not in ("plane", "point"):
         raise ValueError(f"visibility_at: receiver must be 'plane' or 'point', got {receiver!r}")
@@ -558,7 +563,12 @@ def visibility_at(
         o, w, tri, occ = _tap_rays(sm, m, ii, jj)
         occ, diff = jax.vmap(compare)(o, w, tri, occ)
         lit = ~occ | (diff >= 0)
-        return jax.lax.stop_gradient(jnp.mean(lit.astype(dtype)))
+        # A receiver whose normal (facing the viewer) points away from the light has its own
+        # surface between it and the light: in shadow, whatever the map says. (Near the light's
+        # silhouette of a curved object the map's occluder is the receiver itself, within the
+        # bias of it, so the taps alone would call such points lit.)
+        faces_light = (jnp.dot(n, _to_light(sm, p)) > 0) | (not facing_check)
+        return jax.lax.stop_gradient(jnp.where(faces_light, jnp.mean(lit.astype(dtype)), 0.0))
 
     temp = b * _TEMPERATURE_PER_BIAS if temperature is None else jnp.asarray(temperature, dtype)
     # Candidates: the winners of the (pcf + 4)^2 texels around the point. An edge's sigmoid
@@ -608,6 +618,7 @@ def light_visibility(
     smooth: bool = False,
     temperature: Float[Array, ""] | None = None,
     receiver: str = "plane",
+    facing_check: bool = True,
     batch_size: int = 4096,
 ) -> Float[Array, "..."]:
     """:func:`visibility_at` over any batch of points (in chunks of ``batch_size`` to bound memory)."""
@@ -617,7 +628,7 @@ def light_visibility(
 
     def f(pn):
         return visibility_at(sm, pn[0], pn[1], bias=bias, pcf=pcf, smooth=smooth,
-                             temperature=temperature, receiver=receiver)
+                             temperature=temperature, receiver=receiver, facing_check=facing_check)
 
     vis = jax.lax.map(f, jnp.stack([pts, nrm], 1), batch_size=min(batch_size, max(pts.shape[0], 1)))
     return vis.reshape(shape)

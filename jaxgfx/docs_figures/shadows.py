@@ -105,10 +105,64 @@ def fitting(width: int = 128) -> None:
           ["256 map fitted to all geometry", "256 map fitted to visible points", "exact"])
 
 
+def pcf_error_map(width: int = 128, size: int = 2048) -> None:
+    """Where a 2048 map with PCF 3 differs from exact shadow rays by more than 0.05 (the metric
+    of ``jaxgfx bench shadows``), without and with the facing-away rule of the hard lookup:
+    red, receivers whose normal faces away from the light (the sphere beyond its terminator);
+    yellow, the others (shadow boundaries on the floor). Printed: the counts."""
+    scene, positions, faces = bench_scene(light="directional", level=3, width=width)
+    points, normals, hit = _primary(scene)
+    light = scene.lights[0]
+
+    def vis(pcf, facing_check):
+        sm = depth_pass(light, positions, faces, size=size, receivers=points.reshape(-1, 3),
+                        receiver_mask=hit.reshape(-1), pcf=pcf)
+        return light_visibility(sm, points, normals, bias=scene.render.shadow_bias, pcf=pcf,
+                                facing_check=facing_check)
+
+    run = jax.jit(vis, static_argnums=(0, 1))
+    exact = np.asarray(_exact_fn(scene)(points, normals))
+    hit_np = np.asarray(hit)
+    away = (np.asarray(normals) @ -np.asarray(light.direction)) <= 0
+    base = _shade(exact, points, normals, hit, light.direction)
+    panels, labels = [], []
+    for pcf, check in ((3, False), (3, True), (7, True)):
+        v = np.asarray(run(pcf, check))
+        bad = (np.abs(v - exact) > 0.05) & hit_np
+        img = np.repeat(0.35 * base[..., None], 3, -1)
+        img[bad & away] = [1.0, 0.1, 0.1]
+        img[bad & ~away] = [1.0, 0.9, 0.1]
+        n_vis = int(hit_np.sum())
+        frac = 100 * bad.sum() / n_vis
+        print(f"PCF {pcf}, facing rule {check}: {bad.sum()} of {n_vis} pixels differ "
+              f"({frac:.2f}%): {int((bad & away).sum())} facing away, {int((bad & ~away).sum())} others")
+        panels.append(img)
+        labels.append(f"PCF {pcf}{'' if check else ', no facing rule'}: {frac:.2f}%")
+    _save_rgb(OUT / "shadows_pcf_error.png", panels, labels)
+
+
+def _save_rgb(path: Path, panels, labels):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8), dpi=80)
+    for ax, img, lab in zip(axes, panels, labels, strict=True):
+        ax.imshow(np.clip(img, 0, 1), interpolation="nearest")
+        ax.set_title(lab, fontsize=8)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    print(f"wrote {path} ({path.stat().st_size // 1024} KB)")
+
+
 def main(argv=None) -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     acne_and_pcf()
     fitting()
+    pcf_error_map()
     return 0
 
 
