@@ -42,8 +42,8 @@ well scaled. A starting value on the boundary of its domain (a colour of exactly
 inside by ``1e-3`` so that its ``z`` is finite.
 
 **Scaling.** Before the first step a probe computes the Jacobian ``J = dr/dz`` at the start
-(forward mode, one column per number fitted; or, for renderers that differentiate in reverse mode
-only, the column norms estimated from ``J^T w`` for a few random ``w``) and LM, Gauss-Newton and
+(forward mode, one column per number fitted; or, with ``jac="bwd"``, the column norms estimated
+from ``J^T w`` for a few random ``w``) and LM, Gauss-Newton and
 BFGS work on ``u = |J_j| z_j``, so that every column has unit norm (the diagonal scaling of
 Marquardt 1963 / More 1978). The same probe refuses parameters with no effect on the image: a
 column that is exactly zero raises ``ValueError`` before any iteration (Adam, which has no probe,
@@ -320,6 +320,9 @@ class FitProblem(eqx.Module):
     loss: str = eqx.field(static=True, default="l2")
     loss_scale: float = eqx.field(static=True, default=0.1)
     output: str = eqx.field(static=True, default="rgb")  # "rgb" | "silhouette"
+    # How the solver differentiates: "fwd" renders ``soft`` with its forward-mode sums (the
+    # default custom VJP has no JVP), "bwd" with the reverse-mode ones.
+    jac: str = eqx.field(static=True, default="bwd")
 
     @property
     def size(self) -> int:
@@ -345,8 +348,13 @@ class FitProblem(eqx.Module):
 
     def image(self, z: Float[Array, " n"]) -> Float[Array, "H W C"]:
         s = self.scene_at(z)
+        mode = "forward" if self.jac == "fwd" else "reverse"
         if self.output == "silhouette":
-            return silhouette(s)[..., None].astype(z.dtype)
+            return silhouette(s, mode=mode)[..., None].astype(z.dtype)
+        if s.render.method == "soft":
+            from .soft import render_soft
+
+            return render_soft(s, self.key, mode=mode).astype(z.dtype)
         from .render import render_fn
 
         return render_fn(s.render.method)(s, self.key).astype(z.dtype)
@@ -369,10 +377,11 @@ class FitProblem(eqx.Module):
         return jnp.sum(residual**2) / n
 
 
-def silhouette(scene: Scene) -> Float[Array, "H W"]:
+def silhouette(scene: Scene, *, mode: str = "reverse") -> Float[Array, "H W"]:
     """The SoftRas coverage ``1 - prod_j (1 - D_j)`` of all the scene's triangles (spheres and
     planes tessellated as ``raster`` does) with ``render.sigma``: the image a silhouette fit
-    compares (``fit(..., output="silhouette")``)."""
+    compares (``fit(..., output="silhouette")``). ``mode``: as :func:`jaxgfx.soft.soft_silhouette`
+    (``"forward"`` for ``jax.jvp``/``jax.jacfwd``, ``"reverse"`` for ``jax.grad``)."""
     from .raster import vertex_stage, view_projection
     from .soft import soft_silhouette
     from .tessellate import scene_triangles
@@ -380,7 +389,7 @@ def silhouette(scene: Scene) -> Float[Array, "H W"]:
     positions, _, faces, _ = scene_triangles(scene)
     clip = vertex_stage(positions, view_projection(scene))
     r = scene.render
-    return soft_silhouette(clip, faces, height=r.height, width=r.width, sigma=r.sigma)
+    return soft_silhouette(clip, faces, height=r.height, width=r.width, sigma=r.sigma, mode=mode)
 
 
 def rotation_matrix(omega: Float[Array, "3"]) -> Float[Array, "3 3"]:
@@ -450,12 +459,17 @@ def fit_problem(
     key: PRNGKeyArray | int | None = None,
     bounds: Mapping[str, tuple] | None = None,
     output: str = "rgb",
+    jac: str = "fwd",
 ) -> tuple[FitProblem, Float[Array, " n"]]:
     """Check the inputs and build the residual function; returns ``(problem, z0)`` (scale 1).
 
     This is what :func:`fit` optimises; it is public so that the gradients the solver uses can be
     checked (``jax.jacfwd(problem.residual_z)(z0)``) and so that other optimisers can be tried.
+    ``jac``: the mode the residual will be differentiated in, ``"fwd"`` (``jax.jvp``,
+    ``jax.jacfwd``) or ``"bwd"`` (``jax.grad``, ``jax.vjp``); only ``soft`` renders differently.
     """
+    if jac not in ("fwd", "bwd"):
+        raise ValueError(f"jac: expected 'fwd' or 'bwd', got {jac!r}")
     if not isinstance(scene, Scene):
         raise ValueError(f"scene: expected a Scene from jaxgfx.load_scene, got {type(scene).__name__}")
     from .render import render_fn
@@ -563,7 +577,7 @@ def fit_problem(
     # scene loaded from different files share one compiled step.
     problem = FitProblem(scene=dataclasses.replace(scene, source=None), target=jnp.asarray(target, dtype), weights=weights,
                          key=_as_key(key, scene), scale=jnp.ones(offset, dtype), params=tuple(specs),
-                         loss=loss, loss_scale=float(loss_scale), output=output)
+                         loss=loss, loss_scale=float(loss_scale), output=output, jac=jac)
     return problem, z0
 
 
@@ -893,8 +907,10 @@ def fit(
       progress: show a tqdm progress bar on stderr.
       jac: how derivatives are taken: ``"fwd"`` (forward mode, one pass per number fitted; the
         default for the least-squares solvers) or ``"bwd"`` (reverse mode; the default for
-        ``"bfgs"`` and ``"adam"``, which need one gradient per step, and the only mode of
-        renderers built on a ``custom_vjp`` such as ``soft``).
+        ``"bfgs"`` and ``"adam"``, which need one gradient per step). Every renderer works in
+        both: ``soft`` is rendered with its forward-mode sums under ``"fwd"``, and the path
+        tracer's bounded-depth render has a JVP (its unbounded ``max_depth = -1`` has no
+        reverse mode).
       learning_rate, decay: Adam's step size and its per-step decay factor.
       output: ``"rgb"`` compares ``render(scene)`` with ``target``; ``"silhouette"`` (method
         ``soft``) compares the SoftRas coverage of the scene's triangles with an ``(H, W)``
@@ -918,7 +934,7 @@ def fit(
     if jac not in ("fwd", "bwd"):
         raise ValueError(f"jac: expected 'fwd', 'bwd' or None, got {jac!r}")
     problem, z0 = fit_problem(scene, target, params, loss=loss, loss_scale=loss_scale, mask=mask,
-                              key=key, bounds=bounds, output=output)
+                              key=key, bounds=bounds, output=output, jac=jac)
     d_rtol, d_atol = _default_tolerances(scene.dtype)
     rtol = d_rtol if rtol is None else float(rtol)
     atol = d_atol if atol is None else float(atol)

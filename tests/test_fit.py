@@ -355,12 +355,12 @@ def test_mesh_pose_from_a_soft_silhouette():
     truth = base.with_value("objects[0].vertices",
                             posed_vertices(base.objects[0].vertices, jnp.asarray(truth_pose, jnp.float32)))
     target = np.asarray(silhouette(truth))
-    with pytest.raises(ValueError, match="reverse mode"):  # soft has a custom_vjp: no forward mode
-        fit(base, target, ["objects[0].pose"], output="silhouette", max_steps=2)
-    res = fit(base, target, ["objects[0].pose"], solver="bfgs", output="silhouette", max_steps=100)
-    # Noise-free coverage target: the truth is the optimum; BFGS's float32 floor on this smooth
-    # (sigma = 1e-3, ~1 px wide edges) objective is ~1e-6 in the pose. 1e-3 rad / units is 1/250
-    # of the displacement recovered.
+    # Levenberg-Marquardt (the default) builds its Jacobian in forward mode: the fit renders the
+    # silhouette with soft's forward-mode sums (its default custom VJP has no JVP).
+    res = fit(base, target, ["objects[0].pose"], output="silhouette", max_steps=100)
+    # Noise-free coverage target: the truth is the optimum; the float32 floor on this smooth
+    # (sigma = 1e-3, ~1 px wide edges) objective is ~1e-6 in the pose (LM measured 2e-7, BFGS
+    # 2e-6). 1e-3 rad / units is 1/250 of the displacement recovered.
     assert res.converged, res.message
     np.testing.assert_allclose(res.values["objects[0].pose"], truth_pose, atol=1e-3)
     with pytest.raises(ValueError, match="objects\\[0\\] is a Sphere"):
