@@ -285,10 +285,13 @@ def run(*, size: int = 48, methods=("raytrace", "raster"), shininess=SHININESS, 
                    "truth: rotation vector (0.3, -0.4, 0.2) rad = 31 degrees, translation (0.1, -0.05, 0.1); "
                    "start: the box as loaded)\n")
         if available("soft"):
-            _, _, row = pose_case()
-            log("  " + " | ".join(row))
+            rows = []
+            for solver in ("lm", "bfgs"):  # LM through soft's forward-mode sums, BFGS through its VJP
+                _, _, row = pose_case(solver=solver)
+                log("  " + " | ".join(row))
+                rows.append(row)
             out.append(_table(["image", "sigma", "solver", "steps", "seconds", "seconds after compile",
-                               "rotation error (deg)", "translation error", "stopped"], [row]))
+                               "rotation error (deg)", "translation error", "stopped"], rows))
         else:
             out.append("Not run: `jaxgfx.soft` is not in this checkout.")
     if shadow:
