@@ -1294,21 +1294,21 @@ def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
     except TypeError:  # pragma: no cover - unhashable static parts: do not cache
         sig = None
     if sig is not None and sig in _COMPILED:
-        return _COMPILED[sig], 0.0
+        return _COMPILED[sig], 0.0, 0.0
 
     def batch(dynamic, key, acc, first_chunk):
         sc = eqx.combine(dynamic, static)
         new = _queue_batch(sc, sp, key, acc, first_chunk, per_batch)
         return new, new - acc
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     compiled = jax.jit(batch).lower(dynamic, key, acc, jnp.int32(0)).compile()
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     if sig is not None:
         if len(_COMPILED) > 16:
             _COMPILED.clear()
         _COMPILED[sig] = compiled
-    return compiled, dt
+    return compiled, dt, dc
 
 
 def render_progressive(
@@ -1333,7 +1333,7 @@ def render_progressive(
 
     Returns:
       ``(image, stats)``; ``stats`` has ``compile_s`` (0 when a compiled program was reused),
-      ``render_s``, ``spp_done``, ``rel_stderr`` (RMS over pixels of the standard error of the
+      ``render_s`` (wall seconds), ``compile_cpu_s`` and ``render_cpu_s`` (process CPU seconds), ``spp_done``, ``rel_stderr`` (RMS over pixels of the standard error of the
       pixel mean, estimated from the spread of the batch means, over the mean pixel value; NaN
       with fewer than two batches), ``rel_stderr_text`` (the same for display:
       ``"n/a (one batch)"`` instead of NaN), ``batches``, ``interrupted``, ``batch_spp`` and
@@ -1350,7 +1350,7 @@ def render_progressive(
     generic = scene.replace_render(seed=0, **({"spp": 1} if sp.sampler == "independent" else {}))
     dynamic, static = eqx.partition(generic, eqx.is_array)
     acc = jnp.zeros((sp.height * sp.width, 3), scene.dtype)
-    compiled, compile_s = _compiled_batch(sp, per_batch, dynamic, static, key, acc)
+    compiled, compile_s, compile_cpu_s = _compiled_batch(sp, per_batch, dynamic, static, key, acc)
 
     shape = (sp.height, sp.width, 3)
     sum_m = np.zeros(shape)
@@ -1363,7 +1363,7 @@ def render_progressive(
 
         bar = tqdm(total=sp.spp, unit="spp", desc="pathtrace")
     rel = float("nan")
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     try:
         for b in range(n_batches):
             new_acc, batch_sum = compiled(dynamic, key, acc, jnp.int32(b * per_batch))
@@ -1384,11 +1384,12 @@ def render_progressive(
     finally:
         if bar is not None:
             bar.close()
-    render_s = time.perf_counter() - t1
+    render_s, render_cpu_s = time.perf_counter() - t1, time.process_time() - c1
     spp_done = done * b_spp
     img = acc.reshape(shape) / max(spp_done, 1)
     stats = {
-        "compile_s": compile_s, "render_s": render_s, "spp_done": spp_done, "rel_stderr": rel,
+        "compile_s": compile_s, "compile_cpu_s": compile_cpu_s, "render_s": render_s,
+        "render_cpu_s": render_cpu_s, "spp_done": spp_done, "rel_stderr": rel,
         "rel_stderr_text": rel_stderr_text(rel, done), "batches": done,
         "interrupted": interrupted, "batch_spp": b_spp,
         "samples_per_s": spp_done * sp.height * sp.width / render_s if render_s > 0 else float("nan"),

@@ -241,38 +241,26 @@ def test_bad_settings_raise_before_tracing():
         render_progressive(sc, key=jax.random.key(0), progress=False, batch_spp=0)
 
 
-def test_gradient_matches_finite_differences():
-    """Direct lighting only (max_depth 2) with MIS on the benchmark scene is linear in the
-    diffuse albedo for a fixed key (the sampled directions and MIS weights of a purely diffuse
-    material do not depend on it), so a central difference with h = 0.1 is exact up to float32
-    rounding of the image sums (~1e-6 relative): it must match reverse-mode AD to 1e-4."""
-    sc = load_scene("sphere-on-floor", overrides={"render": {"width": 8, "height": 8, "spp": 2, "max_depth": 2}})
-    key = jax.random.key(1)
-
-    @jax.jit
-    def loss(a):
-        return jnp.mean(render_pathtrace(sc.with_value("materials.diffuse.diffuse", a), key))
-
-    a0 = jnp.asarray([0.5, 0.4, 0.3])
-    g = np.asarray(jax.jit(jax.grad(loss))(a0))
-    h = 0.1
-    fd = np.array([(float(loss(a0.at[i].add(h))) - float(loss(a0.at[i].add(-h)))) / (2 * h) for i in range(3)])
-    np.testing.assert_allclose(g, fd, rtol=1e-4)
-    assert np.all(g > 0)  # brighter walls, brighter image
-
-
-def test_forward_mode_equals_reverse_mode():
+def test_gradients_forward_reverse_and_finite_differences():
     """render_pathtrace is a custom_jvp (the queue's value, the scan's tangent), so forward mode
-    works and reverse mode transposes the same linear map: for a random tangent t over two
-    leaves (the floor's albedo and the lamp's emission) and a random cotangent w of the image,
-    <w, J t> from jax.jvp must equal <J^T w, t> from jax.grad. Both are the same float64
-    products summed in another order: they agree to ~1e-14 relative; 1e-9 is asserted. (One
-    program for both. The tangent is the generic jvp of the scan estimator for any leaf;
-    geometry leaves such as the lamp's radius or the sphere's centre add 10-20 s of compile
-    time here, and their reverse-mode derivatives are checked in tests/test_stability.py.)"""
+    works and reverse mode transposes the same linear map. One float64 program gives the image,
+    its jvp along a random tangent t and the gradient of <w, image> for a random cotangent w,
+    over two leaves: the albedo of the "diffuse" material (sphere and floor) and the lamp's
+    emission.
+
+    * Forward against reverse: <w, J t> from jax.jvp must equal <J^T w, t> from jax.grad. Both
+      are the same float64 products summed in another order: ~1e-14 relative; 1e-9 asserted.
+    * Against central differences: at max_depth 2 (direct light by NEE and BRDF-sampled lamp
+      hits, MIS-weighted) with a purely diffuse material and a fixed key, the sampled directions
+      and MIS weights do not depend on the albedo, so the image is linear in it (and in the
+      emission), for which a central difference is exact: with h = 0.1 only float64 rounding remains, ~eps |L| / h ~ 1e-14;
+      1e-9 relative is asserted.
+
+    (Geometry leaves such as the lamp's radius add 10-20 s of compile time here; their
+    reverse-mode derivatives are checked in tests/test_stability.py.)"""
     with jax.enable_x64(True):
         sc = load_scene("sphere-on-floor", dtype=jnp.float64,
-                        overrides={"render": {"width": 4, "height": 4, "spp": 2, "max_depth": 3}})
+                        overrides={"render": {"width": 4, "height": 4, "spp": 2, "max_depth": 2}})
         key = jax.random.key(3)
         paths = ("materials.diffuse.diffuse", "materials.light.emission")
         x0 = tuple(sc.get(p) for p in paths)
@@ -289,13 +277,26 @@ def test_forward_mode_equals_reverse_mode():
 
         @jax.jit
         def both(xs, ts):
-            _, ty = jax.jvp(image, (xs,), (ts,))
+            y, ty = jax.jvp(image, (xs,), (ts,))
             g = jax.grad(lambda xs: jnp.sum(w * image(xs)))(xs)
-            return jnp.sum(w * ty), sum(jnp.sum(a * b) for a, b in zip(g, ts))
+            return jnp.sum(w * y), jnp.sum(w * ty), sum(jnp.sum(a * b) for a, b in zip(g, ts)), g
 
-        fwd, rev = (float(v) for v in both(x0, t))
+        _, fwd, rev, g = both(x0, t)
+        fwd, rev = float(fwd), float(rev)
         assert abs(fwd) > 1e-3  # not trivially zero
         assert abs(fwd - rev) <= 1e-9 * abs(fwd), (fwd, rev)
+
+        h = 0.1
+        for leaf in range(2):
+            for i in range(3):
+                def loss(sign):
+                    xs = list(x0)
+                    xs[leaf] = xs[leaf].at[i].add(sign * h)
+                    return float(both(tuple(xs), t)[0])
+
+                fd = (loss(1) - loss(-1)) / (2 * h)
+                gi = float(g[leaf][i])
+                assert abs(gi - fd) <= 1e-9 * max(abs(fd), 1e-3), (paths[leaf], i, gi, fd)
 
 
 def test_distribution_ray_tracer():

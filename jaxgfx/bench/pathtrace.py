@@ -20,10 +20,12 @@ What is measured, all in one run so that ratios compare like with like:
    Mitsuba's time to reach the same error.
 3. Compile time of the first image against the render time of 1024 spp (MIS), and samples
    per second.
-4. ``--ablations``: what the speed-ups bought, timed in the same run: the fixed-length scan
-   against the work queue, JAX's threefry against the hash generator, XLA's ``sin``/``cos``
-   against the polynomial, and arrays of (N, 3) vectors against structure of arrays (on the
-   intersection kernel alone).
+4. ``--ablations``: what the speed-ups bought, timed (render and compile) in the same run: the
+   fixed-length scan against the work queue, JAX's threefry against the hash generator, the
+   queue's prefix sum by ``associative_scan`` against two matrix products, shared values
+   recomputed in every fused loop against materialised once, XLA's ``sin``/``cos`` against the
+   polynomial, and arrays of (N, 3) vectors against structure of arrays (on the intersection
+   kernel alone).
 
 Writes a table and a plot: ``--md`` (the ``## Path tracer`` section of docs/benchmarks.md
 is replaced, other sections are left alone) and ``--plot`` (PNG).
@@ -126,11 +128,9 @@ def ours_render(scene, spp: int, seed: int, *, batch_spp: int | None = None):
     from ..pathtrace import render_progressive
 
     sc = scene.replace_render(spp=spp)
-    c0 = time.process_time()
     img, st = render_progressive(sc, key=jax.random.key(seed), progress=False,
                                  batch_spp=batch_spp if batch_spp else min(spp, 16))
-    cpu = time.process_time() - c0
-    return np.asarray(img, np.float64), st["render_s"], cpu, st["compile_s"]
+    return np.asarray(img, np.float64), st["render_s"], st["render_cpu_s"], st["compile_s"]
 
 
 def rmse(a, b) -> float:
@@ -157,15 +157,19 @@ def _ablations(scene, spp: int, repeat: int) -> list[dict]:
     def timed(fn, label):
         # A new function object each time, so that JAX traces again (and sees the swapped part)
         # instead of reusing the cached trace of the shipped version.
+        t0, p0 = time.perf_counter(), time.process_time()
         c = jax.jit(lambda s, k: fn(s, k)).lower(sc, key).compile()
+        comp_w, comp_c = time.perf_counter() - t0, time.process_time() - p0
         jax.block_until_ready(c(sc, key))
         best_w, best_c = np.inf, np.inf
         for _ in range(repeat):
             w0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(c(sc, key))
             best_w, best_c = min(best_w, time.perf_counter() - w0), min(best_c, time.process_time() - c0)
-        rows.append({"variant": label, "wall_s": best_w, "cpu_s": best_c})
-        print(f"  {label:58s} wall {best_w:7.3f} s  cpu {best_c:7.3f} s", flush=True)
+        rows.append({"variant": label, "wall_s": best_w, "cpu_s": best_c, "compile_s": comp_w,
+                     "compile_cpu_s": comp_c})
+        print(f"  {label:58s} wall {best_w:7.3f} s  cpu {best_c:7.3f} s  compile {comp_w:6.2f} s "
+              f"(cpu {comp_c:6.2f} s)", flush=True)
 
     timed(PT.render_pathtrace, "work queue, hash RNG, polynomial sincos (shipped)")
     timed(PT.render_pathtrace_scan, "fixed-length scan over 8 bounces (the backward pass)")
@@ -183,6 +187,22 @@ def _ablations(scene, spp: int, repeat: int) -> list[dict]:
         timed(PT.render_pathtrace, "threefry instead of the hash generator")
     finally:
         S.sample_pad = orig_pad
+
+    # The queue's prefix sum (which lanes take which items) as a log-depth associative scan.
+    orig_ps = PT._exclusive_prefix_sum
+    PT._exclusive_prefix_sum = lambda x: jax.lax.associative_scan(jnp.add, x) - x
+    try:
+        timed(PT.render_pathtrace, "prefix sum by associative_scan, not 2 matrix products")
+    finally:
+        PT._exclusive_prefix_sum = orig_ps
+
+    # No materialised shared values: XLA recomputes them in every fused loop that reads them.
+    orig_share = PT._share
+    PT._share = lambda one, *xs: xs
+    try:
+        timed(PT.render_pathtrace, "shared weights/geometry recomputed per consumer loop")
+    finally:
+        PT._share = orig_share
 
     orig_cs = S.cos_sin_2pi
     S.cos_sin_2pi = lambda u: (jnp.cos(2 * np.pi * u), jnp.sin(2 * np.pi * u))
@@ -296,12 +316,20 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
     # 1. First image: compile time against the render time of first_spp samples (MIS).
     from .. import pathtrace as PT
 
+    from ..pathtrace import render_progressive
+
     PT._COMPILED.clear()
-    img, w, c, comp = ours_render(scene, first_spp, 1, batch_spp=max(1, first_spp // 8))
-    out["first"] = {"spp": first_spp, "compile_s": comp, "render_s": w, "render_cpu_s": c,
-                    "samples_per_s": first_spp * r.width * r.height / w}
-    print(f"first image: compile {comp:.2f} s, {first_spp} spp render {w:.2f} s "
-          f"({out['first']['samples_per_s']:.3g} samples/s)", flush=True)
+    load0 = __import__("os").getloadavg()[0]
+    _, st = render_progressive(scene.replace_render(spp=first_spp), key=jax.random.key(1), progress=False,
+                               batch_spp=max(1, first_spp // 8))
+    w = st["render_s"]
+    out["first"] = {"spp": first_spp, "compile_s": st["compile_s"], "compile_cpu_s": st["compile_cpu_s"],
+                    "render_s": w, "render_cpu_s": st["render_cpu_s"],
+                    "samples_per_s": first_spp * r.width * r.height / w,
+                    "load_1min": [round(load0, 2), round(__import__("os").getloadavg()[0], 2)]}
+    print(f"first image: compile {st['compile_s']:.2f} s (cpu {st['compile_cpu_s']:.2f}), {first_spp} spp render "
+          f"{w:.2f} s (cpu {st['render_cpu_s']:.2f}) ({out['first']['samples_per_s']:.3g} samples/s), "
+          f"1-min load {out['first']['load_1min']}", flush=True)
 
     # 2. Reference and agreement.
     mscene = None
@@ -407,8 +435,10 @@ def markdown(out: dict, plot_name: str | None) -> str:
                      f"{a['rmse']:.4g}.")
         lines.append("")
     f = out["first"]
+    cpu = (f" (process CPU: compile {f['compile_cpu_s']:.2f} s, render {f['render_cpu_s']:.2f} s; "
+           f"1-minute load {f['load_1min'][0]} before, {f['load_1min'][1]} after)") if "compile_cpu_s" in f else ""
     lines.append(f"First image: compile {f['compile_s']:.2f} s; {f['spp']} spp then render in {f['render_s']:.2f} s "
-                 f"({f['samples_per_s']:.3g} pixel samples/s, MIS).")
+                 f"({f['samples_per_s']:.3g} pixel samples/s, MIS){cpu}.")
     lines.append("")
     lines.append("| method | spp | seconds | CPU s | RMSE |")
     lines.append("|---|---:|---:|---:|---:|")
@@ -435,10 +465,11 @@ def markdown(out: dict, plot_name: str | None) -> str:
         lines.append("")
         lines.append("Ablations (MIS, 64 spp, same run): one part swapped for its naive version.")
         lines.append("")
-        lines.append("| variant | seconds | CPU s |")
-        lines.append("|---|---:|---:|")
+        lines.append("| variant | seconds | CPU s | compile s | compile CPU s |")
+        lines.append("|---|---:|---:|---:|---:|")
         for r in out["ablations"]:
-            lines.append(f"| {r['variant']} | {r['wall_s']:.3f} | {r['cpu_s']:.3f} |")
+            comp = (f" {r['compile_s']:.2f} | {r['compile_cpu_s']:.2f} |" if "compile_s" in r else " | |")
+            lines.append(f"| {r['variant']} | {r['wall_s']:.3f} | {r['cpu_s']:.3f} |{comp}")
     if plot_name:
         lines.append("")
         lines.append(f"![RMSE against samples and seconds](img/{plot_name})")
