@@ -381,6 +381,31 @@ def _default_no_shadows(size: int, method: str, **render):
                    {"type": "ambient", "color": [0.15, 0.15, 0.18]}]})
 
 
+def _estimator_sentences(curves: list[Curve]) -> str:
+    """What this run's numbers say about the estimators against each other (only what it ran)."""
+    last = {c.label: c.errors[-1] for c in curves}
+    errs = {c.label: np.asarray(c.errors) for c in curves}
+    out = []
+    hit = [e for e in ("uniform", "cosine", "brdf") if e in last]
+    nee = [e for e in ("nee", "mis") if e in last]
+    if hit and nee:
+        ratio = min(last[e] for e in hit) / max(last[e] for e in nee)
+        out.append(f"{', '.join(f'`{e}`' for e in hit)} find the small lamp only by hitting it, which "
+                   f"is why their errors at {curves[0].values[-1]} spp are {ratio:.0f}x or more those of "
+                   f"{' and '.join(f'`{e}`' for e in nee)}.")
+    if "brdf" in errs and "cosine" in errs:
+        same = np.allclose(errs["brdf"], errs["cosine"], rtol=1e-6, atol=0)
+        out.append("In this all-diffuse scene `brdf` sampling *is* cosine sampling"
+                   + (" (same numbers, identical errors in this run)." if same else
+                      f"; their errors differ by up to {np.max(np.abs(errs['brdf'] / errs['cosine'] - 1)):.1%} "
+                      "in this run (different random numbers or a different code path)."))
+    if "mis" in errs and "nee" in errs:
+        rel = float(np.max(np.abs(errs["mis"] / errs["nee"] - 1)))
+        out.append(f"A BRDF-sampled ray hits the lamp rarely, so `mis` and `nee` errors differ by at most "
+                   f"{rel:.2%} here; `mis` pays off on glossy surfaces and large lights.")
+    return " ".join(out)
+
+
 def section_montecarlo(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     from .scene._types import ESTIMATORS
 
@@ -419,11 +444,7 @@ def section_montecarlo(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "An unbiased estimator's error falls as spp^-1/2, i.e. slope -0.5 against time at a fixed "
           "cost per sample; the curves flatten once they reach the reference's own noise (the "
           f"reference has {cfg.mc_ref_spp // cfg.mc_spp[-1]}x the samples of the last point). "
-          "`uniform`, `cosine` and `brdf` find the small lamp only by hitting it, which is why their "
-          "errors are two orders of magnitude above `nee` and `mis`. In this all-diffuse scene `brdf` "
-          "sampling *is* cosine sampling (same numbers, the same errors), and a BRDF-sampled ray "
-          "hits the lamp so rarely that `mis` differs from `nee` only in a few pixels (their errors "
-          "agree to three digits); `mis` pays off on glossy surfaces and large lights.\n\n"
+          + _estimator_sentences(curves) + "\n\n"
           f"![montecarlo]({_link(fig)})\n\n" + _slope_table(curves, "spp", "-0.5") + "\n\n"
           + _curve_table(curves, "spp"))
     return Section("montecarlo", "Monte Carlo estimators: error against samples and time", md, fig)
@@ -484,8 +505,10 @@ def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
                   title=f"soft rasterizer vs hard raster, default (no shadows) {n}x{n}")
     md = (f"Scene `default` without shadows (the soft rasterizer computes none) at {n}x{n}. "
           f"Reference: the hard rasterizer's image ({ref_t * 1e3:.1f} ms). sigma and gamma are "
-          "leaves of the scene, so one compiled program serves the whole sweep; the run time grows "
-          "with sigma because the cut-off distance sqrt(sigma log(1e4)) widens every triangle's box. "
+          "leaves of the scene, so one compiled program serves the whole sweep. A larger sigma "
+          "widens every triangle's box (the cut-off distance sqrt(sigma log(1e4))), so the run time "
+          f"can grow with it: here {_fmt(curves[0].times[0])} s at sigma {_fmt(curves[0].values[0])} "
+          f"against {_fmt(curves[0].times[-1])} s at {_fmt(curves[0].values[-1])}. "
           "The error is dominated by silhouette pixels for sigma and by the depth blend of the "
           "sphere with the floor behind it for gamma; both vanish as the parameter goes to 0, "
           "where the soft image becomes the hard one.\n\n"
@@ -553,6 +576,21 @@ def exact_visibility(points, normals, mask, triangles, light) -> np.ndarray:
     return img
 
 
+def _pcf_sentence(curves: list[Curve]) -> str:
+    """What this run measured of PCF 3 against PCF 1 at the sizes both were run at."""
+    by = {c.label: dict(zip(c.values, c.errors, strict=True)) for c in curves}
+    if "pcf 1" not in by or "pcf 3" not in by:
+        return "."
+    common = sorted(set(by["pcf 1"]) & set(by["pcf 3"]))
+    if not common:
+        return "."
+    larger = [sz for sz in common if by["pcf 3"][sz] > by["pcf 1"][sz]]
+    if len(larger) == len(common):
+        return "; in this run pcf 3's error is the larger at every size both were run at."
+    return (f"; in this run pcf 3's error is the larger at {len(larger)} of the {len(common)} sizes "
+            "both were run at" + (f" ({', '.join(map(str, larger))})." if larger else "."))
+
+
 def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     n = cfg.shadow_size
     curves = []
@@ -591,8 +629,8 @@ def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "the first size's. The error is the fraction of pixels near shadow edges that land on the "
           "wrong side, so it falls like the texel size, 1/size (slope -1). Percentage-closer "
           "filtering averages pcf x pcf texels: it turns the staircase of a hard edge into a ramp "
-          "pcf texels wide, which looks better but is farther from the exact hard shadow, hence the "
-          "larger error of pcf 3 at every size.\n\n"
+          "pcf texels wide, which looks better but is farther from the exact hard shadow"
+          + _pcf_sentence(curves) + "\n\n"
           f"![shadows]({_link(fig)})\n\n" + _slope_table(curves, "size", "-1 (vs size)")
           + "\n\n" + _curve_table(curves, "map size", "mean abs visibility error"))
     return Section("shadows", "Shadow maps: size and PCF against exact shadows", md, fig)
@@ -629,9 +667,10 @@ def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "polygon's distance to the sphere shrinks like the square of the edge length, i.e. like "
           "1/triangles (slope -1 against the triangle count). At this image size the error is made "
           "of whole silhouette pixels flipping while the polygon's edge is farther than rounding from "
-          "pixel centres (levels 1 to 3), then of the interpolated normals only (levels 4 and 5), so "
-          "the curve falls in steps rather than along a line. The run time barely moves: the "
-          f"per-pixel work dominates {n}x{n}.\n\n"
+          "pixel centres (the lower levels), then of the interpolated normals only (the higher "
+          "levels), so the curve falls in steps rather than along a line. From the lowest to the "
+          f"highest level the run time changes {max(c.times) / min(c.times):.2g}x while the triangle "
+          f"count grows {c.values[-1] / c.values[0]:.0f}x: the per-pixel work weighs at {n}x{n}.\n\n"
           f"![tessellation]({_link(fig)})\n\n" + _slope_table([c], "triangles", "-1 vs triangles")
           + "\n\n" + _curve_table([c], "sphere triangles")
           + "\n\n| level | sphere triangles | compile (s) |\n|---:|---:|---:|\n" + tri_rows)
