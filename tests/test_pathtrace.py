@@ -267,7 +267,7 @@ def test_gradients_forward_reverse_and_finite_differences():
 
         def image(xs):
             s = sc
-            for p, x in zip(paths, xs):
+            for p, x in zip(paths, xs, strict=True):
                 s = s.with_value(p, x)
             return render_pathtrace(s, key)
 
@@ -279,7 +279,7 @@ def test_gradients_forward_reverse_and_finite_differences():
         def both(xs, ts):
             y, ty = jax.jvp(image, (xs,), (ts,))
             g = jax.grad(lambda xs: jnp.sum(w * image(xs)))(xs)
-            return jnp.sum(w * y), jnp.sum(w * ty), sum(jnp.sum(a * b) for a, b in zip(g, ts)), g
+            return jnp.sum(w * y), jnp.sum(w * ty), sum(jnp.sum(a * b) for a, b in zip(g, ts, strict=True)), g
 
         _, fwd, rev, g = both(x0, t)
         fwd, rev = float(fwd), float(rev)
@@ -289,7 +289,7 @@ def test_gradients_forward_reverse_and_finite_differences():
         h = 0.1
         for leaf in range(2):
             for i in range(3):
-                def loss(sign):
+                def loss(sign, leaf=leaf, i=i):
                     xs = list(x0)
                     xs[leaf] = xs[leaf].at[i].add(sign * h)
                     return float(both(tuple(xs), t)[0])

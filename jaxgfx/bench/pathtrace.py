@@ -315,7 +315,6 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
 
     # 1. First image: compile time against the render time of first_spp samples (MIS).
     from .. import pathtrace as PT
-
     from ..pathtrace import render_progressive
 
     PT._COMPILED.clear()
