@@ -1077,7 +1077,8 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
     q0 = Q(lane0, jnp.int32(0), jnp.zeros((items, 3), dtype))
 
     def cond(q):
-        return jnp.any(q.lane.item >= 0) | jnp.any(q.lane.out_item >= 0) | jnp.any(q.lane.item == -2)
+        # One reduction over one fused predicate (three separate any()s compiled to 10 kernels).
+        return jnp.any((q.lane.item >= 0) | (q.lane.out_item >= 0) | (q.lane.item == -2))
 
     def body(q):
         lane = q.lane
