@@ -280,7 +280,13 @@ def _pair_colour(row, glob, statics, mat_idx, bary):
     n = safe_normalize(jnp.einsum("bk,bkc->bc", bary, corners_n))
     v = safe_normalize(g["camera_position"] - p)
     n = face_forward(n, v)
-    return phong(g["table"].at(mat_idx), p, n, v, g["lights"])
+    table = g["table"]
+    if table.diffuse.shape[0] == 1:
+        # One material: broadcast it (a gather per pair would be a scatter per pair backwards).
+        mat = table.at(jnp.zeros((), jnp.int32))
+    else:
+        mat = table.at(mat_idx)
+    return phong(mat, p, n, v, g["lights"])
 
 
 def _sample_ndc(i, j, height, width, dtype):
@@ -296,29 +302,50 @@ def _pixel_of(i, j, valid, width, n_pix):
 # --- Sums over (triangle, pixel) pairs, with a custom VJP ------------------------------------
 
 def _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel):
-    """``sums[p] = sum over pairs (t, p) of value_fn(...)``: one ``(H*W + 1, K)`` array."""
+    """``sums[p] = sum over pairs (t, p) of value_fn(...)``: one ``(H*W + 1, K)`` array; and
+    which triangles had a pair with a non-zero value."""
     width, n_pix, budget, k_out = config
 
-    def body(sums, t, i, j, valid):
+    def body(carry, t, i, j, valid):
+        sums, active = carry
         pix = _pixel_of(i, j, valid, width, n_pix)
         vals = value_fn(ints, rows[t], glob, pixel[pix], t, i, j, valid, pix)
-        return sums.at[pix].add(vals)
+        return sums.at[pix].add(vals), active.at[t].max(jnp.any(vals != 0, axis=-1))
 
-    return sweep(boxes, body, jnp.zeros((n_pix + 1, k_out), rows.dtype), budget=budget)
+    init = (jnp.zeros((n_pix + 1, k_out), rows.dtype), jnp.zeros(rows.shape[0], bool))
+    return sweep(boxes, body, init, budget=budget)
+
+
+def _box_any(mask: Array, boxes: Int[Array, "F 4"]) -> Array:
+    """Whether each box ``(i0, j0, rows, cols)`` holds a True pixel of ``mask`` (H, W): four
+    look-ups in a summed-area table (Crow 1984)."""
+    table = jnp.pad(jnp.cumsum(jnp.cumsum(mask.astype(jnp.int32), 0), 1), ((1, 0), (1, 0)))
+    i0, j0, r, c = boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]
+    i1, j1 = i0 + r, j0 + c
+    return (table[i1, j1] - table[i0, j1] - table[i1, j0] + table[i0, j0]) > 0
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
 def _pair_sums(value_fn, config, boxes, ints, rows, glob, pixel):
-    return _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel)
+    return _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel)[0]
 
 
 def _pair_sums_fwd(value_fn, config, boxes, ints, rows, glob, pixel):
-    return _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel), (boxes, ints, rows, glob, pixel)
+    sums, active = _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel)
+    return sums, (boxes, active, ints, rows, glob, pixel)
 
 
 def _pair_sums_bwd(value_fn, config, residuals, cotangent):
-    boxes, ints, rows, glob, pixel = residuals
+    boxes, active, ints, rows, glob, pixel = residuals
     width, n_pix, budget, _ = config
+    # Only pairs that can have a non-zero derivative are swept again: a pair whose values were
+    # all exactly 0 has a zero derivative (value_fn's contract: every output is a multiple of a
+    # weight or probability that underflowed, e.g. the softmax weights of hidden surfaces), and
+    # so does a pair whose pixel has a zero cotangent (e.g. the inside of a silhouette, where
+    # 1 - prod(1 - D) has saturated). A triangle none of whose pairs passes both is skipped.
+    nonzero = jnp.any(cotangent[:n_pix] != 0, axis=-1).reshape(n_pix // width, width)
+    active = active & _box_any(nonzero, boxes)
+    boxes = jnp.where(active[:, None], boxes, boxes * jnp.asarray([1, 1, 0, 0], boxes.dtype))
     # A constant leaf (e.g. a Python-float sigma) made XLA compile the backward loop ~30x slower
     # (measured in session 1); the barrier keeps every leaf a runtime value.
     glob = jax.lax.optimization_barrier(glob)
@@ -341,8 +368,9 @@ _pair_sums.defvjp(_pair_sums_fwd, _pair_sums_bwd)
 
 
 def _sums(mode, value_fn, config, boxes, ints, rows, glob, pixel):
-    fn = _pair_sums if mode == "reverse" else _sums_forward
-    return fn(value_fn, config, boxes, ints, rows, glob, pixel)
+    if mode == "reverse":
+        return _pair_sums(value_fn, config, boxes, ints, rows, glob, pixel)
+    return _sums_forward(value_fn, config, boxes, ints, rows, glob, pixel)[0]
 
 
 def _soft_boxes(tri, sigma, *, height, width, cull_backfaces=False):

@@ -18,6 +18,10 @@ H, W = 24, 32
 PROJ = np.asarray(T.perspective_fov(50.0, W / H, 0.5, 20.0) @ T.look_at(
     jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0])), np.float64)
 _sil = jax.jit(lambda c, f, s: soft_silhouette(c, f, height=H, width=W, sigma=s))
+# One float32 gradient program for the stability and the fitting test: d/d clip of
+# sum((silhouette - target)^2).
+_sil_loss_grad = jax.jit(jax.value_and_grad(
+    lambda c, f, s, target: jnp.sum((soft_silhouette(c, f, height=H, width=W, sigma=s) - target) ** 2)))
 
 
 def sphere_clip(offset=(0.0, 0.0, 0.0), level=1, radius=0.9):
@@ -68,7 +72,7 @@ def test_silhouette_matches_reference():
 
 
 def test_iou_with_hard_coverage_tends_to_one():
-    clip, faces = sphere_clip((0.3, 0.1, 0.0), level=2)
+    clip, faces = sphere_clip((0.3, 0.1, 0.0))  # the shared mesh shape: _sil compiles once
     c32, f32 = jnp.asarray(clip, jnp.float32), jnp.asarray(faces)
     hard = np.asarray(rasterize(c32, f32, height=H, width=W).tri_id >= 0)
     ious = []
@@ -94,43 +98,60 @@ def _soft_scene(**render):
     }
 
 
-def test_gradients_match_central_differences_float64():
+def test_gradients_match_central_differences_and_forward_mode_float64():
+    """Reverse mode (``jax.grad`` through the custom VJP), forward mode (``jax.jvp`` of
+    ``mode="forward"``) and central differences agree on directional derivatives."""
     with jax.enable_x64(True):
         s = load_scene(_soft_scene(), dtype=jnp.float64)
         weights = jnp.asarray(np.random.default_rng(1).uniform(size=(20, 24, 3)))
-        paths = ["objects[0].center", "lights[0].position", "materials.m.diffuse", "render.sigma"]
-        x0 = [s.get(p) for p in paths]
+        paths = ["objects[0].center", "lights[0].position", "materials.m.diffuse", "render.sigma",
+                 "render.gamma"]
+        x0 = [jnp.asarray(s.get(p)) for p in paths]
 
-        @jax.jit
-        def loss(xs):
-            sc = s
-            for p, x in zip(paths, xs, strict=True):
-                sc = sc.with_value(p, x)
-            return jnp.sum(render_soft(sc) * weights)
+        def loss_of(mode):
+            def loss(xs):
+                sc = s
+                for p, x in zip(paths, xs, strict=True):
+                    sc = sc.with_value(p, x)
+                return jnp.sum(render_soft(sc, mode=mode) * weights)
+            return loss
 
-        grads = jax.grad(loss)(x0)
-        h = 1e-6  # O(h^2) truncation ~1e-10 relative; round-off 1e-16 |loss| / h ~ 1e-8
-        for k in range(len(paths)):
-            x = np.atleast_1d(np.asarray(x0[k]))
-            for e in range(x.size):
-                xp, xm = list(x0), list(x0)
-                step = np.zeros(x.size)
-                step[e] = h * max(1.0, abs(x[e]) if paths[k] != "render.sigma" else 1e-3)
-                xp[k] = jnp.asarray((x + step).reshape(np.shape(x0[k])))
-                xm[k] = jnp.asarray((x - step).reshape(np.shape(x0[k])))
-                fd = (loss(xp) - loss(xm)) / (2 * step[e])
-                g = np.atleast_1d(np.asarray(grads[k]))[e]
-                np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6, err_msg=f"{paths[k]}[{e}]")
+        grads = jax.jit(jax.grad(loss_of("reverse")))(x0)
+        # (value, directional derivative) in forward mode; its values serve the differences too
+        # (one program less to compile).
+        jvp = jax.jit(lambda xs, ds: jax.jvp(loss_of("forward"), (xs,), (ds,)))
+        rng = np.random.default_rng(2)
+        # Two random directions in all 11 numbers at once: a wrong component shows in both unless
+        # the error is orthogonal to them (probability 0). sigma = 1e-3 and gamma = 1e-2 move by
+        # 1e-3 of the positions' step, about the same relative size.
+        scale = [1.0, 1.0, 1.0, 1e-3, 1e-3]
+        h = 1e-6
+        for _ in range(2):
+            ds = [jnp.asarray(rng.normal(size=np.shape(x)) * c) for x, c in zip(x0, scale, strict=True)]
+            rev = sum(float(jnp.sum(g * d)) for g, d in zip(grads, ds, strict=True))
+            fwd = float(jvp(x0, ds)[1])
+            xp = [x + h * d for x, d in zip(x0, ds, strict=True)]
+            xm = [x - h * d for x, d in zip(x0, ds, strict=True)]
+            fd = float(jvp(xp, ds)[0] - jvp(xm, ds)[0]) / (2 * h)
+            # Central differences: truncation h^2 |f'''| / 6 ~ 1e-12 |f'''| and round-off
+            # 1e-16 |f| / h ~ 3e-8 (|f| ~ 300): both far below 1e-5 of the derivative (~10..100).
+            np.testing.assert_allclose(rev, fd, rtol=1e-5, atol=1e-6)
+            # The two modes compute the same derivative in a different order: rounding only
+            # (1e-16 times a few thousand terms).
+            np.testing.assert_allclose(fwd, rev, rtol=1e-9, atol=1e-10)
 
-        # The silhouette's gradient in the clip coordinates themselves.
+        # The silhouette's gradient in the clip coordinates themselves (reverse mode; its forward
+        # mode runs the same loop as render_soft's, checked above). One program: the values for
+        # the differences come from value_and_grad too.
         clip, faces = sphere_clip((0.2, 0.0, 0.0))
         clip = jnp.asarray(clip)
-        f = jax.jit(lambda c: jnp.sum(soft_silhouette(c, faces, height=H, width=W, sigma=1e-3) *
-                                      weights[:, :1, 0].mean()))
-        g = jax.grad(f)(clip)
-        for v, comp in ((3, 0), (7, 1), (11, 3)):
-            e = jnp.zeros_like(clip).at[v, comp].set(1e-6)
-            np.testing.assert_allclose(g[v, comp], (f(clip + e) - f(clip - e)) / 2e-6, rtol=1e-5, atol=1e-7)
+        w = jnp.asarray(rng.uniform(size=(H, W)))
+        sil_vg = jax.jit(jax.value_and_grad(
+            lambda c: jnp.sum(soft_silhouette(c, faces, height=H, width=W, sigma=1e-3) * w)))
+        g = sil_vg(clip)[1]
+        d = jnp.asarray(rng.normal(size=clip.shape))
+        fd = float(sil_vg(clip + h * d)[0] - sil_vg(clip - h * d)[0]) / (2 * h)
+        np.testing.assert_allclose(float(jnp.sum(g * d)), fd, rtol=1e-5, atol=1e-7)
 
 
 def test_tiny_sigma_and_gamma_stay_finite_and_tend_to_raster():
@@ -141,7 +162,8 @@ def test_tiny_sigma_and_gamma_stay_finite_and_tend_to_raster():
     # Gradient at sigma = 1e-9 in float32: log-space coverage keeps it finite (and non-zero at
     # the pixels within the 1e-4 NDC cut-off of an edge).
     clip, faces = sphere_clip((0.2, 0.0, 0.0))
-    grad = jax.grad(lambda c: jnp.sum(_sil(c, jnp.asarray(faces), jnp.float32(1e-9))))(jnp.asarray(clip, jnp.float32))
+    _, grad = _sil_loss_grad(jnp.asarray(clip, jnp.float32), jnp.asarray(faces), jnp.float32(1e-9),
+                             jnp.zeros((H, W), jnp.float32))
     assert np.all(np.isfinite(np.asarray(grad)))
     hard = np.asarray(eqx.filter_jit(render_raster)(s))
     # sigma = 1e-9: the cut-off is 1e-4 NDC (1e-3 px), gamma = 1e-9: the nearest surface takes all
@@ -153,23 +175,25 @@ def test_tiny_sigma_and_gamma_stay_finite_and_tend_to_raster():
 def test_fit_translation_to_a_target_silhouette():
     v, faces = icosphere(1)
     target_offset = np.array([0.35, -0.2, 0.0])
-    proj = jnp.asarray(PROJ, jnp.float32)
+    proj = np.asarray(PROJ, np.float32)
 
-    def silhouette(t):
-        p = 0.7 * jnp.asarray(v, jnp.float32) + t
-        clip = jnp.concatenate([p, jnp.ones((len(v), 1))], 1) @ proj.T
-        return soft_silhouette(clip, faces, height=H, width=W, sigma=3e-3)
+    def clip_of(t):
+        p = 0.7 * v + np.asarray(t)
+        return jnp.asarray(np.concatenate([p, np.ones((len(v), 1))], 1) @ proj.T, jnp.float32)
 
-    target = silhouette(jnp.asarray(target_offset, jnp.float32))
-    loss_grad = jax.jit(jax.value_and_grad(lambda t: jnp.sum((silhouette(t) - target) ** 2)))
-    t = jnp.zeros(3)
-    # Plain gradient descent on x, y with a normalised step (the loss is O(100) pixels).
+    sigma = jnp.float32(3e-3)
+    target = _sil(clip_of(target_offset), jnp.asarray(faces), sigma)
+    t = np.zeros(3)
+    # Plain gradient descent on x, y with a normalised step (the loss is O(100) pixels). The
+    # clip coordinates are linear in t: d clip_v / d t = proj[:, :3] for every vertex, so
+    # dL/dt = (sum_v dL/d clip_v) @ proj[:, :3].
     first = None
     for _ in range(15):
-        loss, g = loss_grad(t)
+        loss, g_clip = _sil_loss_grad(clip_of(t), jnp.asarray(faces), sigma, target)
         first = loss if first is None else first
-        g = g.at[2].set(0.0)
-        t = t - 0.05 * g / (jnp.linalg.norm(g) + 1e-12)
+        g = np.asarray(g_clip, np.float64).sum(0) @ proj[:, :3]
+        g[2] = 0.0
+        t = t - 0.05 * g / (np.linalg.norm(g) + 1e-12)
     err0 = np.linalg.norm(target_offset[:2])
-    err = np.linalg.norm(np.asarray(t)[:2] - target_offset[:2])
+    err = np.linalg.norm(t[:2] - target_offset[:2])
     assert float(loss) < 0.1 * float(first) and err < 0.25 * err0, (float(first), float(loss), err)
