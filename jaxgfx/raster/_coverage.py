@@ -103,18 +103,6 @@ def coverage_depth(
     return jnp.where(inside & (depth <= 1), depth, jnp.inf)
 
 
-def _covered(tri, px, py, *, height, width, cull_backfaces):
-    """The top-left coverage test of the sample ``(px, py)`` alone (no depth)."""
-    poly = near_polygon(tri, height=height, width=width)
-    edges, area2 = edge_setup(poly)
-    det = _depth_plane(poly)[-1]
-    inside = polygon_drawn(poly, area2, det, cull_backfaces=cull_backfaces)
-    for ux, uy, dx, dy, sign, top_left, valid in edges:
-        ef = sign * _cross(dx, dy, px - ux, py - uy)
-        inside = inside & ((ef > 0) | ((ef == 0) & top_left) | ~valid)
-    return inside
-
-
 def depth_key(
     tri: Float[Array, "*B 3 4"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
     height: int, width: int,
@@ -141,11 +129,11 @@ def depth_key(
     b = [tri[..., k, 1] - y * tri[..., k, 3] for k in range(3)]
     lam = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     s = lam[0] + lam[1] + lam[2]
-    s = jnp.where(s == 0, 1.0, s)  # degenerate: not drawn (polygon_drawn), keep it finite
+    inv = 1.0 / jnp.where(s == 0, 1.0, s)  # degenerate: not drawn (polygon_drawn); finite
 
     def at(c):
         v0 = tri[..., 0, c]
-        return v0 + (lam[1] * (tri[..., 1, c] - v0) + lam[2] * (tri[..., 2, c] - v0)) / s
+        return v0 + (lam[1] * (tri[..., 1, c] - v0) + lam[2] * (tri[..., 2, c] - v0)) * inv
 
     return at(2), at(3)
 
@@ -156,12 +144,14 @@ def coverage_key(
 ) -> Float[Array, "*B"]:
     """The z-buffer key :func:`depth_key` ``z_c`` of a covered sample, ``+inf`` if not covered.
 
-    Covered: inside by the top-left rule and not beyond the far plane (``z_c <= w_c``, i.e.
-    NDC z <= 1, since ``w_c > 0`` in front of the near plane). Elementwise over leading dims.
+    Covered: as :func:`coverage_depth` (inside by the top-left rule, NDC z <= 1), so the set of
+    covered samples is the same whichever depth is compared. Elementwise over leading dims.
+    (Written on top of :func:`coverage_depth`, whose NDC value is then only the far-plane test:
+    XLA fuses that form into a faster per-pair loop than the coverage test alone.)
     """
-    inside = _covered(tri, px, py, height=height, width=width, cull_backfaces=cull_backfaces)
-    zc, wc = depth_key(tri, px, py, height=height, width=width)
-    return jnp.where(inside & (zc <= wc), zc, jnp.inf)
+    ndc = coverage_depth(tri, px, py, height=height, width=width, cull_backfaces=cull_backfaces)
+    zc, _ = depth_key(tri, px, py, height=height, width=width)
+    return jnp.where(ndc < jnp.inf, zc, jnp.inf)
 
 
 def bounding_boxes(
