@@ -56,7 +56,7 @@ def _render(args: argparse.Namespace) -> int:
         img, stats = render_progressive(scene, key=key, progress=True)
         print(f"compile {stats['compile_s']:.2f} s, render {stats['render_s']:.2f} s "
               f"({stats['spp_done']} spp{', stopped early' if stats.get('interrupted') else ''}; "
-              f"relative standard error {stats['rel_stderr']:.3g})")
+              f"relative standard error {stats['rel_stderr_text']})")
     else:
         from .render import _render_jit
 

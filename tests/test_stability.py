@@ -603,12 +603,11 @@ def _furnace_room(max_depth, spp, *, rho=0.999, n=8):
     })
 
 
-_PT_LEAK = pytest.mark.xfail(strict=True, reason="pathtrace: the sphere normal (p - c) / r is not "
-                             "renormalised, so direction lengths drift over hundreds of bounces and "
-                             "paths escape the closed sphere (jaxgfx/pathtrace.py, sphere hit normal)")
+# The closed sphere used to leak paths: the normal (p - c) / r had length |p - c| / r, not 1, and
+# the next direction inherited it; the unit-direction intersection then drifted off the sphere
+# over hundreds of bounces (192 of 4096 paths lost at depth 400). It is now (p - c) / |p - c|.
 
 
-@_PT_LEAK
 def test_albedo_0999_bounded_depth_exact_value_and_gradient():
     # Every path of max_depth = K segments is worth exactly Le (1 - rho^K) / (1 - rho) whatever
     # its directions: no noise at all. K = 400.
@@ -627,7 +626,6 @@ def test_albedo_0999_bounded_depth_exact_value_and_gradient():
             float(np.max(np.abs(g - dwant)) / dwant), 4 * k * EPS32)
 
 
-@_PT_LEAK
 def test_albedo_0999_unbounded_depth_statistical():
     # Russian roulette keeps the estimator unbiased; the mean over pixels and samples must be
     # within 4 standard errors (estimated from the pixels' spread) of L = 1.
