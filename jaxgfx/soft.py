@@ -349,13 +349,20 @@ def _pair_sums_bwd(value_fn, config, residuals, cotangent):
     # A constant leaf (e.g. a Python-float sigma) made XLA compile the backward loop ~30x slower
     # (measured in session 1); the barrier keeps every leaf a runtime value.
     glob = jax.lax.optimization_barrier(glob)
+    # A hand-written derivative of the pair values, where the caller attached one (same
+    # signature plus the cotangent; returns the cotangents of row, glob and pixel data).
+    pullback = getattr(value_fn, "pullback", None)
 
     def body(acc, t, i, j, valid):
         acc_rows, acc_glob, acc_pixel = acc
         pix = _pixel_of(i, j, valid, width, n_pix)
-        _, pull = jax.vjp(lambda r, g, p: value_fn(ints, r, g, p, t, i, j, valid, pix),
-                          rows[t], glob, pixel[pix])
-        g_rows, g_glob, g_pixel = pull(cotangent[pix])
+        if pullback is None:
+            _, pull = jax.vjp(lambda r, g, p: value_fn(ints, r, g, p, t, i, j, valid, pix),
+                              rows[t], glob, pixel[pix])
+            g_rows, g_glob, g_pixel = pull(cotangent[pix])
+        else:
+            g_rows, g_glob, g_pixel = pullback(ints, rows[t], glob, pixel[pix], t, i, j, valid, pix,
+                                               cotangent[pix])
         return (acc_rows.at[t].add(g_rows), jax.tree.map(jnp.add, acc_glob, g_glob),
                 acc_pixel.at[pix].add(g_pixel))
 
@@ -420,6 +427,19 @@ def _silhouette(clip, faces, sigma, *, height, width, mode):
         u, counts = _coverage(row, x, y, s)
         return jnp.where(valid & counts, -jax.nn.softplus(u), 0.0)[:, None]  # log(1 - D)
 
+    def pullback(ints, row, s, pixel, t, i, j, valid, pix, cot):
+        # d log(1 - D) / du = -sigmoid(u), then u = +-d^2 / sigma (hand-written, see
+        # _blend_pullback for why).
+        x, y = _sample_ndc(i, j, height, width, row.dtype)
+        d2, nearest, inside, edges = _edge_distances(row, x, y)
+        use = valid & (inside | (d2 < cutoff_distance(s) ** 2))
+        sgn = jnp.where(inside, 1.0, -1.0)
+        u = sgn * d2 / s
+        u_bar = jnp.where(use, -cot[:, 0] * jax.nn.sigmoid(u), 0.0)
+        g_row = jnp.stack(_edge_pullback(edges, nearest, u_bar * sgn / s), -1)
+        return g_row, -jnp.sum(u_bar * u) / s, jnp.zeros_like(pixel)
+
+    value_fn.pullback = pullback
     n_pix = height * width
     config = (width, n_pix, SILHOUETTE_BUDGET, 1)
     log_sum = _sums(mode, value_fn, config, boxes, (), rows, sigma, jnp.zeros((n_pix + 1, 0), clip.dtype))
@@ -452,6 +472,104 @@ def _winners(boxes, rows, sigma, near, far, *, height, width):
 
     init = (jnp.full(n_pix + 1, -jnp.inf, rows.dtype), jnp.full(n_pix + 1, n_tri, jnp.int32))
     return sweep(boxes, body, init, budget=SILHOUETTE_BUDGET)
+
+
+def _edge_distances(row, x, y):
+    """What :func:`_coverage` computes, with the index of the nearest edge (first minimum) and
+    the per-edge values a derivative needs."""
+    edges, d2, nearest, inside = [], None, None, None
+    for e in range(_N_EDGES):
+        ax, ay, dx, dy, inv = (row[:, 5 * e + c] for c in range(5))
+        used = inv >= 0
+        qx, qy = x - ax, y - ay
+        cross = dx * qy - dy * qx
+        t = (qx * dx + qy * dy) * inv
+        line = (t > 0) & (t < 1)
+        s = jnp.where(used, jnp.where(line, cross * cross * inv, qx * qx + qy * qy), jnp.inf)
+        left = (cross > 0) | ~used
+        edges.append((qx, qy, dx, dy, inv, cross, line))
+        if d2 is None:
+            d2, nearest, inside = s, jnp.zeros(s.shape, jnp.int32), left
+        else:
+            closer = s < d2
+            d2, nearest, inside = jnp.where(closer, s, d2), jnp.where(closer, e, nearest), inside & left
+    return d2, nearest, inside, edges
+
+
+def _edge_pullback(edges, nearest, d2_bar) -> list:
+    """Cotangents of the 20 edge columns from that of the squared distance (to the nearest
+    edge's line, ``cross^2 / |d|^2``, or to its start, ``|q|^2``)."""
+    cols = []
+    for e, (qx, qy, dx, dy, inv, cross, line) in enumerate(edges):
+        g = jnp.where(nearest == e, d2_bar, 0.0)
+        cross_bar = jnp.where(line, g * 2.0 * cross * inv, 0.0)
+        qx_bar = jnp.where(line, -cross_bar * dy, 2.0 * qx * g)
+        qy_bar = jnp.where(line, cross_bar * dx, 2.0 * qy * g)
+        cols += [-qx_bar, -qy_bar, cross_bar * qy, -cross_bar * qx,
+                 jnp.where(line, g * cross * cross, 0.0)]
+    return cols
+
+
+def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, cot):
+    """Hand-written reverse derivative of the colour pass's pair values ``[w, w (c - c_k)]``
+    (see ``render_soft``): the geometry by hand, the Phong colour by ``jax.vjp``.
+
+    Written out because XLA ran the autodiff version of the geometry ~7x slower than its
+    forward (many small fusions); this one is a few elementwise loops. Checked against
+    central differences and against forward mode in tests/test_soft.py. ``use`` is the pair
+    mask without the coverage test (added here).
+    """
+    gl = eqx.combine(glob, statics)
+    sigma, gamma, near, far = gl["sigma"], gl["gamma"], gl["near"], gl["far"]
+    d2, nearest, inside, edges = _edge_distances(row, x, y)
+    counts = inside | (d2 < cutoff_distance(sigma) ** 2)
+    use = use & counts
+    sgn = jnp.where(inside, 1.0, -1.0)
+    u = sgn * d2 / sigma
+    # Barycentrics and depth.
+    c0 = _EDGE_COLS
+    lam = [row[:, c0 + k] + x * row[:, c0 + 3 + k] + y * row[:, c0 + 6 + k] for k in range(3)]
+    sign = jnp.sign(lam[0] + lam[1] + lam[2])
+    pos = [sign * v > 0 for v in lam]
+    mu = [jnp.maximum(sign * v, 0.0) for v in lam]
+    total = mu[0] + mu[1] + mu[2]
+    safe_total = jnp.where(total == 0, 1.0, total)
+    bary_l = [jnp.where(total == 0, 0.0, v / safe_total) for v in mu]
+    wcol = [row[:, c0 + 9 + k] for k in range(3)]
+    view_depth = bary_l[0] * wcol[0] + bary_l[1] * wcol[1] + bary_l[2] * wcol[2]
+    span = far - near
+    z = (far - view_depth) / span
+    a = (z - pixel[:, 0]) / gamma
+    unclamped = use & (a < 0)
+    weight = jnp.where(use, jax.nn.sigmoid(u) * jnp.exp(jnp.where(use, jnp.minimum(a, 0.0), -jnp.inf)), 0.0)
+    bary = jnp.stack(bary_l, -1)
+    colour, pull_colour = jax.vjp(lambda r, g, b: _pair_colour(r, g, statics, mat_idx, b), row, glob, bary)
+    # Values [w, w (c - c_k)] with cotangents [o_w, o_c].
+    o_w, o_c = cot[:, 0], cot[:, 1:4]
+    rel = jnp.where(use[:, None], colour - pixel[:, 1:4], 0.0)
+    w_bar = o_w + jnp.sum(o_c * rel, -1)
+    c_bar = jnp.where(use[:, None], weight[:, None] * o_c, 0.0)
+    g_row, g_glob, b_bar = pull_colour(c_bar)
+    e_bar = jnp.where(use, w_bar * weight, 0.0)  # d/d(exponent) and, times (1 - D), d/du
+    z_bar = jnp.where(unclamped, e_bar / gamma, 0.0)
+    u_bar = e_bar * jax.nn.sigmoid(-u)  # dw/du = w (1 - D)
+    d2_bar = u_bar * sgn / sigma
+    vd_bar = -z_bar / span
+    b_bar = [b_bar[:, k] + vd_bar * wcol[k] for k in range(3)]
+    dot = b_bar[0] * bary_l[0] + b_bar[1] * bary_l[1] + b_bar[2] * bary_l[2]
+    lam_bar = [jnp.where(pos[k] & (total != 0), (b_bar[k] - dot) / safe_total * sign, 0.0) for k in range(3)]
+    cols = _edge_pullback(edges, nearest, d2_bar)
+    cols += lam_bar + [v * x for v in lam_bar] + [v * y for v in lam_bar]
+    cols += [vd_bar * bary_l[k] for k in range(3)]
+    geometry = jnp.stack(cols, -1)
+    g_row = g_row.at[:, :_GEOM_COLS].add(geometry)
+    extra = dict(sigma=-jnp.sum(u_bar * u) / sigma, gamma=-jnp.sum(jnp.where(unclamped, e_bar * a, 0.0)) / gamma,
+                 far=jnp.sum(z_bar * (1.0 - z)) / span, near=jnp.sum(z_bar * z) / span)
+    for name, value in extra.items():
+        if g_glob.get(name) is not None:
+            g_glob[name] = g_glob[name] + value.astype(g_glob[name].dtype)
+    g_pixel = jnp.concatenate([-z_bar[:, None], -c_bar], -1)
+    return g_row, g_glob, g_pixel
 
 
 def render_soft(
@@ -524,6 +642,13 @@ def render_soft(
         rel = jnp.where(use[:, None], colour - pixel[:, 1:4], 0.0)
         return jnp.concatenate([weight[:, None], weight[:, None] * rel], -1)
 
+    def pullback(ints, row, g, pixel, t, i, j, valid, pix, cot):
+        win_, fmat = ints
+        xs, ys = _sample_ndc(i, j, height, width, row.dtype)
+        use = valid & (t != win_[pix])
+        return _blend_pullback(row, g, statics, pixel, fmat[t], use, xs, ys, cot)
+
+    value_fn.pullback = pullback
     pixel = jnp.concatenate([z_max[:, None], c_k], -1)
     pixel = jnp.concatenate([pixel, jnp.zeros((1, 4), pixel.dtype)], 0)  # the reject slot
     ints = (jnp.append(win, faces.shape[0]).astype(jnp.int32), face_material)

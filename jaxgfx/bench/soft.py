@@ -2,6 +2,8 @@
 
     jaxgfx bench soft              # 10k triangles at 256x256: render_soft and soft_silhouette,
                                    # forward + backward (gradient w.r.t. all vertex positions)
+    jaxgfx bench soft --forward    # also forward mode: one jax.jvp (a Jacobian column, what
+                                   # Gauss-Newton / Levenberg-Marquardt need per parameter)
     jaxgfx bench soft --iou-table  # IoU of the 0.5 level set of the silhouette with the hard
                                    # coverage, per sigma
 
@@ -13,6 +15,7 @@ a machine like this one (figures from the issue).
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import equinox as eqx
@@ -23,7 +26,7 @@ import numpy as np
 from .raster import SIZES, _median_time, _table, bumpy_sphere, mesh_scene
 
 
-def bench_fwd_bwd(size: int, repeats: int, sigma: float, gamma: float) -> list[dict]:
+def bench_fwd_bwd(size: int, repeats: int, sigma: float, gamma: float, forward: bool = False) -> list[dict]:
     from ..raster import rasterize, vertex_stage, view_projection
     from ..scene import load_scene
     from ..soft import render_soft, soft_silhouette
@@ -48,16 +51,25 @@ def bench_fwd_bwd(size: int, repeats: int, sigma: float, gamma: float) -> list[d
         fr = rasterize(clip_of(vv), faces, height=size, width=size)
         return jnp.sum(fr.bary * weights)
 
+    def colour_jvp(vv):  # one directional derivative in forward mode (mode="forward")
+        return jax.jvp(lambda x: jnp.sum(render_soft(scene.with_value("objects[0].vertices", x),
+                                                     mode="forward") * weights), (vv,), (tangent,))
+
+    tangent = jnp.asarray(np.random.default_rng(1).normal(size=verts.shape), verts.dtype)
+    cases = [("render_soft (Phong, softmax blend)", jax.value_and_grad(colour_loss)),
+             ("soft_silhouette", jax.value_and_grad(silhouette_loss)),
+             ("rasterize (hard)", jax.value_and_grad(hard_loss))]
+    if forward:
+        cases.insert(1, ("render_soft, forward mode (one jvp)", colour_jvp))
     rows = []
-    for name, fn in (("render_soft (Phong, softmax blend)", colour_loss),
-                     ("soft_silhouette", silhouette_loss), ("rasterize (hard)", hard_loss)):
-        g = eqx.filter_jit(jax.value_and_grad(fn))
+    for name, fn in cases:
+        g = eqx.filter_jit(fn)
         t0 = time.perf_counter()
         jax.block_until_ready(g(verts))
         compile_s = time.perf_counter() - t0
         t = _median_time(lambda g=g: g(verts), repeats)
         rows.append(dict(what=name, faces=len(f), size=f"{size}x{size}", fwd_bwd_s=t, compile_s=compile_s,
-                         vs_pytorch3d_soft=22.7 / t))
+                         vs_pytorch3d_soft=22.7 / t, load=os.getloadavg()[0]))
     return rows
 
 
@@ -86,13 +98,15 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--sigma", type=float, default=1e-4)
     p.add_argument("--gamma", type=float, default=1e-4)
+    p.add_argument("--forward", action="store_true", help="also time forward mode (one jax.jvp)")
     p.add_argument("--iou-table", action="store_true")
     a = p.parse_args(argv)
-    print(f"device: {jax.devices()[0].device_kind}")
+    print(f"device: {jax.devices()[0].device_kind}, load average {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} cores")
     if a.iou_table:
         print(_table(bench_iou()))
     else:
-        print(_table(bench_fwd_bwd(a.size, a.repeats, a.sigma, a.gamma)))
+        print(_table(bench_fwd_bwd(a.size, a.repeats, a.sigma, a.gamma, a.forward)))
     return 0
 
 
