@@ -11,7 +11,8 @@ here, once, with the same rules everywhere:
   with half-size ``2 * camera.far``: every point of the plane nearer than the far plane lies
   inside it for view directions up to 60 degrees off the plane's foot point, and the rasterizer's
   near-plane clipper and far-plane depth test cut it to what the camera sees;
-- a mesh is used as given, with area-weighted vertex normals.
+- a mesh is used as given, with area-weighted vertex normals (skipped by :func:`scene_normals`
+  for a mesh the camera cannot see, given the rasterizer's trivial reject).
 
 The topology (how many vertices, which faces) depends only on static fields, so it is numpy;
 the positions are JAX expressions of the scene's leaves, so gradients reach sphere centres and
@@ -22,13 +23,14 @@ from __future__ import annotations
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from .scene._types import Mesh, Plane, Scene, Sphere
 
-__all__ = ["scene_triangles", "sphere_level", "UNBOUNDED_PLANE_SCALE"]
+__all__ = ["scene_triangles", "scene_normals", "sphere_level", "UNBOUNDED_PLANE_SCALE"]
 
 UNBOUNDED_PLANE_SCALE = 2.0  # half-size of an unbounded plane's square, in units of camera.far
 
@@ -73,15 +75,62 @@ def _plane(scene: Scene, o: Plane):
 
 
 def _mesh(o: Mesh):
-    from .geometry.mesh import vertex_normals
-
     # Mesh faces are an array leaf (traced under ``filter_jit``), so stay in jnp here.
     faces = jnp.asarray(o.faces, jnp.int32)
-    return o.vertices, vertex_normals(o.vertices, faces).astype(o.vertices.dtype), faces
+    return o.vertices, (lambda: _mesh_normals(o.vertices, faces)), faces
+
+
+def _mesh_normals(vertices, faces):
+    from .geometry.mesh import vertex_normals
+
+    return vertex_normals(vertices, faces).astype(vertices.dtype)
+
+
+def _pieces(scene: Scene):
+    """Per object: the object, its positions, its normals (an array, or for a mesh a function
+    that computes them) and its faces."""
+    out = []
+    for o in scene.objects:
+        if isinstance(o, Sphere):
+            p, n, f = _sphere(scene, o)
+        elif isinstance(o, Plane):
+            p, n, f = _plane(scene, o)
+        elif isinstance(o, Mesh):
+            p, n, f = _mesh(o)
+        else:  # pragma: no cover - the loader only makes the three types
+            raise TypeError(f"scene_triangles: unsupported object type {type(o).__name__}")
+        out.append((o, jnp.asarray(p, scene.dtype), n, f))
+    return out
+
+
+def scene_normals(scene: Scene, *, live: Bool[Array, " F"] | None = None) -> Float[Array, "V 3"]:
+    """The vertex normals of :func:`scene_triangles`.
+
+    With ``live`` (one flag per face of :func:`scene_triangles`), a mesh none of whose faces is
+    live gets zeros instead of its area-weighted normals (a ``lax.cond``: the sum over its faces
+    is not run). The rasterizer passes the faces that survive its trivial reject: a face that
+    does not is never drawn, and a mesh's faces only use its own vertices, so no normal it would
+    have had is ever read. Spheres and planes have their normals in closed form anyway.
+    """
+    pieces = _pieces(scene)
+    if not pieces:
+        return jnp.zeros((0, 3), scene.dtype)
+    normals, offset = [], 0
+    for _, p, n, f in pieces:
+        nf = int(f.shape[0])
+        if callable(n):
+            if live is None or nf == 0:
+                n = n()
+            else:
+                n = jax.lax.cond(jnp.any(live[offset:offset + nf]), lambda n=n: n(),
+                                 lambda p=p: jnp.zeros_like(p))
+        normals.append(jnp.asarray(n, scene.dtype))
+        offset += nf
+    return jnp.concatenate(normals)
 
 
 def scene_triangles(
-    scene: Scene,
+    scene: Scene, *, with_normals: bool = True,
 ) -> tuple[Float[Array, "V 3"], Float[Array, "V 3"], Int[Array, "F 3"], Int[Array, " F"]]:
     """All objects of ``scene`` as one triangle mesh, in object order (world space).
 
@@ -93,22 +142,16 @@ def scene_triangles(
 
     ``face_material`` and the sphere and plane faces depend only on static fields (concrete even
     under ``jit``); mesh faces are the scene's own (integer) leaves. A scene without objects gives
-    zero-length arrays.
+    zero-length arrays. ``with_normals=False`` returns ``None`` for the normals (not computed;
+    :func:`scene_normals` gives them, optionally only for meshes the camera can see).
     """
     names = scene.material_names
     positions, normals, faces, materials = [], [], [], []
     offset = 0
-    for o in scene.objects:
-        if isinstance(o, Sphere):
-            p, n, f = _sphere(scene, o)
-        elif isinstance(o, Plane):
-            p, n, f = _plane(scene, o)
-        elif isinstance(o, Mesh):
-            p, n, f = _mesh(o)
-        else:  # pragma: no cover - the loader only makes the three types
-            raise TypeError(f"scene_triangles: unsupported object type {type(o).__name__}")
-        positions.append(jnp.asarray(p, scene.dtype))
-        normals.append(jnp.asarray(n, scene.dtype))
+    for o, p, n, f in _pieces(scene):
+        positions.append(p)
+        if with_normals:
+            normals.append(jnp.asarray(n() if callable(n) else n, scene.dtype))
         faces.append(jnp.asarray(f, jnp.int32) + offset)
         materials.append(np.full(f.shape[0], names.index(o.material), np.int32))
         offset += int(p.shape[0])
@@ -117,7 +160,7 @@ def scene_triangles(
         return z, z, jnp.zeros((0, 3), jnp.int32), jnp.zeros((0,), jnp.int32)
     return (
         jnp.concatenate(positions),
-        jnp.concatenate(normals),
+        jnp.concatenate(normals) if with_normals else None,
         jnp.concatenate(faces),
         jnp.asarray(np.concatenate(materials)),
     )

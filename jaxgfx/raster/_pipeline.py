@@ -22,10 +22,10 @@ from .._safe import safe_normalize
 from ..camera import sample_offsets
 from ..scene._types import AmbientLight, Scene
 from ..shading import face_forward, phong
-from ..tessellate import scene_triangles
+from ..tessellate import scene_normals, scene_triangles
 from ..world import MaterialTable, material_table
 from ._fragments import Fragments, interpolate
-from ._rasterize import rasterize
+from ._rasterize import face_survivors, rasterize
 
 __all__ = ["render_raster", "vertex_stage", "view_projection", "shade_fragments", "casts_shadows"]
 
@@ -103,8 +103,10 @@ def render_raster(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array,
     r = scene.render
     if key is None:
         key = jax.random.key(r.seed)
-    positions, normals, faces, face_material = scene_triangles(scene)
+    positions, _, faces, face_material = scene_triangles(scene, with_normals=False)
     clip = vertex_stage(positions, view_projection(scene))
+    # Normals after the camera: a mesh with no face past the trivial reject gets none computed.
+    normals = scene_normals(scene, live=face_survivors(jax.lax.stop_gradient(clip), faces))
     table = material_table(scene)
     shadows = casts_shadows(scene)
     background = scene.render.background.astype(scene.dtype)

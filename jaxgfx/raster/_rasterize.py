@@ -31,7 +31,7 @@ from ._bins import DEFAULT_BUDGET, sweep
 from ._coverage import bounding_boxes, coverage_key
 from ._fragments import Fragments
 
-__all__ = ["rasterize", "overdraw", "outcodes", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
+__all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
 
 _NO_TRIANGLE = np.iinfo(np.int32).max
 
@@ -103,6 +103,13 @@ def outcodes(clip: Float[Array, "V 4"]) -> Int[Array, " V"]:
     return sum(b.astype(jnp.int32) << k for k, b in enumerate(bits))
 
 
+def face_survivors(clip: Float[Array, "V 4"], faces: Int[Array, "F 3"]) -> Array:
+    """Faces not trivially rejected: no outcode bit is shared by all three corners (see
+    :func:`outcodes`). A rejected face covers no sample; a survivor may or may not."""
+    cf = outcodes(clip)[faces]
+    return (cf[:, 0] & cf[:, 1] & cf[:, 2]) == 0
+
+
 CULL_CHUNK = 4096  # faces per chunk of the trivial-reject pass
 
 
@@ -125,9 +132,7 @@ def _compact_boxes(
     n = faces.shape[0]
     chunk = int(min(chunk, n))
     n_chunks = -(-n // chunk)
-    codes = outcodes(clip)
-    cf = codes[faces]
-    live = (cf[:, 0] & cf[:, 1] & cf[:, 2]) == 0
+    live = face_survivors(clip, faces)
     # Only chunks with a survivor are visited (a while loop over their list): hidden chunks cost
     # nothing past the outcode test. The last chunk is the last ``chunk`` faces (it overlaps the
     # one before; faces already seen are masked), so nothing is padded or copied.
