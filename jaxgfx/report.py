@@ -776,8 +776,12 @@ def _stability_section(stdout: str, records: list[dict], seconds: float, *,
         for status in ("PASSED", "FAILED", "XFAIL", "XPASS", "ERROR"):
             if line.startswith(status + " "):
                 node, _, why = line[len(status) + 1:].partition(" - ")
+                why = why.strip()
+                if status == "FAILED" and why.startswith("[XPASS(strict)]"):
+                    # A strict expected failure that now passes: the defect is fixed, the mark stays.
+                    status, why = "XPASS(strict)", why[len("[XPASS(strict)]"):].strip()
                 outcome[node.strip()] = status
-                reason[node.strip()] = why.strip()
+                reason[node.strip()] = why
     counts = {}
     for st in outcome.values():
         counts[st] = counts.get(st, 0) + 1
@@ -791,6 +795,11 @@ def _stability_section(stdout: str, records: list[dict], seconds: float, *,
     xf = "\n".join(f"- `{n.split('::')[-1]}`: {why}" for n, why in xfails) or "- none"
     bad = sorted(n for n, st in outcome.items() if st in ("FAILED", "ERROR", "XPASS"))
     bad_md = ("\n\n**Unexpected outcomes:** " + ", ".join(f"`{n}` ({outcome[n]})" for n in bad)) if bad else ""
+    fixed = sorted(n for n, st in outcome.items() if st == "XPASS(strict)")
+    if fixed:
+        bad_md += ("\n\n**Fixed, still marked:** these tests carry `xfail(strict=True)` but now pass, "
+                   "which pytest reports as a failure until the mark is removed (rows marked "
+                   "XPASS(strict) below): " + ", ".join(f"`{n.split('::')[-1]}`" for n in fixed))
     md = (f"Run by the report: {what} ({summary}; {seconds:.0f} s wall, "
           "in parallel with the timed sections). Every row is one check: the measured error "
           "against an independent reference (float64 numpy, an analytic value, another method, the "

@@ -247,3 +247,20 @@ def test_loglog_slope_and_relative_rmse():
     ref = np.random.default_rng(0).uniform(0.1, 1, (4, 4, 3))
     assert R.relative_rmse(ref * 1.01, ref) == pytest.approx(0.01, rel=1e-12)
     assert np.isnan(R.relative_rmse(ref, np.zeros_like(ref)))
+
+
+def test_stability_outcomes_are_parsed_from_pytest_summary():
+    # pytest -rA summary lines (the format of pytest 8): a strict expected failure that passes
+    # is reported as FAILED with an [XPASS(strict)] reason; the table names it as fixed.
+    out = ("PASSED tests/test_stability.py::test_a\n"
+           "FAILED tests/test_stability.py::test_b[raster] - [XPASS(strict)] raster: known defect\n"
+           "XFAIL tests/test_stability.py::test_c - pathtrace: leaks\n"
+           "FAILED tests/test_stability.py::test_d - AssertionError: too far\n")
+    rec = [{"case": f"case {t}", "error": 0.0, "tol": 1.0, "note": "", "passed": True,
+            "test": f"tests/test_stability.py::{t}"} for t in ("test_a", "test_b[raster]", "test_c", "test_d")]
+    md = R._stability_section(out, rec, 1.0).markdown
+    (table,) = _table(md, "case")
+    assert [r[-1] for r in table[1:]] == ["PASSED", "XPASS(strict)", "XFAIL", "FAILED"]
+    assert "**Fixed, still marked:**" in md and "`test_b[raster]`" in md
+    assert "**Unexpected outcomes:** `tests/test_stability.py::test_d` (FAILED)" in md
+    assert "- `test_c`: pathtrace: leaks" in md
