@@ -4,6 +4,7 @@
   perspective-correct barycentrics; returns :class:`Fragments` (``_fragments``).
 - :func:`interpolate`: vertex attributes at the fragments.
 - :func:`render_raster` (``_pipeline``): ``method = "raster"`` for a scene.
+- :func:`outcodes`, :func:`face_survivors`: the trivial reject in clip space.
 
 Stages live in their own modules: ``_clip`` (primitive assembly, near-plane clipping),
 ``_coverage`` (edge functions, top-left rule, depth plane), ``_bins`` (pair binning).
@@ -18,6 +19,8 @@ from ._pipeline import render_raster as render_raster
 from ._pipeline import shade_fragments as shade_fragments
 from ._pipeline import vertex_stage as vertex_stage
 from ._pipeline import view_projection as view_projection
+from ._rasterize import face_survivors as face_survivors
+from ._rasterize import outcodes as outcodes
 from ._rasterize import overdraw as overdraw
 from ._rasterize import perspective_barycentrics as perspective_barycentrics
 from ._rasterize import rasterize as rasterize
@@ -25,8 +28,10 @@ from ._rasterize import rasterize as rasterize
 __all__ = [
     "Fragments",
     "clip_near",
+    "face_survivors",
     "interpolate",
     "near_polygon",
+    "outcodes",
     "overdraw",
     "perspective_barycentrics",
     "rasterize",
