@@ -722,7 +722,8 @@ class _StabilityRun:
             # A clean pytest environment: under an outer pytest-xdist worker the suite would
             # otherwise write its records to a per-worker file name.
             env = {k_: v for k_, v in os.environ.items() if not k_.startswith("PYTEST_")}
-            env.update(JAXGFX_STABILITY_JSON=str(self.out), JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"))
+            env.update(JAXGFX_STABILITY_JSON=str(self.out), JAX_PLATFORMS=os.environ.get("JAX_PLATFORMS", "cpu"),
+                       COLUMNS="1000")  # pytest cuts -rA summary lines (and their reasons) to the width
             cmd = [sys.executable, "-m", "pytest", str(self.tests), "-rA", "-p", "no:cacheprovider"]
             if k:
                 cmd += ["-k", k]
