@@ -523,13 +523,10 @@ def test_soft_tiny_sigma_gamma_matches_raster():
     _record("soft: sigma = gamma = 1e-9, pixels differing from raster", int(bad.sum()), 0)
 
 
-# The soft rasterizer's gradients explode at sigma = gamma = 1e-9 (d/d ambient colour, which
-# enters the blend linearly with weight <= 1 per pixel, comes out ~1e6 times too large).
-_SOFT_GRAD = pytest.mark.xfail(strict=True, reason="soft: gradients at sigma = gamma = 1e-9 are "
-                               "~1e6..1e11 times too large (custom VJP of the blend)")
+# At sigma = gamma = 1e-9 the blend is computed relative to the winning triangle, so the 1/gamma
+# factors of the softmax cancel analytically and its gradients match the hard rasterizer's.
 
 
-@_SOFT_GRAD
 def test_soft_tiny_sigma_gamma_gradient_matches_raster():
     soft = _near_plane_scene("soft", sigma=1e-9, gamma=1e-9)
     hard = _near_plane_scene("raster")
@@ -557,12 +554,12 @@ def _two_planes(method, **extra):
 
 # In float32 NDC z = 1 - 2 near/depth rounds depths 100 and 100.5 to the same value (they differ
 # by 1e-8 < ulp(1) / 2 = 6e-8), so a z-buffer of NDC z keeps the first (farther) triangle.
-_RASTER_DEPTH = pytest.mark.xfail(strict=True, reason="raster: float32 NDC z-buffer cannot separate "
-                                  "depths 100 and 100.5 at near/far = 1e-10 (compare 1/w instead)")
+# The raster z-buffer compares the sample's clip-space z (interpolated perspective-correctly,
+# relative to corner 0): its float32 values for depths 100 and 100.5 differ by 0.5 (not 1e-8).
 
 
 @pytest.mark.parametrize("method,extra", [
-    ("raytrace", {}), pytest.param("raster", {}, marks=_RASTER_DEPTH),
+    ("raytrace", {}), ("raster", {}),
     ("soft", {"sigma": 1e-9, "gamma": 1e-9}),
 ])
 def test_near_far_ratio_1e10_nearer_surface_wins(method, extra):
@@ -575,8 +572,8 @@ def test_near_far_ratio_1e10_nearer_surface_wins(method, extra):
 
 
 @pytest.mark.parametrize("method,extra", [
-    ("raytrace", {}), pytest.param("raster", {}, marks=_RASTER_DEPTH),
-    pytest.param("soft", {"sigma": 1e-9, "gamma": 1e-9}, marks=_SOFT_GRAD),
+    ("raytrace", {}), ("raster", {}),
+    ("soft", {"sigma": 1e-9, "gamma": 1e-9}),
 ])
 def test_near_far_ratio_1e10_gradient(method, extra):
     scene = _two_planes(method, **extra)
