@@ -71,6 +71,8 @@ _LAZY = {
     "scene_triangles": ("tessellate", "scene_triangles"),
     "shadow_visibility": ("shadows", "shadow_visibility"),
     "depth_pass": ("shadows", "depth_pass"),
+    "shadow_maps": ("shadows", "shadow_maps"),
+    "maps_visibility": ("shadows", "maps_visibility"),
     "soft_silhouette": ("soft", "soft_silhouette"),
     "loop_subdivide": ("geometry", "loop_subdivide"),
     "cardinal_spline": ("geometry", "cardinal_spline"),
