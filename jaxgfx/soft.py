@@ -475,8 +475,8 @@ def _winners(boxes, rows, sigma, near, far, *, height, width):
 
 
 def _edge_distances(row, x, y):
-    """What :func:`_coverage` computes, with the index of the nearest edge (first minimum) and
-    the per-edge values a derivative needs."""
+    """What :func:`_coverage` computes, with each edge's share of the minimum (1 for the
+    nearest; ties split evenly) and the per-edge values a derivative needs."""
     edges, d2, nearest, inside = [], None, None, None
     for e in range(_N_EDGES):
         ax, ay, dx, dy, inv = (row[:, 5 * e + c] for c in range(5))
@@ -487,12 +487,17 @@ def _edge_distances(row, x, y):
         line = (t > 0) & (t < 1)
         s = jnp.where(used, jnp.where(line, cross * cross * inv, qx * qx + qy * qy), jnp.inf)
         left = (cross > 0) | ~used
-        edges.append((qx, qy, dx, dy, inv, cross, line))
+        edges.append((qx, qy, dx, dy, inv, cross, line, s))
         if d2 is None:
-            d2, nearest, inside = s, jnp.zeros(s.shape, jnp.int32), left
+            d2, inside = s, left
         else:
-            closer = s < d2
-            d2, nearest, inside = jnp.where(closer, s, d2), jnp.where(closer, e, nearest), inside & left
+            d2, inside = jnp.minimum(d2, s), inside & left
+    # Where two different edges are equally near (a pixel centre on the medial axis, common
+    # for axis-aligned squares), the derivative is split evenly, as JAX's minimum does and
+    # central differences see. "Equal" allows 8 ulps: XLA may round copies of a value apart.
+    ties = [jnp.where(e[-1] <= d2 * (1 + 8 * jnp.finfo(d2.dtype).eps), 1.0, 0.0) for e in edges]
+    count = ties[0] + ties[1] + ties[2] + ties[3]
+    nearest = [t / jnp.maximum(count, 1.0) for t in ties]
     return d2, nearest, inside, edges
 
 
@@ -500,8 +505,8 @@ def _edge_pullback(edges, nearest, d2_bar) -> list:
     """Cotangents of the 20 edge columns from that of the squared distance (to the nearest
     edge's line, ``cross^2 / |d|^2``, or to its start, ``|q|^2``)."""
     cols = []
-    for e, (qx, qy, dx, dy, inv, cross, line) in enumerate(edges):
-        g = jnp.where(nearest == e, d2_bar, 0.0)
+    for share, (qx, qy, dx, dy, inv, cross, line, _) in zip(nearest, edges, strict=True):
+        g = share * d2_bar
         cross_bar = jnp.where(line, g * 2.0 * cross * inv, 0.0)
         qx_bar = jnp.where(line, -cross_bar * dy, 2.0 * qx * g)
         qy_bar = jnp.where(line, cross_bar * dx, 2.0 * qy * g)
@@ -530,7 +535,8 @@ def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, cot):
     c0 = _EDGE_COLS
     lam = [row[:, c0 + k] + x * row[:, c0 + 3 + k] + y * row[:, c0 + 6 + k] for k in range(3)]
     sign = jnp.sign(lam[0] + lam[1] + lam[2])
-    pos = [sign * v > 0 for v in lam]
+    # d max(x, 0) / dx, with 1/2 at x = 0 exactly (pixel centres on a barycentric line), as JAX.
+    pos = [jnp.where(sign * v > 0, 1.0, jnp.where(sign * v == 0, 0.5, 0.0)) for v in lam]
     mu = [jnp.maximum(sign * v, 0.0) for v in lam]
     total = mu[0] + mu[1] + mu[2]
     safe_total = jnp.where(total == 0, 1.0, total)
@@ -540,7 +546,9 @@ def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, cot):
     span = far - near
     z = (far - view_depth) / span
     a = (z - pixel[:, 0]) / gamma
-    unclamped = use & (a < 0)
+    # d min(a, 0) / da: 1 below 0, 0 above, 1/2 at a tie (a pair as near as the winner, e.g. two
+    # triangles clamped to their shared corner), as JAX's minimum and central differences have it.
+    unclamped = jnp.where(use, jnp.where(a < 0, 1.0, jnp.where(a == 0, 0.5, 0.0)), 0.0)
     weight = jnp.where(use, jax.nn.sigmoid(u) * jnp.exp(jnp.where(use, jnp.minimum(a, 0.0), -jnp.inf)), 0.0)
     bary = jnp.stack(bary_l, -1)
     colour, pull_colour = jax.vjp(lambda r, g, b: _pair_colour(r, g, statics, mat_idx, b), row, glob, bary)
@@ -551,19 +559,19 @@ def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, cot):
     c_bar = jnp.where(use[:, None], weight[:, None] * o_c, 0.0)
     g_row, g_glob, b_bar = pull_colour(c_bar)
     e_bar = jnp.where(use, w_bar * weight, 0.0)  # d/d(exponent) and, times (1 - D), d/du
-    z_bar = jnp.where(unclamped, e_bar / gamma, 0.0)
+    z_bar = unclamped * e_bar / gamma
     u_bar = e_bar * jax.nn.sigmoid(-u)  # dw/du = w (1 - D)
     d2_bar = u_bar * sgn / sigma
     vd_bar = -z_bar / span
     b_bar = [b_bar[:, k] + vd_bar * wcol[k] for k in range(3)]
     dot = b_bar[0] * bary_l[0] + b_bar[1] * bary_l[1] + b_bar[2] * bary_l[2]
-    lam_bar = [jnp.where(pos[k] & (total != 0), (b_bar[k] - dot) / safe_total * sign, 0.0) for k in range(3)]
+    lam_bar = [jnp.where(total != 0, pos[k] * (b_bar[k] - dot) / safe_total * sign, 0.0) for k in range(3)]
     cols = _edge_pullback(edges, nearest, d2_bar)
     cols += lam_bar + [v * x for v in lam_bar] + [v * y for v in lam_bar]
     cols += [vd_bar * bary_l[k] for k in range(3)]
     geometry = jnp.stack(cols, -1)
     g_row = g_row.at[:, :_GEOM_COLS].add(geometry)
-    extra = dict(sigma=-jnp.sum(u_bar * u) / sigma, gamma=-jnp.sum(jnp.where(unclamped, e_bar * a, 0.0)) / gamma,
+    extra = dict(sigma=-jnp.sum(u_bar * u) / sigma, gamma=-jnp.sum(unclamped * e_bar * a) / gamma,
                  far=jnp.sum(z_bar * (1.0 - z)) / span, near=jnp.sum(z_bar * z) / span)
     for name, value in extra.items():
         if g_glob.get(name) is not None:
