@@ -812,26 +812,6 @@ def _stability_section(stdout: str, records: list[dict], seconds: float, *,
     return Section("stability", "Stability on stiff and extreme cases", md)
 
 
-def _two_k_scene(size: int):
-    """About 2000 triangles for the raster: an icosphere of level 3 (1280) on a 19 x 19 quad
-    grid floor (722), lit by a point light (no shadows: the culling is what is measured)."""
-    from .geometry.mesh import icosphere, plane_mesh
-    from .scene import load_scene
-
-    v, f = icosphere(3)
-    pv, pf = plane_mesh(4.0, 19)
-    pv = pv[:, [0, 2, 1]] * np.array([1, 1, -1]) + np.array([0, -1, 0])  # z = 0 -> y = -1, facing +y
-    pf = pf[:, [0, 2, 1]]
-    return load_scene({
-        "render": {"method": "raster", "width": size, "height": size},
-        "camera": {"position": [0, 1.2, 4.5], "target": [0, 0.1, 0], "up": [0, 1, 0], "fov_y": 40.0},
-        "lights": [{"type": "point", "position": [2.5, 4, 3]}, {"type": "ambient", "color": [0.15, 0.15, 0.18]}],
-        "materials": {"m": {"ambient": [0.6, 0.6, 0.6], "diffuse": [0.6, 0.6, 0.6]}},
-        "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"},
-                    {"type": "mesh", "vertices": pv.tolist(), "faces": pf.tolist(), "material": "m"}],
-    })
-
-
 def _ratio_cells(pt) -> str:
     """``best/best | median [quartiles] (min-max)`` of a :class:`jaxgfx.leaveout.PairTiming`."""
     return (f"{_fmt(pt.ratio)}x | {_fmt(pt.ratio_median)}x [{_fmt(pt.ratio_q25)}-{_fmt(pt.ratio_q75)}] "
@@ -894,9 +874,11 @@ def section_leaveout(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
     hid = ["| image | scene | triangles | compile (s) | run (s) | run / base run, best vs best | "
            "per round: median [quartiles] (min-max) | < 3x |", "|---|---|---:|---:|---:|---:|---:|---|"]
     ratios = {}
+    from .bench.raster import two_k_scene
+
     for size in cfg.hidden_sizes:
         bar.running(f"hidden triangles {size}x{size}")
-        base = _two_k_scene(size)
+        base = two_k_scene(size)
         n_base = sum(int(o.faces.shape[0]) for o in base.objects)
         p_base = _Program(base).warm()
         base_rows = []
