@@ -27,15 +27,20 @@ def _shade(vis, points, normals, hit, light_dir):
     return np.where(np.asarray(hit), img, 0.02)
 
 
-def _save(path: Path, panels, labels):
+def _save(path: Path, panels, labels, *, rgb: bool = False):
+    """Panels side by side: grey images gamma-encoded, or (``rgb``) colour maps shown as they are."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 2.6), dpi=80)
+    w, h = (2.6, 2.8) if rgb else (2.3, 2.6)
+    fig, axes = plt.subplots(1, len(panels), figsize=(w * len(panels), h), dpi=80)
     for ax, img, lab in zip(axes, panels, labels, strict=True):
-        ax.imshow(np.clip(img, 0, 1) ** (1 / 2.2), cmap="gray", vmin=0, vmax=1)
+        if rgb:
+            ax.imshow(np.clip(img, 0, 1), interpolation="nearest")
+        else:
+            ax.imshow(np.clip(img, 0, 1) ** (1 / 2.2), cmap="gray", vmin=0, vmax=1)
         ax.set_title(lab, fontsize=8)
         ax.axis("off")
     fig.tight_layout()
@@ -138,24 +143,7 @@ def pcf_error_map(width: int = 128, size: int = 2048) -> None:
               f"({frac:.2f}%): {int((bad & away).sum())} facing away, {int((bad & ~away).sum())} others")
         panels.append(img)
         labels.append(f"PCF {pcf}{'' if check else ', no facing rule'}: {frac:.2f}%")
-    _save_rgb(OUT / "shadows_pcf_error.png", panels, labels)
-
-
-def _save_rgb(path: Path, panels, labels):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8), dpi=80)
-    for ax, img, lab in zip(axes, panels, labels, strict=True):
-        ax.imshow(np.clip(img, 0, 1), interpolation="nearest")
-        ax.set_title(lab, fontsize=8)
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    print(f"wrote {path} ({path.stat().st_size // 1024} KB)")
+    _save(OUT / "shadows_pcf_error.png", panels, labels, rgb=True)
 
 
 def main(argv=None) -> int:
