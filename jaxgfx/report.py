@@ -308,8 +308,13 @@ class Section:
 
 
 def _figure(path: Path, curves: list[Curve], *, xlabel: str, ylabel: str = "relative RMSE",
-            x: str = "time", title: str = "") -> str:
-    import matplotlib
+            x: str = "time", title: str = "") -> str | None:
+    """Draw ``curves`` log-log into ``path``; returns the file name, or ``None`` where
+    matplotlib (the optional ``report`` extra) is not installed: the tables are written anyway."""
+    try:
+        import matplotlib
+    except ImportError:
+        return None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -336,6 +341,14 @@ _IMG_LINK = ["img"]  # how the Markdown file links to the image folder (set by r
 
 def _link(name: str) -> str:
     return f"{_IMG_LINK[0]}/{name}" if _IMG_LINK[0] else name
+
+
+def _picture(alt: str, fig: str | None) -> str:
+    """The Markdown image for ``fig``, or a note saying how to get the plot drawn."""
+    if fig is None:
+        return ("_No plot: matplotlib is not installed (`pip install -e \".[report]\"` draws it); "
+                "the table below has the same numbers._\n\n")
+    return f"![{alt}]({_link(fig)})\n\n"
 
 
 def _fmt(x, digits=3) -> str:
@@ -445,7 +458,7 @@ def section_montecarlo(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "cost per sample; the curves flatten once they reach the reference's own noise (the "
           f"reference has {cfg.mc_ref_spp // cfg.mc_spp[-1]}x the samples of the last point). "
           + _estimator_sentences(curves) + "\n\n"
-          f"![montecarlo]({_link(fig)})\n\n" + _slope_table(curves, "spp", "-0.5") + "\n\n"
+          + _picture("montecarlo", fig) + _slope_table(curves, "spp", "-0.5") + "\n\n"
           + _curve_table(curves, "spp"))
     return Section("montecarlo", "Monte Carlo estimators: error against samples and time", md, fig)
 
@@ -475,7 +488,7 @@ def section_antialias(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "others average batches of 4 stratified samples. Edges are step functions of the sample "
           "position, so the error of a pixel on an edge falls like a Monte Carlo estimate of its "
           "coverage (slope -0.5; stratification helps towards -0.75 inside a batch only).\n\n"
-          f"![antialias]({_link(fig)})\n\n" + _slope_table([c], "spp", "-0.5 (stratified: steeper)")
+          + _picture("antialias", fig) + _slope_table([c], "spp", "-0.5 (stratified: steeper)")
           + "\n\n" + _curve_table([c], "spp"))
     return Section("antialias", "Ray-traced antialiasing: error against spp and time", md, fig)
 
@@ -512,7 +525,7 @@ def section_soft(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "The error is dominated by silhouette pixels for sigma and by the depth blend of the "
           "sphere with the floor behind it for gamma; both vanish as the parameter goes to 0, "
           "where the soft image becomes the hard one.\n\n"
-          f"![soft]({_link(fig)})\n\n" + _slope_table(curves, "parameter", "> 0 (error falls with the parameter)")
+          + _picture("soft", fig) + _slope_table(curves, "parameter", "> 0 (error falls with the parameter)")
           + "\n\n" + _curve_table(curves, "value"))
     return Section("soft", "Soft rasterizer: sigma and gamma against the hard image", md, fig)
 
@@ -631,7 +644,7 @@ def section_shadows(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "filtering averages pcf x pcf texels: it turns the staircase of a hard edge into a ramp "
           "pcf texels wide, which looks better but is farther from the exact hard shadow"
           + _pcf_sentence(curves) + "\n\n"
-          f"![shadows]({_link(fig)})\n\n" + _slope_table(curves, "size", "-1 (vs size)")
+          + _picture("shadows", fig) + _slope_table(curves, "size", "-1 (vs size)")
           + "\n\n" + _curve_table(curves, "map size", "mean abs visibility error"))
     return Section("shadows", "Shadow maps: size and PCF against exact shadows", md, fig)
 
@@ -671,7 +684,7 @@ def section_tessellation(cfg: Config, bar: _Progress, img_dir: Path) -> Section:
           "levels), so the curve falls in steps rather than along a line. From the lowest to the "
           f"highest level the run time changes {max(c.times) / min(c.times):.2g}x while the triangle "
           f"count grows {c.values[-1] / c.values[0]:.0f}x: the per-pixel work weighs at {n}x{n}.\n\n"
-          f"![tessellation]({_link(fig)})\n\n" + _slope_table([c], "triangles", "-1 vs triangles")
+          + _picture("tessellation", fig) + _slope_table([c], "triangles", "-1 vs triangles")
           + "\n\n" + _curve_table([c], "sphere triangles")
           + "\n\n| level | sphere triangles | compile (s) |\n|---:|---:|---:|\n" + tri_rows)
     return Section("tessellation", "Tessellation level against the analytic sphere", md, fig)

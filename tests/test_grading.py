@@ -1,5 +1,5 @@
 """The autograder end to end: full marks for the solutions, zero for the stubs, misbehaving
-submissions isolated test by test, integrity, references that rebuild bit for bit, hidden sets,
+submissions isolated test by test, integrity, references that rebuild (inputs bit for bit), hidden sets,
 the Gradescope bundle and batch mode.
 
 Grader runs are subprocess-heavy (JAX in every worker), so each test grades only the modules it
@@ -204,13 +204,35 @@ def test_worker_sees_no_references(adversarial, hidden_dir):
 # ---------------------------------------------------------------- references
 
 
-def test_references_rebuild_bit_for_bit(tmp_path):
+def _roundings(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference of two float arrays in units of their dtype's epsilon times the
+    array's largest magnitude (a rounding of the array's scale; elements near zero do not
+    blow it up as a per-element ulp count would)."""
+    scale = float(np.abs(a).max(initial=0.0)) or 1.0
+    return float(np.abs(a - b).max(initial=0.0) / (np.finfo(a.dtype).eps * scale))
+
+
+def test_references_rebuild_inputs_exactly_outputs_to_rounding(tmp_path):
+    """Inputs (numpy's generator) rebuild bit for bit; expected outputs are computed by XLA,
+    whose CPU code depends on the processor's instruction set (FMA contraction, vector
+    width), so on another machine they may differ in the last bits (a few roundings of the scale)."""
     modules = ["01_transforms", "07_materials", "11_loop"]
     build_references(tmp_path, seed=0, modules=modules)
     committed = json.loads((public_dir() / "manifest.json").read_text())
     rebuilt = json.loads((tmp_path / "manifest.json").read_text())
     arrays = {k: v for k, v in rebuilt["files"].items() if k.startswith("arrays/")}
-    assert arrays and all(committed["files"][k] == v for k, v in arrays.items())
+    assert arrays
+    for k, digest in arrays.items():
+        if committed["files"][k] == digest:
+            continue
+        name = k.rsplit("/", 1)[1]
+        assert name.startswith("exp"), f"{k}: an input changed (inputs must rebuild bit for bit)"
+        a, b = np.load(public_dir() / k), np.load(tmp_path / k)
+        assert a.dtype == b.dtype and a.shape == b.shape, k
+        if a.dtype.kind == "f":
+            assert _roundings(a, b) <= 16, (k, _roundings(a, b))
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=k)
     # The same cases, byte-identical JSON, and no array of these modules missing.
     new = {t["id"]: t for t in json.loads((tmp_path / "cases.json").read_text())["tests"]}
     old = {t["id"]: t for t in json.loads((public_dir() / "cases.json").read_text())["tests"] if t["module"] in modules}

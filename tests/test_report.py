@@ -162,6 +162,7 @@ def test_slopes_are_finite_and_fit_the_tabulated_points(run, name):
 
 
 def test_figures_exist_and_are_small_pngs(run):
+    pytest.importorskip("matplotlib", reason="the plots need the optional `report` extra")
     _, out, md, _ = run
     linked = dict(re.findall(r"!\[(\w+)\]\(([^)]+)\)", md))
     assert set(linked) == FIGURES
@@ -264,3 +265,23 @@ def test_stability_outcomes_are_parsed_from_pytest_summary():
     assert "**Fixed, still marked:**" in md and "`test_b[raster]`" in md
     assert "**Unexpected outcomes:** `tests/test_stability.py::test_d` (FAILED)" in md
     assert "- `test_c`: pathtrace: leaks" in md
+
+
+def test_without_matplotlib_the_tables_stay_and_a_note_says_why(monkeypatch, tmp_path):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kwargs):
+        if name == "matplotlib" or name.startswith("matplotlib."):
+            raise ImportError("No module named 'matplotlib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    curve = R.Curve("a", "spp")
+    for k in (1, 2, 4):
+        curve.add(k, 1.0 / k, 0.1 * k)
+    assert R._figure(tmp_path / "x.png", [curve], xlabel="t") is None
+    assert not (tmp_path / "x.png").exists()
+    assert "matplotlib is not installed" in R._picture("x", None)
+    assert R._picture("x", "x.png").startswith("![x](")
