@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._safe import safe_div, safe_normalize, safe_pow
+from ._safe import axis_sum, safe_div, safe_normalize, safe_pow
 from .scene._types import AmbientLight, DirectionalLight, Material, PointLight
 
 __all__ = [
@@ -36,7 +36,7 @@ Vec = Float[Array, "... 3"]
 
 
 def _dot(a: Array, b: Array) -> Array:
-    return jnp.sum(a * b, axis=-1)
+    return axis_sum(a * b, axis=-1)
 
 
 def reflect(w: Vec, n: Vec) -> Vec:

@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int, PRNGKeyArray
 
-from ._safe import safe_div, safe_normalize
+from ._safe import axis_sum, safe_div, safe_normalize
 from .raster._bins import sweep
 from .raster._clip import near_polygon
 from .raster._coverage import bounding_boxes, edge_setup
@@ -161,9 +161,9 @@ def soft_fragments(
     d2 = jnp.where(jnp.isfinite(d2), d2, 0.0)
     bary, _ = perspective_barycentrics(tri, x, y)
     clamped = jnp.maximum(bary, 0.0)
-    clamped = safe_div(clamped, jnp.sum(clamped, -1, keepdims=True))
-    view_depth = jnp.sum(clamped * tri[..., 3], -1)
-    depth = safe_div(jnp.sum(clamped * tri[..., 2], -1), view_depth)
+    clamped = safe_div(clamped, axis_sum(clamped, -1, keepdims=True))
+    view_depth = axis_sum(clamped * tri[..., 3], -1)
+    depth = safe_div(axis_sum(clamped * tri[..., 2], -1), view_depth)
     dist = jnp.where(inside, -d2, d2)
     frags = Fragments(tri_id=jnp.zeros(jnp.shape(x), jnp.int32), bary=clamped, depth=depth, dist=dist)
     return frags, view_depth, inside
@@ -266,7 +266,7 @@ def _clamped_barycentrics(row, x, y):
     lam = [jnp.maximum(sign * v, 0.0) for v in lam]
     total = lam[0] + lam[1] + lam[2]
     bary = jnp.stack([safe_div(v, total) for v in lam], -1)
-    view_depth = jnp.sum(bary * row[:, c + 9:c + 12], -1)
+    view_depth = axis_sum(bary * row[:, c + 9:c + 12], -1)
     return bary, view_depth
 
 

@@ -66,3 +66,28 @@ def test_acos_log_at_domain_edges():
     assert np.isclose(float(S.safe_acos(0.0)), np.pi / 2)
     assert finite(S.safe_log(0.0)) and finite(jax.grad(S.safe_log)(0.0))
     assert np.isclose(float(S.safe_log(np.e)), 1.0)
+
+
+@pytest.mark.parametrize("shape,axis", [((3,), -1), ((5, 4, 3), -1), ((2, 3, 7), 1), ((4, 2), 0), ((6, 5), -1)])
+def test_axis_sum_and_max_equal_the_reductions(shape, axis):
+    # Unrolled for axes of 1-4 components, jnp.sum/jnp.max beyond: the same values either way,
+    # and the same gradients (sum: ones; max: the arg-max component).
+    x = jnp.asarray(np.random.default_rng(0).normal(size=shape), jnp.float32)
+    for keepdims in (False, True):
+        s = S.axis_sum(x, axis, keepdims=keepdims)
+        ref = jnp.sum(x, axis=axis, keepdims=keepdims)
+        assert s.shape == ref.shape and np.allclose(s, ref, rtol=1e-6, atol=1e-6)
+        m = S.axis_max(x, axis, keepdims=keepdims)
+        assert np.array_equal(m, jnp.max(x, axis=axis, keepdims=keepdims))
+    assert np.allclose(jax.grad(lambda v: S.axis_sum(v, axis).sum())(x), 1.0)
+    g = jax.grad(lambda v: S.axis_max(v, axis).sum())(x)
+    assert np.array_equal(g, jax.grad(lambda v: jnp.max(v, axis=axis).sum())(x))
+
+
+def test_axis_sum_compiles_to_no_reduction_for_vectors():
+    # The point of unrolling: a dot product of 3-vectors fuses as elementwise work, with no
+    # reduce operation in the program.
+    a = jnp.ones((64, 3))
+    text = jax.jit(lambda a: S.axis_sum(a * a, -1)).lower(a).as_text()
+    assert "reduce" not in text
+    assert "reduce" in jax.jit(lambda a: jnp.sum(a * a, -1)).lower(a).as_text()

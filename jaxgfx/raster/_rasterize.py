@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .._safe import safe_div
+from .._safe import axis_sum, safe_div
 from ._bins import DEFAULT_BUDGET, sweep
 from ._coverage import bounding_boxes, coverage_key
 from ._fragments import Fragments
@@ -89,8 +89,8 @@ def perspective_barycentrics(
         a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
         a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
     ], axis=-1)
-    bary = safe_div(lam, jnp.sum(lam, axis=-1, keepdims=True))
-    depth = safe_div(jnp.sum(bary * tri[..., 2], -1), jnp.sum(bary * tri[..., 3], -1))
+    bary = safe_div(lam, axis_sum(lam, axis=-1, keepdims=True))
+    depth = safe_div(axis_sum(bary * tri[..., 2], -1), axis_sum(bary * tri[..., 3], -1))
     return bary, depth
 
 
