@@ -31,8 +31,9 @@ def _unrolled(op, x: Array, axis: int, keepdims: bool) -> Array | None:
     """``op`` folded over the components of a short axis (at most 4) as elementwise operations,
     or ``None`` for a longer one. XLA on the CPU emits a reduction over a minor axis of 3 as
     a reduce loop of its own, which splits the elementwise fusion around it and writes the
-    intermediates to memory; slices and adds stay inside one fused loop (the shading of a
-    256x256 image with eight lights ran about 1.5x faster so)."""
+    intermediates to memory; slices and adds stay inside one fused loop. Measured on a 2-core
+    CPU: the Phong sum of eight point lights at 256x256 points 23 ms -> 7.5 ms (diffuse only
+    16 ms -> 2.2 ms), the whole raster render of that scene 38-48 ms -> 21-22 ms."""
     n = x.shape[axis] if x.ndim else 0
     if not 1 <= n <= 4:
         return None

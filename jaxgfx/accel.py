@@ -22,8 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._safe import axis_sum
-
 __all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "STACK_SIZE"]
 
 LEAF_SIZE = 4
@@ -148,14 +146,14 @@ def moller_trumbore(o, d, tri, eps):
     v0, v1, v2 = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
     e1, e2 = v1 - v0, v2 - v0
     pvec = jnp.cross(d, e2)
-    det = axis_sum(e1 * pvec, -1)
+    det = jnp.sum(e1 * pvec, -1)
     ok = jnp.abs(det) > eps
     inv = 1.0 / jnp.where(ok, det, 1.0)  # double-where: degenerate triangles never divide by 0
     s = o - v0
-    u = axis_sum(s * pvec, -1) * inv
+    u = jnp.sum(s * pvec, -1) * inv
     q = jnp.cross(s, e1)
-    v = axis_sum(d * q, -1) * inv
-    t = axis_sum(e2 * q, -1) * inv
+    v = jnp.sum(d * q, -1) * inv
+    t = jnp.sum(e2 * q, -1) * inv
     hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
     return jnp.where(hit, t, jnp.inf), u, v
 
