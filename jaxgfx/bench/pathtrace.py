@@ -49,8 +49,30 @@ ESTIMATORS = ("uniform", "cosine", "brdf", "nee", "mis")
 # Mitsuba peer
 
 
+def _point_drjit_at_llvm() -> None:
+    """Set ``DRJIT_LIBLLVM_PATH`` to the newest ``libLLVM-N.so`` of the system's library folders
+    when it is not set. Dr.Jit otherwise may load an older LLVM that the system has for another
+    program; on Debian 12 with LLVM 15 the first render aborted the process inside LLVM
+    ("Cannot select: fmaximum"), with Debian's ``libllvm19`` installed it runs."""
+    import glob
+    import os
+    import re
+
+    if os.environ.get("DRJIT_LIBLLVM_PATH"):
+        return
+    found = []
+    for folder in ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib", "/usr/local/lib"):
+        for path in glob.glob(os.path.join(folder, "libLLVM-*.so")):
+            m = re.search(r"libLLVM-(\d+)\.so$", path)
+            if m:
+                found.append((int(m.group(1)), path))
+    if found:
+        os.environ["DRJIT_LIBLLVM_PATH"] = max(found)[1]
+
+
 def mitsuba_available() -> str | None:
     """The Mitsuba variant to use (``llvm_ad_rgb`` if it runs, else ``scalar_rgb``), or None."""
+    _point_drjit_at_llvm()
     try:
         import mitsuba as mi
     except Exception:  # noqa: BLE001 - any import failure means "unavailable"
