@@ -8,6 +8,8 @@ branch that was not selected is still computed and multiplied by zero, and ``0 *
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
@@ -27,35 +29,28 @@ def _tiny(x: Array) -> Array:
     return jnp.asarray(jnp.finfo(x.dtype).tiny, x.dtype)
 
 
-def _unrolled(op, x: Array, axis: int, keepdims: bool) -> Array | None:
-    """``op`` folded over the components of a short axis (at most 4) as elementwise operations,
-    or ``None`` for a longer one. XLA on the CPU emits a reduction over a minor axis of 3 as
-    a reduce loop of its own, which splits the elementwise fusion around it and writes the
-    intermediates to memory; slices and adds stay inside one fused loop. Measured on a 2-core
-    CPU: the Phong sum of eight point lights at 256x256 points 23 ms -> 7.5 ms (diffuse only
-    16 ms -> 2.2 ms), the whole raster render of that scene 38-48 ms -> 21-22 ms."""
+def _short_axis(op, reduce, x: ArrayLike, axis: int, keepdims: bool) -> Array:
+    """``reduce(x, axis)``, computed for a short axis (1 to 4 components) by folding ``op`` over
+    the components as elementwise operations. XLA on the CPU emits a reduction over a minor
+    axis of 3 as a reduce loop of its own, which splits the elementwise fusion around it and
+    writes the intermediates to memory; slices and adds stay inside one fused loop. Measured on
+    a 2-core CPU: the Phong sum of eight point lights at 256x256 points 23 ms -> 7.5 ms (diffuse
+    only 16 ms -> 2.2 ms), the whole raster render of that scene 38-48 ms -> 21-22 ms."""
+    x = jnp.asarray(x)
     n = x.shape[axis] if x.ndim else 0
     if not 1 <= n <= 4:
-        return None
-    parts = [jax.lax.index_in_dim(x, i, axis, keepdims=keepdims) for i in range(n)]
-    out = parts[0]
-    for part in parts[1:]:
-        out = op(out, part)
-    return out
+        return reduce(x, axis=axis, keepdims=keepdims)
+    return functools.reduce(op, [jax.lax.index_in_dim(x, i, axis, keepdims=keepdims) for i in range(n)])
 
 
 def axis_sum(x: ArrayLike, axis: int = -1, keepdims: bool = False) -> Array:
     """``jnp.sum(x, axis)``, unrolled for short axes (3-vectors): same value, faster on the CPU."""
-    x = jnp.asarray(x)
-    out = _unrolled(jnp.add, x, axis, keepdims)
-    return jnp.sum(x, axis=axis, keepdims=keepdims) if out is None else out
+    return _short_axis(jnp.add, jnp.sum, x, axis, keepdims)
 
 
 def axis_max(x: ArrayLike, axis: int = -1, keepdims: bool = False) -> Array:
     """``jnp.max(x, axis)``, unrolled for short axes like :func:`axis_sum`."""
-    x = jnp.asarray(x)
-    out = _unrolled(jnp.maximum, x, axis, keepdims)
-    return jnp.max(x, axis=axis, keepdims=keepdims) if out is None else out
+    return _short_axis(jnp.maximum, jnp.max, x, axis, keepdims)
 
 
 def safe_norm(

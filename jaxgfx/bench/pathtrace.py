@@ -34,7 +34,10 @@ is replaced, other sections are left alone) and ``--plot`` (PNG).
 from __future__ import annotations
 
 import argparse
+import glob
 import json
+import os
+import re
 import time
 from pathlib import Path
 
@@ -54,10 +57,6 @@ def _point_drjit_at_llvm() -> None:
     when it is not set. Dr.Jit otherwise may load an older LLVM that the system has for another
     program; on Debian 12 with LLVM 15 the first render aborted the process inside LLVM
     ("Cannot select: fmaximum"), with Debian's ``libllvm19`` installed it runs."""
-    import glob
-    import os
-    import re
-
     if os.environ.get("DRJIT_LIBLLVM_PATH"):
         return
     found = []
@@ -328,7 +327,7 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
                  "spp": list(spp_list), "ref_spp": ref_spp, "device": str(jax.devices()[0]),
                  "rows": [], "time": time.strftime("%Y-%m-%d %H:%M")}
     try:
-        out["load_average"] = [round(float(x), 2) for x in __import__("os").getloadavg()]
+        out["load_average"] = [round(float(x), 2) for x in os.getloadavg()]
     except OSError:  # pragma: no cover
         pass
     variant = mitsuba_available() if use_mitsuba else None
@@ -340,14 +339,14 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
     from ..pathtrace import render_progressive
 
     PT._COMPILED.clear()
-    load0 = __import__("os").getloadavg()[0]
+    load0 = os.getloadavg()[0]
     _, st = render_progressive(scene.replace_render(spp=first_spp), key=jax.random.key(1), progress=False,
                                batch_spp=max(1, first_spp // 8))
     w = st["render_s"]
     out["first"] = {"spp": first_spp, "compile_s": st["compile_s"], "compile_cpu_s": st["compile_cpu_s"],
                     "render_s": w, "render_cpu_s": st["render_cpu_s"],
                     "samples_per_s": first_spp * r.width * r.height / w,
-                    "load_1min": [round(load0, 2), round(__import__("os").getloadavg()[0], 2)]}
+                    "load_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}
     print(f"first image: compile {st['compile_s']:.2f} s (cpu {st['compile_cpu_s']:.2f}), {first_spp} spp render "
           f"{w:.2f} s (cpu {st['render_cpu_s']:.2f}) ({out['first']['samples_per_s']:.3g} samples/s), "
           f"1-min load {out['first']['load_1min']}", flush=True)
