@@ -718,8 +718,9 @@ def _probe(problem: FitProblem, z, jac: str):
     one gives zero with probability 0).
     """
     if jac == "fwd":
-        r = problem.residual_z(z)
-        J = jax.jacfwd(problem.residual_z)(z)
+        # The residual comes out of the same forward passes as the Jacobian (aux), not from a
+        # separate render: a path-traced render is another program to compile.
+        J, r = jax.jacfwd(lambda z: (problem.residual_z(z),) * 2, has_aux=True)(z)
         return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
     r, pullback = jax.vjp(problem.residual_z, z)
     w = jax.random.normal(jax.random.key(0), (_PROBES,) + r.shape, r.dtype)

@@ -194,8 +194,9 @@ def _share(one, *xs):
     every fused loop that reads them, and on the CPU every SoA component (x, y, z, each colour
     channel) is its own loop: a scalar weight shared by three channels was computed three
     times. A division counts as expensive, so it is computed once, stored, and read by all.
-    The work queue uses it at the values read by many loops (faster by ~15 %, fewer
-    duplicated sub-programs); the scan layout (the derivatives) does not."""
+    Both layouts use it at the values read by many loops: the work queue ran ~15 % faster, and
+    a small fit's Jacobian program through the scan compiled in 5.0 s instead of 7.8 s (XLA had
+    fused whole duplicated sub-programs into kernels of up to 3400 operations)."""
     def div(x):
         x = jnp.asarray(x)
         return x / one.astype(x.dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
@@ -913,11 +914,11 @@ def radiance_samples(
                          "unbounded paths are rendered by render_pathtrace / render_progressive")
     world = flatten(scene)
     dtype = scene.dtype
-    kernel = _Kernel(sp, scene, world)
-    cam = _camera_setup(scene, sp)
-    pix, rows, cols, pseeds = _pixel_constants(sp, key, dtype)
     samples = jnp.asarray(first_sample, jnp.uint32) + jnp.arange(count, dtype=jnp.uint32)
     seeds = S.sample_seeds(key, samples)
+    kernel = _Kernel(sp, scene, world, one=_opaque_one(seeds[0], dtype))
+    cam = _camera_setup(scene, sp)
+    pix, rows, cols, pseeds = _pixel_constants(sp, key, dtype)
 
     def one(seed, s, pixel, row, col, pseed):
         stream = S.path_stream(seed, pixel)
@@ -937,7 +938,12 @@ def radiance_samples(
             new, pending, _ = kernel.vertex(st, h, random, k)
             return (new, kernel.intersect(new.origin, new.direction), pending), None
 
-        if sp.max_depth > 1:
+        if sp.max_depth == 2:
+            # One bounce: called directly. (A scan's jvp and partial evaluation trace its body
+            # several times to find the differentiated carries; for a length-1 scan that only
+            # costs tracing time: 4x the trace of a small fit.)
+            (st, h, pending), _ = step((st, h, pending), jnp.int32(1))
+        elif sp.max_depth > 2:
             (st, h, pending), _ = jax.lax.scan(step, (st, h, pending),
                                                jnp.arange(1, sp.max_depth, dtype=jnp.int32))
         st = st._replace(radiance=_add_pairs(st.radiance, pending))
@@ -962,6 +968,8 @@ def _accumulate_scan(scene, sp: Plan, key, acc, first_chunk, n_chunks):
     def body(acc, c):
         return acc + _chunk_sum_scan(scene, sp, key, c), None
 
+    if n_chunks == 1:  # no scan of length 1 (see radiance_samples)
+        return body(acc, jnp.asarray(first_chunk, jnp.int32))[0]
     chunks = jnp.asarray(first_chunk, jnp.int32) + jnp.arange(n_chunks, dtype=jnp.int32)
     acc, _ = jax.lax.scan(body, acc, chunks)
     return acc
@@ -1202,17 +1210,16 @@ def _differentiable_render(floats, others, key, meta):
 
 @_differentiable_render.defjvp
 def _render_jvp(meta, primals, tangents):
-    # The value is the fast work queue's; the tangent is the forward derivative of the same
-    # estimator (same per-sample random numbers, same sums) written as a fixed-length scan over
-    # bounces, whose value equals the queue's up to float rounding. The tangent is linear in
-    # ``t_floats`` and the scan is transposable, so reverse mode (grad, vjp) transposes it:
-    # forward (jvp, jacfwd) and reverse mode both work. (A while loop's jvp is not
-    # transposable, which is why the queue itself is not differentiated.)
+    # Differentiated, the render is the same estimator (same per-sample random numbers, same
+    # sums) written as a fixed-length scan over bounces: its jvp gives both the value and the
+    # tangent. The value equals the work queue's up to float rounding; it is not taken from the
+    # queue, whose while loop would be a second render to run and to compile in every
+    # differentiated program (a fit's Jacobian program compiled in 8.3 s with it). The tangent
+    # is linear in ``t_floats`` and the scan is transposable, so reverse mode (grad, vjp)
+    # transposes it: forward (jvp, jacfwd) and reverse mode both work. (A while loop's jvp is
+    # not transposable, which is why the queue itself is not differentiated.)
     floats, others, key = primals
-    t_floats = tangents[0]
-    primal = _differentiable_render(floats, others, key, meta)
-    _, tangent = jax.jvp(lambda fl: _scan_render(fl, others, key, meta), (floats,), (t_floats,))
-    return primal, tangent
+    return jax.jvp(lambda fl: _scan_render(fl, others, key, meta), (floats,), (tangents[0],))
 
 
 class _Static(eqx.Module):
@@ -1226,12 +1233,13 @@ def render_pathtrace(
 ) -> Float[Array, "H W 3"]:
     """Path-traced image: the mean of ``render.spp`` samples per pixel (box filter).
 
-    Pure and jittable (:func:`jaxgfx.render` jits it). The forward pass is the work-queue
-    renderer (the same image as :func:`render_progressive` with the same key). With bounded
-    ``max_depth`` it is differentiable in the scene's float leaves with a fixed key, in both
-    modes (``jax.jvp``/``jacfwd`` and ``jax.grad``/``vjp``): a ``custom_jvp`` whose tangent
-    re-traces the same samples in a fixed-length ``lax.scan`` over bounces (reverse mode
-    transposes that linear tangent). With ``max_depth = -1`` (Russian roulette needs a
+    Pure and jittable (:func:`jaxgfx.render` jits it). Rendered without derivatives, it is the
+    work-queue renderer (the same image as :func:`render_progressive` with the same key). With
+    bounded ``max_depth`` it is differentiable in the scene's float leaves with a fixed key, in
+    both modes (``jax.jvp``/``jacfwd`` and ``jax.grad``/``vjp``): a ``custom_jvp`` that, when
+    differentiated, traces the same samples in a fixed-length ``lax.scan`` over bounces and
+    takes value and tangent from it (the value equals the queue's up to float rounding;
+    reverse mode transposes the linear tangent). With ``max_depth = -1`` (Russian roulette needs a
     ``while_loop``) forward mode works through the loop and reverse mode raises JAX's
     ``while_loop`` error.
 
