@@ -217,27 +217,40 @@ GRAD_PATHS = ["materials.red.diffuse", "materials.red.specular", "materials.red.
               "lights[0].position", "lights[1].position", "camera.position", "camera.fov_y"]
 
 
-@pytest.mark.parametrize("path", GRAD_PATHS)
-def test_gradients_match_central_differences(path):
+def test_gradients_match_central_differences():
+    """The gradient with respect to every leaf of GRAD_PATHS at once (one gradient program and
+    one loss program for all of them: 2 compiles instead of 14) against central differences of
+    the loss in each component."""
+    from jaxgfx.raytrace import render_raytrace
+
     small = dict(SCENE_A, render={"width": 12, "height": 10, "background": [0.1, 0.2, 0.3]})
     with jax.enable_x64(True):
         s = load_scene(small, dtype=jnp.float64)
-        x0 = s.get(path)
+        x0 = tuple(s.get(p) for p in GRAD_PATHS)
         target = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (10, 12, 3)))
 
         @jax.jit
-        def loss(x):
-            img = jaxgfx.raytrace.render_raytrace(s.with_value(path, x), jax.random.key(0))
+        def loss(xs):
+            sc = s
+            for p, x in zip(GRAD_PATHS, xs, strict=True):
+                sc = sc.with_value(p, x)
+            img = render_raytrace(sc, jax.random.key(0))
             return jnp.mean((img - target) ** 2)
 
-        g = np.asarray(jax.grad(loss)(x0))
-        assert np.all(np.isfinite(g))
+        grads = jax.grad(loss)(x0)
         e = 1e-6
-        basis = np.eye(x0.size).reshape((x0.size, *x0.shape))
-        fd = np.array([(loss(x0 + e * b) - loss(x0 - e * b)) / (2 * e) for b in basis]).reshape(x0.shape)
-        # Central differences are exact to O(e^2) ~ 1e-12 for a smooth loss; a pixel whose
-        # visibility changes within +-e would break this, which does not happen at e = 1e-6.
-        assert np.allclose(g, fd, rtol=1e-5, atol=1e-9), (g, fd)
+        for i, (path, x, g) in enumerate(zip(GRAD_PATHS, x0, grads, strict=True)):
+            g = np.asarray(g)
+            assert np.all(np.isfinite(g)), path
+            basis = np.eye(x.size).reshape((x.size, *x.shape))
+
+            def moved(b, i=i):
+                return tuple(xj + b if j == i else xj for j, xj in enumerate(x0))
+
+            fd = np.array([(loss(moved(e * b)) - loss(moved(-e * b))) / (2 * e) for b in basis]).reshape(x.shape)
+            # Central differences are exact to O(e^2) ~ 1e-12 for a smooth loss; a pixel whose
+            # visibility changes within +-e would break this, which does not happen at e = 1e-6.
+            assert np.allclose(g, fd, rtol=1e-5, atol=1e-9), (path, g, fd)
 
 
 def test_every_float_leaf_has_finite_gradient():
