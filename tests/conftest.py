@@ -1,5 +1,34 @@
-"""Shared test settings. Tests run on the CPU; float64 tests opt in with `jax.enable_x64`."""
+"""Shared test settings. Tests run on the CPU; float64 tests opt in with `jax.enable_x64`.
+
+Compilation dominates the suite's time, and many tests compile the same XLA program from
+different Python functions or in different pytest-xdist workers (the same small scene rendered,
+or differentiated, by several tests). JAX's persistent compilation cache finds those by the
+program's fingerprint, so the suite gets one: a fresh temporary folder per test session,
+created by the first process (the xdist controller, before it starts its workers, which inherit
+the environment) and removed at the end. Every session starts with an empty cache; nothing
+depends on an earlier run. A ``JAX_COMPILATION_CACHE_DIR`` set by the user is left as it is.
+"""
 
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxgfx-test-xla-cache-")
+    os.environ["JAXGFX_TEST_CACHE_OWNER"] = str(os.getpid())
+    # Programs that compile in under half a second are not worth a file.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+import jax  # noqa: E402  (after JAX_PLATFORMS; a plugin may have imported it before the variables)
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if os.environ.get("JAXGFX_TEST_CACHE_OWNER") == str(os.getpid()):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
