@@ -940,8 +940,8 @@ def radiance_samples(
 
         if sp.max_depth == 2:
             # One bounce: called directly. (A scan's jvp and partial evaluation trace its body
-            # several times to find the differentiated carries; for a length-1 scan that only
-            # costs tracing time: 4x the trace of a small fit.)
+            # several times to find the differentiated carries; with length-1 scans here and in
+            # _accumulate_scan, a small fit's programs took about 3x as long to trace.)
             (st, h, pending), _ = step((st, h, pending), jnp.int32(1))
         elif sp.max_depth > 2:
             (st, h, pending), _ = jax.lax.scan(step, (st, h, pending),
