@@ -899,6 +899,16 @@ def _pixel_constants(sp: Plan, key, dtype):
     return pix, rows, cols, S.pixel_seed(base, pix)
 
 
+def _scan_carry(body, carry, xs):
+    """The final carry of ``lax.scan(body, carry, xs)``; a scan of length 1 is one plain call.
+    (A scan's jvp and partial evaluation trace its body several times to find the
+    differentiated carries: with length-1 scans over bounces and chunks, a small fit's programs
+    took about 3x as long to trace.)"""
+    if xs.shape[0] == 1:
+        return body(carry, xs[0])[0]
+    return jax.lax.scan(body, carry, xs)[0]
+
+
 def radiance_samples(
     scene: Scene, key: PRNGKeyArray, first_sample: Int[Array, ""] | int, count: int, *,
     plan_: Plan | None = None,
@@ -938,14 +948,9 @@ def radiance_samples(
             new, pending, _ = kernel.vertex(st, h, random, k)
             return (new, kernel.intersect(new.origin, new.direction), pending), None
 
-        if sp.max_depth == 2:
-            # One bounce: called directly. (A scan's jvp and partial evaluation trace its body
-            # several times to find the differentiated carries; with length-1 scans here and in
-            # _accumulate_scan, a small fit's programs took about 3x as long to trace.)
-            (st, h, pending), _ = step((st, h, pending), jnp.int32(1))
-        elif sp.max_depth > 2:
-            (st, h, pending), _ = jax.lax.scan(step, (st, h, pending),
-                                               jnp.arange(1, sp.max_depth, dtype=jnp.int32))
+        if sp.max_depth > 1:
+            bounces = jnp.arange(1, sp.max_depth, dtype=jnp.int32)
+            st, h, pending = _scan_carry(step, (st, h, pending), bounces)
         st = st._replace(radiance=_add_pairs(st.radiance, pending))
         _, _, _, rad = kernel.arrive(st, h)  # the last segment: only what it sees
         return rad.stack()
@@ -968,11 +973,8 @@ def _accumulate_scan(scene, sp: Plan, key, acc, first_chunk, n_chunks):
     def body(acc, c):
         return acc + _chunk_sum_scan(scene, sp, key, c), None
 
-    if n_chunks == 1:  # no scan of length 1 (see radiance_samples)
-        return body(acc, jnp.asarray(first_chunk, jnp.int32))[0]
     chunks = jnp.asarray(first_chunk, jnp.int32) + jnp.arange(n_chunks, dtype=jnp.int32)
-    acc, _ = jax.lax.scan(body, acc, chunks)
-    return acc
+    return _scan_carry(body, acc, chunks)
 
 
 # ----------------------------------------------------------------------------------------------
