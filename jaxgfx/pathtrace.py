@@ -117,8 +117,9 @@ MAX_UNBOUNDED_DEPTH = 1 << 20  # safety net for max_depth = -1; P(reaching it) i
 
 
 class V3(NamedTuple):
-    """A 3-vector (or RGB colour) of three same-shaped arrays. Per-ray code uses scalars;
-    ``vmap`` turns each component into one flat array over rays."""
+    """A 3-vector (or RGB colour) of three same-shaped arrays. Per-ray code is written for
+    scalars and runs on flat arrays over rays: ``vmap``-ed in the scan layout, called on
+    arrays of lanes directly in the work queue."""
 
     x: Array
     y: Array
@@ -1065,11 +1066,10 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         random = random_for(stream, pseed, s)
         return tuple(random(2 * k - 1)) + tuple(random(2 * k))
 
-    steps = jax.vmap(lane_step)
-    start_items = jax.vmap(start_item)
-    draw_next = jax.vmap(draw)
-    intersect = jax.vmap(kernel.intersect)
-
+    # The per-ray functions above are called on whole arrays of lanes, not vmapped: they are
+    # elementwise, and tracing them directly is about 0.2 s faster (vmap's batching costs
+    # about 0.1 ms per operation traced); values that do not depend on the lane come out as
+    # scalars and are broadcast at the end of the step.
     class Q(NamedTuple):
         lane: Lane
         next_item: Array
@@ -1092,7 +1092,7 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
 
     def body(q):
         lane = q.lane
-        new, pending, ended, out_value, has_out = steps(lane)
+        new, pending, ended, out_value, has_out = lane_step(lane)
         # Paths that ended last step are written now, with their last direct light (a scatter,
         # not an add: the sums happen later, in the canonical order).
         buf = q.buf.at[jnp.where(has_out, lane.out_item, items)].set(out_value.stack(), mode="drop")
@@ -1102,14 +1102,15 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         taken = wants.astype(jnp.int32)
         new_item = q.next_item + _exclusive_prefix_sum(taken)
         item = jnp.where(wants, jnp.where(new_item < items, new_item, -1), lane.item)
-        fresh, fresh_stream = start_items(item)
+        fresh, fresh_stream = start_item(item)
         path = jax.tree.map(lambda a, b: jnp.where(wants, a, b), fresh, new)
         stream = jnp.where(wants, fresh_stream, lane.stream)
-        hit = intersect(path.origin, path.direction)
+        hit = kernel.intersect(path.origin, path.direction)
         k = jnp.where(wants, 1, lane.k + 1)
         lane = Lane(path, hit, k, item, stream, pending,
                     jnp.where(ended, lane.item, -1), _sel(ended, new.radiance, out_value),
-                    draw_next(item, stream, k))
+                    draw(item, stream, k))
+        lane = jax.tree.map(lambda x, ref: jnp.broadcast_to(x, ref.shape), lane, q.lane)
         return Q(lane, q.next_item + jnp.sum(taken, dtype=jnp.int32), buf)
 
     q = jax.lax.while_loop(cond, body, q0)
@@ -1292,14 +1293,30 @@ def _batch_chunks(sp: Plan, batch_spp: int | None) -> int:
 
 _COMPILED: dict = {}  # compiled batch programs by static signature (reuse, not results)
 
+BAKE_MAX_SIZE = 16  # scene arrays of at most this many entries are compiled in as constants
+
 
 def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
-    leaves, treedef = jax.tree.flatten(dynamic)
+    """The batch program and its compile seconds (wall, process CPU); ``(program, 0, 0)`` when
+    one compiled for the same signature is reused. The program is called as
+    ``program(large, key, acc, first_chunk)`` with ``large`` from :func:`_bake_split`.
+
+    The scene's small arrays (camera, materials, spheres, planes: at most
+    :data:`BAKE_MAX_SIZE` entries each) are compiled in as constants rather than passed in:
+    XLA then folds the setup computed from them (camera basis, material constants, ...) at
+    compile time. Passed in, that setup compiled to about 40 scalar kernels of their own, which
+    cost about 10 % of the compile time, since each kernel has a fixed cost of some 10 ms.
+    Large arrays (meshes) stay arguments, so that XLA never folds work done on them.
+    """
+    small, large = _bake_split(dynamic)
+    leaves, treedef = jax.tree.flatten(large)
     # The batch program depends on spp only through the stratified and Sobol samplers; the
     # independent sampler's program is shared by renders of any sample count.
     sp_sig = dataclasses.replace(sp, spp=0) if sp.sampler == "independent" else sp
-    sig = (sp_sig, per_batch, treedef, jax.tree.structure(static), tuple(jax.tree.leaves(static)),
-           tuple((x.shape, x.dtype) for x in leaves), str(jax.eval_shape(lambda: key)))
+    baked = tuple((x.shape, x.dtype.str, x.tobytes()) for x in jax.tree.leaves(small))
+    sig = (sp_sig, per_batch, treedef, jax.tree.structure(small), baked, jax.tree.structure(static),
+           tuple(jax.tree.leaves(static)), tuple((x.shape, x.dtype) for x in leaves),
+           str(jax.eval_shape(lambda: key)))
     try:
         hash(sig)
     except TypeError:  # pragma: no cover - unhashable static parts: do not cache
@@ -1307,19 +1324,30 @@ def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
     if sig is not None and sig in _COMPILED:
         return _COMPILED[sig], 0.0, 0.0
 
-    def batch(dynamic, key, acc, first_chunk):
-        sc = eqx.combine(dynamic, static)
+    def batch(large, key, acc, first_chunk):
+        sc = eqx.combine(small, large, static)
         new = _queue_batch(sc, sp, key, acc, first_chunk, per_batch)
         return new, new - acc
 
     t0, c0 = time.perf_counter(), time.process_time()
-    compiled = jax.jit(batch).lower(dynamic, key, acc, jnp.int32(0)).compile()
+    compiled = jax.jit(batch).lower(large, key, acc, jnp.int32(0)).compile()
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
     if sig is not None:
         if len(_COMPILED) > 16:
             _COMPILED.clear()
         _COMPILED[sig] = compiled
     return compiled, dt, dc
+
+
+def _bake_split(dynamic):
+    """``(small, large)``: the scene's arrays of at most :data:`BAKE_MAX_SIZE` entries as numpy
+    constants, and the others as they are (each tree has ``None`` where the other has a leaf)."""
+    def small_leaf(x):
+        return x.size <= BAKE_MAX_SIZE
+
+    small = jax.tree.map(lambda x: np.asarray(x) if small_leaf(x) else None, dynamic)
+    large = jax.tree.map(lambda x: None if small_leaf(x) else x, dynamic)
+    return small, large
 
 
 def render_progressive(
@@ -1362,6 +1390,7 @@ def render_progressive(
     dynamic, static = eqx.partition(generic, eqx.is_array)
     acc = jnp.zeros((sp.height * sp.width, 3), scene.dtype)
     compiled, compile_s, compile_cpu_s = _compiled_batch(sp, per_batch, dynamic, static, key, acc)
+    large = _bake_split(dynamic)[1]
 
     shape = (sp.height, sp.width, 3)
     sum_m = np.zeros(shape)
@@ -1377,7 +1406,7 @@ def render_progressive(
     t1, c1 = time.perf_counter(), time.process_time()
     try:
         for b in range(n_batches):
-            new_acc, batch_sum = compiled(dynamic, key, acc, jnp.int32(b * per_batch))
+            new_acc, batch_sum = compiled(large, key, acc, jnp.int32(b * per_batch))
             m = np.asarray(batch_sum, np.float64).reshape(shape) / b_spp  # waits for the batch
             acc = new_acc
             done += 1

@@ -195,9 +195,14 @@ def test_progressive_matches_full_render_and_stops_early():
     assert np.isfinite(stats["rel_stderr"]) and stats["rel_stderr"] > 0
     assert stats["rel_stderr_text"] == f"{stats['rel_stderr']:.3g}" and stats["batches"] == 4
     assert [n for n, _ in seen] == [2, 4, 6, 8]
-    # Same per-sample keys and the same order of additions: the same image. (The two programs
-    # run the same per-sample code; 1 float32 ulp is allowed for a different fusion of it.)
-    np.testing.assert_allclose(np.asarray(img), full, rtol=2e-7, atol=1e-7)
+    # Same per-sample keys and the same order of additions: the same image up to rounding.
+    # The two programs run the same per-sample code, fused differently; and the batch program
+    # has the scene's small arrays compiled in as constants, which XLA's rewrites of
+    # arithmetic on known constants round differently from the full render of a traced scene.
+    # Measured: the largest difference is 2.4e-7 with and without the constants, but with
+    # them it falls on a pixel of 0.45 (5.3e-7 relative), beyond the rtol of 2e-7 that held
+    # before.
+    np.testing.assert_allclose(np.asarray(img), full, rtol=1e-6, atol=1e-7)
 
     # Ctrl-C after the first batch keeps the mean of the finished batches: the image the
     # uninterrupted run showed after its first batch. The compiled batch program is reused.
