@@ -1072,7 +1072,8 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
     # scalars and are broadcast at the end of the step.
     class Q(NamedTuple):
         lane: Lane
-        next_item: Array
+        next_item: Array  # items handed out, counting each lane's first request (see below)
+        before: Array  # next_item before the last step
         buf: Array
 
     # Every lane starts idle and "wanting work" (item -2), so that the first iteration hands
@@ -1084,11 +1085,15 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
                  jnp.ones((n_lanes,), jnp.int32), jnp.full((n_lanes,), -2, jnp.int32), jnp.zeros((n_lanes,), jnp.uint32),
                  jax.vmap(lambda _: _zero_pairs(sp, dtype))(zero), jnp.full((n_lanes,), -1, jnp.int32), z3,
                  (zero,) * 8)
-    q0 = Q(lane0, jnp.int32(0), jnp.zeros((items, 3), dtype))
+    q0 = Q(lane0, jnp.int32(0), jnp.int32(0), jnp.zeros((items, 3), dtype))
 
     def cond(q):
-        # One reduction over one fused predicate (three separate any()s compiled to 10 kernels).
-        return jnp.any((q.lane.item >= 0) | (q.lane.out_item >= 0) | (q.lane.item == -2))
+        # Every lane asks for work in the first step, and afterwards a lane asks once for every
+        # path that ends; so after a step, next_item - n_lanes paths have ended, and the ones
+        # that ended before that step have been written. Done when all items are written: a
+        # scalar test, where reducing over the lanes' states compiled to 4 kernels (and ran
+        # a reduction over all lanes in every step).
+        return q.before - n_lanes < items
 
     def body(q):
         lane = q.lane
@@ -1101,6 +1106,7 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
         wants = ended | (lane.item == -2)
         taken = wants.astype(jnp.int32)
         new_item = q.next_item + _exclusive_prefix_sum(taken)
+        next_item = new_item[-1] + taken[-1]
         item = jnp.where(wants, jnp.where(new_item < items, new_item, -1), lane.item)
         fresh, fresh_stream = start_item(item)
         path = jax.tree.map(lambda a, b: jnp.where(wants, a, b), fresh, new)
@@ -1111,7 +1117,7 @@ def _queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: 
                     jnp.where(ended, lane.item, -1), _sel(ended, new.radiance, out_value),
                     draw(item, stream, k))
         lane = jax.tree.map(lambda x, ref: jnp.broadcast_to(x, ref.shape), lane, q.lane)
-        return Q(lane, q.next_item + jnp.sum(taken, dtype=jnp.int32), buf)
+        return Q(lane, next_item, q.next_item, buf)
 
     q = jax.lax.while_loop(cond, body, q0)
     return q.buf.reshape(n_samples, pixels, 3)
