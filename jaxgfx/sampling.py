@@ -103,11 +103,13 @@ def key_to_seed(key: PRNGKeyArray) -> UInt32[Array, ""]:
 
 
 def sample_seeds(key: PRNGKeyArray, sample_index: Array) -> UInt32[Array, "..."]:
-    """The seed of sample ``s``: ``bits(fold_in(key, s))``. Derived per sample (not per batch)
-    so that any batching of the samples reproduces the same numbers."""
-    idx = jnp.asarray(sample_index)
-    f = lambda s: key_to_seed(jax.random.fold_in(key, s))  # noqa: E731
-    return jax.vmap(f)(idx.reshape(-1)).reshape(idx.shape)
+    """The seed of sample ``s``: :func:`hash_combine` of ``bits(key)`` and ``s``. Derived per
+    sample (not per batch) so that any batching of the samples reproduces the same numbers.
+    (Not ``bits(fold_in(key, s))``: those are two threefry calls per sample, which XLA's CPU
+    backend compiles to two loops, 7 of the path tracer's 129 batch-program kernels and
+    0.2-0.3 s of its compile time.)"""
+    idx = jnp.asarray(sample_index, _U32)
+    return hash_combine(key_to_seed(key) ^ _U32(0x2545F491), idx)
 
 
 # ----------------------------------------------------------------------------------------------
