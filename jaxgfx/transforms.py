@@ -156,8 +156,11 @@ def look_at(
     right = safe_normalize(jnp.cross(up, back))
     true_up = jnp.cross(back, right)
     rot = jnp.stack([right, true_up, back])
-    m = jnp.eye(4, dtype=eye.dtype).at[:3, :3].set(rot)
-    return m.at[:3, 3].set(-rot @ eye)
+    # Assembled by concatenation rather than ``.at[].set``: XLA does not fold the index
+    # arithmetic of a scatter (it starts from an iota), so on constant inputs the scatter
+    # version compiled to a dozen small kernels where this folds to a constant.
+    top = jnp.concatenate([rot, (-rot @ eye)[:, None]], axis=1)
+    return jnp.concatenate([top, jnp.eye(4, dtype=eye.dtype)[3:]], axis=0)
 
 
 def perspective(
