@@ -199,9 +199,15 @@ def _ablations(scene, spp: int, repeat: int) -> list[dict]:
     orig_pad = S.sample_pad
 
     def threefry_pad(kind, *, stream, pixel_seed, sample_index, spp, pad, dtype=jnp.float32):
-        k = jax.random.fold_in(jax.random.fold_in(jax.random.key(0), stream), pad)
-        u = jax.random.uniform(k, (4,), dtype)
-        return u[0], u[1], u[2], u[3]
+        def one(st, pd):
+            k = jax.random.fold_in(jax.random.fold_in(jax.random.key(0), st), pd)
+            return jax.random.uniform(k, (4,), dtype)
+
+        # The queue calls this on arrays of lanes (stream and pad per lane), the scan on scalars.
+        st = jnp.asarray(stream)
+        pd = jnp.broadcast_to(jnp.asarray(pad, jnp.uint32), st.shape)
+        u = jax.vmap(one)(st.reshape(-1), pd.reshape(-1)).reshape(*st.shape, 4)
+        return u[..., 0], u[..., 1], u[..., 2], u[..., 3]
 
     S.sample_pad = threefry_pad
     try:
