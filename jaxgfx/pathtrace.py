@@ -55,8 +55,9 @@ How the work is laid out (what made it fast on a CPU; see docs/pathtrace.md for 
   forward-differentiable only).
 
 Randomness and sums are defined per sample, so every layout gives the same image: sample ``s``
-of pixel ``p`` draws its numbers from the hash of ``bits(key)``, ``s`` and ``p``, and a pixel's samples are
-summed in sample order, in groups of ``chunk`` (``acc = acc + (x_0 + ... + x_{c-1})``).
+of pixel ``p`` draws its numbers from a hash of the key's data, ``s`` and ``p``; a pixel's
+samples are summed in sample order, in groups of ``chunk`` (``acc = acc + (x_0 + ... +
+x_{c-1})``).
 """
 
 from __future__ import annotations

@@ -111,7 +111,7 @@ def key_to_seed(key: PRNGKeyArray) -> UInt32[Array, ""]:
 
 
 def sample_seeds(key: PRNGKeyArray, sample_index: Array) -> UInt32[Array, "..."]:
-    """The seed of sample ``s``: :func:`hash_combine` of ``bits(key)`` and ``s``. Derived per
+    """The seed of sample ``s``: :func:`hash_combine` of :func:`key_to_seed` and ``s``. Derived per
     sample (not per batch) so that any batching of the samples reproduces the same numbers.
     (Not ``bits(fold_in(key, s))``: those are two threefry calls per sample, which XLA's CPU
     backend compiles to two loops, 7 of the path tracer's 129 batch-program kernels and
