@@ -100,7 +100,7 @@ def to_unit_float(bits: UInt32[Array, "..."], dtype=jnp.float32) -> Float[Array,
 def key_to_seed(key: PRNGKeyArray) -> UInt32[Array, ""]:
     """A 32-bit seed from a JAX key: the words of its key data hashed together in order.
     (Not ``jax.random.bits(key)``: one threefry call compiles to a loop of its own on the CPU,
-    8 of the path tracer's batch-program kernels.) Keys made by ``jax.random.key``,
+    7 of the path tracer's batch-program kernels.) Keys made by ``jax.random.key``,
     ``split`` or ``fold_in`` differ in their data, so they give different seeds."""
     data = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
     words = jnp.asarray(data, _U32).reshape(-1)
