@@ -1303,10 +1303,11 @@ _COMPILED: dict = {}  # compiled batch programs by static signature (reuse, not 
 BAKE_MAX_SIZE = 16  # scene arrays of at most this many entries are compiled in as constants
 
 
-def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
+def _compiled_batch(sp: Plan, per_batch: int, small, large, static, key, acc):
     """The batch program and its compile seconds (wall, process CPU); ``(program, 0, 0)`` when
-    one compiled for the same signature is reused. The program is called as
-    ``program(large, key, acc, first_chunk)`` with ``large`` from :func:`_bake_split`.
+    one compiled for the same signature is reused. ``small`` and ``large`` are the scene's
+    arrays split by :func:`_bake_split`; the program is called as
+    ``program(large, key, acc, first_chunk)``.
 
     The scene's small arrays (camera, materials, spheres, planes: at most
     :data:`BAKE_MAX_SIZE` entries each) are compiled in as constants rather than passed in:
@@ -1315,7 +1316,6 @@ def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
     cost about 10 % of the compile time, since each kernel has a fixed cost of some 10 ms.
     Large arrays (meshes) stay arguments, so that XLA never folds work done on them.
     """
-    small, large = _bake_split(dynamic)
     leaves, treedef = jax.tree.flatten(large)
     # The batch program depends on spp only through the stratified and Sobol samplers; the
     # independent sampler's program is shared by renders of any sample count.
@@ -1349,12 +1349,8 @@ def _compiled_batch(sp: Plan, per_batch: int, dynamic, static, key, acc):
 def _bake_split(dynamic):
     """``(small, large)``: the scene's arrays of at most :data:`BAKE_MAX_SIZE` entries as numpy
     constants, and the others as they are (each tree has ``None`` where the other has a leaf)."""
-    def small_leaf(x):
-        return x.size <= BAKE_MAX_SIZE
-
-    small = jax.tree.map(lambda x: np.asarray(x) if small_leaf(x) else None, dynamic)
-    large = jax.tree.map(lambda x: None if small_leaf(x) else x, dynamic)
-    return small, large
+    small, large = eqx.partition(dynamic, lambda x: x.size <= BAKE_MAX_SIZE)
+    return jax.tree.map(np.asarray, small), large
 
 
 def render_progressive(
@@ -1396,8 +1392,9 @@ def render_progressive(
     generic = scene.replace_render(seed=0, **({"spp": 1} if sp.sampler == "independent" else {}))
     dynamic, static = eqx.partition(generic, eqx.is_array)
     acc = jnp.zeros((sp.height * sp.width, 3), scene.dtype)
-    compiled, compile_s, compile_cpu_s = _compiled_batch(sp, per_batch, dynamic, static, key, acc)
-    large = _bake_split(dynamic)[1]
+    small, large = _bake_split(dynamic)
+    compiled, compile_s, compile_cpu_s = _compiled_batch(sp, per_batch, small, large, static, key,
+                                                         acc)
 
     shape = (sp.height, sp.width, 3)
     sum_m = np.zeros(shape)
