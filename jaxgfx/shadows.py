@@ -56,6 +56,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from . import transforms as T
 from ._safe import safe_norm, safe_normalize, safe_sqrt
+from .raster._rasterize import rasterize
 from .scene._types import AmbientLight, DirectionalLight, PointLight, Scene
 
 __all__ = [
@@ -247,8 +248,6 @@ def depth_pass(
     Uses the camera's rasterizer (:func:`jaxgfx.raster.rasterize`), once for a directional light
     and over the six cube faces (``lax.map``: compiled once) for a point light.
     """
-    from .raster import rasterize
-
     dtype = positions.dtype
     triangles = positions[faces]
     neighbours = edge_neighbours(faces)

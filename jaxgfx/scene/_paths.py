@@ -1,14 +1,17 @@
-"""Key paths into a scene: ``"materials.ball.diffuse"``, ``"lights[0].position"``, ``"camera.fov_y"``."""
+"""Key paths into a scene: ``"materials.ball.diffuse"``, ``"lights[0].position"``, ``"camera.fov_y"``.
+
+The layer below the scene types: these functions walk any tree of dataclasses, dicts and tuples
+by field name, so :class:`jaxgfx.scene.Scene` can offer them as methods (``scene.get``,
+``scene.with_value``) without this module importing the types."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-
-from ._types import Material, Scene
 
 __all__ = ["parse_path", "get_path", "set_path", "float_paths"]
 
@@ -56,7 +59,7 @@ def _getter(tokens, path):
     return get
 
 
-def get_path(scene: Scene, path: str):
+def get_path(scene: eqx.Module, path: str):
     tokens = parse_path(path)
     value = _getter(tokens, path)(scene)
     if not isinstance(value, jnp.ndarray) and not isinstance(value, np.ndarray):
@@ -64,7 +67,7 @@ def get_path(scene: Scene, path: str):
     return value
 
 
-def set_path(scene: Scene, path: str, value) -> Scene:
+def set_path(scene: eqx.Module, path: str, value) -> eqx.Module:
     """Replace one leaf. A material's static ``terms`` are refreshed so a term set from 0 to a
     non-zero value gets compiled (a term fitted from zero must stay on)."""
     tokens = parse_path(path)
@@ -82,13 +85,12 @@ def set_path(scene: Scene, path: str, value) -> Scene:
     return scene
 
 
-def _with_term(mat: Material, term: str) -> Material:
-    import dataclasses
-
+def _with_term(mat, term: str):
+    """``mat`` (a :class:`jaxgfx.scene.Material`) with ``term`` added to its static ``terms``."""
     return dataclasses.replace(mat, terms=mat.terms | {term})
 
 
-def float_paths(scene: Scene) -> list[str]:
+def float_paths(scene: eqx.Module) -> list[str]:
     """Every float leaf's key path (for tests: "differentiable with respect to every float leaf")."""
     out = []
     for f in ("render", "camera", "environment"):

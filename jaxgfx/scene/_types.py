@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .. import transforms as T
+from ._paths import get_path, set_path
 
 __all__ = [
     "RenderSettings",
@@ -199,14 +200,10 @@ class Scene(eqx.Module):
 
     def get(self, path: str):
         """The value at a key path such as ``"lights[0].position"``."""
-        from ._paths import get_path
-
         return get_path(self, path)
 
     def with_value(self, path: str, value) -> Scene:
         """A copy with the leaf at ``path`` replaced (material ``terms`` refreshed)."""
-        from ._paths import set_path
-
         return set_path(self, path, value)
 
     def replace_render(self, **changes) -> Scene:

@@ -1,11 +1,14 @@
 """Built-in scenes, loadable by name: ``jaxgfx.load_scene("seed-sphere")`` or
-``jaxgfx render cornell``. Each is a TOML file in this folder."""
+``jaxgfx render cornell``. Each is a TOML file in this folder.
+
+This package is the index of those files and nothing more: it depends on no other part of
+jaxgfx, and the loader (:mod:`jaxgfx.scene`) looks names up here."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["names", "path", "load"]
+__all__ = ["names", "path"]
 
 _DIR = Path(__file__).parent
 
@@ -22,9 +25,3 @@ def path(name: str) -> Path:
         raise ValueError(f"unknown built-in scene {name!r}; available: {', '.join(names())}")
     return p
 
-
-def load(name: str, **kwargs):
-    """``load_scene`` of a built-in scene (keyword arguments are passed on)."""
-    from ..scene import load_scene
-
-    return load_scene(path(name), **kwargs)
