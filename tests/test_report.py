@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from jaxgfx import report as R
+from jaxgfx.report import _markdown, _stability
 
 TITLES = {
     "montecarlo": "Monte Carlo estimators",
@@ -176,7 +177,7 @@ def test_figures_exist_and_are_small_pngs(run):
 def test_stability_table(run):
     _, _, md, _ = run
     sec = _section(md, "stability")
-    assert "a subset of `tests/test_stability.py`" in sec
+    assert "a subset of the stability suite (`jaxgfx.stability`" in sec
     (table,) = _table(sec, "case")
     assert table[0] == ["case", "measured error", "tolerance", "within", "test outcome"]
     rows = table[1:]
@@ -250,21 +251,25 @@ def test_loglog_slope_and_relative_rmse():
     assert np.isnan(R.relative_rmse(ref, np.zeros_like(ref)))
 
 
-def test_stability_outcomes_are_parsed_from_pytest_summary():
-    # pytest -rA summary lines (the format of pytest 8): a strict expected failure that passes
-    # is reported as FAILED with an [XPASS(strict)] reason; the table names it as fixed.
-    out = ("PASSED tests/test_stability.py::test_a\n"
-           "FAILED tests/test_stability.py::test_b[raster] - [XPASS(strict)] raster: known defect\n"
-           "XFAIL tests/test_stability.py::test_c - pathtrace: leaks\n"
-           "FAILED tests/test_stability.py::test_d - AssertionError: too far\n")
-    rec = [{"case": f"case {t}", "error": 0.0, "tol": 1.0, "note": "", "passed": True,
-            "test": f"tests/test_stability.py::{t}"} for t in ("test_a", "test_b[raster]", "test_c", "test_d")]
-    md = R._stability_section(out, rec, 1.0).markdown
+def test_stability_outcomes_are_tabulated_with_their_status():
+    # The runner's outcomes (dataclasses.asdict of jaxgfx.stability.Outcome): one row per check
+    # with its case's status; a marked defect that now passes is named as fixed, failures and
+    # errors as unexpected, expected failures listed with their reason.
+    def outcome(case, status, reason="", error=0.0):
+        return {"case": case, "status": status, "reason": reason, "seconds": 0.1,
+                "checks": [{"case": case, "what": f"check of {case}", "error": error, "tol": 1.0, "note": ""}]}
+
+    outs = [outcome("a", "passed"), outcome("b[raster]", "xpass", "raster: known defect"),
+            outcome("c", "xfail", "pathtrace: leaks", error=2.0), outcome("d", "failed", "d: too far", error=3.0),
+            {"case": "e", "status": "error", "reason": "ValueError: bad\ntraceback", "seconds": 0.0, "checks": []}]
+    md = _stability.stability_section(outs, 1.0).markdown
     (table,) = _table(md, "case")
-    assert [r[-1] for r in table[1:]] == ["PASSED", "XPASS(strict)", "XFAIL", "FAILED"]
-    assert "**Fixed, still marked:**" in md and "`test_b[raster]`" in md
-    assert "**Unexpected outcomes:** `tests/test_stability.py::test_d` (FAILED)" in md
-    assert "- `test_c`: pathtrace: leaks" in md
+    assert [r[-1] for r in table[1:]] == ["PASSED", "XPASS", "XFAIL", "FAILED", "ERROR"]
+    assert [r[3] for r in table[1:]] == ["yes", "yes", "**no**", "**no**", "–"]
+    assert "**Fixed, still marked:**" in md and "`b[raster]`" in md
+    assert "**Unexpected outcomes:** `d` (FAILED: d: too far); `e` (ERROR: ValueError: bad)" in md
+    assert "- `c`: pathtrace: leaks" in md
+    assert "1 error, 1 failed, 1 passed, 1 xfail, 1 xpass" in md
 
 
 def test_without_matplotlib_the_tables_stay_and_a_note_says_why(monkeypatch, tmp_path):
@@ -281,7 +286,7 @@ def test_without_matplotlib_the_tables_stay_and_a_note_says_why(monkeypatch, tmp
     curve = R.Curve("a", "spp")
     for k in (1, 2, 4):
         curve.add(k, 1.0 / k, 0.1 * k)
-    assert R._figure(tmp_path / "x.png", [curve], xlabel="t") is None
+    assert _markdown._figure(tmp_path / "x.png", [curve], xlabel="t") is None
     assert not (tmp_path / "x.png").exists()
-    assert "matplotlib is not installed" in R._picture("x", None)
-    assert R._picture("x", "x.png").startswith("![x](")
+    assert "matplotlib is not installed" in _markdown._picture("x", None)
+    assert _markdown._picture("x", "x.png").startswith("![x](")

@@ -1,0 +1,213 @@
+"""Running the sections and writing the report: ``jaxgfx report`` itself."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+
+from . import _markdown, _measure
+from ._config import QUICK_STABILITY, SECTIONS, Config, config
+from ._error import (
+    section_antialias,
+    section_montecarlo,
+    section_precision,
+    section_shadows,
+    section_soft,
+    section_tessellation,
+)
+from ._leaveout import section_leaveout
+from ._markdown import Section, _Progress
+from ._stability import StabilityRun
+
+_SECTION_FNS: dict[str, Callable] = {
+    "montecarlo": section_montecarlo, "antialias": section_antialias, "soft": section_soft,
+    "shadows": section_shadows, "tessellation": section_tessellation, "precision": section_precision,
+    "leaveout": section_leaveout,
+}
+
+
+def _steps(cfg: Config, name: str) -> int:
+    n_cases = 5 if cfg.leaveout_cases is None else len(cfg.leaveout_cases)
+    n_cases += cfg.leaveout_cases is None or any(c.startswith("specular") for c in cfg.leaveout_cases)
+    return {"montecarlo": 2 * len(cfg.estimators) + 1, "antialias": 3, "soft": 4,
+            "shadows": sum(len(sz) for _, sz in cfg.shadow_sweeps), "tessellation": len(cfg.levels) + 1,
+            "precision": len(cfg.precision_methods), "stability": 1,
+            "leaveout": n_cases + len(cfg.hidden_sizes)}[name]
+
+
+def _run_one(name: str, cfg: Config, img_dir: Path, bar: _Progress, stability=None) -> Section:
+    t0 = time.perf_counter()
+    try:
+        sec = stability.section(bar) if name == "stability" else _SECTION_FNS[name](cfg, bar, img_dir)
+    except Exception as e:  # noqa: BLE001 - one broken part must not hide the others
+        import traceback
+
+        tb = traceback.format_exc(limit=4)
+        sec = Section(name, name, f"This section failed: `{type(e).__name__}: {e}`\n\n```\n{tb}\n```")
+    sec.seconds = time.perf_counter() - t0
+    return sec
+
+
+def _check_names(names) -> list[str]:
+    names = [names] if isinstance(names, str) else list(names)
+    bad = [n for n in names if n not in SECTIONS]
+    if bad:
+        raise ValueError(f"names: unknown section(s) {', '.join(map(repr, bad))}; "
+                         f"choose from {', '.join(SECTIONS)}")
+    if not names:
+        raise ValueError(f"names: no section to run; choose from {', '.join(SECTIONS)}")
+    return names
+
+
+def run_sections(names, cfg: Config, img_dir: Path, *, progress: bool = True,
+                 img_link: str = "img") -> list[Section]:
+    """Run the named sections in one process (so that programs are compiled once and shared),
+    with the stability suite in a subprocess alongside (started first); a section that raises is
+    reported in its place, not fatal. One progress bar per section on stderr (``progress``).
+    Figures go to ``img_dir``; the Markdown links them as ``img_link/NAME.png``.
+    Returns the sections in ``names`` order."""
+    names = _check_names(names)
+    img_dir = Path(img_dir)
+    stability = StabilityRun(cfg.stability_k) if "stability" in names else None
+    done = {}
+    saved = dict(_measure._COMPILER_OPTIONS), _markdown._IMG_LINK[0]
+    _measure._COMPILER_OPTIONS.clear()
+    _measure._COMPILER_OPTIONS.update(dict(cfg.compiler_options))
+    _markdown._IMG_LINK[0] = img_link.rstrip("/")
+    try:
+        for n in names:
+            if n != "stability":
+                bar = _Progress(_steps(cfg, n), progress, section=n)
+                try:
+                    done[n] = _run_one(n, cfg, img_dir, bar)
+                finally:
+                    bar.close()
+        if stability is not None:
+            bar = _Progress(1, progress, section="stability")
+            try:
+                done["stability"] = _run_one("stability", cfg, img_dir, bar, stability)
+            finally:
+                bar.close()
+            done["stability"].seconds = stability.seconds
+    finally:
+        _measure._COMPILER_OPTIONS.clear()
+        _measure._COMPILER_OPTIONS.update(saved[0])
+        _markdown._IMG_LINK[0] = saved[1]
+        if stability is not None and stability.proc.poll() is None:
+            stability.proc.kill()
+    return [done[n] for n in names]
+
+
+_MODE_TEXT = {
+    "full": "full sizes",
+    "quick": "quick sizes (`--quick`: small images and sweeps; numbers are rough)",
+    "tiny": "tiny sizes (`--tiny`: the smallest run that gives every table, for tests of the report; "
+            "a subset of estimators and cases, programs compiled with XLA optimisation off, so its "
+            "numbers mean nothing)",
+}
+
+
+def _header(cfg: Config, sections: list[Section], wall_s: float, argv: list[str], *,
+            load: tuple = (), stability: str = "") -> str:
+    dev = jax.devices()[0]
+    lines = [
+        "# Report: error against run time, stability, leaving out",
+        "",
+        "Generated by `jaxgfx report" + (" " + " ".join(argv) if argv else "") + "` "
+        f"({_MODE_TEXT[cfg.mode]}); do not edit by hand.",
+        "",
+        f"- **wall time of this run: {wall_s / 60:.1f} min** ({wall_s:.0f} s); the timed sections run "
+        "one after another in one process (each program compiled once and shared between "
+        "sections), the stability suite in a subprocess alongside",
+        f"- machine: {platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} on "
+        f"{jax.default_backend()} ({dev.device_kind}); other jobs shared the cores, so times are "
+        "comparable within a table (same run), not across machines",
+    ]
+    if load:
+        lines.append("- load average (1, 5, 15 min) at the start: " + ", ".join(f"{x:.1f}" for x in load[0])
+                     + "; at the end: " + ", ".join(f"{x:.1f}" for x in load[1]))
+    if stability:
+        lines.append(f"- stability: {stability}")
+    lines += [
+        f"- date: {time.strftime('%Y-%m-%d %H:%M')}",
+        "",
+        "| section | time (s) |",
+        "|---|---:|",
+    ]
+    lines += [f"| [{s.title}](#{s.name}) | {s.seconds:.0f}{' (in parallel)' if s.name == 'stability' else ''} |"
+              for s in sections]
+    return "\n".join(lines)
+
+
+def _writable_file(p: argparse.ArgumentParser, path: Path, what: str):
+    """``p.error`` (exit 2, before anything runs) unless ``path`` can be written as a file."""
+    if path.exists() and path.is_dir():
+        p.error(f"{what} {path}: is a folder; give a file name, e.g. {path / 'report.md'}")
+    if path.suffix.lower() != ".md":
+        p.error(f"{what} {path}: expected a Markdown file name ending in .md, e.g. docs/report.md")
+    _writable_dir(p, path.parent, what)
+
+
+def _writable_dir(p: argparse.ArgumentParser, folder: Path, what: str):
+    if folder.exists() and not folder.is_dir():
+        p.error(f"{what}: {folder} is a file, not a folder; choose another path")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        p.error(f"{what}: cannot create the folder {folder} ({e.strerror or e}); choose a writable path")
+    if not os.access(folder, os.W_OK):
+        p.error(f"{what}: the folder {folder} is not writable; choose a writable path")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``jaxgfx report [--quick | --tiny] [--only SECTION ...] [-o FILE] [--img-dir DIR]``: check
+    the paths first (exit 2 with the reason), run the sections, write the Markdown."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="jaxgfx report", description=__doc__.split("\n\n")[0])
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true",
+                      help="small sizes and a fast subset of the stability suite (a few minutes)")
+    mode.add_argument("--tiny", action="store_true",
+                      help="the smallest run with every table and plot (tests of the report; numbers mean nothing)")
+    p.add_argument("--only", action="append", choices=SECTIONS, metavar="SECTION",
+                   help=f"run only this section (repeatable): {', '.join(SECTIONS)}")
+    p.add_argument("--stability-k", default=None, metavar="EXPR",
+                   help="-k expression (pytest's syntax) selecting stability cases (default: all; with --quick or "
+                        f"--tiny: \"{QUICK_STABILITY}\"; '' for all)")
+    p.add_argument("-o", "--output", "--out", default="docs/report.md",
+                   help="Markdown file to write (default docs/report.md)")
+    p.add_argument("--img-dir", default=None, help="where the PNGs go (default: img/ beside the output)")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    cfg = config("tiny" if a.tiny else "quick" if a.quick else "full", stability_k=a.stability_k)
+    out = Path(a.output)
+    _writable_file(p, out, "--output")
+    img_dir = Path(a.img_dir) if a.img_dir else out.parent / "img"
+    _writable_dir(p, img_dir, "--img-dir")
+    link = Path(os.path.relpath(img_dir.resolve(), out.parent.resolve())).as_posix()
+    names = [s for s in SECTIONS if a.only is None or s in a.only]
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    sections = run_sections(names, cfg, img_dir, progress=not a.no_progress, img_link="" if link == "." else link)
+    wall = time.perf_counter() - t0
+    stab = ""
+    if "stability" in names:
+        stab = ("the whole suite" if not cfg.stability_k else
+                f"only the cases matching `-k \"{cfg.stability_k}\"` (a fast subset; the full run has every case)")
+    body = [_header(cfg, sections, wall, argv, load=(load0, os.getloadavg()), stability=stab)]
+    for s in sections:
+        body.append(f'\n<a id="{s.name}"></a>\n\n## {s.title}\n\n_{s.seconds:.0f} s_\n\n{s.markdown}\n')
+    out.write_text("\n".join(body))
+    print(f"wrote {out} ({len(sections)} sections, {wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
