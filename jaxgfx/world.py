@@ -14,7 +14,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .scene._types import Material, Mesh, Plane, Scene, Sphere
 
-__all__ = ["MaterialTable", "World", "flatten", "mesh_triangles", "material_table", "scene_terms"]
+__all__ = ["MaterialTable", "World", "flatten", "mesh_triangles", "mesh_corner_normals",
+           "material_table", "scene_terms"]
 
 
 class MaterialTable(eqx.Module):
@@ -71,6 +72,7 @@ class World(eqx.Module):
     plane_bounded: Bool[Array, "P"]
     plane_material: Int[Array, "P"]
     triangles: Float[Array, "T 3 3"]
+    triangle_normals: Float[Array, "T 3 3"]  # unit shading normal per corner (``corner_normals``)
     triangle_material: Int[Array, "T"]
     materials: MaterialTable
 
@@ -81,6 +83,13 @@ def mesh_triangles(scene: Scene) -> Float[Array, "T 3 3"]:
     if not tris:
         return jnp.zeros((0, 3, 3), scene.dtype)
     return jnp.concatenate(tris, axis=0)
+
+
+def mesh_corner_normals(mesh: Mesh) -> Float[Array, "F 3 3"]:
+    """The shading normals of ``mesh`` at its face corners, by its ``shading`` rule."""
+    from .geometry.mesh import corner_normals
+
+    return corner_normals(mesh.vertices, mesh.faces, shading=mesh.shading, normals=mesh.normals)
 
 
 def flatten(scene: Scene) -> World:
@@ -111,6 +120,8 @@ def flatten(scene: Scene) -> World:
         plane_bounded=jnp.asarray([o.bounded for o in pls], bool).reshape(-1),
         plane_material=idx(pls),
         triangles=mesh_triangles(scene),
+        triangle_normals=(jnp.concatenate([mesh_corner_normals(m).astype(dt) for m in meshes])
+                          if meshes else jnp.zeros((0, 3, 3), dt)),
         triangle_material=tri_mat,
         materials=material_table(scene),
     )

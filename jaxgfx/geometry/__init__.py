@@ -9,6 +9,7 @@ from .loop import loop_limit_topology as loop_limit_topology
 from .loop import loop_subdivide as loop_subdivide
 from .loop import loop_topology as loop_topology
 from .mesh import MeshReport as MeshReport
+from .mesh import corner_normals as corner_normals
 from .mesh import cube as cube
 from .mesh import edges_of as edges_of
 from .mesh import euler_characteristic as euler_characteristic

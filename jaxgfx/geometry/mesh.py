@@ -28,6 +28,7 @@ __all__ = [
     "cube",
     "face_normals",
     "vertex_normals",
+    "corner_normals",
     "face_areas",
     "edges_of",
     "euler_characteristic",
@@ -285,6 +286,36 @@ def vertex_normals(
     ``vertices``; jitted, and traceable inside an outer ``jit``.
     """
     return _vertex_normals(_floating(vertices), jnp.asarray(faces))
+
+
+def corner_normals(
+    vertices: Float[ArrayLike, "V 3"],
+    faces: Int[ArrayLike, "F 3"],
+    *,
+    shading: str = "smooth",
+    normals: Float[ArrayLike, "F 3 3"] | None = None,
+) -> Float[Array, "F 3 3"]:
+    """The unit shading normal at each corner of each face, the one rule of every renderer.
+
+    ``shading="flat"``: the face normal at all three corners, so interpolation gives the geometric
+    normal. ``"smooth"``: the mesh's own ``normals`` (per corner, e.g. OBJ ``vn``) when given, else
+    area-weighted :func:`vertex_normals` gathered per corner. A corner whose smooth normal is zero
+    (a vertex only in zero-area faces, or a zero ``vn``) takes its face's normal instead, so no
+    fragment of a face with area is shaded with a zero normal. Differentiable in ``vertices``.
+    """
+    v = _floating(vertices)
+    f = jnp.asarray(faces)
+    if shading not in ("smooth", "flat"):
+        raise ValueError(f"corner_normals: shading must be 'smooth' or 'flat', got {shading!r}")
+    face = _face_normals(v, f)[:, None, :]  # (F, 1, 3)
+    if shading == "flat":
+        return jnp.broadcast_to(face, (f.shape[0], 3, 3))
+    if normals is None:
+        smooth = _vertex_normals(v, f)[f]
+    else:
+        smooth = safe_normalize(jnp.asarray(normals, v.dtype))
+    zero = jnp.sum(smooth * smooth, -1, keepdims=True) == 0
+    return jnp.where(zero, face, smooth)
 
 
 # --------------------------------------------------------------------------------------------

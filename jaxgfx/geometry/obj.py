@@ -1,4 +1,4 @@
-"""Wavefront OBJ reading and writing (geometry only: ``v`` and ``f`` lines).
+"""Wavefront OBJ reading and writing (positions, faces and per-corner normals).
 
 Reading understands the parts of the format that carry triangle geometry:
 
@@ -9,7 +9,10 @@ Reading understands the parts of the format that carry triangle geometry:
   the convex planar polygons OBJ exporters write;
 - a trailing ``\\`` continues a line.
 
-Texture coordinates, normals, groups, materials, smoothing groups, lines and points are skipped.
+- ``vn x y z``: a normal; with ``normals=True`` the ``i//n`` and ``i/t/n`` corners' normals are
+  returned per face corner (what a flat-shaded export writes: one ``vn`` per face).
+
+Texture coordinates, groups, materials, smoothing groups, lines and points are skipped.
 Errors are ``ValueError("file.obj:LINE: ...")`` so a user can open the file at the bad line.
 """
 
@@ -26,7 +29,7 @@ __all__ = ["read_obj", "write_obj"]
 
 # Keywords that are valid OBJ but carry nothing for a triangle mesh's positions.
 _SKIPPED = {
-    "vt", "vn", "vp", "g", "o", "s", "mg", "usemtl", "mtllib", "usemap", "maplib", "l", "p",
+    "vt", "vp", "g", "o", "s", "mg", "usemtl", "mtllib", "usemap", "maplib", "l", "p",
     "cstype", "deg", "bmat", "step", "curv", "curv2", "surf", "parm", "trim", "hole", "scrv",
     "sp", "end", "con", "lod", "bevel", "c_interp", "d_interp", "shadow_obj", "trace_obj",
     "ctech", "stech", "call", "csh",
@@ -49,10 +52,13 @@ def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
         yield start, pending
 
 
-def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+def read_obj(path: str | os.PathLike, *, normals: bool = False):
     """Read the triangles of an OBJ file.
 
-    Returns ``(vertices, faces)``: ``(V, 3)`` float64 and ``(F, 3)`` int32 (0-based). Raises
+    Returns ``(vertices, faces)``: ``(V, 3)`` float64 and ``(F, 3)`` int32 (0-based). With
+    ``normals=True``, ``(vertices, faces, corner_normals)``, the last ``(F, 3, 3)`` float64 (the
+    ``vn`` of each face corner, zero for a corner without one), or ``None`` when no face corner
+    names a normal. Raises
     ``ValueError`` naming the file and line for a malformed ``v`` or ``f`` line, a face index that is
     0 or refers to a vertex not (yet) defined, or a face with fewer than 3 corners;
     ``FileNotFoundError`` when the file does not exist.
@@ -62,6 +68,8 @@ def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         text = fh.read()
     vertices: list[tuple[float, float, float]] = []
     faces: list[tuple[int, int, int]] = []
+    vn: list[tuple[float, float, float]] = []
+    face_vn: list[tuple[int, int, int]] = []  # per corner: index into vn, or -1
     for lineno, line in _logical_lines(text):
         parts = line.split()
         if not parts:
@@ -82,9 +90,10 @@ def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         elif key == "f":
             if len(args) < 3:
                 raise ValueError(f"{where}: 'f' needs at least 3 corners, got {len(args)}")
-            corners = []
+            corners, corner_vn = [], []
             for token in args:
-                head = token.split("/", 1)[0]
+                fields = token.split("/")
+                head = fields[0]
                 try:
                     i = int(head)
                 except ValueError:
@@ -101,15 +110,48 @@ def read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
                         f"({n} vertices read so far)"
                     )
                 corners.append(idx)
+                corner_vn.append(_normal_index(fields, len(vn), where, token))
             for k in range(1, len(corners) - 1):
                 faces.append((corners[0], corners[k], corners[k + 1]))
+                face_vn.append((corner_vn[0], corner_vn[k], corner_vn[k + 1]))
+        elif key == "vn":
+            if len(args) != 3:
+                raise ValueError(f"{where}: 'vn' needs 3 components (x y z), got {len(args)}")
+            try:
+                n = tuple(float(a) for a in args)
+            except ValueError:
+                raise ValueError(f"{where}: 'vn' components must be numbers, got {args}") from None
+            if not all(math.isfinite(c) for c in n):
+                raise ValueError(f"{where}: 'vn' has a NaN/inf component: {args}")
+            vn.append(n)
         elif key in _SKIPPED:
             continue
         else:
             raise ValueError(f"{where}: unknown OBJ statement {key!r}")
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
-    return v, f
+    if not normals:
+        return v, f
+    idx = np.asarray(face_vn, dtype=np.int64).reshape(-1, 3)
+    if not np.any(idx >= 0):
+        return v, f, None
+    table = np.concatenate([np.asarray(vn, np.float64).reshape(-1, 3), np.zeros((1, 3))])
+    return v, f, table[idx]  # index -1 picks the appended zero row
+
+
+def _normal_index(fields: list[str], n_normals: int, where: str, token: str) -> int:
+    """The 0-based ``vn`` index of one ``i/t/n`` corner, or -1 when it names none."""
+    if len(fields) < 3 or not fields[2]:
+        return -1
+    try:
+        i = int(fields[2])
+    except ValueError:
+        raise ValueError(f"{where}: face corner {token!r}: normal index must be an integer") from None
+    idx = i - 1 if i > 0 else n_normals + i
+    if i == 0 or not 0 <= idx < n_normals:
+        raise ValueError(f"{where}: face corner {token!r} names normal {i}, but "
+                         f"{n_normals} 'vn' lines were read so far")
+    return idx
 
 
 def write_obj(

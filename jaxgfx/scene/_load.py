@@ -28,6 +28,7 @@ from ._types import (
     Mesh,
     Plane,
     PointLight,
+    SHADING_MODES,
     RenderSettings,
     Scene,
     Sphere,
@@ -78,7 +79,7 @@ _TRANSFORM_KEYS = {"transform", "translate", "rotate_deg", "scale"}
 _OBJECT_KEYS = {
     "sphere": {"type", "center", "radius", "material", "tessellation"} | _TRANSFORM_KEYS,
     "plane": {"type", "point", "normal", "size", "material", "tangent"} | _TRANSFORM_KEYS,
-    "mesh": {"type", "path", "vertices", "faces", "material"} | _TRANSFORM_KEYS,
+    "mesh": {"type", "path", "vertices", "faces", "normals", "shading", "material"} | _TRANSFORM_KEYS,
 }
 _SAMPLERS = ("independent", "stratified", "sobol")
 
@@ -241,10 +242,10 @@ def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
         from ..geometry.obj import read_obj
 
         try:
-            v, f = read_obj(full)
+            v, f, n = read_obj(full, normals=True)
         except ValueError as e:
             raise SceneError(f"{path}.path", str(e)) from None
-        return np.asarray(v, np.float64), np.asarray(f, np.int64)
+        return np.asarray(v, np.float64), np.asarray(f, np.int64), n
     for k in ("vertices", "faces"):
         if k not in d:
             raise SceneError(f"{path}.{k}", "missing required key (a mesh needs path, or vertices and faces)")
@@ -261,7 +262,35 @@ def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
         np.array([_integer(j, f"{path}.faces[{i}][{c}]") for c, j in enumerate(_face3(x, f"{path}.faces[{i}]"))])
         for i, x in enumerate(faces)
     ])
-    return v, f
+    return v, f, None
+
+
+def _mesh_normals(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file: np.ndarray | None):
+    """Per-corner normals ``(F, 3, 3)`` of a mesh, or ``None``: the ``normals`` key (one per
+    vertex, or three per face) or else the file's own (OBJ ``vn``)."""
+    if "normals" not in d:
+        return from_file
+    if "path" in d:
+        raise SceneError(f"{path}.normals", "a mesh read from a file takes its normals from the file "
+                         "(OBJ vn); give normals only with vertices and faces")
+    raw = d["normals"]
+    if isinstance(raw, (str, bytes)) or not isinstance(raw, (Sequence, np.ndarray)):
+        raise SceneError(f"{path}.normals", f"expected a list of [x, y, z] normals, got {_describe(raw)}")
+    per_corner = len(raw) > 0 and isinstance(raw[0], (Sequence, np.ndarray)) and len(raw[0]) == 3 \
+        and isinstance(raw[0][0], (Sequence, np.ndarray))
+    if per_corner:
+        if len(raw) != len(f):
+            raise SceneError(f"{path}.normals", f"three normals per face expected for {len(f)} faces, "
+                             f"got {len(raw)} entries; or give one normal per vertex")
+        n = np.stack([np.stack([_vector(c, f"{path}.normals[{i}][{k}]", nonzero=True)
+                                for k, c in enumerate(_face3(x, f"{path}.normals[{i}]"))])
+                      for i, x in enumerate(raw)])
+        return n
+    if len(raw) != len(v):
+        raise SceneError(f"{path}.normals", f"one normal per vertex expected ({len(v)} vertices), "
+                         f"got {len(raw)}; or give three per face, [[n0, n1, n2], ...]")
+    n = np.stack([_vector(x, f"{path}.normals[{i}]", nonzero=True) for i, x in enumerate(raw)])
+    return n[f]
 
 
 def _face3(x, path):
@@ -494,11 +523,19 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
                 size *= s
             objects.append(Plane(arr(point), arr(normal), arr(tangent), arr(size), mat, bounded=bounded))
         else:
-            v, f = _read_mesh_source(o, p, base_dir)
+            v, f, file_normals = _read_mesh_source(o, p, base_dir)
             _check_faces(v, f, p)
+            normals = _mesh_normals(o, p, v, f, file_normals)
+            shading = _choice(o.get("shading", "smooth"), f"{p}.shading", SHADING_MODES)
             if xf is not None:
                 v = v @ xf[:3, :3].T + xf[:3, 3]
-            objects.append(Mesh(arr(v), jnp.asarray(f, jnp.int32), mat))
+                if normals is not None:  # normals transform by the inverse transpose
+                    normals = normals @ np.linalg.inv(xf[:3, :3])
+            if normals is not None:
+                length = np.linalg.norm(normals, axis=-1, keepdims=True)
+                normals = np.where(length > 0, normals / np.where(length > 0, length, 1), 0.0)
+            objects.append(Mesh(arr(v), jnp.asarray(f, jnp.int32), mat,
+                                normals=None if normals is None else arr(normals), shading=shading))
     if not objects:
         raise SceneError("objects", "the scene has no objects")
 
@@ -589,6 +626,8 @@ def scene_to_dict(scene: Scene) -> dict:
                 d["size"] = float(o.size)
         else:
             d = {"type": "mesh", "vertices": lst(o.vertices), "faces": np.asarray(o.faces).tolist(),
-                 "material": o.material}
+                 "material": o.material, "shading": o.shading}
+            if o.normals is not None:
+                d["normals"] = lst(o.normals)
         out["objects"].append(d)
     return out

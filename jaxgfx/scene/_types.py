@@ -33,6 +33,7 @@ __all__ = [
     "Scene",
     "METHODS",
     "ESTIMATORS",
+    "SHADING_MODES",
 ]
 
 METHODS = ("raster", "soft", "raytrace", "pathtrace")
@@ -157,12 +158,23 @@ class Plane(eqx.Module):
     bounded: bool = eqx.field(static=True, default=False)
 
 
+SHADING_MODES = ("smooth", "flat")
+
+
 class Mesh(eqx.Module):
-    """Triangle mesh in world space (any transform of the file was applied at load)."""
+    """Triangle mesh in world space (any transform of the file was applied at load).
+
+    ``shading`` (static) chooses the shading normal of every method: ``"flat"`` is the geometric
+    face normal; ``"smooth"`` interpolates ``normals`` across each face when the mesh has its own
+    (per corner, from OBJ ``vn`` or the scene file's ``normals`` key), otherwise area-weighted
+    vertex normals (:func:`jaxgfx.geometry.corner_normals` resolves the three cases).
+    """
 
     vertices: Float[Array, "V 3"]
     faces: Int[Array, "F 3"]
     material: str = eqx.field(static=True)
+    normals: Float[Array, "F 3 3"] | None = None  # the mesh's own unit normals, per face corner
+    shading: str = eqx.field(static=True, default="smooth")
 
 
 Object = Union[Sphere, Plane, Mesh]
