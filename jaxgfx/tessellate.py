@@ -11,8 +11,11 @@ here, once, with the same rules everywhere:
   with half-size ``2 * camera.far``: every point of the plane nearer than the far plane lies
   inside it for view directions up to 60 degrees off the plane's foot point, and the rasterizer's
   near-plane clipper and far-plane depth test cut it to what the camera sees;
-- a mesh is used as given, with area-weighted vertex normals (skipped by :func:`scene_normals`
-  for a mesh the camera cannot see, given the rasterizer's trivial reject).
+- a mesh with ``shading = "smooth"`` and no normals of its own is used as given, with
+  area-weighted vertex normals (skipped by :func:`scene_normals` for a mesh the camera cannot
+  see, given the rasterizer's trivial reject); a flat-shaded mesh, or one with its own normals,
+  gets one vertex per face corner carrying that corner's normal
+  (:func:`jaxgfx.geometry.corner_normals`, the rule the tracers use too).
 
 The topology (how many vertices, which faces) depends only on static fields, so it is numpy;
 the positions are JAX expressions of the scene's leaves, so gradients reach sphere centres and
@@ -77,13 +80,27 @@ def _plane(scene: Scene, o: Plane):
 def _mesh(o: Mesh):
     # Mesh faces are an array leaf (traced under ``filter_jit``), so stay in jnp here.
     faces = jnp.asarray(o.faces, jnp.int32)
-    return o.vertices, (lambda: _mesh_normals(o.vertices, faces)), faces
+    if o.shading == "smooth" and o.normals is None:
+        return o.vertices, (lambda: _mesh_normals(o.vertices, faces)), faces
+    # Flat shading, or normals of the mesh's own, differ per face corner: give every corner its
+    # own vertex. The positions are gathered, so corners shared in the mesh stay bit-identical
+    # and the fill rule keeps it watertight; gradients still reach ``o.vertices``.
+    n_faces = int(faces.shape[0])
+    corners = np.arange(3 * n_faces, dtype=np.int32).reshape(n_faces, 3)
+    return (o.vertices[faces].reshape(-1, 3),
+            (lambda: _corner_normals(o).reshape(-1, 3)), corners)
 
 
 def _mesh_normals(vertices, faces):
     from .geometry.mesh import vertex_normals
 
     return vertex_normals(vertices, faces).astype(vertices.dtype)
+
+
+def _corner_normals(o: Mesh):
+    from .world import mesh_corner_normals
+
+    return mesh_corner_normals(o).astype(o.vertices.dtype)
 
 
 def _pieces(scene: Scene):
