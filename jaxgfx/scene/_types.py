@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .. import transforms as T
+from .._core.lights import AbstractLight, AmbientLight, DirectionalLight, PointLight
 
 __all__ = [
     "RenderSettings",
@@ -23,6 +24,7 @@ __all__ = [
     "PointLight",
     "DirectionalLight",
     "AmbientLight",
+    "AbstractLight",
     "Light",
     "Material",
     "Sphere",
@@ -88,31 +90,6 @@ class Camera(eqx.Module):
         """``(rx, ry)``: film half-width and half-height at unit distance."""
         ry = jnp.tan(jnp.deg2rad(self.fov_y) / 2)
         return ry * aspect, ry
-
-
-class PointLight(eqx.Module):
-    """Isotropic point light with intensity ``color`` (W/sr in ``pathtrace``)."""
-
-    position: Float[Array, "3"]
-    color: Float[Array, "3"]
-    falloff: str = eqx.field(static=True, default="none")  # "none" | "inverse_square"
-    cast_shadows: bool = eqx.field(static=True, default=False)
-
-
-class DirectionalLight(eqx.Module):
-    """Light from infinitely far away; ``direction`` points from the light towards the scene."""
-
-    direction: Float[Array, "3"]
-    color: Float[Array, "3"]
-    cast_shadows: bool = eqx.field(static=True, default=False)
-    falloff: str = eqx.field(static=True, default="none")
-
-
-class AmbientLight(eqx.Module):
-    """Constant ambient light Ia (course Phong only)."""
-
-    color: Float[Array, "3"]
-    cast_shadows: bool = eqx.field(static=True, default=False)
 
 
 Light = Union[PointLight, DirectionalLight, AmbientLight]

@@ -1,0 +1,215 @@
+"""Ray-scene intersection for the tracers: closest hit, occlusion, the ray offset, normals.
+
+Written for one ray in the :class:`~jaxgfx._core.vec.V3` layout, and callable on arrays of
+rays (the parts that are not elementwise, the BVH walk and brute force over triangles, are
+``vmap``-ed by :func:`~jaxgfx._core.vec.lanes`). Spheres and planes are few: the loop over
+them is unrolled in Python. Triangles go through the BVH of :mod:`jaxgfx.accel` when the scene
+has one (it is built at load), else all at once. The BVH returns only the winning triangle's
+index; its ``t`` and barycentrics are then recomputed from that triangle with plain
+differentiable arithmetic, so gradients reach the geometry through ``t`` even though the
+choice of primitive is discrete.
+
+One offset rule for every secondary ray (:func:`offset`) and one rule for the near end of a
+shadow ray (:func:`occluded`): both relative to the coordinates' magnitude, with no absolute
+floor, so that a scene scaled by 1e4 does not self-intersect in float32 and one scaled by 1e-4
+is not stepped over by an offset the size of itself.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jaxtyping import Array
+
+from ..accel import bvh_closest, moller_trumbore
+from ..world import World
+from .layout import Layout
+from .vec import V3, lanes, safe_unit, sel
+
+__all__ = ["Hit", "ray_epsilon", "sphere_t", "closest_hit", "occluded", "offset", "geometric_normal",
+           "shading_normal", "facing"]
+
+
+def ray_epsilon(dtype) -> float:
+    """Relative offset of secondary rays' origins (times the coordinates' magnitude)."""
+    return 1e-9 if dtype == jnp.float64 else 1e-4
+
+
+class Hit(NamedTuple):
+    t: Array  # inf on a miss
+    obj: Array  # object id (see Layout), -1 on a miss
+    tri: Array  # triangle index for mesh hits (0 otherwise)
+    u: Array  # barycentrics of vertices 1 and 2 of that triangle (Moller-Trumbore's u, v)
+    v: Array
+
+
+def sphere_t(c: V3, r, o: V3, d: V3, t_min):
+    """Nearest root above t_min of |o + t d - c| = r (unit d), inf if none. The discriminant
+    r^2 - |oc - (oc.d) d|^2 keeps its precision for small, far spheres (Ray Tracing Gems ch. 7)
+    and the near root uses the stable form c / q."""
+    oc = o - c
+    b = oc.dot(d)
+    cc = oc.dot(oc) - r * r
+    h = oc - d.scale(b)
+    disc = r * r - h.dot(h)
+    ok = disc >= 0
+    sq = jnp.sqrt(jnp.where(ok, disc, 0.0))
+    q = -b - jnp.where(b >= 0, sq, -sq)
+    t1 = jnp.where(q == 0, 0.0, cc / jnp.where(q == 0, 1.0, q))
+    lo, hi = jnp.minimum(t1, q), jnp.maximum(t1, q)
+    t = jnp.where(lo > t_min, lo, jnp.where(hi > t_min, hi, jnp.inf))
+    return jnp.where(ok, t, jnp.inf)
+
+
+def _triangle_tuv(tri, o: V3, d: V3):
+    """Moller and Trumbore (1997) on the triangle ``tri`` (``(..., 3, 3)``) without the
+    inside tests: ``(t, u, v)``, differentiable in the vertices and the ray."""
+    v0, v1, v2 = V3.of(tri[..., 0, :]), V3.of(tri[..., 1, :]), V3.of(tri[..., 2, :])
+    e1, e2 = v1 - v0, v2 - v0
+    pvec = d.cross(e2)
+    det = e1.dot(pvec)
+    ok = det != 0
+    inv = 1.0 / jnp.where(ok, det, 1.0)  # double where: a degenerate triangle never divides by 0
+    s = o - v0
+    u = s.dot(pvec) * inv
+    q = s.cross(e1)
+    v = d.dot(q) * inv
+    t = jnp.where(ok, e2.dot(q) * inv, jnp.inf)
+    return t, u, v
+
+
+def _closest_triangle(world: World, accel, o: V3, d: V3, t_min, t_max):
+    """Index of the closest triangle hit in (t_min, t_max), or -1 (one ray, scalars)."""
+    o3, d3 = o.stack(), d.stack()
+    if accel is not None:
+        k, _ = bvh_closest(accel, o3, d3, t_min, t_max)
+        return k
+    eps = 1e-12 if o3.dtype == jnp.float64 else 1e-9
+    ts, _, _ = moller_trumbore(o3, d3, world.triangles, eps)
+    ts = jnp.where((ts > t_min) & (ts < t_max), ts, jnp.inf)
+    k = jnp.argmin(ts).astype(jnp.int32)
+    return jnp.where(jnp.isfinite(ts[k]), k, -1)
+
+
+def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *, skip: int | None = None) -> Hit:
+    """Closest hit with t in (t_min, t_max); ``d`` a unit vector. Object id ``skip`` (a sphere
+    or plane, static) is left out: a shadow ray towards a point on a convex emitter cannot be
+    blocked by that emitter."""
+    dtype = o.x.dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+    zero = jnp.zeros((), dtype)
+    best_t, best_obj, best_tri = inf, jnp.int32(-1), jnp.int32(0)
+    best_u, best_v = zero, zero
+    for k in range(lay.n_spheres):
+        if k == skip:
+            continue
+        t = sphere_t(V3.of(world.sphere_center[k]), world.sphere_radius[k], o, d, t_min)
+        take = t < best_t
+        best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(k), best_obj)
+    for k in range(lay.n_planes):
+        if lay.n_spheres + k == skip:
+            continue
+        n = V3.of(world.plane_normal[k])
+        pt = V3.of(world.plane_point[k])
+        denom = n.dot(d)
+        ok = denom != 0
+        t = (pt - o).dot(n) / jnp.where(ok, denom, 1.0)
+        good = ok & (t > t_min)
+        if lay.plane_bounded[k]:
+            rel = o + d.scale(jnp.where(good, t, 0.0)) - pt
+            tan = V3.of(world.plane_tangent[k])
+            u, v = rel.dot(tan), rel.dot(n.cross(tan))
+            size = world.plane_size[k]
+            good = good & (jnp.abs(u) <= size) & (jnp.abs(v) <= size)
+        t = jnp.where(good, t, inf)
+        take = t < best_t
+        best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(lay.n_spheres + k), best_obj)
+    if lay.mesh_ranges:
+        t_cap = jnp.minimum(best_t, t_max)
+        k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7]),
+                  *o, *d, jnp.asarray(t_min, dtype), t_cap)
+        found = k >= 0
+        k = jnp.maximum(k, 0).astype(jnp.int32)
+        # The search chose the triangle; t, u, v are recomputed from it (differentiable, and
+        # free of the edge tests that could disagree with the search's by rounding).
+        t, u, v = _triangle_tuv(world.triangles[k], o, d)
+        t = jnp.where(found, t, inf)
+        mesh_obj = jnp.int32(lay.first_mesh)
+        for j, (start, _) in enumerate(lay.mesh_ranges[1:], start=1):
+            mesh_obj = jnp.where(k >= start, jnp.int32(lay.first_mesh + j), mesh_obj)
+        take = t < best_t
+        best_t = jnp.where(take, t, best_t)
+        best_obj = jnp.where(take, mesh_obj, best_obj)
+        best_tri = jnp.where(take, k, best_tri)
+        best_u, best_v = jnp.where(take, u, best_u), jnp.where(take, v, best_v)
+    hit = best_t < t_max
+    return Hit(jnp.where(hit, best_t, inf), jnp.where(hit, best_obj, -1), best_tri, best_u, best_v)
+
+
+def offset(p: V3, n: V3) -> V3:
+    """A secondary ray's origin: ``p`` moved off the surface along the unit normal ``n`` (on
+    the side the ray leaves to), by :func:`ray_epsilon` times the coordinates' magnitude
+    (relative, no absolute floor: see the module docstring)."""
+    scale = jnp.maximum(p.abs_max(), jnp.finfo(p.x.dtype).tiny)
+    return p + n.scale(ray_epsilon(p.x.dtype) * scale)
+
+
+def occluded(lay: Layout, world: World, accel, o: V3, d: V3, dist, *, skip: int | None = None):
+    """Whether anything lies between ``o`` (already offset) and ``o + dist d`` (unit ``d``),
+    both ends excluded. The near end is relative to the origin's magnitude, like
+    :func:`offset` (an absolute 1e-4 would be the size of a whole scene scaled by 1e-4); the far
+    end stops short of the light's own surface by 10 epsilons of the distance, more than the
+    rounding of a point sampled on it."""
+    eps = ray_epsilon(o.x.dtype)
+    t_min = eps * jnp.maximum(o.abs_max(), jnp.finfo(o.x.dtype).tiny)
+    return closest_hit(lay, world, accel, o, d, t_min, dist * (1 - 10 * eps), skip=skip).obj >= 0
+
+
+def geometric_normal(lay: Layout, world: World, h: Hit, p: V3) -> V3:
+    """Unit geometric normal at the hit point ``p`` of object ``h.obj`` (not yet faced); for
+    triangles the face normal ``(v1 - v0) x (v2 - v0)``, normalised."""
+    dtype = p.x.dtype
+    n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
+    if lay.n_spheres:
+        # The hit sphere's centre first (selects of scalars), then one normalisation: the
+        # code is that of one sphere whatever their number (each SoA component is its own
+        # fused loop, so this chain is compiled and run once per component).
+        c = V3.of(world.sphere_center[0])
+        for k in range(1, lay.n_spheres):
+            c = sel(h.obj == k, V3.of(world.sphere_center[k]), c)
+        # (p - c) / |p - c|, not (p - c) / r: p carries the rounding of o + t d, and a normal of
+        # length |p - c| / r != 1 gives the next direction that length too, which the unit-d
+        # intersection turns into a hit point off the sphere again: over hundreds of bounces
+        # inside a closed sphere the error grows (|d| drifted to 0.94 in 400 bounces) until
+        # an origin lands outside and the path escapes (tests/test_stability.py, albedo 0.999).
+        n = sel((h.obj >= 0) & (h.obj < lay.n_spheres), safe_unit(p - c), n)
+    for k in range(lay.n_planes):
+        n = sel(h.obj == lay.n_spheres + k, V3.of(world.plane_normal[k]), n)
+    if lay.mesh_ranges:
+        tri = world.triangles[h.tri]
+        v0, v1, v2 = V3.of(tri[..., 0, :]), V3.of(tri[..., 1, :]), V3.of(tri[..., 2, :])
+        nm = safe_unit((v1 - v0).cross(v2 - v0))
+        n = sel(h.obj >= lay.first_mesh, nm, n)
+    return n
+
+
+def shading_normal(lay: Layout, world: World, h: Hit, ng: V3) -> V3:
+    """The normal the BSDF sees (not yet faced): on triangles the corners' shading normals
+    (``world.triangle_normals``, resolved from each mesh's ``shading``) interpolated with the
+    hit's barycentrics, ``normalize((1-u-v) N0 + u N1 + v N2)``; elsewhere ``ng``."""
+    normals = getattr(world, "triangle_normals", None)
+    if not lay.mesh_ranges or normals is None:
+        return ng
+    nc = normals[h.tri]
+    w0 = 1.0 - h.u - h.v
+    ns = V3.of(nc[..., 0, :]).scale(w0) + V3.of(nc[..., 1, :]).scale(h.u) + V3.of(nc[..., 2, :]).scale(h.v)
+    ns = safe_unit(ns)
+    # A degenerate interpolation (opposite corner normals) falls back to the face normal.
+    ok = ns.dot(ns) > 0
+    return sel((h.obj >= lay.first_mesh) & ok, ns, ng)
+
+
+def facing(n: V3, d: V3) -> V3:
+    """Two-sided surfaces: ``n`` flipped to face against the incoming direction ``d``."""
+    return sel(n.dot(d) > 0, -n, n)
