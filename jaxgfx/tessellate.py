@@ -33,7 +33,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .scene._types import Mesh, Plane, Scene, Sphere
 
-__all__ = ["scene_triangles", "scene_normals", "sphere_level", "UNBOUNDED_PLANE_SCALE"]
+__all__ = ["scene_triangles", "scene_normals", "face_objects", "sphere_level", "UNBOUNDED_PLANE_SCALE"]
 
 UNBOUNDED_PLANE_SCALE = 2.0  # half-size of an unbounded plane's square, in units of camera.far
 
@@ -181,3 +181,11 @@ def scene_triangles(
         jnp.concatenate(faces),
         jnp.asarray(np.concatenate(materials)),
     )
+
+
+def face_objects(scene: Scene) -> np.ndarray:
+    """``(F,)`` int32: the index into ``scene.objects`` of each face of :func:`scene_triangles`
+    (static: it depends only on the scene's structure). Maps a fragment's ``tri_id`` to the
+    object it belongs to, e.g. for picking or for finding object edges in an image."""
+    counts = [int(f.shape[0]) for _, _, _, f in _pieces(scene)]
+    return np.repeat(np.arange(len(counts), dtype=np.int32), counts)
