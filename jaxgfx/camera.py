@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._safe import safe_normalize
+from ._core.rays import camera_basis, camera_ray
 from .scene._types import Camera
 
 __all__ = ["pixel_centers_ndc", "film_points", "camera_rays", "sample_offsets", "ray_at"]
@@ -50,15 +50,9 @@ def camera_rays(
     ndc = pixel_centers_ndc(height, width, dtype)
     if jitter is not None:
         ndc = ndc + jitter * jnp.asarray([2.0 / width, -2.0 / height], dtype)
-    # The direction is the film point relative to the aperture, built in camera space and
-    # rotated: forming P and subtracting A would cancel the low bits of P - A when the camera is
-    # far from the origin (at |A| = 4.5e4, ulp = 4e-3 in float32).
-    rx, ry = camera.half_extents(width / height)
-    rot = camera.world_to_camera()[:3, :3]  # rows: right, up, back
-    local = jnp.stack([ndc[..., 0] * rx, ndc[..., 1] * ry, -jnp.ones_like(ndc[..., 0])], axis=-1)
-    d = safe_normalize(local @ rot)
-    o = jnp.broadcast_to(camera.position, d.shape)
-    return o, d
+    _, d = camera_ray(camera_basis(camera, width, height), ndc[..., 0], ndc[..., 1])
+    d = d.stack()
+    return jnp.broadcast_to(camera.position, d.shape), d
 
 
 def sample_offsets(

@@ -30,8 +30,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from . import pathtrace as PT
 from . import sampling as S
+from ._core.bsdf import scatter
+from ._core.vec import zero3
+from .pathtrace._kernel import Kernel, Path, add_pairs, next_event, start
+from .pathtrace._plan import plan
 from .scene._types import Scene
 from .world import flatten
 
@@ -93,11 +96,10 @@ def render_distribution(
 
 def _levels(scene: Scene, key, branching: int, depth: int):
     sc = scene.replace_render(estimator="nee", max_depth=depth)
-    sp = PT.plan(sc)
+    sp = plan(sc)
     world = flatten(sc)
-    kernel = PT._Kernel(sp, sc, world)
+    kernel = Kernel(sp, sc, world)
     dtype = sc.dtype
-    cam = PT._camera_setup(sc, sp)
     pixels = sp.height * sp.width
     seeds = S.sample_seeds(key, jnp.arange(sp.spp, dtype=jnp.uint32))
 
@@ -110,7 +112,7 @@ def _levels(scene: Scene, key, branching: int, depth: int):
         u = S.sample_pad("independent", stream=stream, pixel_seed=jnp.uint32(0), sample_index=s,
                          spp=sp.spp, pad=0, dtype=dtype)
         row, col = (p // sp.width).astype(dtype), (p % sp.width).astype(dtype)
-        return PT._start(*PT._camera_ray(cam, sp, row, col, u[0], u[1])), stream
+        return start(*kernel.camera_ray(row, col, u[0], u[1])), stream
 
     paths, streams = jax.vmap(camera)(s_idx, pix)
     total = jnp.zeros((sp.spp * pixels, 3), dtype)
@@ -129,16 +131,16 @@ def _levels(scene: Scene, key, branching: int, depth: int):
             if last:
                 return rad, None, None
             d = st.direction
-            n = PT._sel(ng.dot(d) > 0, -ng, ng)
+            n, ngf = kernel.frame(h, ng, d)
             if sp.nee_lights:
-                pairs = PT._next_event(sp, sc, world, kernel.accel, mat, random(2 * k), p, n, -d, h.obj,
-                                       st.beta, alive)
-                rad = PT._add_pairs(rad, pairs)
+                pairs = next_event(sp, kernel.lights, world, kernel.accel, mat, random(2 * k), p, n, ngf, -d,
+                                   h.obj, st.beta, alive)
+                rad = add_pairs(rad, pairs)
             children, child_streams = [], []
             for j in range(branching):
-                sc_j = PT._scatter(sp.estimator, sp.terms, mat, random(2 * k - 1, j), p, n, ng, d)
+                sc_j = scatter(sp.estimator, sp.terms, mat, random(2 * k - 1, j), p, n, ng, d)
                 beta = st.beta.times(sc_j.weight).scale(1.0 / branching)
-                children.append(PT._Path(sc_j.origin, sc_j.direction, beta, PT._zero3(dtype), alive & sc_j.ok,
+                children.append(Path(sc_j.origin, sc_j.direction, beta, zero3(dtype), alive & sc_j.ok,
                                          sc_j.pdf, sc_j.delta, p, h.obj))
                 child_streams.append(S.hash_combine(stream, jnp.uint32(1000 + j)))
             kids = jax.tree.map(lambda *xs: jnp.stack(xs), *children)

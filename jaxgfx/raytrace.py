@@ -20,11 +20,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._safe import safe_normalize
+from ._core.intersect import closest_hit, facing, geometric_normal, occluded, offset, shading_normal
+from ._core.layout import layout, material_index
+from ._core.vec import V3, sel
 from .camera import camera_rays, sample_offsets
-from .intersect import closest_hit, occluded, ray_epsilon
-from .scene._types import AmbientLight, DirectionalLight, PointLight, Scene
-from .shading import face_forward, phong, reflect, refract
+from .scene._types import Scene
+from .shading import phong, reflect, refract
 from .world import World, flatten, scene_terms
 
 __all__ = ["render_raytrace", "trace_ray", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
@@ -50,40 +51,27 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
     return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
 
 
-def _offset(p: Array, n: Array) -> Array:
-    """Move a secondary ray's origin off the surface along ``n``, scaled to the coordinates'
-    magnitude (relative, with no absolute floor): a scene scaled by 1e4 does not self-intersect
-    in float32, and one scaled by 1e-4 is not stepped over by an offset the size of itself."""
-    scale = jnp.maximum(jnp.max(jnp.abs(p)), jnp.finfo(p.dtype).tiny)
-    return p + n * (ray_epsilon(p.dtype) * scale)
-
-
-def _local(scene: Scene, world: World, p, n, v, mat):
-    """Phong colour with shadow rays for the lights that cast shadows."""
+def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat):
+    """Phong colour with shadow rays for the lights that cast shadows (``n``, ``v`` arrays,
+    ``p`` and the faced geometric normal ``ngf`` in the core's layout)."""
     vis = []
-    p_off = _offset(p, n)
+    p_off = offset(p, ngf)
     for light in scene.lights:
-        if isinstance(light, AmbientLight) or not light.cast_shadows:
+        if light.ambient() is not None or not light.cast_shadows:
             vis.append(None)
             continue
-        if isinstance(light, PointLight):
-            to_light = light.position - p_off
-            dist = jnp.linalg.norm(to_light)
-            wi = safe_normalize(to_light)
-        elif isinstance(light, DirectionalLight):
-            wi, dist = -light.direction, jnp.inf
-        else:  # pragma: no cover
-            raise TypeError(type(light))
-        blocked = occluded(world, scene.accel, p_off, wi, dist)
+        wi, dist, _ = light.incidence(p_off)
+        blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
         # A surface facing away from the light is dark anyway; skipping the ray does not change
         # the image, but the shadow ray must start on the lit side to avoid self-shadowing.
-        vis.append(jnp.where(blocked, 0.0, 1.0).astype(p.dtype))
-    return phong(mat, p, n, v, scene.lights, visibility=vis)
+        vis.append(jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype))
+    return phong(mat, p.stack(), n, v, scene.lights, visibility=vis)
 
 
 def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, "3"]) -> Float[Array, "3"]:
     """Whitted radiance along one camera ray (unbatched; ``vmap`` over rays)."""
     dtype = o.dtype
+    lay = layout(scene)
     steps, _ = tree_steps(scene)
     depth_limit = _depth(scene)
     terms = world.materials.terms
@@ -102,21 +90,25 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         top = jnp.maximum(sp - 1, 0)
         ro, rd, w, dep = so[top], sd[top], sw[top], sdep[top]
         sp = jnp.where(active, sp - 1, sp)
-        hit = closest_hit(world, scene.accel, ro, rd, t_min=0.0)
+        o3, d3 = V3.of(ro), V3.of(rd)
+        hit = closest_hit(lay, world, scene.accel, o3, d3, 0.0, jnp.inf)
+        found = hit.obj >= 0
         # Double where: on a miss t = inf, and ro + inf * rd would put inf * 0 = nan in gradients.
-        p = ro + jnp.where(hit.hit, hit.t, 0.0) * rd
+        p = o3 + d3.scale(jnp.where(found, hit.t, 0.0))
+        ng = geometric_normal(lay, world, hit, p)
+        ngf = facing(ng, d3)
+        n = facing(shading_normal(lay, world, hit, ng), d3).stack()
         v = -rd
-        n = face_forward(hit.normal, v)
-        mat = world.materials.at(hit.material)
-        local = _local(scene, world, p, n, v, mat)
-        colour = jnp.where(hit.hit, local, background)
+        mat = world.materials.at(material_index(lay, hit.obj))
+        local = _local(scene, lay, world, p, n, v, ngf, mat)
+        colour = jnp.where(found, local, background)
         acc = acc + jnp.where(active, w * colour, 0.0)
-        can_branch = active & hit.hit & (dep < depth_limit)
+        can_branch = active & found & (dep < depth_limit)
         if "mirror" in terms:
             wm = w * mat.mirror
             push = can_branch & jnp.any(wm > 0)
             rdir = reflect(v, n)
-            so = so.at[sp].set(jnp.where(push, _offset(p, n), so[sp]))
+            so = so.at[sp].set(jnp.where(push, offset(p, ngf).stack(), so[sp]))
             sd = sd.at[sp].set(jnp.where(push, rdir, sd[sp]))
             sw = sw.at[sp].set(jnp.where(push, wm, sw[sp]))
             sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
@@ -124,11 +116,11 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         if "transmission" in terms:
             wt = w * mat.transmission
             push = can_branch & jnp.any(wt > 0)
-            entering = jnp.dot(hit.normal, rd) < 0
+            entering = ng.dot(d3) < 0
             eta = jnp.where(entering, 1.0 / mat.ior, mat.ior)
             tdir, _ = refract(rd, n, eta)
-            side = jnp.where(jnp.dot(tdir, n) < 0, -n, n)
-            so = so.at[sp].set(jnp.where(push, _offset(p, side), so[sp]))
+            side = sel(V3.of(tdir).dot(ngf) < 0, -ngf, ngf)
+            so = so.at[sp].set(jnp.where(push, offset(p, side).stack(), so[sp]))
             sd = sd.at[sp].set(jnp.where(push, tdir, sd[sp]))
             sw = sw.at[sp].set(jnp.where(push, wt, sw[sp]))
             sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))

@@ -16,8 +16,9 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._safe import axis_sum, safe_div, safe_normalize, safe_pow
-from .scene._types import AmbientLight, DirectionalLight, Material, PointLight
+from ._core.vec import V3
+from ._safe import axis_sum, safe_normalize, safe_pow
+from .scene._types import Material
 
 __all__ = [
     "reflect",
@@ -67,30 +68,19 @@ def face_forward(n: Vec, v: Vec) -> Vec:
 
 def ambient_intensity(lights: Sequence, dtype=jnp.float32) -> Float[Array, "3"]:
     """Ia: the sum of ambient lights' colours, (1, 1, 1) when the scene has none."""
-    amb = [lt.color for lt in lights if isinstance(lt, AmbientLight)]
+    amb = [lt.ambient() for lt in lights if lt.ambient() is not None]
     if not amb:
         return jnp.ones(3, dtype)
     return sum(amb[1:], amb[0])
 
 
 def light_direction(light, p: Vec) -> tuple[Vec, Float[Array, "..."], Float[Array, "..."]]:
-    """``(wi, distance, atten)`` from surface points ``p`` to a point or directional light."""
-    if isinstance(light, PointLight):
-        to_light = light.position - p
-        dist = jnp.sqrt(jnp.maximum(_dot(to_light, to_light), 0.0))
-        wi = safe_normalize(to_light)
-        if light.falloff == "inverse_square":
-            # A light exactly on the surface has infinite irradiance; clamp to the largest float
-            # rather than produce inf * 0 = nan further down.
-            atten = jnp.minimum(safe_div(1.0, dist * dist, fallback=jnp.inf), jnp.finfo(p.dtype).max)
-        else:
-            atten = jnp.ones_like(dist)
-        return wi, dist, atten
-    if isinstance(light, DirectionalLight):
-        wi = jnp.broadcast_to(-light.direction, p.shape)
-        ones = jnp.ones(p.shape[:-1], p.dtype)
-        return wi, jnp.full(p.shape[:-1], jnp.inf, p.dtype), ones
-    raise TypeError(f"light_direction: not a point or directional light: {type(light).__name__}")
+    """``(wi, distance, atten)`` from surface points ``p`` to ``light``: the light's own
+    ``incidence`` (:mod:`jaxgfx._core.lights`), broadcast to the points."""
+    wi, dist, atten = light.incidence(V3.of(p))
+    shape = p.shape[:-1]
+    return (jnp.broadcast_to(wi.stack(), p.shape), jnp.broadcast_to(dist, shape).astype(p.dtype),
+            jnp.broadcast_to(atten, shape).astype(p.dtype))
 
 
 def phong_terms(
@@ -135,7 +125,7 @@ def phong(
     if "ambient" in mat.terms:
         out = out + mat.ambient * ambient_intensity(lights, dtype)
     for k, light in enumerate(lights):
-        if isinstance(light, AmbientLight):
+        if light.ambient() is not None:
             continue
         wi, _, atten = light_direction(light, p)
         diffuse, specular = phong_terms(mat, n, v, wi)

@@ -230,8 +230,8 @@ class MeshEmitter(AbstractLight):
     """An emissive mesh: a triangle chosen in proportion to its area (a CDF over the areas),
     then a point uniform on it, so the whole mesh is sampled uniformly by area."""
 
-    triangles: Float[Array, "T 3 3"]
-    cdf: Float[Array, "T"]  # cumulative area fractions, last entry 1
+    triangles: Float[Array, "tris 3 3"]
+    cdf: Float[Array, " tris"]  # cumulative area fractions, last entry 1
     area: Float[Array, ""]
     radiance: Float[Array, "3"]
     obj: int = eqx.field(static=True)
