@@ -60,7 +60,11 @@ from .transforms import (
     viewport as viewport,
 )
 
+# The one place the version is written: pyproject.toml reads it from here (tool.setuptools.dynamic).
 __version__ = "0.1.0"
+
+# Submodules that load on first attribute access (``jaxgfx.io.read_image``).
+_LAZY_MODULES = ("io",)
 
 
 _LAZY = {
@@ -98,8 +102,12 @@ def __getattr__(name: str):
         # Cache it: importing submodule `fit` rebinds `jaxgfx.fit` to the module otherwise.
         globals()[name] = value
         return value
+    if name in _LAZY_MODULES:
+        import importlib
+
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'jaxgfx' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_LAZY_MODULES))
