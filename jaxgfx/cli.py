@@ -21,12 +21,32 @@ BENCHES = ("raytrace", "raster", "soft", "shadows", "pathtrace", "geometry", "gr
 
 def _save_png(path: str, img) -> None:
     """Linear radiance to an sRGB-encoded 8-bit PNG (the .npy keeps the linear values)."""
-    import numpy as np
-    from skimage import io
+    from .io import write_image
 
-    x = np.clip(np.asarray(img, np.float64), 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    io.imsave(path, (srgb * 255 + 0.5).astype(np.uint8), check_contrast=False)
+    write_image(path, img)
+
+
+def _check_output(args: argparse.Namespace) -> str | None:
+    """The image path to write, with its format and options checked before any rendering."""
+    from .io import IMAGE_FORMATS
+
+    out = args.output or ("out.png" if not args.npy else None)
+    if out is None:
+        return None
+    suffix = Path(out).suffix.lower()
+    if suffix not in IMAGE_FORMATS:
+        raise ValueError(f"-o {out}: unknown image format {suffix or '(no extension)'!r}; "
+                         f"supported: {', '.join(IMAGE_FORMATS)}")
+    if suffix in (".exr", ".npy") and (args.exposure != 0.0 or args.tonemap != "clip"):
+        raise ValueError(f"--exposure/--tonemap: {suffix} keeps linear radiance as rendered; "
+                         "they apply to .png and .jpg only")
+    if args.npy and Path(args.npy).suffix.lower() != ".npy":
+        raise ValueError(f"--npy {args.npy}: expected a file name ending in .npy")
+    if suffix == ".exr":
+        from .io import _openexr
+
+        _openexr()  # a missing extra is reported now, not after a long render
+    return out
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -42,8 +62,9 @@ def _render(args: argparse.Namespace) -> int:
             overrides["render"][key] = v
     src = args.scene or "default"
     try:
+        out = _check_output(args)
         scene = load_scene(src, overrides=overrides)
-    except SceneError as e:
+    except (SceneError, ValueError, ModuleNotFoundError) as e:
         print(f"jaxgfx render: {e}", file=sys.stderr)
         return 2
     r = scene.render
@@ -73,9 +94,10 @@ def _render(args: argparse.Namespace) -> int:
     img = np.asarray(img, np.float32)
     if not np.all(np.isfinite(img)):
         print("jaxgfx render: warning: the image has NaN or inf pixels", file=sys.stderr)
-    out = args.output or ("out.png" if not args.npy else None)
     if out:
-        _save_png(out, img)
+        from .io import write_image
+
+        write_image(out, img, exposure=args.exposure, tonemap=args.tonemap)
         print(f"wrote {out}")
     if args.npy:
         np.save(args.npy, img)
@@ -132,11 +154,20 @@ def main(argv: list[str] | None = None) -> int:
         return _delegate("jaxgfx.report", argv[1:])
 
     parser = argparse.ArgumentParser(prog="jaxgfx", description="JAX graphics course kit")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"jaxgfx {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("render", help="render a scene file or built-in scene")
     p.add_argument("scene", nargs="?", help="scene file (.toml/.json) or built-in name (default: default)")
-    p.add_argument("-o", "--output", help="PNG to write (sRGB); default out.png unless --npy is given")
+    p.add_argument("-o", "--output",
+                   help="image to write: .png/.jpg (sRGB 8-bit), .exr (linear float), .npy (linear "
+                        "float32); default out.png unless --npy is given")
     p.add_argument("--npy", help="write the linear float32 image as .npy")
+    p.add_argument("--exposure", type=float, default=0.0,
+                   help="PNG/JPEG: scale by 2**EXPOSURE (stops) before the tone map (default 0)")
+    p.add_argument("--tonemap", choices=("clip", "reinhard", "aces"), default="clip",
+                   help="PNG/JPEG: clip (default), reinhard (Reinhard et al. 2002) or aces (Narkowicz)")
     p.add_argument("--method", choices=("raster", "soft", "raytrace", "pathtrace"))
     p.add_argument("--spp", type=int)
     p.add_argument("--width", type=int)

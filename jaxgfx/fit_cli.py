@@ -4,8 +4,9 @@ Prints the fitted values as ONE JSON object on stdout (``{"materials.ball.diffus
 progress and diagnostics go to stderr. ``-o fitted.toml`` / ``-o fitted.json`` writes the fitted
 scene in the scene file format.
 
-TARGET is a ``.npy`` array of linear radiance ``(H, W, 3)``, or a ``.png`` (8- or 16-bit sRGB,
-decoded to linear with the sRGB EOTF; an alpha channel is dropped).
+TARGET is any image :func:`jaxgfx.io.read_image` reads: a ``.npy`` array or ``.exr`` of linear
+radiance ``(H, W, 3)``, or a ``.png``/``.jpg`` (8- or 16-bit sRGB, decoded to linear with the sRGB
+EOTF); an alpha channel is dropped.
 
 Exit status: 0 when the fit converged, 1 when it stopped for another reason (the values are still
 printed, the reason goes to stderr), 2 for bad input.
@@ -26,31 +27,14 @@ __all__ = ["main", "read_target", "write_scene", "to_toml"]
 
 
 def read_target(path: str) -> np.ndarray:
-    """Linear float radiance ``(H, W, 3)`` from a ``.npy`` (as stored) or ``.png`` (sRGB) file."""
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix not in (".npy", ".png"):
-        raise ValueError(f"TARGET: expected a .npy (linear) or .png (sRGB) file, got {path!r}")
-    if not p.exists():
-        raise ValueError(f"TARGET: no file {path!r}")
-    if suffix == ".npy":
-        img = np.load(p)
-        if not np.issubdtype(img.dtype, np.floating):
-            raise ValueError(f"TARGET: {path!r} holds {img.dtype}; a .npy target must be linear float radiance")
-    else:
-        from skimage import io
+    """Linear float radiance ``(H, W, 3)`` through :func:`jaxgfx.io.read_image` (alpha dropped)."""
+    from .io import read_image
 
-        from .fit import srgb_to_linear
-
-        raw = io.imread(p)
-        if raw.ndim == 2:
-            raise ValueError(f"TARGET: {path!r} is a grey-level PNG; give an RGB image")
-        if raw.dtype == np.uint16:
-            raw = raw.astype(np.float64) / 65535.0
-        img = srgb_to_linear(raw)
-    if img.ndim == 3 and img.shape[2] == 4:
-        img = img[..., :3]
-    return np.asarray(img)
+    try:
+        img = read_image(path)
+    except (ValueError, ModuleNotFoundError) as e:
+        raise ValueError(f"TARGET: {e}") from None
+    return img[..., :3]
 
 
 def _key(k: str) -> str:
@@ -147,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         description="Fit scene parameters so that the rendered image matches TARGET. "
                     "Prints the fitted values as one JSON object on stdout.")
     parser.add_argument("scene", help="scene file (.toml/.json) or built-in scene name")
-    parser.add_argument("target", help="target image: .npy (linear float) or .png (sRGB)")
+    parser.add_argument("target", help="target image: .npy or .exr (linear float), .png or .jpg (sRGB)")
     parser.add_argument("--param", action="append", required=True, metavar="PATH[=START]",
                         help="key path to fit, e.g. materials.ball.diffuse or 'lights[0].position=[1,2,3]' "
                              "(repeat for several)")

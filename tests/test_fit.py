@@ -284,8 +284,8 @@ def test_png_target_is_decoded_with_the_srgb_eotf(tmp_path):
     img = read_target(str(tmp_path / "t.png"))
     assert img.shape == (4, 5, 3)  # alpha dropped
     np.testing.assert_allclose(img[..., 0], ((128 / 255 + 0.055) / 1.055) ** 2.4)
-    with pytest.raises(ValueError, match=r"\.npy \(linear\) or \.png"):
-        read_target(str(tmp_path / "t.exr"))
+    with pytest.raises(ValueError, match=r"TARGET: .*supported: \.png, \.jpg, \.jpeg, \.exr, \.npy"):
+        read_target(str(tmp_path / "t.tiff"))
 
 
 # --- Pose from a silhouette (soft), albedo through the path tracer ---------------------------------

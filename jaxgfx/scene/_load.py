@@ -238,13 +238,13 @@ def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
         full = Path(p) if Path(p).is_absolute() or base_dir is None else base_dir / p
         if not full.is_file():
             raise SceneError(f"{path}.path", f"file not found: {full}")
-        from ..geometry.obj import read_obj
+        from ..io import read_mesh
 
-        try:
-            v, f = read_obj(full)
-        except ValueError as e:
+        try:  # the extension chooses the reader (.obj, .ply, .stl, .gltf, .glb)
+            mesh = read_mesh(full)
+        except (ValueError, ModuleNotFoundError) as e:
             raise SceneError(f"{path}.path", str(e)) from None
-        return np.asarray(v, np.float64), np.asarray(f, np.int64)
+        return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
     for k in ("vertices", "faces"):
         if k not in d:
             raise SceneError(f"{path}.{k}", "missing required key (a mesh needs path, or vertices and faces)")
