@@ -261,11 +261,11 @@ class MeshData(NamedTuple):
 
     vertices: np.ndarray
     faces: np.ndarray
-    normals: np.ndarray | None = None
-    uvs: np.ndarray | None = None
-    material: dict = {}
-    materials: dict = {}
-    face_materials: np.ndarray | None = None
+    normals: np.ndarray | None
+    uvs: np.ndarray | None
+    material: dict
+    materials: dict
+    face_materials: np.ndarray | None
 
 
 def read_mesh(path: str | os.PathLike) -> MeshData:
