@@ -1,8 +1,12 @@
-"""The ``jaxgfx`` command line: render, info, bench, grade, fit, report.
+"""The ``jaxgfx`` command line: render, info, bench, grade, fit, report, cache.
 
 Subcommands that belong to a part of the library are implemented beside it and only wired here
 (``jaxgfx.bench.<name>.main``, ``jaxgfx.grading.cli.main``, ``jaxgfx.fit_cli.main``,
-``jaxgfx.report.main``), so that this file stays a table of contents.
+``jaxgfx.report.main``, ``jaxgfx._cache.main``), so that this file stays a table of contents.
+
+``render`` and ``fit`` keep compiled programs in jaxgfx's persistent compilation cache
+(``jaxgfx._cache``). ``bench`` and ``report`` measure the compiler and ``grade`` runs untrusted
+code, so they run without it unless ``JAXGFX_CACHE`` says otherwise.
 """
 
 from __future__ import annotations
@@ -10,13 +14,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 __all__ = ["main"]
 
-BENCHES = ("raytrace", "raster", "soft", "shadows", "pathtrace", "geometry", "grade", "fit")
+BENCHES = ("raytrace", "raster", "soft", "shadows", "pathtrace", "geometry", "grade", "fit", "compile")
 
 
 def _save_png(path: str, img) -> None:
@@ -118,6 +123,16 @@ def _delegate(module: str, argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("render", "fit"):
+        from . import _cache
+
+        try:
+            _cache.enable()
+        except ValueError as e:  # a bad JAXGFX_CACHE_MAX_MB
+            print(f"jaxgfx: {e}", file=sys.stderr)
+            return 2
+    elif argv and argv[0] in ("bench", "report", "grade"):
+        os.environ.setdefault("JAXGFX_CACHE", "0")
     # Subcommands with their own parsers get the rest of the line untouched.
     if argv and argv[0] == "bench":
         if len(argv) < 2 or argv[1] not in BENCHES:
@@ -130,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         return _delegate("jaxgfx.fit_cli", argv[1:])
     if argv and argv[0] == "report":
         return _delegate("jaxgfx.report", argv[1:])
+    if argv and argv[0] == "cache":
+        return _delegate("jaxgfx._cache", argv[1:])
 
     parser = argparse.ArgumentParser(prog="jaxgfx", description="JAX graphics course kit")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -148,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_info)
     for name, hlp in (("bench", "benchmarks"), ("grade", "grade exercises"), ("fit", "inverse shading"),
-                      ("report", "error-vs-time report")):
+                      ("report", "error-vs-time report"), ("cache", "compilation cache: info, clear")):
         sub.add_parser(name, help=hlp)
     args = parser.parse_args(argv)
     if args.command == "render" and args.scene and not Path(args.scene).exists():

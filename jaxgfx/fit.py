@@ -73,6 +73,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from . import _cache
 from .scene._paths import get_path, parse_path
 from .scene._types import Mesh, Scene
 
@@ -926,6 +927,7 @@ def fit(
         Jacobian is exactly zero at the start (it does not affect the image, so it cannot be fitted).
     """
     t_start = time.perf_counter()
+    _cache.enable()  # the persistent compilation cache, as render() turns it on
     if solver not in SOLVERS:
         raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
     if not isinstance(max_steps, int) or max_steps < 1:

@@ -4,6 +4,8 @@ Each method lives in its own module (``raster``, ``soft``, ``raytrace``, ``patht
 imported on first use. The dispatch is wrapped in ``eqx.filter_jit``: the scene's static fields
 (method, size, spp, which terms and lights exist) are part of the compiled program's key, its
 arrays are arguments, so re-rendering with new colours or positions does not recompile.
+The first call also turns on jaxgfx's persistent compilation cache (``jaxgfx._cache``), so a
+second process rendering the same scene loads the compiled program instead of compiling it.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import equinox as eqx
 import jax
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from . import _cache
 from .scene._types import METHODS, Scene
 
 __all__ = ["render", "render_fn"]
@@ -54,6 +57,7 @@ def render(scene: Scene, *, key: PRNGKeyArray | None = None) -> Float[Array, "H 
         raise TypeError(f"render: expected a Scene from jaxgfx.load_scene, got {type(scene).__name__}; "
                         "load a file or dict first: jaxgfx.render(jaxgfx.load_scene(path))")
     render_fn(scene.render.method)  # fail early, outside tracing, on an unknown method
+    _cache.enable()  # once per process, before the first compile; JAXGFX_CACHE=0 opts out
     if key is None:
         key = jax.random.key(scene.render.seed)
     elif isinstance(key, int):

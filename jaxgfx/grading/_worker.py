@@ -473,6 +473,10 @@ def worker_main(conn, job: dict) -> None:
         pass
     capture = _Capture(int(job.get("output_cap", 16384)))
     signal.signal(signal.SIGALRM, _on_alarm)
+    # A compilation cache entry is code that later processes run, so a submission's programs must
+    # not land where other submissions' workers or the grader read them: jaxgfx.render does not turn
+    # its cache on in a worker.
+    os.environ["JAXGFX_CACHE"] = "0"
     if job.get("fast_compile", True):
         # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations
         # (about 20% less CPU for the whole suite). Read when the backend starts, just below.

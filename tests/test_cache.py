@@ -1,0 +1,177 @@
+"""jaxgfx's persistent compilation cache (jaxgfx._cache) and ``jaxgfx cache``.
+
+The folder logic (where, LRU bound, clearing) is tested on plain files; what JAX does with the
+folder is tested in two fresh processes that share one folder and compile the same tiny programs
+at the same time, which is also the only way to see the cache from outside a process.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import pytest
+
+from jaxgfx import _cache, cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_user_configured_cache_wins():
+    # conftest.py configures JAX's cache folder for the suite, as a user may: jaxgfx keeps out.
+    user_dir = jax.config.jax_compilation_cache_dir
+    assert user_dir
+    state = _cache.enable()
+    assert state.owner == "user" and not state.enabled
+    assert jax.config.jax_compilation_cache_dir == user_dir
+    assert Path(user_dir) == state.directory
+
+
+def test_base_dir_order(monkeypatch, tmp_path):
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert _cache.base_dir({}) == tmp_path / "home" / ".cache" / "jaxgfx" / "xla"
+    assert _cache.base_dir({"XDG_CACHE_HOME": str(tmp_path / "xdg")}) == tmp_path / "xdg" / "jaxgfx" / "xla"
+    env = {"XDG_CACHE_HOME": str(tmp_path / "xdg"), "JAXGFX_CACHE_DIR": str(tmp_path / "mine")}
+    assert _cache.base_dir(env) == tmp_path / "mine"
+
+
+def test_switch_and_bound_from_environment():
+    for off in ("0", "off", "False", "no"):
+        state = _cache.plan({"JAXGFX_CACHE": off})
+        assert state.owner == "off" and not state.enabled and "JAXGFX_CACHE" in state.reason
+    with pytest.raises(ValueError, match="JAXGFX_CACHE_MAX_MB"):
+        _cache._max_bytes({"JAXGFX_CACHE_MAX_MB": "lots"})
+    with pytest.raises(ValueError, match="JAXGFX_CACHE=0"):
+        _cache._max_bytes({"JAXGFX_CACHE_MAX_MB": "0"})
+    assert _cache._max_bytes({"JAXGFX_CACHE_MAX_MB": "2"}) == 2 * 1024 * 1024
+    assert _cache._max_bytes({}) == _cache.DEFAULT_MAX_MB * 1024 * 1024
+
+
+def test_folder_name_names_the_versions():
+    import jaxlib
+
+    import jaxgfx
+
+    name = _cache.version_folder_name()
+    assert f"jaxgfx-{jaxgfx.__version__}_" in name
+    assert f"_jax-{jax.__version__}_" in name and f"_jaxlib-{jaxlib.__version__}_" in name
+    assert _cache._FOLDER_PATTERN.match(name) and "/" not in name
+
+
+def _entry(folder: Path, key: str, size: int, atime_ns: int | None):
+    (folder / f"{key}-cache").write_bytes(b"x" * size)
+    if atime_ns is not None:
+        (folder / f"{key}-atime").write_bytes(atime_ns.to_bytes(8, "little"))
+
+
+def test_tidy_evicts_least_recently_used_and_adds_missing_access_times(tmp_path):
+    # Entries a..e of 100 bytes, last used in the order given by their stamps; "c" has no
+    # access-time file (written without eviction), so its file's modification time stands in.
+    _entry(tmp_path, "a", 100, 5_000)
+    _entry(tmp_path, "b", 100, 1_000)
+    _entry(tmp_path, "c", 100, None)
+    os.utime(tmp_path / "c-cache", ns=(3_000, 3_000))
+    _entry(tmp_path, "d", 100, 4_000)
+    _entry(tmp_path, "e", 100, 2_000)
+    _cache._tidy(tmp_path, max_bytes=300)  # keeps the three most recent: a (5000), d (4000), c (3000)
+    left = sorted(p.name[:-6] for p in tmp_path.glob("*-cache"))
+    assert left == ["a", "c", "d"]
+    assert sorted(p.name[:-6] for p in tmp_path.glob("*-atime")) == ["a", "c", "d"]
+    assert int.from_bytes((tmp_path / "c-atime").read_bytes(), "little") == 3_000
+    _cache._tidy(tmp_path, max_bytes=300)  # within the bound: nothing more goes
+    assert len(list(tmp_path.glob("*-cache"))) == 3
+
+
+def test_clear_removes_only_jaxgfx_folders(tmp_path, capsys):
+    env = {"JAXGFX_CACHE_DIR": str(tmp_path)}
+    ours = [tmp_path / "jaxgfx-0.1.0_jax-0.4.30_jaxlib-0.4.30_x86_64-0123abcd",
+            tmp_path / _cache.version_folder_name()]
+    for f in ours:
+        f.mkdir()
+        _entry(f, "k", 10, 1)
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "keep.txt").write_text("mine")
+    (tmp_path / "keep.txt").write_text("mine")
+    assert _cache.version_folders(env) == sorted(ours)
+    assert sorted(_cache.clear(env)) == sorted(ours)
+    assert not any(f.exists() for f in ours)
+    assert (other / "keep.txt").exists() and (tmp_path / "keep.txt").exists()
+
+
+def test_cli_cache_info_and_clear(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("JAXGFX_CACHE_DIR", str(tmp_path))
+    folder = tmp_path / _cache.version_folder_name()
+    folder.mkdir()
+    assert cli.main(["cache", "info", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    # In the suite the user's (conftest's) folder is JAX's cache, so info reports that one.
+    assert info["directory"] == jax.config.jax_compilation_cache_dir and not info["enabled"]
+    assert info["other_version_folders"] == 1
+    assert cli.main(["cache", "clear"]) == 0
+    assert f"removed {folder}" in capsys.readouterr().out
+    assert not folder.exists()
+    monkeypatch.setenv("JAXGFX_CACHE_MAX_MB", "many")
+    assert cli.main(["cache", "info"]) == 2
+    assert "JAXGFX_CACHE_MAX_MB" in capsys.readouterr().err
+
+
+_CHILD = textwrap.dedent("""
+    import json, os, sys
+    import jax, jax.numpy as jnp
+    import jax.monitoring
+    from jaxgfx import _cache
+
+    hits = []
+    jax.monitoring.register_event_listener(
+        lambda e, **kw: hits.append(e) if e == "/jax/compilation_cache/cache_hits" else None)
+    state = _cache.enable()
+    config = {"dir": jax.config.jax_compilation_cache_dir,
+              "min_compile_s": jax.config.jax_persistent_cache_min_compile_time_secs,
+              "max_size": jax.config.jax_compilation_cache_max_size}
+    # Every program of this test must be written, however fast it compiles.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # A torn or unreadable entry must fail the test, not just warn.
+    jax.config.update("jax_raise_persistent_cache_errors", True)
+    x = jnp.arange(8.0)
+    programs = [jax.jit(lambda x, i=i: jnp.sin(x) * i + jnp.cumsum(x) ** 2) for i in range(12)]
+    first = [float(f(x).sum()) for f in programs]
+    jax.clear_caches()  # forget the compiled programs in memory: the next calls read the folder
+    programs = [jax.jit(lambda x, i=i: jnp.sin(x) * i + jnp.cumsum(x) ** 2) for i in range(12)]
+    again = [float(f(x).sum()) for f in programs]
+    _cache.main(["info", "--json"])
+    print(json.dumps({"owner": state.owner, "config": config, "hits": len(hits),
+                      "same": first == again}))
+""")
+
+
+def test_two_processes_share_one_folder(tmp_path):
+    base = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_") or k == "JAX_PLATFORMS"}
+    env.update(JAXGFX_CACHE_DIR=str(base), JAXGFX_CACHE_MAX_MB="64",
+               PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]))
+    # One process states its own compile-time threshold (kept), the other leaves it to jaxgfx.
+    env_user = dict(env, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.25")
+    procs = [subprocess.Popen([sys.executable, "-c", _CHILD], env=e, cwd=tmp_path, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for e in (env, env_user)]
+    outs = [p.communicate(timeout=240) for p in procs]
+    for p, (_out, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    results = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    infos = [json.loads("\n".join(out.strip().splitlines()[:-1])) for out, _ in outs]
+    folder = base / _cache.version_folder_name()
+    for r, info in zip(results, infos, strict=True):
+        assert r["owner"] == "jaxgfx" and r["config"]["dir"] == str(folder)
+        assert r["config"]["max_size"] == 64 * 1024 * 1024
+        # All 12 programs came back from the folder after the in-memory caches were dropped,
+        # whichever process wrote them, and computed the same numbers.
+        assert r["hits"] >= 12 and r["same"]
+        assert info["enabled"] and info["directory"] == str(folder) and info["entries"] >= 12
+    assert results[0]["config"]["min_compile_s"] == _cache.MIN_COMPILE_TIME_SECS
+    assert results[1]["config"]["min_compile_s"] == 0.25
+    entries = sorted(p.name[: -len("-cache")] for p in folder.glob("*-cache"))
+    # JAX's eviction needs an access-time file beside every entry (it fails on a missing one).
+    assert entries == sorted(p.name[: -len("-atime")] for p in folder.glob("*-atime"))
