@@ -45,6 +45,8 @@ SMALL = 64
 _JAX_CACHE_VARS = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
                    "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "JAX_COMPILATION_CACHE_MAX_SIZE",
                    "JAX_ENABLE_COMPILATION_CACHE")
+_BACKEND_EVENT = "/jax/core/compile/backend_compile_duration"
+_RETRIEVAL_EVENT = "/jax/compilation_cache/cache_retrieval_time_sec"
 _FAST_XLA = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
@@ -90,9 +92,11 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
     import jax.monitoring
 
     events: dict = {}
+    counts: dict = {}
 
     def listener(event, duration, **_):
         events[event] = events.get(event, 0.0) + duration
+        counts[event] = counts.get(event, 0) + 1
 
     jax.monitoring.register_event_duration_secs_listener(listener)
 
@@ -127,6 +131,11 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
         - before.get("/jax/core/compile/jaxpr_trace_duration", 0.0),
         "to_mlir_s": events.get("/jax/core/compile/jaxpr_to_mlir_module_duration", 0.0)
         - before.get("/jax/core/compile/jaxpr_to_mlir_module_duration", 0.0),
+        # Of the whole process: every program compiled or read from the cache.
+        "programs": counts.get(_BACKEND_EVENT, 0),
+        "backend_s": events.get(_BACKEND_EVENT, 0.0),
+        "cache_hits": counts.get(_RETRIEVAL_EVENT, 0),
+        "cache_read_s": events.get(_RETRIEVAL_EVENT, 0.0),
     }
     if count:
         import equinox as eqx
@@ -137,7 +146,7 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
         jaxpr = jax.make_jaxpr(lambda d: render_fn(scene.render.method)(*eqx.combine(d, static)))(dyn)
         out["jaxpr_equations"] = _count_eqns(jaxpr.jaxpr)
         out["stablehlo_ops"] = sum(1 for ln in lowered.as_text().splitlines() if " = " in ln)
-        out.update(hlo_counts(compiled.as_text()))
+        out.update(hlo_counts(compiled.compiled.as_text()))
     return out
 
 
