@@ -1,7 +1,7 @@
 """The ``jaxgfx`` command line: render, info, bench, grade, fit, report, cache.
 
 Subcommands that belong to a part of the library are implemented beside it and only wired here
-(``jaxgfx.bench.<name>.main``, ``jaxgfx.grading.cli.main``, ``jaxgfx.fit_cli.main``,
+(``jaxgfx.bench.<name>.main``, ``jaxgfx.grading.cli.main``, ``jaxgfx.fit.cli.main``,
 ``jaxgfx.report.main``, ``jaxgfx._cache.main``), so that this file stays a table of contents.
 
 ``render`` and ``fit`` keep compiled programs in jaxgfx's persistent compilation cache
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "grade":
         return _delegate("jaxgfx.grading.cli", argv[1:])
     if argv and argv[0] == "fit":
-        return _delegate("jaxgfx.fit_cli", argv[1:])
+        return _delegate("jaxgfx.fit.cli", argv[1:])
     if argv and argv[0] == "report":
         return _delegate("jaxgfx.report", argv[1:])
     if argv and argv[0] == "cache":

@@ -116,7 +116,7 @@ def test_solver_jacobian_matches_central_differences_float64():
 
 @pytest.mark.parametrize("loss", ["huber", "cauchy"])
 def test_robust_residuals_sum_to_rho(loss):
-    from jaxgfx.fit import _robust
+    from jaxgfx.fit._problem import _robust
 
     c = 0.1
     r = np.concatenate([np.linspace(-1, 1, 41), [0.0, 1e-9, -0.1, 0.1, 0.3]])
@@ -275,7 +275,7 @@ def test_cli_prints_one_json_object_and_writes_the_scene(ball, tmp_path, capsys)
 def test_png_target_is_decoded_with_the_srgb_eotf(tmp_path):
     from skimage import io
 
-    from jaxgfx.fit_cli import read_target
+    from jaxgfx.fit.cli import read_target
 
     rgba = np.zeros((4, 5, 4), np.uint8)
     rgba[..., 0] = 128
@@ -320,7 +320,7 @@ def test_rotation_matrix_is_rodrigues_with_finite_gradient_at_identity():
 
 
 def test_direction_map_is_smooth_at_its_start_even_at_a_pole():
-    from jaxgfx.fit import _Param
+    from jaxgfx.fit._params import _Param
 
     p = _Param("lights[0].direction", (3,), "direction")
     value = jax.jit(p.to_value)

@@ -188,7 +188,7 @@ def test_cli_checks_the_output_before_rendering(tmp_path, capsys):
 
 
 def test_fit_reads_exr_and_png_targets(tmp_path):
-    from jaxgfx.fit_cli import read_target
+    from jaxgfx.fit.cli import read_target
 
     img = np.random.default_rng(4).uniform(0, 2, (3, 4, 3)).astype(np.float32)
     write_image(tmp_path / "t.exr", img)

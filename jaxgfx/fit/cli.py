@@ -28,7 +28,7 @@ __all__ = ["main", "read_target", "write_scene", "to_toml"]
 
 def read_target(path: str) -> np.ndarray:
     """Linear float radiance ``(H, W, 3)`` through :func:`jaxgfx.io.read_image` (alpha dropped)."""
-    from .io import read_image
+    from ..io import read_image
 
     try:
         img = read_image(path)
@@ -85,7 +85,7 @@ def to_toml(d: dict) -> str:
 
 def write_scene(scene, path: str) -> None:
     """Write ``scene`` as ``.toml`` or ``.json`` (chosen by the suffix)."""
-    from .scene import scene_to_dict
+    from ..scene import scene_to_dict
 
     d = scene_to_dict(scene)
     suffix = Path(path).suffix.lower()
@@ -155,8 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     args = parser.parse_args(argv)
 
-    from .fit import fit
-    from .scene import SceneError, load_scene
+    from ..scene import SceneError, load_scene
+    from ._solvers import fit
 
     overrides: dict = {"render": {}}
     for k in ("method", "width", "height", "spp"):

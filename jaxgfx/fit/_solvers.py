@@ -1,0 +1,482 @@
+"""The solvers behind one interface, and the fit loop that drives them step by step."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+from .. import _cache
+from ..scene._types import Scene
+from ._problem import FitProblem, fit_problem
+
+SOLVERS = ("lm", "gauss_newton", "bfgs", "adam")
+# Why a fit stopped (``FitResult.stopped``).
+STOPPED = ("converged", "max_steps", "nonfinite", "failed", "interrupted")
+
+
+# --------------------------------------------------------------------------------------------
+# Solvers behind one interface: init(fn, y, args, ...) / step(...) / terminate(...), state with
+# the loss of the point that step returned.
+
+
+class _AdamState(eqx.Module):
+    y_eval: Array
+    m: Array
+    v: Array
+    t: Array
+    f: Array
+    grad: Array
+
+
+class _Adam(eqx.Module):
+    """Adam (Kingma and Ba 2015) with learning rate ``lr * decay**t``, in the optimistix solver
+    shape. ``step`` evaluates the loss at the pending point, returns that point (so the recorded
+    loss belongs to the returned parameters) and moves the pending point."""
+
+    learning_rate: float
+    decay: float = 1.0
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        z = jnp.zeros_like(y)
+        return _AdamState(y, z, z, jnp.array(0, jnp.int32), jnp.zeros((), y.dtype), z)
+
+    def step(self, fn, y, args, options, state, tags):
+        (f, aux), g = jax.value_and_grad(fn, has_aux=True)(state.y_eval, args)
+        t = state.t + 1
+        m = self.b1 * state.m + (1 - self.b1) * g
+        v = self.b2 * state.v + (1 - self.b2) * g * g
+        m_hat = m / (1 - self.b1 ** t.astype(y.dtype))
+        v_hat = v / (1 - self.b2 ** t.astype(y.dtype))
+        lr = self.learning_rate * self.decay ** (t - 1).astype(y.dtype)
+        new = state.y_eval - lr * m_hat / (jnp.sqrt(v_hat) + self.eps)
+        return state.y_eval, _AdamState(new, m, v, t, f, g), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        return jnp.array(False), optx.RESULTS.successful
+
+
+def _least_squares_fn(u, problem: FitProblem):
+    return problem.residual(u), None
+
+
+def _scalar_fn(u, problem: FitProblem):
+    r = problem.residual(u)
+    return 0.5 * jnp.sum(r * r), None
+
+
+def _make_solver(solver: str, rtol: float, atol: float, learning_rate: float, decay: float):
+    if solver == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.QR())
+    if solver == "gauss_newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.AutoLinearSolver(well_posed=None))
+    if solver == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if solver == "adam":
+        return _Adam(learning_rate=learning_rate, decay=decay)
+    raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+
+
+def _objective(solver) -> Any:
+    return _least_squares_fn if isinstance(solver, optx.AbstractLeastSquaresSolver) else _scalar_fn
+
+
+def _options(jac: str) -> dict:
+    # least squares read "jac" (how the Jacobian is built), minimisers "autodiff_mode" (how the
+    # gradient is).
+    return {"jac": jac, "autodiff_mode": jac}
+
+
+def _full_state(solver, problem, y, jac, dynamic_state):
+    """Rebuild the solver state from its arrays: the static part (jaxprs, structure) is made again
+    by ``init`` inside the trace, so a jitted step takes only arrays and is reused across fits."""
+    fn = _objective(solver)
+    f_struct, aux_struct = jax.eval_shape(lambda: fn(y, problem))
+    state = solver.init(fn, y, problem, _options(jac), f_struct, aux_struct, frozenset())
+    if dynamic_state is None:
+        return state
+    _, static = eqx.partition(state, eqx.is_array)
+    return eqx.combine(dynamic_state, static)
+
+
+def _state_loss(state) -> Array:
+    """``0.5 |r|^2`` at the point the last step returned."""
+    if isinstance(state, _AdamState):
+        return state.f
+    info = state.f_info
+    if hasattr(info, "residual"):
+        return 0.5 * jnp.sum(info.residual**2)
+    return info.f
+
+
+def _state_grad(state) -> Array | None:
+    """The minimisers' gradient at the point the last step returned (``None`` for least squares)."""
+    if isinstance(state, _AdamState):
+        return state.grad
+    info = state.f_info
+    return getattr(info, "grad", None) if not hasattr(info, "residual") else None
+
+
+@eqx.filter_jit
+def _init(solver, problem, y, jac):
+    state = _full_state(solver, problem, y, jac, None)
+    return eqx.filter(state, eqx.is_array)
+
+
+@eqx.filter_jit
+def _step(solver, problem, y, dynamic_state, jac):
+    fn = _objective(solver)
+    state = _full_state(solver, problem, y, jac, dynamic_state)
+    y_new, state, _ = solver.step(fn, y, problem, _options(jac), state, frozenset())
+    done, result = solver.terminate(fn, y_new, problem, _options(jac), state, frozenset())
+    pending = state.y_eval
+    finite = jnp.all(jnp.isfinite(y_new)) & jnp.all(jnp.isfinite(pending)) & jnp.isfinite(_state_loss(state))
+    return (y_new, eqx.filter(state, eqx.is_array), done, result._value, _state_loss(state), pending, finite,
+            _state_grad(state))
+
+
+_PROBES = 4  # random cotangents of the reverse-mode probe
+
+
+@eqx.filter_jit
+def _probe(problem: FitProblem, z, jac: str):
+    """Residual, Jacobian column norms and column finiteness at ``z`` (unscaled).
+
+    ``"fwd"``: the exact columns, one forward pass per number. ``"bwd"`` (renderers that only
+    differentiate in reverse mode, such as ``soft``): ``J^T w`` for a few Gaussian ``w``, one
+    reverse pass each; ``E[(J^T w)_j^2] = |J_j|^2``, so the mean square estimates the squared
+    column norm, and a column that is exactly zero gives exactly zero for every ``w`` (a non-zero
+    one gives zero with probability 0).
+    """
+    if jac == "fwd":
+        # The residual comes out of the same forward passes as the Jacobian (aux), not from a
+        # separate render: a path-traced render is another program to compile.
+        J, r = jax.jacfwd(lambda z: (problem.residual_z(z),) * 2, has_aux=True)(z)
+        return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
+    r, pullback = jax.vjp(problem.residual_z, z)
+    w = jax.random.normal(jax.random.key(0), (_PROBES,) + r.shape, r.dtype)
+    (JTw,) = jax.vmap(pullback)(w)
+    return r, jnp.sqrt(jnp.mean(JTw * JTw, axis=0)), jnp.all(jnp.isfinite(JTw), axis=0)
+
+
+def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
+    try:
+        return jax.device_get(_probe(problem, z, jac))
+    except TypeError as e:
+        if "custom_vjp" not in str(e) or jac != "fwd":
+            raise
+        method = problem.scene.render.method
+        raise ValueError(
+            f"solver: the {method!r} renderer differentiates only in reverse mode (a custom_vjp), so "
+            f"{solver!r} cannot build its forward-mode Jacobian; use solver='bfgs' or 'adam' (one "
+            "reverse pass per step), or jac='bwd' (one reverse pass per pixel value: slow)") from None
+
+
+@eqx.filter_jit
+def _render_at(problem: FitProblem, z):
+    return problem.image(z)
+
+
+# --------------------------------------------------------------------------------------------
+# The result.
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """What a fit found and how it went.
+
+    Attributes:
+      values: key path -> fitted value (numpy, the scene's dtype).
+      scene: the scene with the fitted values set.
+      loss: final loss, the (weighted) mean of the squared residual (``"l2"``: mean squared error).
+      steps: solver steps taken (each renders once and differentiates once).
+      history: the loss before the first step and after every step (``steps + 1`` entries).
+      value_history: the values after each entry of ``history`` (for pictures of the progress).
+      stopped: why it stopped, one of :data:`STOPPED`.
+      message: the same in words (for ``"nonfinite"``: where the NaN appeared).
+      seconds: wall-clock time of the whole fit, compilation included.
+      compile_seconds: time of the probe and the first step (where compilation happens).
+      solver: the solver's name.
+    """
+
+    values: dict[str, np.ndarray]
+    scene: Scene
+    loss: float
+    steps: int
+    history: np.ndarray
+    value_history: list[dict[str, np.ndarray]]
+    stopped: str
+    message: str
+    seconds: float
+    compile_seconds: float
+    solver: str
+
+    @property
+    def converged(self) -> bool:
+        return self.stopped == "converged"
+
+    def __repr__(self) -> str:
+        vals = ", ".join(f"{k}={np.round(v, 5).tolist()}" for k, v in self.values.items())
+        return (f"FitResult({self.stopped}, steps={self.steps}, loss={self.loss:.3g}, "
+                f"seconds={self.seconds:.2f}, {vals})")
+
+
+class FitError(RuntimeError):
+    """Raised by ``fit(..., throw=True)`` when the fit did not converge; ``.result`` has the rest."""
+
+    def __init__(self, message: str, result: FitResult):
+        super().__init__(message)
+        self.result = result
+
+
+def _values_np(problem: FitProblem, z) -> dict[str, np.ndarray]:
+    vals = jax.device_get(problem.values(jnp.asarray(z)))
+    return {p.path: np.asarray(vals[p.path]) for p in problem.params}
+
+
+def _labels(problem: FitProblem) -> list[str]:
+    return [lab for p in problem.params for lab in p.labels()]
+
+
+def _diagnose(problem: FitProblem, z_ok, candidates, step: int, jac: str) -> str:
+    """Say where a NaN came from: the parameters, the image, or the derivatives.
+
+    ``z_ok`` is the last point with a finite loss; ``candidates`` the points the failing step
+    returned or will try next."""
+    labels = _labels(problem)
+    for z_bad in candidates:
+        z_bad = np.asarray(z_bad)
+        bad_params = [labels[i] for i in np.flatnonzero(~np.isfinite(z_bad))]
+        if not bad_params:
+            img = np.asarray(jax.device_get(_render_at(problem, jnp.asarray(z_bad))))
+            bad = ~np.isfinite(img).all(-1)
+            if bad.any():
+                rows, cols = np.nonzero(bad)
+                vals = {k: np.round(v, 6).tolist() for k, v in _values_np(problem, z_bad).items()}
+                return (f"nonfinite: at step {step} the render has {int(bad.sum())} NaN/inf pixels (first "
+                        f"at row {rows[0]}, column {cols[0]}) at the values {vals}")
+            continue
+        # The move went non-finite: look at the derivatives at the last good point.
+        _, _, finite = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
+        bad_cols = [labels[i] for i in np.flatnonzero(~finite)]
+        where = (f"the derivative with respect to {', '.join(bad_cols)} is not finite at the last good "
+                 "values" if bad_cols else "the derivatives at the last good values are finite, the "
+                 "solver's update was not")
+        return f"nonfinite: at step {step} the update of {', '.join(bad_params)} became NaN/inf ({where})"
+    return f"nonfinite: at step {step} the loss or its derivative became NaN/inf"
+
+
+def _check_start_derivatives(problem, z0, labels, r0, norms, finite, what: str) -> None:
+    """ValueError for a start whose render is NaN, whose derivatives are NaN, or a parameter whose
+    derivative is exactly zero (it does not affect the image)."""
+    if not np.all(np.isfinite(r0)):
+        img = np.asarray(jax.device_get(_render_at(problem, z0)))
+        bad = ~np.isfinite(img).all(-1)
+        if bad.any():
+            rows, cols = np.nonzero(bad)
+            raise ValueError(f"scene: the render at the starting values has {int(bad.sum())} NaN/inf pixels "
+                             f"(first at row {rows[0]}, column {cols[0]}); fix the scene or the start")
+        raise ValueError("scene: the loss at the starting values is not finite; fix the scene or the start")
+    if not np.all(finite):
+        bad = [labels[i] for i in np.flatnonzero(~finite)]
+        raise ValueError(f"params: the derivative of the image with respect to {', '.join(bad)} is NaN/inf "
+                         "at the start; move the start away from the singular value")
+    zero = [labels[i] for i in np.flatnonzero(norms == 0)]
+    if zero:
+        raise ValueError(f"params: {', '.join(zero)} does not affect the image at the start (its {what} "
+                         "is exactly zero), so it cannot be recovered from it; drop it from params, or "
+                         "change the scene or start so that it is visible (in view, lit, term enabled)")
+
+
+def _default_tolerances(dtype) -> tuple[float, float]:
+    # Termination is elementwise (optimistix.cauchy_termination): |du| < atol + rtol |u| and
+    # |dr| < atol + rtol |r| per pixel value. A float32 render has rounding noise of about
+    # 1e-7 per value (eps 1.2e-7 times values ~ 1), so atol must be above that or a converged
+    # fit never stops; float64 can go 8 orders further.
+    if jnp.dtype(dtype) == jnp.float64:
+        return 1e-9, 1e-12
+    return 1e-5, 1e-6
+
+
+def fit(
+    scene: Scene,
+    target: Float[ArrayLike, "H W 3"],
+    params: Sequence[str] | Mapping[str, ArrayLike],
+    *,
+    solver: str = "lm",
+    loss: str = "l2",
+    loss_scale: float = 0.1,
+    mask: ArrayLike | None = None,
+    max_steps: int = 50,
+    rtol: float | None = None,
+    atol: float | None = None,
+    key: PRNGKeyArray | int | None = None,
+    bounds: Mapping[str, tuple] | None = None,
+    throw: bool = False,
+    progress: bool = False,
+    jac: str | None = None,
+    learning_rate: float = 0.05,
+    decay: float = 1.0,
+    output: str = "rgb",
+) -> FitResult:
+    """Fit the scene leaves named in ``params`` so that ``render(scene)`` matches ``target``.
+
+    Args:
+      scene: the scene with starting values (and everything that is not fitted).
+      target: linear radiance ``(H, W, 3)`` at the scene's ``render.height`` x ``render.width``.
+      params: key paths to fit (``["materials.ball.diffuse", "lights[0].position"]``), or a dict
+        from key path to a starting value (default: the value in ``scene``).
+      solver: ``"lm"`` (Levenberg-Marquardt), ``"gauss_newton"``, ``"bfgs"`` or ``"adam"``.
+      loss: ``"l2"``, ``"huber"`` or ``"cauchy"``; ``loss_scale`` is the residual at which the
+        robust ones stop growing quadratically.
+      mask: weights ``(H, W)`` or ``(H, W, 3)``, 0 where a pixel is ignored.
+      max_steps: the most solver steps (each step renders once and differentiates once).
+      rtol, atol: termination tolerances on the change of the (scaled) parameters and of each
+        residual value (optimistix's Cauchy criterion); defaults depend on the scene's dtype.
+      key: PRNG key (or int seed) for every render of the fit; ``None`` uses ``render.seed``.
+      bounds: ``{path: (lo, hi)}`` to replace the default domain (either end may be ``None``).
+      throw: raise :class:`FitError` when the fit stops for any reason but convergence.
+      progress: show a tqdm progress bar on stderr.
+      jac: how derivatives are taken: ``"fwd"`` (forward mode, one pass per number fitted; the
+        default for the least-squares solvers) or ``"bwd"`` (reverse mode; the default for
+        ``"bfgs"`` and ``"adam"``, which need one gradient per step). Every renderer works in
+        both: ``soft`` is rendered with its forward-mode sums under ``"fwd"``, and the path
+        tracer's bounded-depth render has a JVP (its unbounded ``max_depth = -1`` has no
+        reverse mode).
+      learning_rate, decay: Adam's step size and its per-step decay factor.
+      output: ``"rgb"`` compares ``render(scene)`` with ``target``; ``"silhouette"`` (method
+        ``soft``) compares the SoftRas coverage of the scene's triangles with an ``(H, W)``
+        coverage target: pose from a silhouette.
+
+    Returns:
+      A :class:`FitResult`. A NaN never passes silently: the fit stops with ``stopped="nonfinite"``
+      and ``message`` says where, and the values are the last finite ones.
+
+    Raises:
+      ValueError: bad input (unknown key path, wrong target shape, ...) or a parameter whose
+        Jacobian is exactly zero at the start (it does not affect the image, so it cannot be fitted).
+    """
+    t_start = time.perf_counter()
+    _cache.enable()  # the persistent compilation cache, as render() turns it on
+    if solver not in SOLVERS:
+        raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps: expected a positive int, got {max_steps!r}")
+    if jac is None:
+        jac = "fwd" if solver in ("lm", "gauss_newton") else "bwd"
+    if jac not in ("fwd", "bwd"):
+        raise ValueError(f"jac: expected 'fwd', 'bwd' or None, got {jac!r}")
+    problem, z0 = fit_problem(scene, target, params, loss=loss, loss_scale=loss_scale, mask=mask,
+                              key=key, bounds=bounds, output=output, jac=jac)
+    d_rtol, d_atol = _default_tolerances(scene.dtype)
+    rtol = d_rtol if rtol is None else float(rtol)
+    atol = d_atol if atol is None else float(atol)
+    opt = _make_solver(solver, rtol, atol, learning_rate, decay)
+
+    labels = _labels(problem)
+    if solver != "adam":
+        # Probe: loss, Jacobian column norms and finiteness at the start; then scale
+        # u = |J_j| z_j (unit Jacobian columns), the scale rounded to a power of two so that
+        # u / scale gives back z exactly in floating point. BFGS gains as much as LM: its first
+        # steps use an identity Hessian, which is only sensible in scaled coordinates (in the
+        # benchmark's solver table unscaled BFGS needed 30-80 steps more on the same cases).
+        r0, norms, finite = _probe_checked(problem, z0, jac, solver)
+        _check_start_derivatives(problem, z0, labels, r0, norms, finite, "Jacobian")
+        scale = np.exp2(np.round(np.log2(norms)))
+        problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
+        history = [float(problem.mean_loss(jnp.asarray(r0)))]
+    else:
+        # Adam is invariant to a diagonal scaling and its learning rate is stated in z units, so
+        # it runs unscaled and needs no probe: its first step evaluates the loss and gradient at
+        # the start, checked like the probe's Jacobian (no effect = an exactly zero gradient).
+        history = []
+    y = z0 * problem.scale
+    value_history = [_values_np(problem, z0)]
+    dyn = _init(opt, problem, y, jac)
+    stopped, message, steps = "max_steps", "", 0
+    compile_seconds = None
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_steps, desc=f"fit ({solver})", file=sys.stderr, leave=False)
+    n_values = problem.target.size if problem.weights is None else float(jnp.sum(problem.weights))
+    try:
+        for k in range(1, max_steps + 1):
+            y_new, dyn_new, done, result, half_ss, pending, ok, grad = _step(opt, problem, y, dyn, jac)
+            ok, done, result, half_ss = jax.device_get((ok, done, result, half_ss))
+            if compile_seconds is None:
+                compile_seconds = time.perf_counter() - t_start
+            if not history:  # Adam's first step: the loss and gradient at the start
+                loss0 = 2 * float(half_ss) / n_values
+                g = np.asarray(grad)
+                # (at an exact optimum every gradient is 0: nothing to check, nothing to do)
+                _check_start_derivatives(problem, z0, labels, np.array([loss0]),
+                                         np.abs(g) if loss0 > 0 else np.ones_like(g), np.isfinite(g),
+                                         "gradient")
+                history.append(loss0)
+            if not ok:
+                stopped = "nonfinite"
+                scale = np.asarray(problem.scale)
+                message = _diagnose(problem, y / problem.scale,
+                                    [np.asarray(y_new) / scale, np.asarray(pending) / scale], k, jac)
+                break
+            y, dyn, steps = y_new, dyn_new, k
+            history.append(2 * float(half_ss) / n_values)
+            value_history.append(_values_np(problem, y / problem.scale))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{history[-1]:.3g}")
+            if int(result) != 0:
+                stopped = "failed"
+                message = f"failed at step {k}: {_result_message(int(result))}"
+                break
+            if bool(done):
+                stopped = "converged"
+                message = (f"converged after {k} steps: parameters and residuals changed by less than "
+                           f"atol + rtol * |value| (rtol={rtol:g}, atol={atol:g})")
+                break
+        else:
+            message = (f"stopped at max_steps={max_steps} before the convergence test (rtol={rtol:g}, "
+                       f"atol={atol:g}) passed" if solver != "adam" else
+                       f"ran its budget of max_steps={max_steps} steps (Adam has no convergence test)")
+    except KeyboardInterrupt:
+        stopped, message = "interrupted", f"interrupted after {steps} steps; values are the last accepted ones"
+    finally:
+        if bar is not None:
+            bar.close()
+    if compile_seconds is None:
+        compile_seconds = time.perf_counter() - t_start
+    z_final = y / problem.scale
+    values = _values_np(problem, z_final)
+    fitted_scene = dataclasses.replace(problem.scene_at(jnp.asarray(z_final)), source=scene.source)
+    res = FitResult(values=values, scene=fitted_scene, loss=history[-1], steps=steps,
+                    history=np.asarray(history), value_history=value_history, stopped=stopped,
+                    message=message, seconds=time.perf_counter() - t_start,
+                    compile_seconds=compile_seconds, solver=solver)
+    if stopped == "nonfinite":
+        warnings.warn(f"jaxgfx.fit: {message}", RuntimeWarning, stacklevel=2)
+    if throw and stopped != "converged":
+        raise FitError(f"jaxgfx.fit did not converge: {message}", res)
+    return res
+
+
+def _result_message(index: int) -> str:
+    """optimistix's message for a RESULTS index (first paragraph)."""
+    messages = optx.RESULTS._index_to_message
+    text = messages[index] if 0 <= index < len(messages) else f"optimistix result {index}"
+    return text.split("\n\n")[0].replace("\n", " ")
