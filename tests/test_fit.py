@@ -176,8 +176,10 @@ def test_nan_stops_the_fit_and_says_where(monkeypatch):
     size = 8  # a size no other test uses, so no compiled step of the real renderer is reused
     truth = load_scene(ball_dict(size))
     target = np.asarray(base(truth, jax.random.key(0)))
+    # Every channel starts away from the truth: a channel at its true value would have a zero
+    # first gradient, which the fit refuses before any step.
     with pytest.warns(RuntimeWarning, match="nonfinite"):
-        res = fit(truth, target, {"materials.ball.diffuse": [0.3, 0.3, 0.2]}, solver="adam",
+        res = fit(truth, target, {"materials.ball.diffuse": [0.3, 0.4, 0.3]}, solver="adam",
                   learning_rate=0.5, max_steps=10)
     assert res.stopped == "nonfinite"
     assert "row 3, column 5" in res.message, res.message

@@ -1,4 +1,4 @@
-"""Pictures for README and the foundation docs: `python -m jaxgfx.docs_figures.foundation`."""
+"""Pictures for README and the foundation docs: `python -m tools.docs_figures.foundation`."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import _save_png
-from ..render import render
-from ..scene import load_scene
+from jaxgfx.cli import _save_png
+from jaxgfx.render import render
+from jaxgfx.scene import load_scene
 
 
 def main(out: str = "docs/img") -> None:

@@ -1,4 +1,4 @@
-"""Figures of docs/shadows.md: acne and bias, PCF, fitting. ``python -m jaxgfx.docs_figures.shadows``.
+"""Figures of docs/shadows.md: acne and bias, PCF, fitting. ``python -m tools.docs_figures.shadows``.
 
 Each panel shades the camera's primary hits (ray cast on the same triangles the shadow map
 rasterizes) with ``0.1 + 0.8 * vis * max(0, n.l)``, so only the shadow term differs.
@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..bench.shadows import _exact_fn, _primary, bench_scene
-from ..geometry import icosphere, plane_mesh
-from ..scene import load_scene
-from ..shadows import depth_pass, light_visibility
+from jaxgfx.bench.shadows import _exact_fn, _primary, bench_scene
+from jaxgfx.geometry import icosphere, plane_mesh
+from jaxgfx.scene import load_scene
+from jaxgfx.shadows import depth_pass, light_visibility
 
 OUT = Path(__file__).resolve().parents[2] / "docs" / "img"
 

@@ -1,4 +1,4 @@
-"""Make the pictures of docs/inverse.md: ``python -m jaxgfx.docs_figures.fit [--out DIR] [--only NAME]``.
+"""Make the pictures of docs/inverse.md: ``python -m tools.docs_figures.fit [--out DIR] [--only NAME]``.
 
 Each figure shows a fit's progress: the target, the render at the start, at an intermediate step
 and at the end, and the loss (or parameter error) per step. All images are rendered by jaxgfx
@@ -19,14 +19,14 @@ import os
 import jax
 import numpy as np
 
-from ..bench import fit as cases
-from ..fit import linear_to_srgb
+from jaxgfx.bench import fit as cases
+from jaxgfx.fit import linear_to_srgb
 
 FIGURES = ("material", "shininess", "pose", "shadow", "albedo")
 
 
 def _render_values(scene, values, key=None):
-    from ..render import render
+    from jaxgfx.render import render
 
     for path, v in values.items():
         scene = scene.with_value(path, v)
@@ -53,7 +53,7 @@ def _save(fig, out, name):
 def material(out: str) -> None:
     import matplotlib.pyplot as plt
 
-    from ..scene import load_scene
+    from jaxgfx.scene import load_scene
 
     res, truth, _ = cases.material_light_case("raytrace", 50.0, size=48)
     scene = load_scene(cases.ball_scene(truth, size=48))
@@ -94,8 +94,8 @@ def pose(out: str) -> None:
     import jax.numpy as jnp
     import matplotlib.pyplot as plt
 
-    from ..fit import posed_vertices, silhouette
-    from ..scene import load_scene
+    from jaxgfx.fit import posed_vertices, silhouette
+    from jaxgfx.scene import load_scene
 
     res, truth, _ = cases.pose_case()
     base = load_scene(cases.box_scene())
@@ -123,7 +123,7 @@ def pose(out: str) -> None:
 def shadow(out: str) -> None:
     import matplotlib.pyplot as plt
 
-    from ..scene import load_scene
+    from jaxgfx.scene import load_scene
 
     res, _ = cases.shadow_case()
     target = _render_values(load_scene(cases.shadow_scene(cases.SHADOW_LIGHT_TRUTH)), {})
@@ -145,7 +145,7 @@ def shadow(out: str) -> None:
 def albedo(out: str) -> None:
     import matplotlib.pyplot as plt
 
-    from ..scene import load_scene
+    from jaxgfx.scene import load_scene
 
     _, results = cases.albedo_case(lm_keys=(0,))
     first = "lm" if ("lm", 0) in results else "bfgs"
@@ -175,7 +175,7 @@ def albedo(out: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m jaxgfx.docs_figures.fit")
+    parser = argparse.ArgumentParser(prog="python -m tools.docs_figures.fit")
     parser.add_argument("--out", default="docs/img")
     parser.add_argument("--only", choices=FIGURES, action="append")
     args = parser.parse_args(argv)

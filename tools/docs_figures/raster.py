@@ -1,4 +1,4 @@
-"""Make the pictures of docs/raster.md: ``python -m jaxgfx.docs_figures.raster [--out DIR]``.
+"""Make the pictures of docs/raster.md: ``python -m tools.docs_figures.raster [--out DIR]``.
 
 * ``raster_hard_soft.png``: the default scene through ``raster`` and ``soft`` (and ``raytrace``).
 * ``raster_sigma.png``: soft silhouettes of a sphere for sigma = 1e-2 .. 1e-5, and the hard mask.
@@ -29,8 +29,8 @@ def _srgb(img):
 def hard_soft(out):
     import matplotlib.pyplot as plt
 
-    from ..render import render
-    from ..scene import load_scene
+    from jaxgfx.render import render
+    from jaxgfx.scene import load_scene
 
     fig, axes = plt.subplots(1, 3, figsize=(9, 3.2))
     for ax, method in zip(axes, ("raster", "soft", "raytrace"), strict=True):
@@ -45,10 +45,10 @@ def hard_soft(out):
 def sigma_sweep(out):
     import matplotlib.pyplot as plt
 
-    from ..geometry.mesh import icosphere
-    from ..raster import rasterize
-    from ..soft import soft_silhouette
-    from ..transforms import look_at, perspective_fov
+    from jaxgfx.geometry.mesh import icosphere
+    from jaxgfx.raster import rasterize
+    from jaxgfx.soft import soft_silhouette
+    from jaxgfx.transforms import look_at, perspective_fov
 
     v, f = icosphere(2)
     m = perspective_fov(40.0, 1.0, 0.1, 10.0) @ look_at(jnp.asarray([0.0, 0, 3]), jnp.zeros(3),
@@ -69,7 +69,7 @@ def sigma_sweep(out):
 def top_left(out):
     import matplotlib.pyplot as plt
 
-    from ..raster import overdraw
+    from jaxgfx.raster import overdraw
 
     h = w = 16
     # A 4x4 grid of 3-pixel cells from the centre (2.5, 2.5), alternating diagonals.
@@ -108,8 +108,8 @@ def top_left(out):
 def clipping(out):
     import matplotlib.pyplot as plt
 
-    from ..render import render
-    from ..scene import load_scene
+    from jaxgfx.render import render
+    from jaxgfx.scene import load_scene
 
     d = {
         "render": {"method": "raster", "width": 160, "height": 100, "background": [0.2, 0.3, 0.5]},

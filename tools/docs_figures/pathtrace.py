@@ -1,4 +1,4 @@
-"""Figures of docs/pathtrace.md. ``python -m jaxgfx.docs_figures.pathtrace [names...]``.
+"""Figures of docs/pathtrace.md. ``python -m tools.docs_figures.pathtrace [names...]``.
 
 * ``pathtrace_noise.png``: the benchmark scene with MIS at 1, 16 and 256 spp.
 * ``pathtrace_estimators.png``: the five estimators at 16 spp (same key).
@@ -17,8 +17,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ..pathtrace import render_progressive
-from ..scene import load_scene
+from jaxgfx.pathtrace import render_progressive
+from jaxgfx.scene import load_scene
 
 OUT = Path(__file__).resolve().parents[2] / "docs" / "img"
 
@@ -67,8 +67,8 @@ def estimators() -> None:
 def compare(size: int = 64) -> None:
     """Cornell box: Whitted (course Phong, point light), distribution ray tracing (N = 4,
     depth 3) and path tracing at about the same number of rays, and a 1024-spp reference."""
-    from ..distribution import render_distribution
-    from ..render import render
+    from jaxgfx.distribution import render_distribution
+    from jaxgfx.render import render
 
     over = {"render": {"width": size, "height": size}}
     base = load_scene("cornell", overrides=over)

@@ -1,4 +1,4 @@
-"""Make the pictures of docs/geometry.md: ``python -m jaxgfx.docs_figures.geometry [--out DIR]``.
+"""Make the pictures of docs/geometry.md: ``python -m tools.docs_figures.geometry [--out DIR]``.
 
 Writes ``geometry_loop_levels.png`` (a cube through Loop levels 0-3 and its limit surface),
 ``geometry_extraordinary.png`` (the smooth surface around valence-3 and valence-8 vertices, with
@@ -13,9 +13,9 @@ import os
 
 import numpy as np
 
-from ..geometry.loop import loop_subdivide
-from ..geometry.mesh import cube, face_normals
-from ..geometry.spline import (
+from jaxgfx.geometry.loop import loop_subdivide
+from jaxgfx.geometry.mesh import cube, face_normals
+from jaxgfx.geometry.spline import (
     arc_length_samples,
     cardinal_spline,
     cardinal_spline_derivative,
