@@ -8,8 +8,8 @@ from dataclasses import dataclass
 SECTIONS = ("montecarlo", "antialias", "soft", "shadows", "tessellation", "precision", "stability",
             "leaveout")
 
-# A fast subset of the stability suite (jaxgfx.stability) for --quick and --tiny: the shading-level cases (no
-# render program is compiled), a few seconds instead of the suite's minutes.
+# A fast subset of the stability suite (jaxgfx.stability) for --quick and --tiny: the
+# shading-level cases (no render program is compiled), a few seconds instead of the suite's minutes.
 QUICK_STABILITY = "shininess or tangent_plane_shading"
 MODES = ("full", "quick", "tiny")
 
