@@ -2,7 +2,7 @@
 does not need".
 
 A scene's static fields (which lights cast shadows, which material terms are non-zero, whether
-anything emits) decide which branches of a renderer are traced at all (STYLE.md, convention 2).
+anything emits) decide which branches of a renderer are traced at all (CONTRIBUTING.md, code style 2).
 This module makes that visible as numbers:
 
 - :func:`count_equations` counts the equations of a jaxpr *recursively*, through the bodies of
@@ -383,7 +383,7 @@ def shading_scene(method: str, size: int, *, specular: bool = True, lights: int 
 
 
 def cases(*, size: int = 32, spp: int = 4, shading_size: int | None = None) -> list[LeaveOutCase]:
-    """The leave-out cases of issue 9 at ``size`` x ``size`` pixels (``spp`` for pathtrace; the
+    """The leave-out cases at ``size`` x ``size`` pixels (``spp`` for pathtrace; the
     specular cases at ``shading_size``, default ``size``).
 
     Shadows: the default scene with its point light casting shadows or not. Specular: the

@@ -100,7 +100,8 @@ def to_unit_float(bits: UInt32[Array, "..."], dtype=jnp.float32) -> Float[Array,
 def key_to_seed(key: PRNGKeyArray) -> UInt32[Array, ""]:
     """A 32-bit seed from a JAX key: the words of its key data hashed together in order.
     (Not ``jax.random.bits(key)``: one threefry call compiles to a loop of its own on the CPU,
-    7 of the path tracer's batch-program kernels.) Keys made by ``jax.random.key``,
+    which adds kernels and compile time to the path tracer's batch program; docs/pathtrace.md
+    gives the count.) Keys made by ``jax.random.key``,
     ``split`` or ``fold_in`` differ in their data, so they give different seeds."""
     data = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
     words = jnp.asarray(data, _U32).reshape(-1)
@@ -114,8 +115,8 @@ def sample_seeds(key: PRNGKeyArray, sample_index: Array) -> UInt32[Array, "..."]
     """The seed of sample ``s``: :func:`hash_combine` of :func:`key_to_seed` and ``s``. Derived per
     sample (not per batch) so that any batching of the samples reproduces the same numbers.
     (Not ``bits(fold_in(key, s))``: those are two threefry calls per sample, which XLA's CPU
-    backend compiles to two loops, 7 of the path tracer's 129 batch-program kernels and
-    0.2-0.3 s of its compile time.)"""
+    backend compiles to two loops of their own in the path tracer's batch program, with their
+    share of its compile time; docs/pathtrace.md measures it.)"""
     idx = jnp.asarray(sample_index, _U32)
     return hash_combine(key_to_seed(key) ^ _U32(0x2545F491), idx)
 

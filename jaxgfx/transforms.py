@@ -226,7 +226,7 @@ def viewport(width: int, height: int) -> Mat4:
     """NDC to window coordinates: (column, row, depth in [0, 1]), row 0 at the top.
 
     Pixel (i, j) (row, column) has its centre at window (j + 0.5, i + 0.5), which is NDC
-    ``x = 2(j + 0.5)/width - 1``, ``y = 1 - 2(i + 0.5)/height`` (SCENES.md conventions).
+    ``x = 2(j + 0.5)/width - 1``, ``y = 1 - 2(i + 0.5)/height`` (docs/conventions.md).
     """
     w, h = float(width), float(height)
     return jnp.array(

@@ -1,4 +1,4 @@
-"""Leaving out what a scene does not need, measured by program size (issue 9).
+"""Leaving out what a scene does not need, measured by program size.
 
 The program with a feature off must have strictly fewer jaxpr equations (counted recursively
 through scan / while / cond / pjit bodies) than the same scene with it on. Nothing is compiled

@@ -1,4 +1,4 @@
-"""``jaxgfx report`` end to end at its tiny sizes, and its command-line checks (issue 9).
+"""``jaxgfx report`` end to end at its tiny sizes, and its command-line checks.
 
 One module fixture runs ``jaxgfx.report.main(["--tiny", ...])`` into a temporary folder: every
 section at 8x8 pixels, a subset of estimators and leave-out cases, the fast stability subset,
@@ -83,7 +83,7 @@ def test_every_section_is_written(run):
     assert {re.search(r"\(#(\w+)\)", row[0]).group(1) for row in links} == set(TITLES)
     assert "--tiny" in header and "load average" in header
     # --tiny runs only a subset of the stability suite, and the header says so.
-    assert "stability: only the tests matching" in header and R.QUICK_STABILITY in header
+    assert "stability: only the cases matching" in header and R.QUICK_STABILITY in header
 
 
 def test_curves_have_compile_time_apart_from_run_time(run):

@@ -1,4 +1,4 @@
-"""Safe math: value and gradient at every singular point (STYLE.md 7)."""
+"""Safe math: value and gradient at every singular point (CONTRIBUTING.md, code style 7)."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""The scene contract: loading, key paths, and errors that name the key path (SCENES.md)."""
+"""The scene contract: loading, key paths, and errors that name the key path (docs/scene-format.md)."""
 
 import copy
 import json

@@ -1,4 +1,4 @@
-"""Course Phong (SCENES.md "Shading, by method") and the exam's material presets."""
+"""Course Phong (docs/scene-format.md, "Shading, by method") and the exam's material presets."""
 
 import jax
 import jax.numpy as jnp

@@ -80,7 +80,7 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------------
-# ``jaxgfx.fit`` names both this module and the function (SCENES.md: ``jaxgfx.fit(scene, ...)``).
+# ``jaxgfx.fit`` names both this module and the function (``jaxgfx.fit(scene, ...)``, docs/inverse.md).
 # Importing the submodule binds the *module* to the package attribute ``jaxgfx.fit``, which would
 # shadow the function after first use; making the module callable keeps ``jaxgfx.fit(...)``
 # working either way.

@@ -1,0 +1,126 @@
+"""The repository speaks of the project alone and stands on its own.
+
+Every tracked text file (code, docs, tests, exercises, configuration) is searched for two kinds of
+line:
+
+- notes of the work's history: numbered work periods and who measured what when ("session 3",
+  "in this session", "as measured"), commit hashes and issue numbers cited as the reason for a
+  number or a change, tables labelled by them. A measured figure belongs in a docs table that
+  says the command that made it, the date, the machine and its load; a comment says why, not
+  when or by whom;
+- names of files that are not in the repository (the documents the project was written from):
+  the repository carries its own scene format and conventions in ``docs/``.
+
+The patterns are precise on purpose (``session`` alone is a pytest or a grading session;
+``helper`` is a helper function), and each is tested below on lines it must flag and lines it
+must leave alone.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+HISTORY = {
+    "numbered work period": r"\b(sessions?|work periods?|sprints?) \d+\b",
+    "work period by position": r"\b(this|that|the previous|the next|the last|an earlier|a later) (session|work period|sprint)\b",
+    "a session's state": r"\b(session|sprint)'s (start|code|run|report|end|machine|numbers?|tables?)\b",
+    "as measured": r"\bas measured\b(?! by)",
+    "who measured": r"\b(we|I|the lead|the maintainers?|another helper|the helpers?|agents?'?) (measured|ran|found|fixed|wrote|changed)\b",
+    "people of the work": r"\b(the lead|lead engineer|senior engineer|helpers?\b(?= (session|agent|worktree|branch))|other agents)\b",
+    "commit cited": r"\bcommits? `?[0-9a-f]{7,40}\b|\([0-9a-f]{7}(, [0-9a-f]{7})*\)|`git show [0-9a-f]{7}",
+    "issue cited": r"\b(issue|ticket) #?\d+\b",
+}
+
+OUTSIDE = {
+    "the scene contract's source": r"\bSCENES\.md\b",
+    "the style guide's source": r"\bSTYLE\.md\b",
+    "a folder beside the repository": r"(\.\./|\b)shared/(course|SCENES|STYLE|hooks)\b|\.\./shared\b",
+    "the course's files": r"\b(exam-answers|lecture-notes)\.txt\b|/work/",
+}
+
+PATTERNS = {name: re.compile(p, re.IGNORECASE) for name, p in {**HISTORY, **OUTSIDE}.items()}
+# The file names must match as written (``scenes.md`` in lower case is no such file).
+for name in ("the scene contract's source", "the style guide's source"):
+    PATTERNS[name] = re.compile(OUTSIDE[name])
+
+TEXT = {".py", ".md", ".toml", ".txt", ".cfg", ".ini", ".yml", ".yaml", ".json", ".obj", ".mtl", ".sh", ""}
+THIS = Path(__file__).resolve().relative_to(ROOT).as_posix()
+
+
+def tracked_files() -> list[Path]:
+    try:
+        out = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True, timeout=60)
+        names = [n for n in out.stdout.decode().split("\0") if n]
+    except (OSError, subprocess.CalledProcessError):  # not a git checkout: every file under ROOT
+        names = [p.relative_to(ROOT).as_posix() for p in ROOT.rglob("*") if p.is_file() and ".git" not in p.parts]
+    return [ROOT / n for n in names if Path(n).suffix in TEXT and n != THIS and (ROOT / n).is_file()]
+
+
+def hits(text: str) -> list[tuple[int, str, str]]:
+    found = []
+    for i, line in enumerate(text.splitlines(), 1):
+        for name, pat in PATTERNS.items():
+            if pat.search(line):
+                found.append((i, name, line.strip()))
+    return found
+
+
+def test_no_working_history_and_no_outside_file_names():
+    files = tracked_files()
+    assert len(files) > 100 and any(f.name == "README.md" for f in files)
+    found = []
+    for f in files:
+        try:
+            text = f.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        found += [f"{f.relative_to(ROOT)}:{i}: [{name}] {line[:160]}" for i, name, line in hits(text)]
+    assert not found, f"{len(found)} lines:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("line", [
+    "Session 3, 2026-12-16 22:12 UTC, on an idle 2-core machine",
+    "| map size | PCF | session 1 | time (ms) |",
+    "the same numbers as session 1's code gave",
+    "in sessions 2, 3 and 5 on the shared machine",
+    "in this session's report",
+    "soft` of the session's start (6.55 s and 3.48 s",
+    "sampling: key_to_seed docstring: 7 kernels, as measured",
+    "Since commit 2976977 its depth test",
+    "unit sphere normal at the hit (fc470a2, f908b0d)",
+    "| session 1 (`git show cdde90d:jaxgfx/soft.py`) | 4.83 |",
+    "the leave-out scene of issue 9 (2k triangles)",
+    "the load average of the other agents' jobs",
+    "The scene contract is SCENES.md; the style is STYLE.md 10.",
+    "everything of ../shared/SCENES.md",
+    "The kit teaches what `shared/course/` contains.",
+    "see /work/shared/course/exam-answers.txt",
+])
+def test_patterns_flag_history_and_outside_names(line):
+    assert hits(line), line
+
+
+@pytest.mark.parametrize("line", [
+    "session = _Session(tests, timeout=timeout)",
+    "a fresh temporary folder per test session, removed at the end",
+    "def pytest_sessionfinish(session, exitstatus):",
+    "Every session starts with an empty cache",
+    "and the module's own helper functions that the",
+    "a peer measured in the same run",
+    "Measured 2026-12-17 03:27 on cpu:0, load average 0.45",
+    "50 iterations and below 0.1% after 200",
+    "three rounds of 5 steps, best of 9",
+    "the scene format is docs/scene-format.md",
+    "jaxgfx grade exercises/ --hidden ~/course/hidden",
+    "colour #ffaa00 and the hash 0x85EBCA6B",
+    "scenes.md lists the built-in scenes",
+    "the error as measured by the relative RMSE",
+])
+def test_patterns_leave_legitimate_words_alone(line):
+    assert not hits(line), hits(line)
