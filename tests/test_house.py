@@ -124,3 +124,46 @@ def test_patterns_flag_history_and_outside_names(line):
 ])
 def test_patterns_leave_legitimate_words_alone(line):
     assert not hits(line), hits(line)
+
+
+def _layout_paths() -> list[str]:
+    """The paths of README's layout table: the first of a row is written from the root, the
+    others of the same row are relative to its folder (``jaxgfx/raster/``, ``soft.py``)."""
+    text = (ROOT / "README.md").read_text()
+    table = text[text.index("## Layout"):]
+    table = table[: table.index("\n\n", table.index("|---|"))]
+    paths = []
+    for row in table.splitlines()[2:]:
+        cell = row.strip("|").split("|")[0]
+        names = re.findall(r"`([^`]+)`", cell)
+        base = ""
+        for name in names:
+            if "/" in name.rstrip("/"):
+                base = name.rstrip("/").rsplit("/", 1)[0] + "/"
+                paths.append(name)
+            else:
+                paths.append(name if not base or name.endswith("/") and (ROOT / name).is_dir() else base + name)
+    return paths
+
+
+def test_readme_layout_table_is_true():
+    paths = _layout_paths()
+    assert "jaxgfx/raster/" in paths and "jaxgfx/soft.py" in paths
+    for p in paths:
+        target = ROOT / p
+        if p.endswith("/"):
+            assert target.is_dir(), f"README layout: {p} is not a folder"
+            if p.startswith("jaxgfx/"):  # a package (a namespace package has no __init__.py)
+                assert list(target.glob("*.py")), f"README layout: {p} is not a package"
+        else:
+            assert target.is_file(), f"README layout: {p} is not a file" + (
+                f" ({p[:-3]}/ is a package)" if (ROOT / p[:-3]).is_dir() else "")
+    # Every module and package of jaxgfx/ is in the table.
+    listed = {p.rstrip("/") for p in paths}
+    for entry in sorted((ROOT / "jaxgfx").iterdir()):
+        rel = f"jaxgfx/{entry.name}"
+        if entry.name.startswith("__") or entry.suffix not in (".py", "") or entry.name == "py.typed":
+            continue
+        if entry.is_dir() and not list(entry.glob("*.py")):
+            continue
+        assert rel in listed, f"README layout: {rel} is not listed"
