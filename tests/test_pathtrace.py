@@ -200,8 +200,7 @@ def test_progressive_matches_full_render_and_stops_early():
     # has the scene's small arrays compiled in as constants, which XLA's rewrites of
     # arithmetic on known constants round differently from the full render of a traced scene.
     # Measured: the largest difference is 2.4e-7 with and without the constants, but with
-    # them it falls on a pixel of 0.45 (5.3e-7 relative), beyond the rtol of 2e-7 that held
-    # before.
+    # them it falls on a pixel of 0.45 (5.3e-7 relative), beyond an rtol of 2e-7.
     np.testing.assert_allclose(np.asarray(img), full, rtol=1e-6, atol=1e-7)
 
     # Ctrl-C after the first batch keeps the mean of the finished batches: the image the
