@@ -33,8 +33,8 @@ def _short_axis(op, reduce, x: ArrayLike, axis: int, keepdims: bool) -> Array:
     """``reduce(x, axis)``, computed for a short axis (1 to 4 components) by folding ``op`` over
     the components as elementwise operations. XLA on the CPU emits a reduction over a minor
     axis of 3 as a reduce loop of its own, which splits the elementwise fusion around it and
-    writes the intermediates to memory; slices and adds stay inside one fused loop, which makes
-    shading several times faster (docs/benchmarks.md, rasterizer)."""
+    writes the intermediates to memory; slices and adds stay inside one fused loop, so the
+    shading around them stays one loop too."""
     x = jnp.asarray(x)
     n = x.shape[axis] if x.ndim else 0
     if not 1 <= n <= 4:
