@@ -78,7 +78,7 @@ def safe_normalize(
     # x / |x| does not depend on the scale, so its gradient is stopped: exact, and it keeps the
     # max reduction's tie-splitting out of the backward pass (with it, XLA's algebraic
     # simplifier turned jit(grad(render)) of a sphere scene into NaN on the CPU; the eager
-    # evaluation of the same jaxpr is finite: tests/test_stability.py, the jit-grad case).
+    # evaluation of the same jaxpr is finite: the stability case gradient_inside_jit_is_finite_raytrace).
     scale = jax.lax.stop_gradient(axis_max(jnp.abs(x), axis=axis, keepdims=True))
     is_zero = scale <= _tiny(scale)
     safe_scale = jnp.where(is_zero, 1.0, scale)
