@@ -33,7 +33,7 @@ HISTORY = {
     "as measured": r"\bas measured\b(?! by)",
     "who measured": r"\b(we|I|the lead|the maintainers?|another helper|the helpers?|agents?'?) (measured|ran|found|fixed|wrote|changed)\b",
     "people of the work": r"\b(the lead|lead engineer|senior engineer|helpers?\b(?= (session|agent|worktree|branch))|other agents)\b",
-    "commit cited": r"\bcommits? `?[0-9a-f]{7,40}\b|\([0-9a-f]{7}(, [0-9a-f]{7})*\)|`git show [0-9a-f]{7}",
+    "commit cited": r"\bcommits? `?[0-9a-f]{7,40}\b|\((?=\d*[a-f])[0-9a-f]{7}(, [0-9a-f]{7})*\)|`git show [0-9a-f]{7}",
     "issue cited": r"\b(issue|ticket) #?\d+\b",
 }
 
@@ -119,6 +119,7 @@ def test_patterns_flag_history_and_outside_names(line):
     "the scene format is docs/scene-format.md",
     "jaxgfx grade exercises/ --hidden ~/course/hidden",
     "colour #ffaa00 and the hash 0x85EBCA6B",
+    "a 1024 x 1024 map (1048576) texels",
     "scenes.md lists the built-in scenes",
     "the error as measured by the relative RMSE",
 ])
