@@ -157,8 +157,8 @@ def look_at(
     true_up = jnp.cross(back, right)
     rot = jnp.stack([right, true_up, back])
     # Assembled by concatenation rather than ``.at[].set``: XLA does not fold the index
-    # arithmetic of a scatter (it starts from an iota), so on constant inputs the scatter
-    # version compiled to a dozen small kernels where this folds to a constant.
+    # arithmetic of a scatter (it starts from an iota), so on constant inputs a scatter
+    # compiles to small kernels of its own where this folds to a constant.
     top = jnp.concatenate([rot, (-rot @ eye)[:, None]], axis=1)
     return jnp.concatenate([top, jnp.eye(4, dtype=eye.dtype)[3:]], axis=0)
 

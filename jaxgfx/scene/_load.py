@@ -41,8 +41,8 @@ else:  # pragma: no cover
 
 __all__ = ["SceneError", "load_scene", "scene_to_dict"]
 
-BVH_MIN_TRIANGLES = 64
-_MAX_MAGNITUDE = 1e30  # float32 overflows at 3.4e38; squared lengths need headroom below that  # below this a brute-force loop over triangles is faster than traversal
+BVH_MIN_TRIANGLES = 64  # below this a brute-force loop over triangles is faster than traversal
+_MAX_MAGNITUDE = 1e30  # float32 overflows at 3.4e38; squared lengths need headroom below that
 
 
 class SceneError(ValueError):
