@@ -9,7 +9,7 @@ Build: in numpy at scene-load time (topology is static; JAX would recompile for 
 Top-down with a binned surface-area heuristic (SAH, 12 bins along the longest centroid axis),
 leaves of at most ``LEAF_SIZE`` triangles. Traversal: per ray, a ``lax.while_loop`` over a small
 fixed-size stack, near child first, pruning boxes farther than the closest hit found so far.
-It returns only the *index* of the closest triangle; :mod:`jaxgfx.intersect` recomputes the hit
+It returns only the *index* of the closest triangle; :mod:`jaxgfx._core.intersect` recomputes the hit
 from that triangle differentiably (the discrete choice has no gradient anyway, and
 ``while_loop`` is not reverse-differentiable).
 """

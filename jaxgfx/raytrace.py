@@ -28,7 +28,7 @@ from .scene._types import Scene
 from .shading import phong, reflect, refract
 from .world import World, flatten, scene_terms
 
-__all__ = ["render_raytrace", "trace_ray", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
+__all__ = ["render_raytrace", "trace_ray", "shadow_rays", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
 
 MAX_TREE_STEPS = 63
 UNLIMITED_DEPTH = 16  # what max_depth = -1 means for the (deterministic) Whitted tracer
@@ -51,20 +51,21 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
     return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
 
 
+def shadow_rays(scene: Scene, lay, world: World, light, p: V3, ngf: V3):
+    """Visibility (1 lit, 0 blocked) of ``light`` from the surface points ``p`` with faced
+    geometric normals ``ngf``: one shadow ray each, from ``p`` offset to the lit side (a ray
+    started on the surface would hit it; a surface facing away from the light is dark anyway)."""
+    p_off = offset(p, ngf)
+    wi, dist, _ = light.incidence(p_off)
+    blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
+    return jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype)
+
+
 def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat):
     """Phong colour with shadow rays for the lights that cast shadows (``n``, ``v`` arrays,
     ``p`` and the faced geometric normal ``ngf`` in the core's layout)."""
-    vis = []
-    p_off = offset(p, ngf)
-    for light in scene.lights:
-        if light.ambient() is not None or not light.cast_shadows:
-            vis.append(None)
-            continue
-        wi, dist, _ = light.incidence(p_off)
-        blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
-        # A surface facing away from the light is dark anyway; skipping the ray does not change
-        # the image, but the shadow ray must start on the lit side to avoid self-shadowing.
-        vis.append(jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype))
+    vis = [shadow_rays(scene, lay, world, lt, p, ngf) if lt.ambient() is None and lt.cast_shadows else None
+           for lt in scene.lights]
     return phong(mat, p.stack(), n, v, scene.lights, visibility=vis)
 
 

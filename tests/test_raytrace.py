@@ -200,14 +200,17 @@ def test_bvh_matches_brute_force():
     a, b = np.asarray(jaxgfx.render(s)), np.asarray(jaxgfx.render(brute))
     assert np.allclose(a, b, atol=1e-5)
     # And per ray: same hit distance for random rays.
-    from jaxgfx.intersect import closest_hit
-    world = flatten(s)
+    from jaxgfx._core.intersect import closest_hit
+    from jaxgfx._core.layout import layout
+    from jaxgfx._core.vec import V3
+    world, lay = flatten(s), layout(s)
     rng = np.random.default_rng(1)
     o = rng.normal(size=(64, 3)) * 3
     dirs = -o + rng.normal(size=(64, 3)) * 0.5
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    ha = jax.vmap(lambda oo, dd: closest_hit(world, s.accel, oo, dd).t)(jnp.asarray(o, jnp.float32), jnp.asarray(dirs, jnp.float32))
-    hb = jax.vmap(lambda oo, dd: closest_hit(world, None, oo, dd).t)(jnp.asarray(o, jnp.float32), jnp.asarray(dirs, jnp.float32))
+    o3, d3 = V3.of(jnp.asarray(o, jnp.float32)), V3.of(jnp.asarray(dirs, jnp.float32))
+    ha = np.asarray(closest_hit(lay, world, s.accel, o3, d3, 0.0, jnp.inf).t)
+    hb = np.asarray(closest_hit(lay, world, None, o3, d3, 0.0, jnp.inf).t)
     assert np.array_equal(np.isfinite(ha), np.isfinite(hb)) and np.isfinite(ha).sum() > 20
     assert np.allclose(ha[np.isfinite(ha)], hb[np.isfinite(hb)], rtol=1e-5)
 

@@ -5,7 +5,7 @@ light. Both shadow terms are evaluated at the *same* visible points (the camera'
 on those triangles) so that the table measures the shadow map's error, not tessellation or
 primary visibility:
 
-- exact: the ray tracer's shadow rays (``jaxgfx.intersect.occluded`` through the BVH),
+- exact: the ray tracer's shadow rays (:func:`jaxgfx.raytrace.shadow_rays` through the BVH),
 - shadow map: :func:`jaxgfx.shadows.shadow_visibility` (depth pass with the raster method's
   rasterizer, then the lookup) for each map size and PCF width.
 
@@ -49,47 +49,41 @@ def bench_scene(*, light: str, level: int, width: int):
     return scene, positions, faces
 
 
+def _surface(scene, o, d):
+    """Primary hits of the rays ``(o, d)`` (any leading shape) through the tracers' core:
+    ``(points, unit normals faced towards the camera, hit mask)``."""
+    from .._core.intersect import closest_hit, facing, geometric_normal
+    from .._core.layout import layout
+    from .._core.vec import V3
+    from ..world import flatten
+
+    lay, world = layout(scene), flatten(scene)
+    o3, d3 = V3.of(o), V3.of(d)
+    h = closest_hit(lay, world, scene.accel, o3, d3, 0.0, jnp.inf)
+    found = h.obj >= 0
+    p = o3 + d3.scale(jnp.where(found, h.t, 0.0))  # double where: t = inf on a miss
+    return p.stack(), facing(geometric_normal(lay, world, h, p), d3).stack(), found
+
+
 def _primary(scene):
     from ..camera import camera_rays
-    from ..intersect import closest_hit
-    from ..shading import face_forward
-    from ..world import flatten
 
     r = scene.render
     o, d = camera_rays(scene.camera, r.height, r.width)
-    world = flatten(scene)
-
-    def one(oo, dd):
-        h = closest_hit(world, scene.accel, oo, dd)
-        p = oo + jnp.where(h.hit, h.t, 0.0) * dd
-        return p, face_forward(h.normal, -dd), h.hit
-
-    return jax.jit(jax.vmap(jax.vmap(one)))(o, d)
+    return jax.jit(lambda o, d: _surface(scene, o, d))(o, d)
 
 
 def _exact_fn(scene):
-    from ..intersect import occluded
-    from ..raytrace import _offset
-    from ..scene._types import PointLight
+    from .._core.layout import layout
+    from .._core.vec import V3
+    from ..raytrace import shadow_rays
     from ..world import flatten
 
     light = scene.lights[0]
 
     @jax.jit
     def exact(points, normals):
-        world = flatten(scene)
-
-        def one(p, n):
-            p_off = _offset(p, n)
-            if isinstance(light, PointLight):
-                to = light.position - p_off
-                dist = jnp.linalg.norm(to)
-                wi = to / dist
-            else:
-                wi, dist = -light.direction, jnp.inf
-            return jnp.where(occluded(world, scene.accel, p_off, wi, dist), 0.0, 1.0)
-
-        return jax.vmap(jax.vmap(one))(points, normals)
+        return shadow_rays(scene, layout(scene), flatten(scene), light, V3.of(points), V3.of(normals))
 
     return exact
 
@@ -130,22 +124,16 @@ def footprints(name: str, size: int):
     """Texel footprint / pixel footprint on the visible surfaces of a built-in scene: how many
     pixels one shadow-map texel covers (percentiles 50, 95, 99 over visible pixels and lights)."""
     from ..camera import camera_rays
-    from ..intersect import closest_hit
     from ..scene import load_scene
-    from ..shading import face_forward
     from ..shadows import ShadowMap, casts_shadows, cube_faces, fit_directional, texel_footprint
     from ..tessellate import scene_triangles
-    from ..world import flatten
 
     scene = load_scene(name)
     r = scene.render
     o, d = camera_rays(scene.camera, r.height, r.width)
-    world = flatten(scene)
-    hits = jax.vmap(jax.vmap(lambda oo, dd: closest_hit(world, scene.accel, oo, dd)))(o, d)
-    ok = np.asarray(hits.hit)
-    t = jnp.where(hits.hit, hits.t, 0.0)
-    p = o + t[..., None] * d
-    n = face_forward(hits.normal, -d)
+    p, n, hit = _surface(scene, o, d)
+    ok = np.asarray(hit)
+    t = jnp.linalg.norm(p - o, axis=-1)
     # Pixel footprint: side of the pixel's square at distance t, stretched by 1/|cos| on the surface.
     ry = np.tan(np.deg2rad(float(scene.camera.fov_y)) / 2)
     pixel = t * (2 * ry / r.height) / jnp.sqrt(jnp.maximum(jnp.abs(jnp.sum(n * d, -1)), 1e-3))
@@ -160,7 +148,7 @@ def footprints(name: str, size: int):
                            jnp.zeros((1, 3), jnp.int32), light.position, kind="point")
         else:
             view, proj, eye = fit_directional(light.direction, positions, size=size,
-                                              receivers=p.reshape(-1, 3), receiver_mask=hits.hit.reshape(-1))
+                                              receivers=p.reshape(-1, 3), receiver_mask=hit.reshape(-1))
             sm = ShadowMap(view[None], proj[None], jnp.zeros((1, size, size), jnp.int32), positions[faces[:1]],
                            jnp.zeros((1, 3), jnp.int32), eye, kind="directional")
         tex = jax.vmap(jax.vmap(texel_footprint, (None, 0, 0)), (None, 0, 0))(sm, p, n)
