@@ -613,22 +613,18 @@ def light_visibility(
     points: Float[Array, "... 3"],
     normals: Float[Array, "... 3"],
     *,
-    bias: Float[Array, ""],
-    pcf: int = 1,
-    smooth: bool = False,
-    temperature: Float[Array, ""] | None = None,
-    receiver: str = "plane",
-    facing_check: bool = True,
     batch_size: int = 4096,
+    **options,
 ) -> Float[Array, "..."]:
-    """:func:`visibility_at` over any batch of points (in chunks of ``batch_size`` to bound memory)."""
+    """:func:`visibility_at` over any batch of points (in chunks of ``batch_size`` to bound
+    memory); ``options`` are its keyword arguments (``bias``, ``pcf``, ``smooth``,
+    ``temperature``, ``receiver``, ``facing_check``)."""
     shape = points.shape[:-1]
     pts = points.reshape(-1, 3)
     nrm = normals.reshape(-1, 3)
 
     def f(pn):
-        return visibility_at(sm, pn[0], pn[1], bias=bias, pcf=pcf, smooth=smooth,
-                             temperature=temperature, receiver=receiver, facing_check=facing_check)
+        return visibility_at(sm, pn[0], pn[1], **options)
 
     vis = jax.lax.map(f, jnp.stack([pts, nrm], 1), batch_size=min(batch_size, max(pts.shape[0], 1)))
     return vis.reshape(shape)

@@ -30,7 +30,7 @@ from .. import sampling as S
 from .vec import V3, safe_unit, sel
 
 __all__ = ["LightSample", "AbstractLight", "PointLight", "DirectionalLight", "AmbientLight",
-           "SphereEmitter", "PlaneEmitter", "MeshEmitter", "sample_one", "pdf_hit_any", "power_heuristic"]
+           "AbstractEmitter", "SphereEmitter", "PlaneEmitter", "MeshEmitter", "sample_one", "pdf_hit_any", "power_heuristic"]
 
 
 class LightSample(NamedTuple):
@@ -165,16 +165,23 @@ def _sphere_cone(c: V3, r, p: V3, on_sphere):
     return inside, jnp.where(inside, 1.0, sin2 / (1.0 + cos_max))
 
 
-class SphereEmitter(AbstractLight):
+class AbstractEmitter(AbstractLight):
+    """An object whose material has emission, as a light: emitted ``radiance`` and the global
+    object id ``obj`` (:mod:`jaxgfx._core.layout`) of the surface it samples. Built by the
+    tracers, keyword arguments only; area lights always cast shadows."""
+
+    radiance: Float[Array, "3"]
+    obj: int = eqx.field(static=True)
+    cast_shadows: ClassVar[bool] = True
+    delta: ClassVar[bool] = False
+
+
+class SphereEmitter(AbstractEmitter):
     """An emissive sphere: sampled uniformly in the cone of directions it subtends from
     outside, by area from inside or on it (Shirley et al. 1996)."""
 
     center: Float[Array, "3"]
     radius: Float[Array, ""]
-    radiance: Float[Array, "3"]
-    obj: int = eqx.field(static=True)
-    cast_shadows: bool = eqx.field(static=True, default=True)
-    delta: ClassVar[bool] = False
 
     def sample(self, p: V3, here, u) -> LightSample:
         u0, u1, _ = u
@@ -203,17 +210,13 @@ class SphereEmitter(AbstractLight):
         return jnp.where(hit_obj == self.obj, jnp.where(inside, pa, S.cone_pdf(omc)), 0.0)
 
 
-class PlaneEmitter(AbstractLight):
+class PlaneEmitter(AbstractEmitter):
     """An emissive bounded plane (a square of half-extent ``size``), sampled by area."""
 
     point: Float[Array, "3"]
     normal: Float[Array, "3"]
     tangent: Float[Array, "3"]
     size: Float[Array, ""]
-    radiance: Float[Array, "3"]
-    obj: int = eqx.field(static=True)
-    cast_shadows: bool = eqx.field(static=True, default=True)
-    delta: ClassVar[bool] = False
 
     def sample(self, p: V3, here, u) -> LightSample:
         u0, u1, _ = u
@@ -226,17 +229,13 @@ class PlaneEmitter(AbstractLight):
         return jnp.where(hit_obj == self.obj, dist2 * inv_cos / (4 * s * s), 0.0)
 
 
-class MeshEmitter(AbstractLight):
+class MeshEmitter(AbstractEmitter):
     """An emissive mesh: a triangle chosen in proportion to its area (a CDF over the areas),
     then a point uniform on it, so the whole mesh is sampled uniformly by area."""
 
     triangles: Float[Array, "tris 3 3"]
     cdf: Float[Array, " tris"]  # cumulative area fractions, last entry 1
     area: Float[Array, ""]
-    radiance: Float[Array, "3"]
-    obj: int = eqx.field(static=True)
-    cast_shadows: bool = eqx.field(static=True, default=True)
-    delta: ClassVar[bool] = False
 
     @staticmethod
     def of(triangles, radiance, obj: int) -> MeshEmitter:
@@ -244,7 +243,7 @@ class MeshEmitter(AbstractLight):
         areas = 0.5 * jnp.sqrt(jnp.sum(jnp.cross(e1, e2) ** 2, -1))
         total = jnp.sum(areas)
         cdf = jnp.cumsum(jax.lax.stop_gradient(areas)) / jax.lax.stop_gradient(total)
-        return MeshEmitter(triangles, cdf, total, radiance, obj)
+        return MeshEmitter(radiance=radiance, obj=obj, triangles=triangles, cdf=cdf, area=total)
 
     def sample(self, p: V3, here, u) -> LightSample:
         u0, u1, u_sub = u

@@ -26,12 +26,14 @@ import numpy as np
 __all__ = ["main", "bench_scene", "measure"]
 
 
-def bench_scene(*, light: str, level: int, width: int):
+def bench_scene(*, light: str, level: int, width: int, floor: float = 4.0, floor_cells: int = 2):
+    """The icosphere of ``level`` on a floor mesh of half-extent ``floor`` (``floor_cells``
+    quads a side): ``(scene, positions, faces)``, the last two all triangles in one array."""
     from ..geometry import icosphere, plane_mesh
     from ..scene import load_scene
 
     v, f = icosphere(level)
-    fv, ff = plane_mesh(4.0, 2)
+    fv, ff = plane_mesh(floor, floor_cells)
     fv = fv[:, [0, 2, 1]].copy()
     fv[:, 1] = -1.0
     if light == "directional":

@@ -10,12 +10,9 @@ import sys
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..bench.shadows import _exact_fn, _primary, bench_scene
-from ..geometry import icosphere, plane_mesh
-from ..scene import load_scene
 from ..shadows import depth_pass, light_visibility
 
 OUT = Path(__file__).resolve().parents[2] / "docs" / "img"
@@ -81,19 +78,7 @@ def acne_and_pcf(width: int = 128) -> None:
 def fitting(width: int = 128) -> None:
     """A large floor (half-extent 40) of which the camera sees a few units: the same 256 map
     fitted to all geometry or to the visible points."""
-    v, f = icosphere(3)
-    fv, ff = plane_mesh(40.0, 8)
-    fv = fv[:, [0, 2, 1]].copy()
-    fv[:, 1] = -1.0
-    lt = {"type": "directional", "direction": [-0.5, -1.0, -0.35], "color": [1, 1, 1], "cast_shadows": True}
-    d = {"render": {"method": "raster", "width": width, "height": width},
-         "camera": {"position": [0, 1.2, 4.5], "target": [0, -0.3, 0], "up": [0, 1, 0], "fov_y": 50},
-         "lights": [lt], "materials": {"m": {"diffuse": [0.8, 0.8, 0.8]}},
-         "objects": [{"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"},
-                     {"type": "mesh", "vertices": fv.tolist(), "faces": ff.tolist(), "material": "m"}]}
-    scene = load_scene(d)
-    positions = jnp.asarray(np.concatenate([v, fv]), jnp.float32)
-    faces = jnp.asarray(np.concatenate([f, ff + len(v)]), jnp.int32)
+    scene, positions, faces = bench_scene(light="directional", level=3, width=width, floor=40.0, floor_cells=8)
     points, normals, hit = _primary(scene)
     light = scene.lights[0]
 

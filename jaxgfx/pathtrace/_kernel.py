@@ -60,10 +60,11 @@ def nee_lights(sp: Plan, scene: Scene, world: World) -> tuple:
         obj = sp.emitter_object(kind, i)
         le = emission[sp.object_material[obj]]
         if kind == "sphere":
-            out.append(L.SphereEmitter(world.sphere_center[i], world.sphere_radius[i], le, obj))
+            out.append(L.SphereEmitter(radiance=le, obj=obj, center=world.sphere_center[i],
+                                       radius=world.sphere_radius[i]))
         elif kind == "plane":
-            out.append(L.PlaneEmitter(world.plane_point[i], world.plane_normal[i], world.plane_tangent[i],
-                                      world.plane_size[i], le, obj))
+            out.append(L.PlaneEmitter(radiance=le, obj=obj, point=world.plane_point[i], normal=world.plane_normal[i],
+                                      tangent=world.plane_tangent[i], size=world.plane_size[i]))
         else:
             first, end = sp.mesh_ranges[i]
             out.append(L.MeshEmitter.of(world.triangles[first:end], le, obj))
