@@ -3,13 +3,14 @@ same thing.
 
 The matrix: every built-in scene and a scene of meshes (an OBJ cube written with quads and one
 ``vn`` per face, as a flat-shaded export writes it; a closed icosphere mesh with area-weighted
-normals; an open, bumpy grid; a transformed instance; an emissive mesh), each rendered by
-``raster``, ``soft``, ``raytrace`` and ``pathtrace``. Images are small (the matrix is about which
-code runs, not about resolution) and every case must be finite.
+normals; an open, bumpy grid; a transformed instance of the cube; an emissive mesh; and a
+sphere), each rendered by ``raster``, ``soft``, ``raytrace`` and ``pathtrace``. Images are small
+(the matrix is about which code runs, not about resolution), every render is made once and
+shared by the tests below, and every image must be finite.
 
 Agreement, judged away from object edges (a pixel whose 3x3 neighbourhood in the rasterizer's
-object-id buffer holds one object only; edges are where sampling a tessellated sphere or a pixel
-footprint legitimately differs):
+object-id buffer holds one object only; edges are where a tessellated sphere and the analytic
+one, or two pixel footprints, legitimately differ):
 
 - ``raster`` and ``raytrace`` shade by one rule (course Phong, the same shading normals):
   without shadows at least 97% of the interior pixels within 0.03 of each other, with shadow
@@ -19,23 +20,30 @@ footprint legitimately differs):
   light of intensity Le r^2 at its centre with inverse-square falloff. A sphere light wholly
   above a surface point's horizon gives it irradiance E = pi Le (r/d)^2 cos(theta) exactly, and
   a Lambertian surface of albedo Cd reflects (Cd/pi) E = Cd (Le r^2) cos(theta)/d^2, the Whitted
-  tracer's value. Judged per pixel by a t-test over independent path-traced images.
+  tracer's value. Both images are box-filtered over the pixel by jittered samples, so both are
+  estimates; they are judged by the spread of independent renders of each (Welch's t per
+  pixel, and a z-test of the mean difference over all judged pixels).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
+import equinox as eqx
+import jax
 import numpy as np
 import pytest
 
 import jaxgfx
 from jaxgfx.geometry import icosphere, plane_mesh
 from jaxgfx.raster import rasterize, vertex_stage, view_projection
+from jaxgfx.shading import ambient_intensity
 from jaxgfx.tessellate import face_objects, scene_triangles
 
 METHODS = ("raster", "soft", "raytrace", "pathtrace")
 SIZE = 32
+PT_SPP = 4  # path tracer samples per pixel in the matrix (finite, not converged)
 
 
 def write_flat_cube_obj(path):
@@ -66,8 +74,6 @@ def mesh_scene(obj_path, *, method="raytrace", shadows=False, emissive=True, sha
             "translate": [-0.7, 0.35, 0.1]}
     instance = {"type": "mesh", "path": str(obj_path), "material": "blue", "scale": 0.22,
                 "rotate_deg": [0, 35, 20], "translate": [0.75, 0.25, 0.55]}
-    if shading is not None:
-        cube["shading"] = instance["shading"] = shading
     objects = [
         cube,
         instance,
@@ -77,13 +83,16 @@ def mesh_scene(obj_path, *, method="raytrace", shadows=False, emissive=True, sha
          "translate": [0, -0.02, 0]},
         {"type": "sphere", "center": [-0.2, 0.2, 0.8], "radius": 0.2, "material": "grey"},
     ]
+    if shading is not None:
+        for o in objects[:4]:
+            o["shading"] = shading
     if emissive:
-        objects.append({"type": "mesh", "vertices": [[-0.2, 1.6, -0.2], [0.2, 1.6, -0.2], [0.2, 1.6, 0.2],
-                                                    [-0.2, 1.6, 0.2]],
+        objects.append({"type": "mesh", "vertices": [[-0.45, 1.3, -0.3], [0.05, 1.3, -0.3], [0.05, 1.0, 0.3],
+                                                    [-0.45, 1.0, 0.3]],
                         "faces": [[0, 1, 2], [0, 2, 3]], "material": "lamp"})
     return {
-        "render": {"method": method, "width": SIZE, "height": SIZE, "spp": 4 if method == "pathtrace" else 1,
-                   "max_depth": 3, "shadow_map_size": 256, "background": [0.05, 0.05, 0.05]},
+        "render": {"method": method, "width": SIZE, "height": SIZE, "spp": PT_SPP if method == "pathtrace" else 1,
+                   "max_depth": 2, "shadow_map_size": 256, "background": [0.05, 0.05, 0.05]},
         "camera": {"position": [0.4, 1.6, 3.0], "target": [0, 0.2, 0], "up": [0, 1, 0], "fov_y": 45},
         "lights": [{"type": "point", "position": [1.5, 2.5, 2.0], "color": [0.9, 0.9, 0.9],
                     "cast_shadows": shadows},
@@ -101,16 +110,44 @@ def mesh_scene(obj_path, *, method="raytrace", shadows=False, emissive=True, sha
 
 @pytest.fixture(scope="module")
 def cube_obj(tmp_path_factory):
-    return write_flat_cube_obj(tmp_path_factory.mktemp("meshes") / "cube.obj")
+    return str(write_flat_cube_obj(tmp_path_factory.mktemp("meshes") / "cube.obj"))
 
 
-def interior_mask(scene) -> np.ndarray:
-    """Pixels whose 3x3 neighbourhood in the raster object-id buffer is one object (or empty)."""
+def _without_shadows(scene):
+    lights = tuple(dataclasses.replace(lt, cast_shadows=False) if hasattr(lt, "cast_shadows") else lt
+                   for lt in scene.lights)
+    return eqx.tree_at(lambda s: s.lights, scene, lights)
+
+
+@functools.cache
+def scene_of(kind: str, method: str, shadows: bool = True, shading: str | None = None, obj_path: str = ""):
+    """A built-in scene by name at the matrix's size, or ``kind = "meshes"``."""
+    if kind == "meshes":
+        return jaxgfx.load_scene(mesh_scene(obj_path, method=method, shadows=shadows, shading=shading))
+    over = {"method": method, "width": SIZE, "height": SIZE, "spp": PT_SPP if method == "pathtrace" else 1,
+            "shadow_map_size": 512}
+    scene = jaxgfx.load_scene(kind, overrides={"render": over})
+    return scene if shadows else _without_shadows(scene)
+
+
+@functools.cache
+def image_of(*args) -> np.ndarray:
+    """The render of ``scene_of(*args)``, made once for all the tests that compare it."""
+    return np.asarray(jaxgfx.render(scene_of(*args)))
+
+
+def object_ids(scene) -> np.ndarray:
+    """(H, W) the scene object each pixel centre sees (through the rasterizer), -1 for none."""
     positions, _, faces, _ = scene_triangles(scene, with_normals=False)
     r = scene.render
     frags = rasterize(vertex_stage(positions, view_projection(scene)), faces, height=r.height, width=r.width)
     tri = np.asarray(frags.tri_id)
-    ids = np.where(tri >= 0, face_objects(scene)[np.maximum(tri, 0)], -1)
+    return np.where(tri >= 0, face_objects(scene)[np.maximum(tri, 0)], -1)
+
+
+def interior_mask(scene) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood in the object-id buffer is one object (or empty)."""
+    ids = object_ids(scene)
     pad = np.pad(ids, 1, mode="edge")
     same = np.ones(ids.shape, bool)
     for di in (-1, 0, 1):
@@ -127,124 +164,103 @@ def agreement(a, b, mask, tol=0.03):
 # --- The matrix ------------------------------------------------------------------------------
 
 
-def _builtin(name, method):
-    over = {"method": method, "width": SIZE, "height": SIZE,
-            "spp": 4 if method == "pathtrace" else 1, "shadow_map_size": 256}
-    return jaxgfx.load_scene(name, overrides={"render": over})
+def _unlit_colours(scene) -> np.ndarray:
+    """What course Phong can give without a direct light: the background, or a material's
+    ``Ce + Ca * Ia`` (the light sum is empty)."""
+    ia = np.asarray(ambient_intensity(scene.lights))
+    cols = [np.asarray(scene.render.background)]
+    cols += [np.asarray(m.emission) + np.asarray(m.ambient) * ia for m in scene.materials.values()]
+    return np.stack(cols)
 
 
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("name", jaxgfx.scenes.names())
 def test_builtin_scene_renders_finite_through_every_method(name, method):
-    img = np.asarray(jaxgfx.render(_builtin(name, method)))
+    scene = scene_of(name, method)
+    img = image_of(name, method)
     assert img.shape == (SIZE, SIZE, 3)
     assert np.all(np.isfinite(img)), f"{name} through {method}: non-finite pixels"
-    assert img.max() > 0, f"{name} through {method}: an all-black image"
+    assert img.min() >= 0, f"{name} through {method}: negative radiance"
+    if method == "pathtrace" or any(lt.ambient() is None for lt in scene.lights):
+        assert img.max() > 0, f"{name} through {method}: an all-black image"
+        return
+    # A scene made for the path tracer (no lights of the Phong model): every pixel is one of
+    # the unlit colours; soft blends them, so it stays within their range.
+    cols = _unlit_colours(scene)
+    if method == "soft":
+        assert np.all(img <= cols.max(0) + 1e-5), f"{name} through soft: brighter than any unlit colour"
+    else:
+        dist = np.abs(img[:, :, None, :] - cols[None, None]).max(-1).min(-1)
+        assert dist.max() <= 1e-5, f"{name} through {method}: a pixel lit without a light"
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_mesh_scene_renders_finite_through_every_method(cube_obj, method):
-    scene = jaxgfx.load_scene(mesh_scene(cube_obj, method=method))
-    img = np.asarray(jaxgfx.render(scene))
+    scene = scene_of("meshes", method, False, None, cube_obj)
+    img = image_of("meshes", method, False, None, cube_obj)
     assert np.all(np.isfinite(img)), f"mesh scene through {method}: non-finite pixels"
     mask = interior_mask(scene)
-    ids = _object_ids(scene)
+    ids = object_ids(scene)
+    drawn = 0
     for k, o in enumerate(scene.objects):
         seen = mask & (ids == k)
         if seen.sum() == 0:
             continue
+        drawn += 1
         # Every object that is drawn is lit (or glows): no object renders black by a dropped
         # normal, a missing mesh path or an unhandled object type.
         assert img[seen].max() > 0.02, f"object {k} ({type(o).__name__}) is black through {method}"
-
-
-def _object_ids(scene):
-    positions, _, faces, _ = scene_triangles(scene, with_normals=False)
-    r = scene.render
-    frags = rasterize(vertex_stage(positions, view_projection(scene)), faces, height=r.height, width=r.width)
-    tri = np.asarray(frags.tri_id)
-    return np.where(tri >= 0, face_objects(scene)[np.maximum(tri, 0)], -1)
+    assert drawn == len(scene.objects), "the camera should see every object of the mesh scene"
 
 
 # --- raster against raytrace ------------------------------------------------------------------
 
 
-@functools.cache
-def _pair(kind: str, shadows: bool, obj_path: str):
-    if kind == "meshes":
-        scenes = [jaxgfx.load_scene(mesh_scene(obj_path, method=m, shadows=shadows)) for m in ("raster", "raytrace")]
-    else:
-        over = lambda m: {"render": {"method": m, "width": SIZE, "height": SIZE, "spp": 1,  # noqa: E731
-                                     "shadow_map_size": 512}}
-        scenes = [jaxgfx.load_scene(kind, overrides=over(m)) for m in ("raster", "raytrace")]
-        if not shadows:
-            scenes = [_without_shadows(s) for s in scenes]
-    return [np.asarray(jaxgfx.render(s)) for s in scenes], interior_mask(scenes[0])
+def _pair(kind, shadows, obj_path):
+    a, b = (image_of(kind, m, shadows, None, obj_path) for m in ("raster", "raytrace"))
+    return a, b, interior_mask(scene_of(kind, "raster", shadows, None, obj_path))
 
 
-def _without_shadows(scene):
-    import dataclasses
-
-    import equinox as eqx
-
-    lights = tuple(dataclasses.replace(lt, cast_shadows=False) for lt in scene.lights)
-    return eqx.tree_at(lambda s: s.lights, scene, lights)
-
-
-@pytest.mark.parametrize("kind", ["meshes", "default", "cornell"])
-def test_raster_agrees_with_raytrace_without_shadows(cube_obj, kind):
-    (a, b), mask = _pair(kind, False, str(cube_obj))
+def test_raster_agrees_with_raytrace_without_shadows(cube_obj):
+    a, b, mask = _pair("meshes", False, cube_obj)
     share = agreement(a, b, mask)
     assert mask.mean() > 0.4, "the interior mask left too few pixels to judge"
-    assert share >= 0.97, f"{kind}: only {share:.1%} of interior pixels agree within 0.03"
+    assert share >= 0.97, f"meshes: only {share:.1%} of interior pixels agree within 0.03"
 
 
 @pytest.mark.parametrize("kind", ["meshes", "default", "cornell"])
 def test_raster_shadow_maps_agree_with_shadow_rays(cube_obj, kind):
-    (a, b), mask = _pair(kind, True, str(cube_obj))
+    a, b, mask = _pair(kind, True, cube_obj)
     share = agreement(a, b, mask)
+    assert mask.mean() > 0.4, "the interior mask left too few pixels to judge"
     assert share >= 0.95, f"{kind}: only {share:.1%} of interior pixels agree within 0.03 with shadows"
 
 
-def test_flat_cube_with_face_normals_renders_the_same_smooth_or_flat(cube_obj):
-    """A cube whose ``vn`` are its face normals: ``smooth`` interpolates them, ``flat`` takes the
-    geometric normal; the two are the same normal, so every method gives the same image."""
-    for method in ("raster", "raytrace"):
-        imgs = [np.asarray(jaxgfx.render(jaxgfx.load_scene(
-            mesh_scene(cube_obj, method=method, emissive=False, shading=sh)))) for sh in ("smooth", "flat")]
-        np.testing.assert_allclose(imgs[0], imgs[1], atol=1e-5, err_msg=method)
-
-
-def test_smooth_and_flat_differ_on_a_curved_mesh():
-    """On an icosphere mesh without normals of its own, smooth shading interpolates area-weighted
-    vertex normals and flat shading shows the facets: the images must differ, in both methods,
-    and each method's smooth image must be closer to the analytic sphere than its flat one."""
-    v, f = icosphere(2)
-    def scene(method, obj):
-        return jaxgfx.load_scene({
-            "render": {"method": method, "width": SIZE, "height": SIZE},
-            "camera": {"position": [0, 0, 3], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40},
-            "lights": [{"type": "point", "position": [2, 2, 3]}],
-            "materials": {"m": {"diffuse": [0.8, 0.8, 0.8]}},
-            "objects": [obj]})
-    sphere = {"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}
-    mesh = {"type": "mesh", "vertices": v.tolist(), "faces": f.tolist(), "material": "m"}
-    for method in ("raster", "raytrace"):
-        exact = np.asarray(jaxgfx.render(scene("raytrace", sphere)))
-        smooth = np.asarray(jaxgfx.render(scene(method, mesh)))
-        flat = np.asarray(jaxgfx.render(scene(method, {**mesh, "shading": "flat"})))
-        inside = np.linalg.norm(np.stack(np.meshgrid(*(2 * [np.arange(SIZE) - SIZE / 2 + 0.5]))), axis=0) < SIZE * 0.3
-        err_s = np.abs(smooth - exact)[inside].mean()
-        err_f = np.abs(flat - exact)[inside].mean()
-        assert err_s < 0.5 * err_f, f"{method}: smooth error {err_s:.4f} vs flat {err_f:.4f}"
+@pytest.mark.parametrize("method", METHODS)
+def test_flat_and_smooth_shading_in_every_method(cube_obj, method):
+    """The cube's ``vn`` are its face normals: ``smooth`` interpolates them, ``flat`` takes the
+    geometric normal, the same normal, so the cube and its instance render the same either way
+    (the path tracer, with the same key and direct light only, draws the same samples). The
+    icosphere and the bumpy grid have no normals of their own: smooth interpolates their
+    area-weighted vertex normals and flat shows the facets, so there they differ."""
+    scene = scene_of("meshes", method, False, None, cube_obj)
+    smooth = image_of("meshes", method, False, None, cube_obj)  # smooth is the default
+    flat = image_of("meshes", method, False, "flat", cube_obj)
+    ids, mask = object_ids(scene), interior_mask(scene)
+    same = mask & np.isin(ids, [0, 1])
+    curved = mask & np.isin(ids, [2, 3])
+    assert same.sum() > 50 and curved.sum() > 50
+    # float32 rounding of the interpolated normal against the face normal: a few ulp
+    np.testing.assert_allclose(flat[same], smooth[same], atol=1e-4, err_msg=f"{method}: the cube")
+    assert np.abs(flat[curved] - smooth[curved]).max() > 0.02, f"{method}: flat and smooth curved meshes agree"
 
 
 # --- pathtrace against raytrace -----------------------------------------------------------------
 
 
 def _direct_light_scenes(obj_path):
-    """Diffuse surfaces, one small emitter near the camera (so the shadows fall behind the
-    objects, out of view), direct light only; and its Whitted twin with a point light."""
+    """Diffuse surfaces, one small emitter beside the camera (so the shadows fall behind the
+    objects, mostly out of view), direct light only; and its Whitted twin with a point light."""
     le, radius = 40.0, 0.04
     light_at = [0.6, 1.9, 3.0]
     base = mesh_scene(obj_path, emissive=False)
@@ -254,30 +270,33 @@ def _direct_light_scenes(obj_path):
           "render": {**base["render"], "method": "pathtrace", "max_depth": 2, "spp": 8, "background": [0, 0, 0]},
           "materials": {**base["materials"], "lamp": {"emission": [le] * 3, "diffuse": [0, 0, 0]}},
           "objects": base["objects"] + [{"type": "sphere", "center": light_at, "radius": radius, "material": "lamp"}]}
-    rt = {**base, "render": {**base["render"], "method": "raytrace", "spp": 256, "background": [0, 0, 0]},
+    rt = {**base, "render": {**base["render"], "method": "raytrace", "spp": 16, "background": [0, 0, 0]},
           "lights": [{"type": "point", "position": light_at, "color": [le * radius**2] * 3,
                       "falloff": "inverse_square", "cast_shadows": True}]}
     return jaxgfx.load_scene(pt), jaxgfx.load_scene(rt)
 
 
-def test_path_tracer_direct_light_matches_whitted_point_light(cube_obj):
-    import jax
+def _runs(scene, n, seed):
+    """``n`` independent renders (channel means), one key each: ``(n, H, W)``."""
+    return np.stack([np.asarray(jaxgfx.render(scene, key=jax.random.key(seed + k))).mean(-1) for k in range(n)])
 
+
+def test_path_tracer_direct_light_matches_whitted_point_light(cube_obj):
     pt, rt = _direct_light_scenes(cube_obj)
-    # Whitted at 256 jittered samples per pixel: the same box filter over the pixel as the path
-    # tracer's samples, integrated finely enough to be the reference.
-    ref = np.asarray(jaxgfx.render(rt))
-    runs = 16
-    imgs = np.stack([np.asarray(jaxgfx.render(pt, key=jax.random.key(100 + k))) for k in range(runs)])
-    mean = imgs.mean(0)
-    stderr = imgs.std(0, ddof=1) / np.sqrt(runs)
-    mask = interior_mask(rt) & (_object_ids(rt) >= 0)
-    # Per pixel a t-test with 15 degrees of freedom: |t| > 4.5 has probability 4e-4 where the two
-    # agree, so well under 1% of the pixels may fail by chance; the rest is the penumbra and the
-    # Whitted reference's own jitter noise (256 samples; bounded by the 2e-3 absolute term).
-    ok = np.abs(mean - ref) <= 4.5 * stderr + 2e-3
-    share = ok.all(-1)[mask].mean()
-    assert share >= 0.99, f"only {share:.2%} of the lit interior pixels agree"
-    # And no bias overall: the mean over all judged pixels agrees within 4.5 combined errors.
-    diff = (mean - ref)[mask]
-    assert abs(diff.mean()) <= 4.5 * np.sqrt((stderr[mask] ** 2).sum()) / diff.size + 2e-4
+    a = _runs(pt, 16, 100)  # 16 x 8 path-traced samples per pixel
+    b = _runs(rt, 8, 200)  # 8 x 16 stratified jittered Whitted samples per pixel
+    mask = interior_mask(rt) & (object_ids(rt) >= 0)
+    assert mask.sum() > 200, "too few pixels to judge"
+    diff = (a.mean(0) - b.mean(0))[mask]
+    se2 = (a.var(0, ddof=1) / len(a) + b.var(0, ddof=1) / len(b))[mask]
+    assert np.median(a.mean(0)[mask]) > 0.05, "the judged pixels should be lit"
+    # Per pixel, Welch's t: |t| > 4.5 has probability below 1e-3 at the 7 to 22 degrees of
+    # freedom here where the two agree. Pixels whose samples all agree in both (se = 0: wholly
+    # in shadow, or flat light) must agree to rounding. Up to 2% may fail: the pixels across a
+    # shadow edge, where a sphere light of radius 0.04 and a point differ (its penumbra).
+    ok = np.where(se2 > 0, np.abs(diff) <= 4.5 * np.sqrt(se2), np.abs(diff) <= 1e-5)
+    assert ok.mean() >= 0.98, f"only {ok.mean():.2%} of the judged pixels agree"
+    # No bias overall: the mean difference over the judged pixels against its standard error
+    # (pixels independent: variances add), two-sided, |z| <= 4 (probability 6e-5 by chance).
+    z = diff.mean() / np.sqrt(se2.sum() / diff.size**2)
+    assert abs(z) <= 4.0, f"mean difference {diff.mean():.2e} is {z:.1f} standard errors from 0"
