@@ -56,7 +56,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from . import transforms as T
 from ._safe import safe_norm, safe_normalize, safe_sqrt
-from .scene._types import AmbientLight, DirectionalLight, PointLight, Scene
+from .scene._types import DirectionalLight, PointLight, Scene
 
 __all__ = [
     "ShadowMap",
@@ -117,8 +117,14 @@ class ShadowMap(eqx.Module):
 
 
 def casts_shadows(light) -> bool:
-    """Whether ``light`` needs a depth pass (a static fact of the scene)."""
-    return isinstance(light, (PointLight, DirectionalLight)) and bool(light.cast_shadows)
+    """Whether ``light`` needs a depth pass (a static fact of the scene: its ``cast_shadows``;
+    the kind of map is its class's ``shadow_map``)."""
+    if not getattr(light, "cast_shadows", False) or light.ambient() is not None:
+        return False
+    if light.shadow_map not in ("point", "directional"):
+        raise ValueError(f"{type(light).__name__} casts shadows but has no shadow map for the raster methods "
+                         "(shadow_map = 'point' or 'directional'); set cast_shadows = false for it or use raytrace")
+    return True
 
 
 # --------------------------------------------------------------------------------------------
@@ -253,7 +259,7 @@ def depth_pass(
     triangles = positions[faces]
     neighbours = edge_neighbours(faces)
     hom = T.to_homogeneous(positions)
-    if isinstance(light, DirectionalLight):
+    if light.shadow_map == "directional":
         view, proj, eye = fit_directional(
             light.direction, positions, size=size, receivers=receivers,
             receiver_mask=receiver_mask, pcf=pcf,
@@ -263,7 +269,7 @@ def depth_pass(
         tri_id = frags.tri_id[None]
         return ShadowMap(view[None], proj[None], tri_id.astype(jnp.int32), triangles, neighbours,
                          eye.astype(dtype), kind="directional")
-    if isinstance(light, PointLight):
+    if light.shadow_map == "point":
         views, projs = cube_faces(light.position, positions)
 
         def one_face(m):
@@ -273,7 +279,8 @@ def depth_pass(
         tri_id = jax.lax.map(one_face, projs @ views)
         return ShadowMap(views, projs, tri_id.astype(jnp.int32), triangles, neighbours,
                          light.position, kind="point")
-    raise TypeError(f"depth_pass: light must be a PointLight or DirectionalLight, got {type(light).__name__}")
+    raise TypeError(f"depth_pass: light must have a shadow map kind ('point' or 'directional'), "
+                    f"{type(light).__name__} has {light.shadow_map!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -669,7 +676,7 @@ def shadow_maps(
     out: list = []
     receivers = None
     for light in scene.lights:
-        if isinstance(light, AmbientLight) or not casts_shadows(light):
+        if not casts_shadows(light):
             out.append(None)
             continue
         if receivers is None:

@@ -54,6 +54,10 @@ class AbstractLight(eqx.Module):
 
     delta: ClassVar[bool] = True
     in_pathtrace: ClassVar[bool] = True
+    # The rasterizer's shadow map for a light that casts shadows: "point" (a cube map around
+    # ``self.position``), "directional" (an orthographic map along ``self.direction``), or None
+    # (shadow rays only: the raster methods refuse ``cast_shadows`` for it).
+    shadow_map: ClassVar[str | None] = None
 
     def ambient(self):
         """This light's share of the ambient intensity ``Ia`` (course Phong), or None."""
@@ -90,6 +94,7 @@ class PointLight(AbstractLight):
     color: Float[Array, "3"]
     falloff: str = eqx.field(static=True, default="none")  # "none" | "inverse_square"
     cast_shadows: bool = eqx.field(static=True, default=False)
+    shadow_map: ClassVar[str | None] = "point"
 
     def incidence(self, p: V3):
         wi, dist, inv_d2 = _towards(V3.of(self.position) - p)
@@ -115,6 +120,7 @@ class DirectionalLight(AbstractLight):
     color: Float[Array, "3"]
     cast_shadows: bool = eqx.field(static=True, default=False)
     falloff: str = eqx.field(static=True, default="none")
+    shadow_map: ClassVar[str | None] = "directional"
 
     def incidence(self, p: V3):
         dtype = p.x.dtype

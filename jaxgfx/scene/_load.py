@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -60,11 +60,6 @@ _RENDER_KEYS = {
     "cull_backfaces", "smooth_shadows",
 }
 _CAMERA_KEYS = {"position", "target", "direction", "up", "fov_y", "near", "far"}
-_LIGHT_KEYS = {
-    "point": {"type", "position", "color", "falloff", "cast_shadows"},
-    "directional": {"type", "direction", "color", "cast_shadows"},
-    "ambient": {"type", "color"},
-}
 _MATERIAL_DEFAULTS = {
     "emission": [0.0, 0.0, 0.0],
     "ambient": [0.0, 0.0, 0.0],
@@ -222,6 +217,87 @@ def _unit(v: np.ndarray) -> np.ndarray:
     """Normalise without overflow: divide by the largest component first."""
     v = v / np.max(np.abs(v))
     return v / np.linalg.norm(v)
+
+
+# --------------------------------------------------------------------------------------------
+# Light types of the scene file. Each is its class (``jaxgfx._core.lights``) and how each of its
+# keys is read: the key is the class's field of the same name. A new light type is its class
+# and one entry here; loading, validation and ``scene_to_dict`` follow from the entry.
+
+_REQUIRED = object()
+
+
+class LightKey(NamedTuple):
+    """How a light's key is read: ``read(value, key_path)`` validates it, ``default`` (or
+    required), ``static`` for a compile-time field (passed as is, not as an array)."""
+
+    read: Any
+    default: Any = _REQUIRED
+    static: bool = False
+
+
+class LightType(NamedTuple):
+    cls: type
+    keys: Mapping[str, LightKey]
+
+
+def _read_position(v, path):
+    return _vector(v, path)
+
+
+def _read_colour(v, path):
+    return _vector(v, path, nonneg=True)
+
+
+def _read_direction(v, path):
+    return _unit(_vector(v, path, nonzero=True))
+
+
+def _read_falloff(v, path):
+    return _choice(v, path, ("none", "inverse_square"))
+
+
+_COLOUR = LightKey(_read_colour, [1.0, 1.0, 1.0])
+_SHADOWS = LightKey(_bool, False, static=True)
+
+LIGHT_TYPES: dict[str, LightType] = {
+    "point": LightType(PointLight, {"position": LightKey(_read_position), "color": _COLOUR,
+                                    "falloff": LightKey(_read_falloff, "none", static=True),
+                                    "cast_shadows": _SHADOWS}),
+    "directional": LightType(DirectionalLight, {"direction": LightKey(_read_direction), "color": _COLOUR,
+                                                "cast_shadows": _SHADOWS}),
+    "ambient": LightType(AmbientLight, {"color": _COLOUR}),
+}
+
+
+def _light(lt: Mapping, p: str, arr) -> Any:
+    """The light of table ``lt`` at key path ``p``, by its entry in :data:`LIGHT_TYPES`."""
+    if "type" not in lt:
+        raise SceneError(f"{p}.type", f"missing required key ({', '.join(LIGHT_TYPES)})")
+    kind = _choice(lt["type"], f"{p}.type", tuple(LIGHT_TYPES))
+    entry = LIGHT_TYPES[kind]
+    _check_keys(lt, p, {"type", *entry.keys})
+    fields = {}
+    for key, spec in entry.keys.items():
+        if key in lt:
+            value = spec.read(lt[key], f"{p}.{key}")
+        elif spec.default is _REQUIRED:
+            raise SceneError(f"{p}.{key}", "missing required key")
+        else:
+            value = spec.default
+        fields[key] = value if spec.static else arr(value)
+    return entry.cls(**fields)
+
+
+def _light_to_dict(lt) -> dict:
+    for kind, entry in LIGHT_TYPES.items():
+        if type(lt) is entry.cls:
+            out: dict = {"type": kind}
+            for key, spec in entry.keys.items():
+                v = getattr(lt, key)
+                out[key] = v if spec.static else np.asarray(v, np.float64).tolist()
+            return out
+    raise TypeError(f"scene_to_dict: light type {type(lt).__name__} has no entry in LIGHT_TYPES")
 
 
 def _perpendicular(n: np.ndarray) -> np.ndarray:
@@ -428,26 +504,7 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
     lights = []
     for i, lt in enumerate(lights_raw):
         p = f"lights[{i}]"
-        lt = _table(lt, p)
-        if "type" not in lt:
-            raise SceneError(f"{p}.type", "missing required key (point, directional or ambient)")
-        kind = _choice(lt["type"], f"{p}.type", tuple(_LIGHT_KEYS))
-        _check_keys(lt, p, _LIGHT_KEYS[kind])
-        color = arr(_vector(lt.get("color", [1, 1, 1]), f"{p}.color", nonneg=True))
-        shadows = _bool(lt.get("cast_shadows", False), f"{p}.cast_shadows") if kind != "ambient" else False
-        if kind == "point":
-            if "position" not in lt:
-                raise SceneError(f"{p}.position", "missing required key")
-            falloff = _choice(lt.get("falloff", "none"), f"{p}.falloff", ("none", "inverse_square"))
-            lights.append(PointLight(arr(_vector(lt["position"], f"{p}.position")), color,
-                                     falloff=falloff, cast_shadows=shadows))
-        elif kind == "directional":
-            if "direction" not in lt:
-                raise SceneError(f"{p}.direction", "missing required key")
-            d = _vector(lt["direction"], f"{p}.direction", nonzero=True)
-            lights.append(DirectionalLight(arr(_unit(d)), color, cast_shadows=shadows))
-        else:
-            lights.append(AmbientLight(color))
+        lights.append(_light(_table(lt, p), p, arr))
 
     # [materials.NAME]
     mats_raw = _table(data.get("materials", {}), "materials")
@@ -595,20 +652,11 @@ def scene_to_dict(scene: Scene) -> dict:
             "up": lst(scene.camera.up), "fov_y": float(scene.camera.fov_y),
             "near": float(scene.camera.near), "far": float(scene.camera.far),
         },
-        "lights": [],
+        "lights": [_light_to_dict(lt) for lt in scene.lights],
         "materials": {},
         "objects": [],
         "environment": {"radiance": lst(scene.environment.radiance)},
     }
-    for lt in scene.lights:
-        if isinstance(lt, PointLight):
-            out["lights"].append({"type": "point", "position": lst(lt.position), "color": lst(lt.color),
-                                  "falloff": lt.falloff, "cast_shadows": lt.cast_shadows})
-        elif isinstance(lt, DirectionalLight):
-            out["lights"].append({"type": "directional", "direction": lst(lt.direction),
-                                  "color": lst(lt.color), "cast_shadows": lt.cast_shadows})
-        else:
-            out["lights"].append({"type": "ambient", "color": lst(lt.color)})
     for name, m in scene.materials.items():
         out["materials"][name] = {
             k: (float(getattr(m, k)) if k in ("shininess", "ior") else lst(getattr(m, k)))
