@@ -59,7 +59,7 @@ def sample_offsets(
     key: PRNGKeyArray, spp: int, height: int, width: int, *, stratified: bool = True,
     dtype=jnp.float32,
 ) -> Float[Array, "S H W 2"]:
-    """Sub-pixel offsets in [-0.5, 0.5)^2 for ``spp`` samples (box filter, SCENES.md).
+    """Sub-pixel offsets in [-0.5, 0.5)^2 for ``spp`` samples (box filter, docs/conventions.md).
 
     ``spp = 1`` gives the pixel centre (offset 0), so one sample per pixel is the pinhole image.
     With ``stratified`` and a square ``spp`` the pixel is split into a sqrt(spp)^2 grid with one

@@ -8,7 +8,7 @@ The recursion is a ray *tree*. It is evaluated as a depth-first walk with an exp
 inside ``lax.scan`` (a fixed number of steps, so it is reverse-differentiable, unlike
 ``while_loop``). Each step pops one ray segment, shades it and pushes its children.
 ``max_depth`` counts segments along one path (1 = primary hits only, no reflections), the way
-SCENES.md counts path length. The number of steps is static and chosen from the scene:
+the scene format counts path length. The number of steps is static and chosen from the scene:
 1 when no material mirrors or refracts; ``max_depth`` when only one of the two exists (the tree
 is a chain); and for both, the full tree ``2^max_depth - 1`` up to :data:`MAX_TREE_STEPS`, past
 which the deepest, last-visited branches are cut (reported by :func:`tree_steps`).

@@ -1,4 +1,4 @@
-"""The course Phong model (Phong 1975; exam answers 1, lecture notes 2.2), as SCENES.md states it:
+"""The course Phong model (Phong 1975; exam answers 1, lecture notes 2.2), as docs/scene-format.md states it:
 
     C = Ce + Ca * Ia + sum_lights I * vis * atten * (Cd max(0, n.wi) + Cs max(0, v.wr)^f)
 

@@ -34,7 +34,7 @@ def test_seed_sphere_centre_pixel():
 
 def numpy_raycast(d):
     """Spheres + point/directional/ambient lights, course Phong, hard shadows. Written from
-    SCENES.md independently of jaxgfx (loops over pixels, textbook quadratic)."""
+    the scene format (docs/scene-format.md) independently of jaxgfx (loops over pixels, textbook quadratic)."""
     r, cam = d["render"], d["camera"]
     w, h = r["width"], r["height"]
     eye, target = np.array(cam["position"], float), np.array(cam["target"], float)

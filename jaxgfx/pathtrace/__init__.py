@@ -9,7 +9,7 @@ is added, and the integral is estimated with one direction ``wi`` drawn from a d
 value is a sum over its vertices of ``Le`` times the *throughput*, the product of ``f cos / pdf``
 (C and D over the sampling density) along the way.
 
-Physical reading of the scene keys (SCENES.md): ``diffuse`` is a Lambertian albedo (BRDF
+Physical reading of the scene keys (docs/scene-format.md): ``diffuse`` is a Lambertian albedo (BRDF
 ``Cd / pi``), ``specular`` and ``shininess`` a normalised Phong lobe ``Cs (f+2)/(2 pi)
 max(0, wr . wi)^f``, ``mirror`` a perfect mirror, ``transmission`` a smooth dielectric with
 index ``ior`` (exact Fresnel), ``emission`` emitted radiance (an object with emission is an area

@@ -1,4 +1,4 @@
-"""The scene contract (SCENES.md): the pytree types and the loader."""
+"""The scene contract (docs/scene-format.md): the pytree types and the loader."""
 
 from ._load import SceneError as SceneError
 from ._load import load_scene as load_scene

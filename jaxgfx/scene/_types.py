@@ -96,7 +96,7 @@ Light = Union[PointLight, DirectionalLight, AmbientLight]
 
 
 class Material(eqx.Module):
-    """Course Phong material (exam answers 1) with the physical reading of SCENES.md for pathtrace.
+    """Course Phong material (exam answers 1) with the physical reading (docs/scene-format.md) for pathtrace.
 
     ``terms`` is static: the set of non-zero terms found when the scene was loaded
     (``"emission"``, ``"ambient"``, ``"diffuse"``, ``"specular"``, ``"mirror"``,
