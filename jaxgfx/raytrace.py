@@ -85,6 +85,14 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
     stack_depth = jnp.zeros((stack_size,), jnp.int32).at[0].set(1)
     init = (stack_o, stack_d, stack_w, stack_depth, jnp.int32(1), jnp.zeros(3, dtype))
 
+    def push(cond, o, d, w, dep, so, sd, sw, sdep, sp):
+        """Push the child ray ``(o, d)`` with weight ``w`` at depth ``dep`` where ``cond``."""
+        so = so.at[sp].set(jnp.where(cond, o, so[sp]))
+        sd = sd.at[sp].set(jnp.where(cond, d, sd[sp]))
+        sw = sw.at[sp].set(jnp.where(cond, w, sw[sp]))
+        sdep = sdep.at[sp].set(jnp.where(cond, dep, sdep[sp]))
+        return so, sd, sw, sdep, jnp.where(cond, jnp.minimum(sp + 1, stack_size - 1), sp)
+
     def step(state, _):
         so, sd, sw, sdep, sp, acc = state
         active = sp > 0
@@ -107,25 +115,16 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         can_branch = active & found & (dep < depth_limit)
         if "mirror" in terms:
             wm = w * mat.mirror
-            push = can_branch & jnp.any(wm > 0)
-            rdir = reflect(v, n)
-            so = so.at[sp].set(jnp.where(push, offset(p, ngf).stack(), so[sp]))
-            sd = sd.at[sp].set(jnp.where(push, rdir, sd[sp]))
-            sw = sw.at[sp].set(jnp.where(push, wm, sw[sp]))
-            sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
-            sp = jnp.where(push, jnp.minimum(sp + 1, stack_size - 1), sp)
+            so, sd, sw, sdep, sp = push(can_branch & jnp.any(wm > 0), offset(p, ngf).stack(), reflect(v, n), wm,
+                                        dep + 1, so, sd, sw, sdep, sp)
         if "transmission" in terms:
             wt = w * mat.transmission
-            push = can_branch & jnp.any(wt > 0)
             entering = ng.dot(d3) < 0
             eta = jnp.where(entering, 1.0 / mat.ior, mat.ior)
             tdir, _ = refract(rd, n, eta)
             side = sel(V3.of(tdir).dot(ngf) < 0, -ngf, ngf)
-            so = so.at[sp].set(jnp.where(push, offset(p, side).stack(), so[sp]))
-            sd = sd.at[sp].set(jnp.where(push, tdir, sd[sp]))
-            sw = sw.at[sp].set(jnp.where(push, wt, sw[sp]))
-            sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
-            sp = jnp.where(push, jnp.minimum(sp + 1, stack_size - 1), sp)
+            so, sd, sw, sdep, sp = push(can_branch & jnp.any(wt > 0), offset(p, side).stack(), tdir, wt,
+                                        dep + 1, so, sd, sw, sdep, sp)
         return (so, sd, sw, sdep, sp, acc), None
 
     state, _ = jax.lax.scan(step, init, None, length=steps)

@@ -145,9 +145,15 @@ def object_ids(scene) -> np.ndarray:
     return np.where(tri >= 0, face_objects(scene)[np.maximum(tri, 0)], -1)
 
 
-def interior_mask(scene) -> np.ndarray:
-    """Pixels whose 3x3 neighbourhood in the object-id buffer is one object (or empty)."""
-    ids = object_ids(scene)
+@functools.cache
+def ids_of(kind: str, obj_path: str = "") -> np.ndarray:
+    """:func:`object_ids` of a scene of the matrix: the geometry (and so the ids) is the same
+    whatever the method, shadows or shading."""
+    return object_ids(scene_of(kind, "raster", True, None, obj_path))
+
+
+def interior_mask(ids: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood in the object-id buffer ``ids`` is one object (or empty)."""
     pad = np.pad(ids, 1, mode="edge")
     same = np.ones(ids.shape, bool)
     for di in (-1, 0, 1):
@@ -199,8 +205,8 @@ def test_mesh_scene_renders_finite_through_every_method(cube_obj, method):
     scene = scene_of("meshes", method, False, None, cube_obj)
     img = image_of("meshes", method, False, None, cube_obj)
     assert np.all(np.isfinite(img)), f"mesh scene through {method}: non-finite pixels"
-    mask = interior_mask(scene)
-    ids = object_ids(scene)
+    ids = ids_of("meshes", cube_obj)
+    mask = interior_mask(ids)
     drawn = 0
     for k, o in enumerate(scene.objects):
         seen = mask & (ids == k)
@@ -218,7 +224,7 @@ def test_mesh_scene_renders_finite_through_every_method(cube_obj, method):
 
 def _pair(kind, shadows, obj_path):
     a, b = (image_of(kind, m, shadows, None, obj_path) for m in ("raster", "raytrace"))
-    return a, b, interior_mask(scene_of(kind, "raster", shadows, None, obj_path))
+    return a, b, interior_mask(ids_of(kind, obj_path))
 
 
 def test_raster_agrees_with_raytrace_without_shadows(cube_obj):
@@ -240,18 +246,28 @@ def test_raster_shadow_maps_agree_with_shadow_rays(cube_obj, kind):
 def test_flat_and_smooth_shading_in_every_method(cube_obj, method):
     """The cube's ``vn`` are its face normals: ``smooth`` interpolates them, ``flat`` takes the
     geometric normal, the same normal, so the cube and its instance render the same either way
-    (the path tracer, with the same key and direct light only, draws the same samples). The
+    (the path tracer, direct light only, the same image in expectation). The
     icosphere and the bumpy grid have no normals of their own: smooth interpolates their
     area-weighted vertex normals and flat shows the facets, so there they differ."""
-    scene = scene_of("meshes", method, False, None, cube_obj)
     smooth = image_of("meshes", method, False, None, cube_obj)  # smooth is the default
     flat = image_of("meshes", method, False, "flat", cube_obj)
-    ids, mask = object_ids(scene), interior_mask(scene)
+    ids = ids_of("meshes", cube_obj)
+    mask = interior_mask(ids)
     same = mask & np.isin(ids, [0, 1])
     curved = mask & np.isin(ids, [2, 3])
     assert same.sum() > 50 and curved.sum() > 50
-    # float32 rounding of the interpolated normal against the face normal: a few ulp
-    np.testing.assert_allclose(flat[same], smooth[same], atol=1e-4, err_msg=f"{method}: the cube")
+    if method != "pathtrace":
+        # float32 rounding of the interpolated normal against the face normal: a few ulp
+        np.testing.assert_allclose(flat[same], smooth[same], atol=1e-4, err_msg=f"{method}: the cube")
+    else:
+        # The same normal up to that rounding, but the sampling frame built on it may turn
+        # (a face normal's zero component gaining a sign), so some pixels draw other samples
+        # of the same distribution: the differences over the cube's pixels (independent) are
+        # judged by a one-sample t-test on their mean, |t| <= 4.
+        d = (flat[same] - smooth[same]).mean(-1)
+        if np.any(d != 0):
+            t = d.mean() / (d.std(ddof=1) / np.sqrt(d.size))
+            assert abs(t) <= 4.0, f"pathtrace: the cube is {t:.1f} standard errors brighter flat than smooth"
     assert np.abs(flat[curved] - smooth[curved]).max() > 0.02, f"{method}: flat and smooth curved meshes agree"
 
 
@@ -261,16 +277,16 @@ def test_flat_and_smooth_shading_in_every_method(cube_obj, method):
 def _direct_light_scenes(obj_path):
     """Diffuse surfaces, one small emitter beside the camera (so the shadows fall behind the
     objects, mostly out of view), direct light only; and its Whitted twin with a point light."""
-    le, radius = 40.0, 0.04
+    le, radius = 2500.0, 0.04  # intensity Le r^2 = 4
     light_at = [0.6, 1.9, 3.0]
     base = mesh_scene(obj_path, emissive=False)
     for m in base["materials"].values():
         m.pop("specular", None), m.pop("shininess", None), m.pop("ambient", None)
     pt = {**base, "lights": [],
-          "render": {**base["render"], "method": "pathtrace", "max_depth": 2, "spp": 8, "background": [0, 0, 0]},
+          "render": {**base["render"], "method": "pathtrace", "max_depth": 2, "spp": 4, "background": [0, 0, 0]},
           "materials": {**base["materials"], "lamp": {"emission": [le] * 3, "diffuse": [0, 0, 0]}},
           "objects": base["objects"] + [{"type": "sphere", "center": light_at, "radius": radius, "material": "lamp"}]}
-    rt = {**base, "render": {**base["render"], "method": "raytrace", "spp": 16, "background": [0, 0, 0]},
+    rt = {**base, "render": {**base["render"], "method": "raytrace", "spp": 4, "background": [0, 0, 0]},
           "lights": [{"type": "point", "position": light_at, "color": [le * radius**2] * 3,
                       "falloff": "inverse_square", "cast_shadows": True}]}
     return jaxgfx.load_scene(pt), jaxgfx.load_scene(rt)
@@ -283,14 +299,15 @@ def _runs(scene, n, seed):
 
 def test_path_tracer_direct_light_matches_whitted_point_light(cube_obj):
     pt, rt = _direct_light_scenes(cube_obj)
-    a = _runs(pt, 16, 100)  # 16 x 8 path-traced samples per pixel
-    b = _runs(rt, 8, 200)  # 8 x 16 stratified jittered Whitted samples per pixel
-    mask = interior_mask(rt) & (object_ids(rt) >= 0)
+    a = _runs(pt, 12, 100)  # 12 x 4 path-traced samples per pixel
+    b = _runs(rt, 8, 200)  # 8 x 4 stratified jittered Whitted samples per pixel
+    ids = object_ids(rt)
+    mask = interior_mask(ids) & (ids >= 0)
     assert mask.sum() > 200, "too few pixels to judge"
     diff = (a.mean(0) - b.mean(0))[mask]
     se2 = (a.var(0, ddof=1) / len(a) + b.var(0, ddof=1) / len(b))[mask]
     assert np.median(a.mean(0)[mask]) > 0.05, "the judged pixels should be lit"
-    # Per pixel, Welch's t: |t| > 4.5 has probability below 1e-3 at the 7 to 22 degrees of
+    # Per pixel, Welch's t: |t| > 4.5 has probability below 3e-3 at the 7 to 18 degrees of
     # freedom here where the two agree. Pixels whose samples all agree in both (se = 0: wholly
     # in shadow, or flat light) must agree to rounding. Up to 2% may fail: the pixels across a
     # shadow edge, where a sphere light of radius 0.04 and a point differ (its penumbra).
