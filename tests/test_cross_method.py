@@ -136,12 +136,16 @@ def image_of(*args) -> np.ndarray:
     return np.asarray(jaxgfx.render(scene_of(*args)))
 
 
-def object_ids(scene) -> np.ndarray:
-    """(H, W) the scene object each pixel centre sees (through the rasterizer), -1 for none."""
+@eqx.filter_jit  # one program instead of the rasterizer's operations dispatched one by one
+def _triangle_ids(scene):
     positions, _, faces, _ = scene_triangles(scene, with_normals=False)
     r = scene.render
-    frags = rasterize(vertex_stage(positions, view_projection(scene)), faces, height=r.height, width=r.width)
-    tri = np.asarray(frags.tri_id)
+    return rasterize(vertex_stage(positions, view_projection(scene)), faces, height=r.height, width=r.width).tri_id
+
+
+def object_ids(scene) -> np.ndarray:
+    """(H, W) the scene object each pixel centre sees (through the rasterizer), -1 for none."""
+    tri = np.asarray(_triangle_ids(scene))
     return np.where(tri >= 0, face_objects(scene)[np.maximum(tri, 0)], -1)
 
 
