@@ -28,7 +28,7 @@ from .scene._types import Scene
 from .shading import phong, reflect, refract
 from .world import World, flatten, scene_terms
 
-__all__ = ["render_raytrace", "trace_ray", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
+__all__ = ["render_raytrace", "trace_ray", "shadow_rays", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
 
 MAX_TREE_STEPS = 63
 UNLIMITED_DEPTH = 16  # what max_depth = -1 means for the (deterministic) Whitted tracer
@@ -51,20 +51,21 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
     return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
 
 
+def shadow_rays(scene: Scene, lay, world: World, light, p: V3, ngf: V3):
+    """Visibility (1 lit, 0 blocked) of ``light`` from the surface points ``p`` with faced
+    geometric normals ``ngf``: one shadow ray each, from ``p`` offset to the lit side (a ray
+    started on the surface would hit it; a surface facing away from the light is dark anyway)."""
+    p_off = offset(p, ngf)
+    wi, dist, _ = light.incidence(p_off)
+    blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
+    return jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype)
+
+
 def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat):
     """Phong colour with shadow rays for the lights that cast shadows (``n``, ``v`` arrays,
     ``p`` and the faced geometric normal ``ngf`` in the core's layout)."""
-    vis = []
-    p_off = offset(p, ngf)
-    for light in scene.lights:
-        if light.ambient() is not None or not light.cast_shadows:
-            vis.append(None)
-            continue
-        wi, dist, _ = light.incidence(p_off)
-        blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
-        # A surface facing away from the light is dark anyway; skipping the ray does not change
-        # the image, but the shadow ray must start on the lit side to avoid self-shadowing.
-        vis.append(jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype))
+    vis = [shadow_rays(scene, lay, world, lt, p, ngf) if lt.ambient() is None and lt.cast_shadows else None
+           for lt in scene.lights]
     return phong(mat, p.stack(), n, v, scene.lights, visibility=vis)
 
 
@@ -83,6 +84,14 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
     stack_w = jnp.zeros((stack_size, 3), dtype).at[0].set(1.0)
     stack_depth = jnp.zeros((stack_size,), jnp.int32).at[0].set(1)
     init = (stack_o, stack_d, stack_w, stack_depth, jnp.int32(1), jnp.zeros(3, dtype))
+
+    def push(cond, o, d, w, dep, so, sd, sw, sdep, sp):
+        """Push the child ray ``(o, d)`` with weight ``w`` at depth ``dep`` where ``cond``."""
+        so = so.at[sp].set(jnp.where(cond, o, so[sp]))
+        sd = sd.at[sp].set(jnp.where(cond, d, sd[sp]))
+        sw = sw.at[sp].set(jnp.where(cond, w, sw[sp]))
+        sdep = sdep.at[sp].set(jnp.where(cond, dep, sdep[sp]))
+        return so, sd, sw, sdep, jnp.where(cond, jnp.minimum(sp + 1, stack_size - 1), sp)
 
     def step(state, _):
         so, sd, sw, sdep, sp, acc = state
@@ -106,25 +115,16 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         can_branch = active & found & (dep < depth_limit)
         if "mirror" in terms:
             wm = w * mat.mirror
-            push = can_branch & jnp.any(wm > 0)
-            rdir = reflect(v, n)
-            so = so.at[sp].set(jnp.where(push, offset(p, ngf).stack(), so[sp]))
-            sd = sd.at[sp].set(jnp.where(push, rdir, sd[sp]))
-            sw = sw.at[sp].set(jnp.where(push, wm, sw[sp]))
-            sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
-            sp = jnp.where(push, jnp.minimum(sp + 1, stack_size - 1), sp)
+            so, sd, sw, sdep, sp = push(can_branch & jnp.any(wm > 0), offset(p, ngf).stack(), reflect(v, n), wm,
+                                        dep + 1, so, sd, sw, sdep, sp)
         if "transmission" in terms:
             wt = w * mat.transmission
-            push = can_branch & jnp.any(wt > 0)
             entering = ng.dot(d3) < 0
             eta = jnp.where(entering, 1.0 / mat.ior, mat.ior)
             tdir, _ = refract(rd, n, eta)
             side = sel(V3.of(tdir).dot(ngf) < 0, -ngf, ngf)
-            so = so.at[sp].set(jnp.where(push, offset(p, side).stack(), so[sp]))
-            sd = sd.at[sp].set(jnp.where(push, tdir, sd[sp]))
-            sw = sw.at[sp].set(jnp.where(push, wt, sw[sp]))
-            sdep = sdep.at[sp].set(jnp.where(push, dep + 1, sdep[sp]))
-            sp = jnp.where(push, jnp.minimum(sp + 1, stack_size - 1), sp)
+            so, sd, sw, sdep, sp = push(can_branch & jnp.any(wt > 0), offset(p, side).stack(), tdir, wt,
+                                        dep + 1, so, sd, sw, sdep, sp)
         return (so, sd, sw, sdep, sp, acc), None
 
     state, _ = jax.lax.scan(step, init, None, length=steps)

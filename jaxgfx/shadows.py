@@ -57,7 +57,7 @@ from jaxtyping import Array, Bool, Float, Int
 from . import transforms as T
 from ._safe import safe_norm, safe_normalize, safe_sqrt
 from .raster._rasterize import rasterize
-from .scene._types import AmbientLight, DirectionalLight, PointLight, Scene
+from .scene._types import DirectionalLight, PointLight, Scene
 
 __all__ = [
     "ShadowMap",
@@ -118,8 +118,14 @@ class ShadowMap(eqx.Module):
 
 
 def casts_shadows(light) -> bool:
-    """Whether ``light`` needs a depth pass (a static fact of the scene)."""
-    return isinstance(light, (PointLight, DirectionalLight)) and bool(light.cast_shadows)
+    """Whether ``light`` needs a depth pass (a static fact of the scene: its ``cast_shadows``;
+    the kind of map is its class's ``shadow_map``)."""
+    if not getattr(light, "cast_shadows", False) or light.ambient() is not None:
+        return False
+    if light.shadow_map not in ("point", "directional"):
+        raise ValueError(f"{type(light).__name__} casts shadows but has no shadow map for the raster methods "
+                         "(shadow_map = 'point' or 'directional'); set cast_shadows = false for it or use raytrace")
+    return True
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,7 +258,7 @@ def depth_pass(
     triangles = positions[faces]
     neighbours = edge_neighbours(faces)
     hom = T.to_homogeneous(positions)
-    if isinstance(light, DirectionalLight):
+    if light.shadow_map == "directional":
         view, proj, eye = fit_directional(
             light.direction, positions, size=size, receivers=receivers,
             receiver_mask=receiver_mask, pcf=pcf,
@@ -262,7 +268,7 @@ def depth_pass(
         tri_id = frags.tri_id[None]
         return ShadowMap(view[None], proj[None], tri_id.astype(jnp.int32), triangles, neighbours,
                          eye.astype(dtype), kind="directional")
-    if isinstance(light, PointLight):
+    if light.shadow_map == "point":
         views, projs = cube_faces(light.position, positions)
 
         def one_face(m):
@@ -272,7 +278,8 @@ def depth_pass(
         tri_id = jax.lax.map(one_face, projs @ views)
         return ShadowMap(views, projs, tri_id.astype(jnp.int32), triangles, neighbours,
                          light.position, kind="point")
-    raise TypeError(f"depth_pass: light must be a PointLight or DirectionalLight, got {type(light).__name__}")
+    raise TypeError(f"depth_pass: light must have a shadow map kind ('point' or 'directional'), "
+                    f"{type(light).__name__} has {light.shadow_map!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -612,22 +619,18 @@ def light_visibility(
     points: Float[Array, "... 3"],
     normals: Float[Array, "... 3"],
     *,
-    bias: Float[Array, ""],
-    pcf: int = 1,
-    smooth: bool = False,
-    temperature: Float[Array, ""] | None = None,
-    receiver: str = "plane",
-    facing_check: bool = True,
     batch_size: int = 4096,
+    **options,
 ) -> Float[Array, "..."]:
-    """:func:`visibility_at` over any batch of points (in chunks of ``batch_size`` to bound memory)."""
+    """:func:`visibility_at` over any batch of points (in chunks of ``batch_size`` to bound
+    memory); ``options`` are its keyword arguments (``bias``, ``pcf``, ``smooth``,
+    ``temperature``, ``receiver``, ``facing_check``)."""
     shape = points.shape[:-1]
     pts = points.reshape(-1, 3)
     nrm = normals.reshape(-1, 3)
 
     def f(pn):
-        return visibility_at(sm, pn[0], pn[1], bias=bias, pcf=pcf, smooth=smooth,
-                             temperature=temperature, receiver=receiver, facing_check=facing_check)
+        return visibility_at(sm, pn[0], pn[1], **options)
 
     vis = jax.lax.map(f, jnp.stack([pts, nrm], 1), batch_size=min(batch_size, max(pts.shape[0], 1)))
     return vis.reshape(shape)
@@ -672,7 +675,7 @@ def shadow_maps(
     out: list = []
     receivers = None
     for light in scene.lights:
-        if isinstance(light, AmbientLight) or not casts_shadows(light):
+        if not casts_shadows(light):
             out.append(None)
             continue
         if receivers is None:
