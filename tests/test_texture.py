@@ -1,0 +1,125 @@
+"""Textures: lookups and mipmaps against numpy references written here, gradients, uv rules."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from jaxgfx import texture as T
+
+
+def np_bilinear(tex, uv, wrap):
+    """Reference: texel (i, j) has its centre at u = (j + 0.5) / W, v = 1 - (i + 0.5) / H."""
+    h, w, _ = tex.shape
+    out = np.zeros((len(uv), tex.shape[2]))
+    for n, (u, v) in enumerate(uv):
+        x, y = u * w - 0.5, (1 - v) * h - 0.5
+        j0, i0 = int(np.floor(x)), int(np.floor(y))
+        a, b = x - j0, y - i0
+        for di, wy in ((0, 1 - b), (1, b)):
+            for dj, wx in ((0, 1 - a), (1, a)):
+                i, j = i0 + di, j0 + dj
+                if wrap == "repeat":
+                    i, j = i % h, j % w
+                else:
+                    i, j = min(max(i, 0), h - 1), min(max(j, 0), w - 1)
+                out[n] += wy * wx * tex[i, j]
+    return out
+
+
+def np_box_level(img, m_h, m_w):
+    """Reference box filter: replicate each texel m times (a common refinement of the input and
+    output grids), then average blocks of n replicas: the overlap-weighted mean."""
+    h, w, c = img.shape
+    up = np.repeat(np.repeat(img, m_h, 0), m_w, 1)  # (h m_h, w m_w)
+    return up.reshape(m_h, h, m_w, w, c).mean(axis=(1, 3))
+
+
+@pytest.mark.parametrize("wrap", ["repeat", "clamp"])
+def test_bilinear_matches_numpy(wrap):
+    rng = np.random.default_rng(0)
+    tex = rng.random((5, 7, 3))
+    uv = rng.uniform(-1.5, 2.5, (200, 2))
+    got = T.bilinear(jnp.asarray(tex, jnp.float32), jnp.asarray(uv, jnp.float32), wrap=wrap)
+    # float32 texel positions of |uv| < 3 times 7: rounding ~1e-6 of a texel, values in [0, 1).
+    np.testing.assert_allclose(np.asarray(got), np_bilinear(tex, uv, wrap), atol=2e-5)
+
+
+def test_texel_centres_and_rows():
+    tex = np.arange(12, dtype=np.float32).reshape(3, 4, 1)
+    i, j = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
+    uv = np.stack([(j + 0.5) / 4, 1 - (i + 0.5) / 3], -1).reshape(-1, 2)
+    got = np.asarray(T.bilinear(jnp.asarray(tex), jnp.asarray(uv, jnp.float32)))
+    np.testing.assert_allclose(got.reshape(3, 4), tex[..., 0], atol=1e-5)
+    # Row 0 is at v = 1 (the top); repeat wrap is periodic with period 1.
+    top = np.asarray(T.bilinear(jnp.asarray(tex), jnp.asarray([[0.125, 5 / 6], [1.125, -1 / 6]], jnp.float32)))
+    np.testing.assert_allclose(top[:, 0], [0.0, 0.0], atol=1e-4)
+
+
+@pytest.mark.parametrize("shape", [(8, 8), (7, 5), (6, 1), (1, 9), (3, 3)])
+def test_mipmaps_match_numpy(shape):
+    rng = np.random.default_rng(1)
+    tex = rng.random((*shape, 3))
+    levels = T.mipmaps(jnp.asarray(tex, jnp.float64) if jax.config.jax_enable_x64 else jnp.asarray(tex))
+    sizes = T.mip_level_sizes(*shape)
+    assert [lv.shape[:2] for lv in levels] == list(sizes)
+    assert sizes[-1] == (1, 1)
+    ref = tex
+    for level, (h, w) in zip(levels[1:], sizes[1:], strict=True):
+        ref = np_box_level(ref, h, w)
+        np.testing.assert_allclose(np.asarray(level), ref, atol=1e-5)
+    # The box filter keeps the mean at every level, odd sizes included.
+    np.testing.assert_allclose(np.asarray(levels[-1])[0, 0], tex.mean(axis=(0, 1)), atol=1e-5)
+
+
+def test_trilinear_blends_levels():
+    rng = np.random.default_rng(2)
+    tex = jnp.asarray(rng.random((8, 8, 3)), jnp.float32)
+    levels = T.mipmaps(tex)
+    uv = jnp.asarray(rng.random((50, 2)), jnp.float32)
+    lod = jnp.asarray(rng.uniform(-1, 5, 50), jnp.float32)
+    got = np.asarray(T.trilinear(levels, uv, lod))
+    lc = np.clip(np.asarray(lod), 0, len(levels) - 1)
+    lo = np.floor(lc).astype(int)
+    hi = np.minimum(lo + 1, len(levels) - 1)
+    f = (lc - lo)[:, None]
+    lvl = [np.asarray(lv, np.float64) for lv in levels]
+    ref = np.stack([(1 - f[n]) * np_bilinear(lvl[lo[n]], np.asarray(uv)[n:n + 1], "repeat")[0]
+                    + f[n] * np_bilinear(lvl[hi[n]], np.asarray(uv)[n:n + 1], "repeat")[0] for n in range(50)])
+    np.testing.assert_allclose(got, ref, atol=2e-5)
+
+
+def test_level_of_detail():
+    # A footprint of 4 texels along x on a 64-wide texture is level 2; magnification is below 0.
+    d = jnp.asarray([[4 / 64, 0.0]], jnp.float32)
+    assert float(T.level_of_detail(d, jnp.zeros_like(d), (32, 64))[0]) == pytest.approx(2.0)
+    assert float(T.level_of_detail(jnp.zeros((1, 2)), jnp.zeros((1, 2)), (8, 8))[0]) < -60  # log2 of float32 tiny, squared
+
+
+def test_gradients_finite_and_correct():
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(3)
+        tex = jnp.asarray(rng.random((4, 6, 3)))
+        uv = jnp.asarray(rng.uniform(0.05, 0.95, (9, 2)))
+        check_grads(lambda t, q: T.bilinear(t, q), (tex, uv), order=1, modes=["rev"], eps=1e-6)
+        check_grads(lambda t: T.trilinear(T.mipmaps(t), uv, jnp.full(9, 0.6)), (tex,), order=1, modes=["rev"])
+        g = jax.grad(lambda d: jnp.sum(T.sphere_uv(d)))(jnp.asarray([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]))
+        assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_sphere_uv_convention():
+    d = jnp.asarray([[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, -1, 0]], jnp.float32)
+    np.testing.assert_allclose(np.asarray(T.sphere_uv(d)), [[0.5, 0.5], [0.75, 0.5], [0.5, 1.0], [0.5, 0.0]],
+                               atol=1e-6)
+
+
+def test_screen_derivatives_ignore_other_surfaces():
+    uv = jnp.asarray(np.random.default_rng(4).random((4, 5, 2)), jnp.float32)
+    surface = jnp.asarray([[0, 0, 0, 1, 1]] * 4)
+    dx, dy = T.screen_uv_derivatives(uv, surface)
+    u = np.asarray(uv)
+    # Pixel (1, 2): neighbours (1, 1) on its surface, (1, 3) not: the backward difference.
+    np.testing.assert_allclose(np.asarray(dx)[1, 2], u[1, 2] - u[1, 1], atol=1e-7)
+    fwd, bwd = u[2, 1] - u[1, 1], u[1, 1] - u[0, 1]
+    np.testing.assert_allclose(np.asarray(dy)[1, 1], fwd if fwd @ fwd <= bwd @ bwd else bwd, atol=1e-7)
