@@ -26,6 +26,7 @@ from ._core.vec import V3, sel
 from .camera import camera_rays, sample_offsets
 from .scene._types import Scene
 from .shading import phong, reflect, refract
+from .texture import apply_textures, has_textures, hit_factors, pixel_spread
 from .world import World, flatten, scene_terms
 
 __all__ = ["render_raytrace", "trace_ray", "tree_steps", "MAX_TREE_STEPS", "UNLIMITED_DEPTH"]
@@ -77,6 +78,7 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
     terms = world.materials.terms
     stack_size = depth_limit + 1
     background = scene.render.background
+    textured, spread = has_textures(scene), pixel_spread(scene.camera, scene.render.height)
 
     stack_o = jnp.zeros((stack_size, 3), dtype).at[0].set(o)
     stack_d = jnp.zeros((stack_size, 3), dtype).at[0].set(d)
@@ -100,6 +102,8 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         n = facing(shading_normal(lay, world, hit, ng), d3).stack()
         v = -rd
         mat = world.materials.at(material_index(lay, hit.obj))
+        if textured:  # textures multiply the hit's diffuse and emission (jaxgfx.texture)
+            mat = apply_textures(mat, *hit_factors(scene, lay, world, hit, p, cos_view=ng.dot(d3), spread=spread))
         local = _local(scene, lay, world, p, n, v, ngf, mat)
         colour = jnp.where(found, local, background)
         acc = acc + jnp.where(active, w * colour, 0.0)

@@ -51,6 +51,9 @@ __all__ = [
     "scene_face_uvs",
     "hit_uv",
     "screen_uv_derivatives",
+    "pixel_spread",
+    "hit_lod",
+    "hit_factors",
 ]
 
 WRAPS = ("repeat", "clamp")
@@ -224,14 +227,15 @@ def textured_materials(scene) -> tuple[str, ...]:
 
 
 def texture_factors(
-    scene, mat_idx: Int[Array, "*S"], uv: Float[Array, "*S 2"], lod: Float[Array, "*S"] | None = None,
+    scene, mat_idx: Int[Array, "*S"], uv: Float[Array, "*S 2"], lod=None,
 ) -> tuple[Float[Array, "*S 3"] | None, Float[Array, "*S 3"] | None]:
     """``(diffuse factor, emission factor)`` at points of materials ``mat_idx`` (indices into
     ``scene.material_names``) with texture coordinates ``uv``: the texture value where the
     material has that texture, 1 elsewhere; ``None`` when no material in use has that kind.
 
-    With ``lod``, a trilinear lookup in the mipmaps; without, a bilinear one in level 0. The
-    texture is chosen by a chain of selects over the (few) textured materials."""
+    With ``lod`` (a function of a texture's ``(height, width)`` giving the level of detail per
+    point), a trilinear lookup in the mipmaps; without, a bilinear one in level 0. The texture
+    is chosen by a chain of selects over the (few) textured materials."""
     names = scene.material_names
     out = []
     for kind in ("diffuse_texture", "emission_texture"):
@@ -241,7 +245,7 @@ def texture_factors(
             if tex is None:
                 continue
             tex = jnp.asarray(tex, uv.dtype)
-            value = bilinear(tex, uv) if lod is None else trilinear(mipmaps(tex), uv, lod)
+            value = bilinear(tex, uv) if lod is None else trilinear(mipmaps(tex), uv, lod(tex.shape[:2]))
             if factor is None:
                 factor = jnp.ones(uv.shape[:-1] + (3,), uv.dtype)
             factor = jnp.where((mat_idx == names.index(name))[..., None], value, factor)
@@ -250,14 +254,22 @@ def texture_factors(
 
 
 def apply_textures(mat, diffuse_factor, emission_factor):
-    """A material of per-point arrays (``jaxgfx.scene.Material``) with its ``diffuse`` and
-    ``emission`` multiplied by the factors of :func:`texture_factors` (``None``: unchanged)."""
+    """A material of per-point arrays with its ``diffuse`` and ``emission`` multiplied by the
+    factors of :func:`texture_factors` (``None``: unchanged): a ``jaxgfx.scene.Material`` of
+    ``(..., 3)`` arrays, or the tracers' ``jaxgfx._core.bsdf.Mat`` of ``V3``. Only the colours
+    change: the probabilities of choosing a lobe stay those of the base material, which keeps
+    the path tracer unbiased (each sampled direction's weight uses the pdf it was drawn with)."""
+    from ._core.vec import V3
+
+    core = hasattr(mat, "_replace")
     changes = {}
-    if diffuse_factor is not None:
-        changes["diffuse"] = mat.diffuse * diffuse_factor
-    if emission_factor is not None:
-        changes["emission"] = mat.emission * emission_factor
-    return dataclasses.replace(mat, **changes) if changes else mat
+    for name, factor in (("diffuse", diffuse_factor), ("emission", emission_factor)):
+        if factor is not None:
+            base = getattr(mat, name)
+            changes[name] = base.times(V3.of(factor)) if core else base * factor
+    if not changes:
+        return mat
+    return mat._replace(**changes) if core else dataclasses.replace(mat, **changes)
 
 
 def scene_face_uvs(scene) -> Float[Array, "F 3 2"]:
@@ -373,3 +385,86 @@ def screen_uv_derivatives(
 
     uv = jax.lax.stop_gradient(uv)
     return axis_diff(1), axis_diff(0)
+
+
+# --------------------------------------------------------------------------------------------
+# The tracers: a footprint per hit, and the textured material of a hit.
+
+
+def pixel_spread(camera, height: int) -> Float[Array, ""]:
+    """The angle one pixel subtends at the image centre, ``2 tan(fov_y / 2) / height`` (the
+    spread of a ray cone, Akenine-Moller et al. 2019, "Texture level of detail strategies for
+    real-time ray tracing")."""
+    return 2.0 * jnp.tan(jnp.deg2rad(camera.fov_y) / 2) / height
+
+
+def _uv_density(lay, world, h, p):
+    """``(du/ds, dv/ds)``: texture coordinates per world unit along the surface at the hit (the
+    longer axis of the map's local scale): spheres ``1 / (2 pi r cos(latitude))`` and
+    ``1 / (pi r)``, bounded planes ``1 / (2 size)``, unbounded planes 1, triangles
+    ``sqrt(uv area / world area)``."""
+    from ._core.vec import V3
+
+    one = jnp.ones_like(p.x)
+    du, dv = one, one
+    for k in range(lay.n_spheres):
+        rel = p - V3.of(world.sphere_center[k])
+        r = world.sphere_radius[k]
+        rxz2 = rel.x * rel.x + rel.z * rel.z
+        cos_lat = jnp.sqrt(jnp.maximum(rxz2, 0.0)) / r
+        on = h.obj == k
+        du = jnp.where(on, 1.0 / (2 * math.pi * r * jnp.maximum(cos_lat, 1e-3)), du)
+        dv = jnp.where(on, 1.0 / (math.pi * r), dv)
+    for k in range(lay.n_planes):
+        on = h.obj == lay.n_spheres + k
+        if lay.plane_bounded[k]:
+            s = 1.0 / (2.0 * world.plane_size[k])
+            du, dv = jnp.where(on, s, du), jnp.where(on, s, dv)
+    if lay.mesh_ranges and getattr(world, "triangle_uvs", None) is not None:
+        tri, c = world.triangles[h.tri], world.triangle_uvs[h.tri]
+        e1, e2 = tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]
+        cr = jnp.cross(e1, e2)
+        area_w = jnp.sum(cr * cr, -1)  # (2 area)^2
+        f1, f2 = c[..., 1, :] - c[..., 0, :], c[..., 2, :] - c[..., 0, :]
+        area_uv = jnp.abs(f1[..., 0] * f2[..., 1] - f1[..., 1] * f2[..., 0])  # 2 area
+        ratio = area_uv / jnp.sqrt(jnp.maximum(area_w, jnp.finfo(p.x.dtype).tiny))
+        s = jnp.sqrt(ratio)
+        on = h.obj >= lay.first_mesh
+        du, dv = jnp.where(on, s, du), jnp.where(on, s, dv)
+    return du, dv
+
+
+def hit_lod(lay, world, h, p, cos_view, eye, spread):
+    """A function ``size -> level of detail`` for the tracers' hit ``h`` at ``p``: the ray cone
+    of width ``spread * |p - eye|`` (the distance from the camera, a lower bound of the path's
+    length after mirrors, so reflections are never blurred more than the cone would), stretched
+    by ``1 / |cos|`` of the view angle on the surface, in texels of a ``size`` texture."""
+    from ._core.vec import V3
+
+    to_eye = p - V3.of(eye)
+    dist = jnp.sqrt(jnp.maximum(to_eye.dot(to_eye), 0.0))
+    width = spread * dist / jnp.maximum(jnp.abs(cos_view), 1e-3)
+    du, dv = _uv_density(lay, world, h, p)
+    width, du, dv = (jax.lax.stop_gradient(x) for x in (width, du, dv))
+    tiny = jnp.finfo(p.x.dtype).tiny
+
+    def lod(size):
+        height, w = size
+        rho = width * jnp.maximum(du * w, dv * height)
+        return jnp.log2(jnp.maximum(rho, tiny))
+
+    return lod
+
+
+def hit_factors(scene, lay, world, h, p, *, cos_view=None, spread=None):
+    """The texture factors (:func:`texture_factors`) at the tracers' hit ``h`` at ``p`` (core
+    ``V3`` layout), with each texture's level of detail from :func:`hit_lod` when ``cos_view``
+    and ``spread`` are given, else bilinear in level 0."""
+    from ._core.layout import material_index
+
+    uv = hit_uv(lay, world, h, p)
+    mat_idx = material_index(lay, h.obj)
+    lod = None
+    if spread is not None:
+        lod = hit_lod(lay, world, h, p, cos_view, scene.camera.position, spread)
+    return texture_factors(scene, mat_idx, uv, lod)

@@ -75,6 +75,7 @@ class World(eqx.Module):
     triangle_normals: Float[Array, "T 3 3"]  # unit shading normal per corner (``corner_normals``)
     triangle_material: Int[Array, "T"]
     materials: MaterialTable
+    triangle_uvs: Float[Array, "T 3 2"] | None = None  # only for scenes with textures (jaxgfx.texture)
 
 
 def mesh_triangles(scene: Scene) -> Float[Array, "T 3 3"]:
@@ -124,4 +125,16 @@ def flatten(scene: Scene) -> World:
                           if meshes else jnp.zeros((0, 3, 3), dt)),
         triangle_material=tri_mat,
         materials=material_table(scene),
+        triangle_uvs=_triangle_uvs(scene, meshes),
     )
+
+
+def _triangle_uvs(scene: Scene, meshes):
+    from .texture import has_textures
+
+    if not has_textures(scene):
+        return None
+    if not meshes:
+        return jnp.zeros((0, 3, 2), scene.dtype)
+    return jnp.concatenate([jnp.zeros((m.faces.shape[0], 3, 2), scene.dtype) if m.uvs is None
+                            else m.uvs.astype(scene.dtype) for m in meshes])

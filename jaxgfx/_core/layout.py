@@ -65,7 +65,10 @@ def layout_fields(scene: Scene) -> dict:
         start += int(m.faces.shape[0])
 
     def emits(o):
-        return "emission" in scene.materials[o.material].terms
+        # An emission texture varies over the surface; the area-light samplers assume one
+        # radiance per emitter, so such objects are found by BSDF sampling only (still unbiased).
+        m = scene.materials[o.material]
+        return "emission" in m.terms and getattr(m, "emission_texture", None) is None
 
     emitters = [("sphere", k) for k, o in enumerate(spheres) if emits(o)]
     emitters += [("plane", k) for k, o in enumerate(planes) if o.bounded and emits(o)]

@@ -23,6 +23,7 @@ from .._core.intersect import (
 from .._core.rays import camera_basis, camera_ray, film_ndc
 from .._core.vec import V3, no_share, share, zero3
 from ..scene._types import Scene
+from ..texture import apply_textures, has_textures, hit_factors, pixel_spread
 from ..world import World
 from ._plan import Plan
 
@@ -125,6 +126,7 @@ class Kernel:
         self.env = V3.of(scene.environment.radiance)
         self.share = no_share if one is None else functools.partial(share, one)
         self.camera = camera_basis(scene.camera, sp.width, sp.height)
+        self.textured = has_textures(scene)
 
     def camera_ray(self, row, col, u0, u1):
         """The ray through film position (col + u0, row + u1) in pixel units (box filter)."""
@@ -140,6 +142,9 @@ class Kernel:
         x = st.origin + st.direction.scale(jnp.where(hit, h.t, 0.0))  # double where: t = inf
         ng = geometric_normal(sp, self.world, h, x)
         mat = B.material_at(sp, self.consts, h.obj)
+        if self.textured:  # textures multiply the hit's diffuse and emission (jaxgfx.texture)
+            mat = apply_textures(mat, *hit_factors(self.scene, sp, self.world, h, x, cos_view=ng.dot(st.direction),
+                                                   spread=pixel_spread(self.scene.camera, sp.height)))
         e = self.env.scale(jnp.where(hit, 0.0, 1.0))
         if "emission" in sp.terms:
             w = jnp.where(hit, 1.0, 0.0)

@@ -79,8 +79,9 @@ _TRANSFORM_KEYS = {"transform", "translate", "rotate_deg", "scale"}
 _OBJECT_KEYS = {
     "sphere": {"type", "center", "radius", "material", "tessellation"} | _TRANSFORM_KEYS,
     "plane": {"type", "point", "normal", "size", "material", "tangent"} | _TRANSFORM_KEYS,
-    "mesh": {"type", "path", "vertices", "faces", "normals", "shading", "material"} | _TRANSFORM_KEYS,
+    "mesh": {"type", "path", "vertices", "faces", "normals", "uvs", "shading", "material"} | _TRANSFORM_KEYS,
 }
+_TEXTURE_KEYS = ("diffuse_texture", "emission_texture")
 _SAMPLERS = ("independent", "stratified", "sobol")
 
 
@@ -245,7 +246,8 @@ def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
             mesh = read_mesh(full)
         except (ValueError, ModuleNotFoundError) as e:
             raise SceneError(f"{path}.path", str(e)) from None
-        return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), mesh.normals
+        return (np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), mesh.normals,
+                None if mesh.uvs is None else np.asarray(mesh.uvs, np.float64))
     for k in ("vertices", "faces"):
         if k not in d:
             raise SceneError(f"{path}.{k}", "missing required key (a mesh needs path, or vertices and faces)")
@@ -262,7 +264,7 @@ def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
         np.array([_integer(j, f"{path}.faces[{i}][{c}]") for c, j in enumerate(_face3(x, f"{path}.faces[{i}]"))])
         for i, x in enumerate(faces)
     ])
-    return v, f, None
+    return v, f, None, None
 
 
 def _mesh_normals(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file: np.ndarray | None):
@@ -291,6 +293,61 @@ def _mesh_normals(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file
                          f"got {len(raw)}; or give three per face, [[n0, n1, n2], ...]")
     n = np.stack([_vector(x, f"{path}.normals[{i}]", nonzero=True) for i, x in enumerate(raw)])
     return n[f]
+
+
+def _mesh_uvs(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file: np.ndarray | None):
+    """Texture coordinates per corner ``(F, 3, 2)`` of a mesh, or ``None``: the ``uvs`` key (one
+    ``[u, v]`` per vertex, or three per face) or else the file's own (OBJ ``vt``)."""
+    if "uvs" not in d:
+        return from_file
+    if "path" in d:
+        raise SceneError(f"{path}.uvs", "a mesh read from a file takes its uvs from the file "
+                         "(OBJ vt); give uvs only with vertices and faces")
+    raw = d["uvs"]
+    if isinstance(raw, (str, bytes)) or not isinstance(raw, (Sequence, np.ndarray)):
+        raise SceneError(f"{path}.uvs", f"expected a list of [u, v] pairs, got {_describe(raw)}")
+    per_corner = len(raw) > 0 and isinstance(raw[0], (Sequence, np.ndarray)) and len(raw[0]) == 3 \
+        and isinstance(raw[0][0], (Sequence, np.ndarray))
+    if per_corner:
+        if len(raw) != len(f):
+            raise SceneError(f"{path}.uvs", f"three [u, v] per face expected for {len(f)} faces, "
+                             f"got {len(raw)} entries; or give one [u, v] per vertex")
+        return np.stack([np.stack([_vector(c, f"{path}.uvs[{i}][{k}]", 2)
+                                   for k, c in enumerate(_face3(x, f"{path}.uvs[{i}]"))])
+                         for i, x in enumerate(raw)])
+    if len(raw) != len(v):
+        raise SceneError(f"{path}.uvs", f"one [u, v] per vertex expected ({len(v)} vertices), "
+                         f"got {len(raw)}; or give three per face, [[uv0, uv1, uv2], ...]")
+    return np.stack([_vector(x, f"{path}.uvs[{i}]", 2) for i, x in enumerate(raw)])[f]
+
+
+def _texture(value: Any, path: str, base_dir: Path | None) -> np.ndarray:
+    """A texture: an image file (PNG/JPEG sRGB decoded to linear, EXR linear; alpha dropped)
+    or a nested array ``(H, W, 3)`` of linear values; ``(H, W, 3)`` float64, finite, >= 0."""
+    if isinstance(value, str):
+        full = Path(value) if Path(value).is_absolute() or base_dir is None else base_dir / value
+        if not full.is_file():
+            raise SceneError(path, f"file not found: {full}")
+        from ..io import read_image
+
+        try:
+            img = np.asarray(read_image(full), np.float64)[..., :3]
+        except (ValueError, ModuleNotFoundError, OSError) as e:
+            raise SceneError(path, str(e)) from None
+    else:
+        try:
+            img = np.asarray(value, np.float64)
+        except (ValueError, TypeError):
+            raise SceneError(path, "expected an image file name or a nested array of shape (H, W, 3), "
+                             f"got {_describe(value)}") from None
+        if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] < 1 or img.shape[1] < 1:
+            raise SceneError(path, f"expected an array of shape (H, W, 3) (rows of [r, g, b] texels), "
+                             f"got shape {img.shape}")
+    if not np.all(np.isfinite(img)):
+        raise SceneError(path, "expected finite texel values, got NaN or inf")
+    if np.any(img < 0):
+        raise SceneError(path, "expected non-negative texel values (linear colours)")
+    return img
 
 
 def _face3(x, path):
@@ -455,7 +512,8 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
     for name, m in mats_raw.items():
         p = f"materials.{name}"
         m = _table(m, p)
-        _check_keys(m, p, set(_MATERIAL_DEFAULTS))
+        _check_keys(m, p, set(_MATERIAL_DEFAULTS) | set(_TEXTURE_KEYS))
+        textures = {k: arr(_texture(m[k], f"{p}.{k}", base_dir)) for k in _TEXTURE_KEYS if k in m}
         vals = {}
         for k, default in _MATERIAL_DEFAULTS.items():
             if k in ("shininess", "ior"):
@@ -464,7 +522,7 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
                 vals[k] = _vector(m.get(k, default), f"{p}.{k}", nonneg=True)
         terms = frozenset(k for k in ("emission", "ambient", "diffuse", "specular", "mirror", "transmission")
                           if np.any(vals[k] > 0))
-        materials[name] = Material(**{k: arr(v) for k, v in vals.items()}, terms=terms)
+        materials[name] = Material(**{k: arr(v) for k, v in vals.items()}, terms=terms, **textures)
 
     # [[objects]]
     objs_raw = data["objects"]
@@ -523,9 +581,14 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
                 size *= s
             objects.append(Plane(arr(point), arr(normal), arr(tangent), arr(size), mat, bounded=bounded))
         else:
-            v, f, file_normals = _read_mesh_source(o, p, base_dir)
+            v, f, file_normals, file_uvs = _read_mesh_source(o, p, base_dir)
             _check_faces(v, f, p)
             normals = _mesh_normals(o, p, v, f, file_normals)
+            uvs = _mesh_uvs(o, p, v, f, file_uvs)
+            if uvs is None and any(getattr(materials[mat], k) is not None for k in _TEXTURE_KEYS):
+                raise SceneError(f"{p}.uvs", f"material {mat!r} has a texture but this mesh has no "
+                                 "texture coordinates: give uvs (one [u, v] per vertex) or use a "
+                                 "file with vt")
             shading = _choice(o.get("shading", "smooth"), f"{p}.shading", SHADING_MODES)
             if xf is not None:
                 v = v @ xf[:3, :3].T + xf[:3, 3]
@@ -535,7 +598,8 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
                 length = np.linalg.norm(normals, axis=-1, keepdims=True)
                 normals = np.where(length > 0, normals / np.where(length > 0, length, 1), 0.0)
             objects.append(Mesh(arr(v), jnp.asarray(f, jnp.int32), mat,
-                                normals=None if normals is None else arr(normals), shading=shading))
+                                normals=None if normals is None else arr(normals), shading=shading,
+                                uvs=None if uvs is None else arr(uvs)))
     if not objects:
         raise SceneError("objects", "the scene has no objects")
 
@@ -614,6 +678,9 @@ def scene_to_dict(scene: Scene) -> dict:
             k: (float(getattr(m, k)) if k in ("shininess", "ior") else lst(getattr(m, k)))
             for k in _MATERIAL_DEFAULTS
         }
+        for k in _TEXTURE_KEYS:
+            if getattr(m, k) is not None:
+                out["materials"][name][k] = lst(getattr(m, k))
     for o in scene.objects:
         if isinstance(o, Sphere):
             d = {"type": "sphere", "center": lst(o.center), "radius": float(o.radius), "material": o.material}
@@ -629,5 +696,7 @@ def scene_to_dict(scene: Scene) -> dict:
                  "material": o.material, "shading": o.shading}
             if o.normals is not None:
                 d["normals"] = lst(o.normals)
+            if o.uvs is not None:
+                d["uvs"] = lst(o.uvs)
         out["objects"].append(d)
     return out

@@ -101,6 +101,10 @@ class Material(eqx.Module):
     ``terms`` is static: the set of non-zero terms found when the scene was loaded
     (``"emission"``, ``"ambient"``, ``"diffuse"``, ``"specular"``, ``"mirror"``,
     ``"transmission"``). A term that no material has is not compiled.
+
+    ``diffuse_texture`` and ``emission_texture`` (linear ``(H, W, 3)``, or ``None`` when the
+    material has none, so that an untextured scene compiles no texture code) multiply
+    ``diffuse`` and ``emission`` at each point by the texture's value there (:mod:`jaxgfx.texture`).
     """
 
     emission: Float[Array, "3"]
@@ -112,6 +116,8 @@ class Material(eqx.Module):
     transmission: Float[Array, "3"]
     ior: Float[Array, ""]
     terms: frozenset = eqx.field(static=True, default=frozenset({"diffuse"}))
+    diffuse_texture: Float[Array, "TH TW 3"] | None = None
+    emission_texture: Float[Array, "TH TW 3"] | None = None
 
 
 class Sphere(eqx.Module):
@@ -145,6 +151,8 @@ class Mesh(eqx.Module):
     face normal; ``"smooth"`` interpolates ``normals`` across each face when the mesh has its own
     (per corner, from OBJ ``vn`` or the scene file's ``normals`` key), otherwise area-weighted
     vertex normals (:func:`jaxgfx.geometry.corner_normals` resolves the three cases).
+    ``uvs`` are texture coordinates per face corner (from the scene file's ``uvs`` or OBJ
+    ``vt``), ``None`` when the mesh has none.
     """
 
     vertices: Float[Array, "V 3"]
@@ -152,6 +160,7 @@ class Mesh(eqx.Module):
     material: str = eqx.field(static=True)
     normals: Float[Array, "F 3 3"] | None = None  # the mesh's own unit normals, per face corner
     shading: str = eqx.field(static=True, default="smooth")
+    uvs: Float[Array, "F 3 2"] | None = None  # texture coordinates per face corner
 
 
 Object = Union[Sphere, Plane, Mesh]
