@@ -81,6 +81,13 @@ from .raster._rasterize import check_mesh_args, perspective_barycentrics
 from .scene._types import Scene
 from .shading import face_forward, phong
 from .tessellate import scene_triangles
+from .texture import (
+    apply_textures,
+    has_textures,
+    material_textures,
+    scene_face_uvs,
+    texture_factors,
+)
 from .world import material_table
 
 __all__ = [
@@ -286,6 +293,9 @@ def _pair_colour(row, glob, statics, mat_idx, bary):
         mat = table.at(jnp.zeros((), jnp.int32))
     else:
         mat = table.at(mat_idx)
+    if row.shape[1] > _SHADE_COLS:  # textured: uv of the pair's point, bilinear in level 0
+        uv = jnp.einsum("bk,bkc->bc", bary, row[:, _SHADE_COLS:_SHADE_COLS + 6].reshape(-1, 3, 2))
+        mat = apply_textures(mat, *texture_factors(g["textures"], mat_idx, uv))
     return phong(mat, p, n, v, g["lights"])
 
 
@@ -610,9 +620,12 @@ def render_soft(
     boxes = _soft_boxes(clip[faces], sigma, height=height, width=width,
                         cull_backfaces=r.cull_backfaces)
     rows = triangle_table(clip, faces, height=height, width=width, positions=positions, normals=normals)
+    if has_textures(scene):  # the faces' corner uvs after the shading columns
+        rows = jnp.concatenate([rows, scene_face_uvs(scene).reshape(-1, 6).astype(rows.dtype)], -1)
     glob, statics = eqx.partition(
         dict(table=table, lights=scene.lights, camera_position=scene.camera.position,
-             near=near, far=far, sigma=sigma, gamma=gamma), eqx.is_inexact_array)
+             near=near, far=far, sigma=sigma, gamma=gamma, textures=material_textures(scene)),
+        eqx.is_inexact_array)
     face_material = jnp.asarray(face_material, jnp.int32)
 
     # Pass 1 (no gradient): the winner of every pixel.

@@ -46,7 +46,9 @@ __all__ = [
     "plane_uv",
     "has_textures",
     "textured_materials",
+    "material_textures",
     "texture_factors",
+    "fragment_factors",
     "apply_textures",
     "scene_face_uvs",
     "hit_uv",
@@ -226,31 +228,62 @@ def textured_materials(scene) -> tuple[str, ...]:
                  or scene.materials[n].emission_texture is not None)
 
 
+def material_textures(scene) -> dict:
+    """``{material index: (diffuse_texture, emission_texture)}`` for the textured materials in
+    use (indices into ``scene.material_names``; ``None`` for a kind a material lacks)."""
+    names = scene.material_names
+    return {names.index(n): (scene.materials[n].diffuse_texture, scene.materials[n].emission_texture)
+            for n in textured_materials(scene)}
+
+
 def texture_factors(
-    scene, mat_idx: Int[Array, "*S"], uv: Float[Array, "*S 2"], lod=None,
+    scene_or_textures, mat_idx: Int[Array, "*S"], uv: Float[Array, "*S 2"], lod=None,
 ) -> tuple[Float[Array, "*S 3"] | None, Float[Array, "*S 3"] | None]:
     """``(diffuse factor, emission factor)`` at points of materials ``mat_idx`` (indices into
     ``scene.material_names``) with texture coordinates ``uv``: the texture value where the
     material has that texture, 1 elsewhere; ``None`` when no material in use has that kind.
+    The first argument is a scene or its :func:`material_textures`.
 
     With ``lod`` (a function of a texture's ``(height, width)`` giving the level of detail per
     point), a trilinear lookup in the mipmaps; without, a bilinear one in level 0. The texture
     is chosen by a chain of selects over the (few) textured materials."""
-    names = scene.material_names
+    textures = scene_or_textures
+    if not isinstance(textures, dict):
+        textures = material_textures(textures)
     out = []
-    for kind in ("diffuse_texture", "emission_texture"):
+    for kind in range(2):
         factor = None
-        for name in textured_materials(scene):
-            tex = getattr(scene.materials[name], kind)
+        for index, pair in textures.items():
+            tex = pair[kind]
             if tex is None:
                 continue
             tex = jnp.asarray(tex, uv.dtype)
             value = bilinear(tex, uv) if lod is None else trilinear(mipmaps(tex), uv, lod(tex.shape[:2]))
             if factor is None:
                 factor = jnp.ones(uv.shape[:-1] + (3,), uv.dtype)
-            factor = jnp.where((mat_idx == names.index(name))[..., None], value, factor)
+            factor = jnp.where((mat_idx == index)[..., None], value, factor)
         out.append(factor)
     return out[0], out[1]
+
+
+def fragment_factors(scene, face_material: Int[Array, " F"], fragments):
+    """The texture factors of the rasterizer's fragments (faces of
+    :func:`jaxgfx.tessellate.scene_triangles`): ``uv`` from the fragment's barycentrics and its
+    face's corner uvs (:func:`scene_face_uvs`), perspective-correct as the barycentrics are.
+    For an image of fragments ``(H, W)`` the lookup is trilinear, its level of detail from the
+    screen-space derivatives of ``uv`` (:func:`screen_uv_derivatives`, neighbours on the same
+    object); other shapes get bilinear lookups in level 0."""
+    from .tessellate import face_objects
+
+    tri = jnp.maximum(fragments.tri_id, 0)
+    corners = scene_face_uvs(scene)[tri]  # (*S, 3, 2)
+    uv = jnp.einsum("...k,...kc->...c", fragments.bary.astype(corners.dtype), corners)
+    lod = None
+    if fragments.tri_id.ndim == 2:
+        objects = jnp.asarray(face_objects(scene))[tri]
+        dx, dy = screen_uv_derivatives(uv, jnp.where(fragments.mask, objects, -1))
+        lod = functools.partial(level_of_detail, dx, dy)
+    return texture_factors(scene, face_material[tri], uv, lod)
 
 
 def apply_textures(mat, diffuse_factor, emission_factor):

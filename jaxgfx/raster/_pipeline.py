@@ -23,6 +23,7 @@ from ..camera import sample_offsets
 from ..scene._types import AmbientLight, Scene
 from ..shading import face_forward, phong
 from ..tessellate import scene_normals, scene_triangles
+from ..texture import apply_textures, fragment_factors, has_textures
 from ..world import MaterialTable, material_table
 from ._fragments import Fragments, interpolate
 from ._rasterize import face_survivors, rasterize
@@ -83,6 +84,8 @@ def shade_fragments(
     v = safe_normalize(scene.camera.position - p)
     n = face_forward(n, v)
     mat = table.at(face_material[jnp.maximum(fragments.tri_id, 0)])
+    if has_textures(scene):  # textures multiply the fragment's diffuse and emission
+        mat = apply_textures(mat, *fragment_factors(scene, face_material, fragments))
     if shadows and visibility is None and maps is not None:
         from ..shadows import maps_visibility
 
