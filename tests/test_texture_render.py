@@ -1,0 +1,121 @@
+"""Textures through the renderers: a textured quad against a numpy bilinear lookup written here,
+raster against raytrace on an oblique textured plane, every method on textured objects, and the
+gradient with respect to the texture leaf."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgfx
+from jaxgfx.scene import load_scene
+
+SIZE = 32
+RNG = np.random.default_rng(7)
+TEX = RNG.random((4, 6, 3))
+DIST, HALF = 3.0, 0.8  # camera distance; half-extent of the view at the quad (inside the quad)
+FOV = float(np.degrees(2 * np.arctan(HALF / DIST)))
+
+# A unit-facing quad [-1, 1]^2 at z = 0, uv = ((x + 1) / 2, (y + 1) / 2), lit head-on by a
+# directional light of colour 1 with diffuse 1: the Phong colour is the texture value itself.
+QUAD = {
+    "render": {"width": SIZE, "height": SIZE},
+    "camera": {"position": [0, 0, DIST], "target": [0, 0, 0], "fov_y": FOV},
+    "lights": [{"type": "directional", "direction": [0, 0, -1]}],
+    "materials": {"t": {"diffuse": [1, 1, 1], "diffuse_texture": TEX.tolist()}},
+    "objects": [{"type": "mesh", "vertices": [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]],
+                 "faces": [[0, 1, 2], [0, 2, 3]], "uvs": [[0, 0], [1, 0], [1, 1], [0, 1]], "material": "t"}],
+}
+
+
+def np_bilinear(tex, u, v):
+    """Repeat-wrapped bilinear lookup, texel (i, j) centred at ((j + 0.5) / W, 1 - (i + 0.5) / H)."""
+    h, w, _ = tex.shape
+    x, y = u * w - 0.5, (1 - v) * h - 0.5
+    j0, i0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    a, b = (x - j0)[..., None], (y - i0)[..., None]
+    t = lambda i, j: tex[i % h, j % w]  # noqa: E731
+    return ((1 - b) * ((1 - a) * t(i0, j0) + a * t(i0, j0 + 1))
+            + b * ((1 - a) * t(i0 + 1, j0) + a * t(i0 + 1, j0 + 1)))
+
+
+def quad_reference():
+    # Pixel (i, j) centre at NDC (2 (j + 0.5) / W - 1, 1 - 2 (i + 0.5) / H); its ray meets z = 0 at
+    # NDC * HALF (the view spans +-HALF there), so uv = (NDC * HALF + 1) / 2.
+    c = (np.arange(SIZE) + 0.5) / SIZE * 2 - 1
+    x, y = np.meshgrid(c * HALF, -c * HALF)
+    return np_bilinear(TEX, (x + 1) / 2, (y + 1) / 2)
+
+
+@pytest.mark.parametrize("method", ["raster", "raytrace"])
+def test_textured_quad_equals_numpy_bilinear(method):
+    scene = load_scene(QUAD, overrides={"render": {"method": method}})
+    img = np.asarray(jaxgfx.render(scene))
+    # The footprint is 1/5 of a texel (level of detail < 0): level 0 only, so bilinear exactly.
+    # float32: uv carries ~1e-7 relative rounding; texel steps are < 1 per 1/6 of u, so 1e-5.
+    np.testing.assert_allclose(img, quad_reference(), atol=1e-5)
+
+
+OBLIQUE = {
+    "render": {"width": SIZE, "height": SIZE},
+    "camera": {"position": [0.3, 1.2, 1.5], "target": [0.1, 0, -0.2], "fov_y": 50},
+    "lights": [{"type": "directional", "direction": [-0.2, -1, -0.3]}],
+    "materials": {"t": {"diffuse": [0.9, 0.9, 0.9], "diffuse_texture": TEX.tolist()},
+                  "g": {"diffuse": [0.8, 0.2, 0.2], "diffuse_texture": RNG.random((3, 5, 3)).tolist()}},
+    "objects": [{"type": "plane", "point": [0, 0, 0], "normal": [0, 1, 0], "tangent": [1, 0, 0.3],
+                 "size": 4, "material": "t"},
+                {"type": "plane", "point": [0, 0.2, -0.5], "normal": [0, 0.3, 1], "size": 0.3, "material": "g"}],
+}
+
+
+def test_raster_agrees_with_raytrace_on_textured_planes():
+    scenes = [load_scene(OBLIQUE, overrides={"render": {"method": m}}) for m in ("raster", "raytrace")]
+    raster, ray = (np.asarray(jaxgfx.render(s)) for s in scenes)
+    # Both sample level 0 here (4 texels over 8 world units of the big square; the small one is
+    # magnified too); pixels on the small square's edge may be covered by one method only.
+    inside = np.all(np.abs(raster - ray) < 1e-4, axis=-1)
+    assert inside.mean() > 0.97
+    np.testing.assert_allclose(np.median(np.abs(raster - ray)), 0.0, atol=1e-5)
+
+
+SCENE = {
+    "render": {"width": 12, "height": 12, "max_depth": 2, "spp": 1},
+    "camera": {"position": [0, 1, 5], "target": [0, 0, 0]},
+    "lights": [{"type": "point", "position": [2, 3, 4]}],
+    "materials": {"t": {"diffuse": [1, 1, 1], "diffuse_texture": TEX.tolist()},
+                  "e": {"emission": [1, 1, 1], "emission_texture": TEX[::-1].tolist()}},
+    "objects": [
+        {"type": "mesh", "vertices": [[-2, -1, -1], [-1, -1, -1], [-1, 0, -1]], "faces": [[0, 1, 2]],
+         "uvs": [[0, 0], [1, 0], [1, 1]], "material": "t"},
+        {"type": "sphere", "center": [0.5, 0, 0], "radius": 0.7, "material": "t"},
+        {"type": "sphere", "center": [-0.8, 0.8, 0], "radius": 0.3, "material": "e"},
+        {"type": "plane", "point": [0, -1, 0], "normal": [0, 1, 0], "material": "t"},
+        {"type": "plane", "point": [1.5, 0, -1], "normal": [0, 0, 1], "size": 0.5, "material": "e"}],
+}
+
+
+@pytest.mark.parametrize("method", ["raster", "soft", "raytrace", "pathtrace"])
+def test_every_method_renders_textured_objects(method):
+    scene = load_scene(SCENE, overrides={"render": {"method": method}})
+    # The reference: white textures (factor 1), the same program and, for the path tracer, the
+    # same random numbers (the lobe choice does not depend on the texture).
+    white = scene
+    for path in ("materials.t.diffuse_texture", "materials.e.emission_texture"):
+        white = white.with_value(path, np.ones_like(scene.get(path)))
+    img, ref = np.asarray(jaxgfx.render(scene)), np.asarray(jaxgfx.render(white))
+    assert np.all(np.isfinite(img))
+    # Texels lie in [0, 1): a texture can only darken what white gives, and it must change it
+    # somewhere (each object of the scene is textured). 1e-5: float32 rounding of the sums.
+    assert np.all(img <= ref + 1e-5)
+    assert np.abs(img - ref).max() > 1e-2
+
+
+def test_gradient_reaches_the_texture():
+    scene = load_scene(QUAD, overrides={"render": {"method": "raster", "width": 8, "height": 8}})
+    tex = scene.get("materials.t.diffuse_texture")
+    grad = jax.grad(lambda t: jnp.sum(jaxgfx.render(scene.with_value("materials.t.diffuse_texture", t))))(tex)
+    g = np.asarray(grad)
+    assert np.all(np.isfinite(g))
+    # The image is linear in the texture: the gradient of its sum is each texel's total weight,
+    # >= 0; the seen texels (the view spans 80% of the quad) all get a positive share.
+    assert np.all(g >= 0) and g.sum() == pytest.approx(8 * 8 * 3, rel=1e-4)
