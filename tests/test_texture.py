@@ -1,5 +1,7 @@
 """Textures: lookups and mipmaps against numpy references written here, gradients, uv rules."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -123,3 +125,72 @@ def test_screen_derivatives_ignore_other_surfaces():
     np.testing.assert_allclose(np.asarray(dx)[1, 2], u[1, 2] - u[1, 1], atol=1e-7)
     fwd, bwd = u[2, 1] - u[1, 1], u[1, 1] - u[0, 1]
     np.testing.assert_allclose(np.asarray(dy)[1, 1], fwd if fwd @ fwd <= bwd @ bwd else bwd, atol=1e-7)
+
+
+def _scene_dict(texture, mesh):
+    return {"camera": {"position": [0, 0, 3], "target": [0, 0, 0]},
+            "materials": {"t": {"diffuse": [1, 1, 1], "diffuse_texture": texture}},
+            "objects": [dict(mesh, type="mesh", material="t")]}
+
+
+def test_scene_reads_texture_files_and_vt(tmp_path):
+    from jaxgfx.io import read_image, write_image
+    from jaxgfx.scene import load_scene, scene_to_dict
+
+    rng = np.random.default_rng(5)
+    img = rng.random((5, 4, 3)).astype(np.float32)
+    write_image(tmp_path / "t.png", img)
+    (tmp_path / "q.obj").write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+                                    "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n")
+    # Paths in a scene file are relative to the file.
+    (tmp_path / "s.json").write_text(json.dumps(_scene_dict("t.png", {"path": "q.obj", "translate": [1, 2, 3]})))
+    scene = load_scene(tmp_path / "s.json")
+    # sRGB decoded to linear (what read_image gives), and the corners' vt kept by the transform.
+    tex = np.asarray(scene.materials["t"].diffuse_texture)
+    np.testing.assert_allclose(tex, read_image(tmp_path / "t.png"), atol=1e-6)
+    # 8-bit sRGB: half a step (1/510) times the decoding slope, at most 2.4 / 1.055 = 2.27 (at 1).
+    assert np.abs(tex - img).max() < 2.28 / 510
+    np.testing.assert_allclose(np.asarray(scene.objects[0].uvs),
+                               [[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]])
+    # A texture is a leaf with a key path, and a scene written back out loads the same.
+    again = load_scene(scene_to_dict(scene.with_value("materials.t.diffuse_texture", img)))
+    np.testing.assert_allclose(np.asarray(again.materials["t"].diffuse_texture), img, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(again.objects[0].uvs), np.asarray(scene.objects[0].uvs))
+
+
+@pytest.mark.parametrize("where, value, message", [
+    ("materials.t.diffuse_texture", [[1, 2, 3]], "shape (H, W, 3)"),
+    ("materials.t.diffuse_texture", "missing.png", "file not found"),
+    ("materials.t.diffuse_texture", [[[0, -1, 0]]], "non-negative"),
+    ("objects[0].uvs", [[0, 0], [1, 0]], "one [u, v] per vertex"),
+    ("objects[0].uvs", None, "no texture coordinates"),
+])
+def test_scene_texture_errors_name_the_key(where, value, message):
+    from jaxgfx.scene import SceneError, load_scene
+
+    mesh = {"vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "faces": [[0, 1, 2]], "uvs": [[0, 0], [1, 0], [0, 1]]}
+    d = _scene_dict([[[0.5, 0.5, 0.5]]], mesh)
+    if where.startswith("materials"):
+        d["materials"]["t"]["diffuse_texture"] = value
+    elif value is None:
+        del d["objects"][0]["uvs"]
+    else:
+        d["objects"][0]["uvs"] = value
+    with pytest.raises(SceneError) as e:
+        load_scene(d)
+    assert str(e.value).startswith(where) and message in str(e.value)
+
+
+def test_per_corner_uvs_and_untextured_scenes_compile_no_texture():
+    from jaxgfx.scene import load_scene
+    from jaxgfx.texture import has_textures
+    from jaxgfx.world import flatten
+
+    mesh = {"vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "faces": [[0, 1, 2]],
+            "uvs": [[[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]]]}
+    scene = load_scene(_scene_dict([[[0.5, 0.5, 0.5]]], mesh))
+    np.testing.assert_allclose(np.asarray(scene.objects[0].uvs), [[[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]]], atol=1e-7)
+    assert has_textures(scene) and flatten(scene).triangle_uvs is not None
+    plain = load_scene("seed-sphere")
+    assert not has_textures(plain) and flatten(plain).triangle_uvs is None
+    assert all(m.diffuse_texture is None and m.emission_texture is None for m in plain.materials.values())
