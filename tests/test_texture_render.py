@@ -119,3 +119,16 @@ def test_gradient_reaches_the_texture():
     # The image is linear in the texture: the gradient of its sum is each texel's total weight,
     # >= 0; the seen texels (the view spans 80% of the quad) all get a positive share.
     assert np.all(g >= 0) and g.sum() == pytest.approx(8 * 8 * 3, rel=1e-4)
+
+
+@pytest.mark.parametrize("method", ["raster", "raytrace"])
+def test_untextured_scene_traces_no_texture_code(method):
+    from jaxgfx import leaveout as L
+
+    textured = load_scene(QUAD, overrides={"render": {"method": method}})
+    d = {**QUAD, "materials": {"t": {"diffuse": [1, 1, 1]}}}
+    plain = load_scene(d, overrides={"render": {"method": method}})
+    on, off = L.program_size(textured), L.program_size(plain)
+    # Each bilinear lookup floors the texel position (two per lookup): those floors are absent.
+    assert off.count("floor") + 2 <= on.count("floor")
+    assert off.equations < on.equations
