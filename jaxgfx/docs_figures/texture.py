@@ -58,15 +58,16 @@ def quad_scene(size: int, image: int, method: str = "raster"):
 
 
 def render_views(scene, texture, positions):
-    """``(V, H, W, 3)``: the scene with ``texture`` seen from each camera position."""
+    """``(V, H, W, 3)``: the scene with ``texture`` seen from each camera position (one program
+    for all views, ``vmap`` over the camera position)."""
     from ..render import render_fn
 
     draw = render_fn(scene.render.method)
     scene = scene.with_value(PATH, texture)
-    return jnp.stack([draw(scene.with_value("camera.position", p)) for p in positions])
+    return jax.vmap(lambda p: draw(scene.with_value("camera.position", p)))(positions)
 
 
-def fit_texture(*, size: int = 64, views: int = 4, image: int = 128, max_cg: int = 400,
+def fit_texture(*, size: int = 64, views: int = 4, image: int = 128, max_cg: int = 400, max_steps: int = 10,
                 rtol: float = 1e-6, atol: float = 1e-7, method: str = "raster") -> dict:
     """Recover the :func:`truth_texture` from ``views`` renders; returns the numbers and images."""
     import lineax as lx
@@ -84,7 +85,7 @@ def fit_texture(*, size: int = 64, views: int = 4, image: int = 128, max_cg: int
     solver = optx.GaussNewton(rtol=rtol, atol=atol,
                               linear_solver=lx.Normal(lx.CG(rtol=rtol, atol=atol, max_steps=max_cg)))
     def run(t_start):
-        sol = optx.least_squares(residual, solver, t_start, max_steps=4, throw=False)
+        sol = optx.least_squares(residual, solver, t_start, max_steps=max_steps, throw=False)
         return sol.value, sol.result, sol.stats["num_steps"]
 
     solve = jax.jit(run)
