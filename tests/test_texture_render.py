@@ -132,3 +132,16 @@ def test_untextured_scene_traces_no_texture_code(method):
     # Each bilinear lookup floors the texel position (two per lookup): those floors are absent.
     assert off.count("floor") + 2 <= on.count("floor")
     assert off.equations < on.equations
+
+
+def test_texture_fit_recovers_the_texture_from_four_views():
+    from jaxgfx.docs_figures.texture import fit_texture
+
+    out = fit_texture(size=8, views=4, image=32)
+    assert out["result"] == "successful"
+    assert out["start_rmse"] > 0.1
+    # The residual is linear in the texture and every texel is seen (3 pixels per texel across);
+    # CG stops at a relative residual of 1e-6, and the normal equations of a magnified bilinear
+    # map are well conditioned (each texel's weight dominates its pixels), so 1e-4 is a margin
+    # of 100 over rtol; float32 rounding of the texels is 6e-8.
+    assert out["texel_max_error"] < 1e-4

@@ -76,33 +76,34 @@ def fit_texture(*, size: int = 64, views: int = 4, image: int = 128, max_cg: int
     scene = quad_scene(size, image, method)
     positions = jnp.asarray(view_positions(views), scene.dtype)
     truth = jnp.asarray(truth_texture(size), scene.dtype)
-    target = jax.jit(lambda t: render_views(scene, t, positions))(truth)
     start = scene.get(PATH)
 
-    def residual(t, _):
+    def residual(t, target):
         return (render_views(scene, t, positions) - target).reshape(-1)
 
     solver = optx.GaussNewton(rtol=rtol, atol=atol,
                               linear_solver=lx.Normal(lx.CG(rtol=rtol, atol=atol, max_steps=max_cg)))
-    def run(t_start):
-        sol = optx.least_squares(residual, solver, t_start, max_steps=max_steps, throw=False)
-        return sol.value, sol.result, sol.stats["num_steps"]
 
-    solve = jax.jit(run)
+    def run(t_start, t_true):
+        # One program: the target views, the solve, and the final image error.
+        target = render_views(scene, t_true, positions)
+        sol = optx.least_squares(residual, solver, t_start, args=target, max_steps=max_steps, throw=False)
+        mse = jnp.mean(residual(sol.value, target) ** 2)
+        return sol.value, sol.result, sol.stats["num_steps"], mse, target
+
     t0 = time.perf_counter()
-    compiled = solve.lower(start).compile()
+    compiled = jax.jit(run).lower(start, truth).compile()
     t1 = time.perf_counter()
-    fitted, result, steps = jax.block_until_ready(compiled(start))
+    fitted, result, steps, mse, target = jax.block_until_ready(compiled(start, truth))
     t2 = time.perf_counter()
     err = np.abs(np.asarray(fitted, np.float64) - np.asarray(truth, np.float64))
-    loss = float(jnp.mean(residual(fitted, None) ** 2))
     return dict(size=size, views=views, image=image, method=method,
                 compile_s=round(t1 - t0, 2), solve_s=round(t2 - t1, 2),
                 steps=int(steps), result="successful" if result == optx.RESULTS.successful else
                 optx.RESULTS[result],
                 texel_rmse=float(np.sqrt(np.mean(err ** 2))), texel_max_error=float(err.max()),
                 start_rmse=float(np.sqrt(np.mean((np.asarray(start) - np.asarray(truth)) ** 2))),
-                image_mse=loss,
+                image_mse=float(mse),
                 images=dict(truth=np.asarray(truth), start=np.asarray(start), fitted=np.asarray(fitted),
                             views=np.asarray(target)))
 
