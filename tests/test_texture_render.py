@@ -145,3 +145,23 @@ def test_texture_fit_recovers_the_texture_from_four_views():
     # map are well conditioned (each texel's weight dominates its pixels), so 1e-4 is a margin
     # of 100 over rtol; float32 rounding of the texels is 6e-8.
     assert out["texel_max_error"] < 1e-4
+
+
+@pytest.mark.parametrize("method", ["raster", "raytrace"])
+def test_minified_texture_is_filtered_by_its_mipmaps(method):
+    # A one-texel checkerboard of 64x64 texels on the quad, seen 8 pixels across: about 8 texels
+    # per pixel (level of detail ~3). Every level >= 1 of its box pyramid is exactly 0.5, so a
+    # trilinear lookup gives 0.5 wherever the footprint is found (level 0 alone gives 0 or 1).
+    checker = np.indices((64, 64)).sum(0) % 2
+    tex = np.repeat(checker[..., None], 3, -1).astype(np.float64)
+    far = {**QUAD, "materials": {"t": {"diffuse": [1, 1, 1], "diffuse_texture": tex.tolist()}},
+           # Off-centre by a fraction of a texel, so that pixel centres do not fall half-way
+           # between texels (where level 0 alone would give 0.5 too).
+           "camera": {"position": [0.0107, 0.0061, DIST], "target": [0.0107, 0.0061, 0],
+                      "fov_y": float(np.degrees(2 * np.arctan(2.0 / DIST)))}}
+    scene = load_scene(far, overrides={"render": {"method": method, "width": 16, "height": 16}})
+    img = np.asarray(jaxgfx.render(scene))
+    on_quad = img.max(-1) > 0
+    assert on_quad.sum() >= 7 * 7
+    # float32 rounding of the level weights and texel sums only.
+    np.testing.assert_allclose(img[on_quad], 0.5, atol=1e-5)
