@@ -7,14 +7,26 @@ per ray by roughly log2(triangles) box tests plus a few leaves.
 
 Build: in numpy at scene-load time (topology is static; JAX would recompile for every mesh).
 Top-down with a binned surface-area heuristic (SAH, 12 bins along the longest centroid axis),
-leaves of at most ``LEAF_SIZE`` triangles. Traversal: per ray, a ``lax.while_loop`` over a small
-fixed-size stack, near child first, pruning boxes farther than the closest hit found so far.
-It returns only the *index* of the closest triangle; :mod:`jaxgfx.intersect` recomputes the hit
-from that triangle differentiably (the discrete choice has no gradient anyway, and
+leaves of at most ``LEAF_SIZE`` triangles.
+
+Traversal is stackless (a "threaded" BVH, Smits 1998): every node stores where a ray goes
+next when it hits the node's box (its first child, or for a leaf the same as a miss) and when
+it misses it (the next subtree in visiting order). The state of one ray is then three scalars
+(node, closest t, closest triangle), with no per-ray stack: batched by ``vmap``, a stack becomes
+an array of (rays x depth) rewritten by a scatter and a select at every step, which cost more
+than the traversal itself. The visiting order is near child first: there is one set of links
+per octant of ray directions (the sign of the direction along the split axis decides which
+child comes first), so boxes beyond the closest hit found so far are pruned as early as with a
+sorted stack. ``any_hit`` (shadow rays) stops at the first hit.
+
+It returns only the *index* of the closest triangle; :mod:`jaxgfx._core.intersect` recomputes
+the hit from that triangle differentiably (the discrete choice has no gradient anyway, and
 ``while_loop`` is not reverse-differentiable).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -22,26 +34,38 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-__all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "STACK_SIZE"]
+from ._core.vec import exclusive_prefix_sum
+
+__all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
 
 LEAF_SIZE = 4
-STACK_SIZE = 64
+MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
+WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 _BINS = 12
 
 
 class BVH(eqx.Module):
     """Flattened BVH. Node ``k`` is a leaf when ``left[k] < 0``; its triangles are
-    ``order[first[k] : first[k] + count[k]]``. ``tris`` holds the triangles in that order,
-    padded with ``LEAF_SIZE`` degenerate ones so a fixed-size slice never runs off the end."""
+    ``order[first[k] : first[k] + count[k]]``. ``leaf_tris`` holds the triangles in that order,
+    padded with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size range never runs off the
+    end. What one step of the walk reads is one row of each table (a box, a leaf's range, the
+    two links, a leaf's triangles): batched over rays, a step is four gathers of contiguous
+    rows and one fused elementwise loop over the rays (XLA on the CPU fuses no gather, so one
+    gather per scalar read would cost more than the arithmetic).
 
-    box_min: Float[Array, "N 3"]
-    box_max: Float[Array, "N 3"]
+    ``links[8 * k + octant]``: the nodes visited after node ``k`` by a ray of that direction
+    octant (bit ``a`` set when the direction's component ``a`` is negative) whose box test
+    passes or fails; -1 ends the traversal."""
+
+    boxes: Float[Array, "N 6"]  # per node: lower x, y, z, then upper x, y, z
     left: Int[Array, "N"]
     right: Int[Array, "N"]
     first: Int[Array, "N"]
     count: Int[Array, "N"]
     order: Int[Array, "T"]  # BVH position -> original triangle index
-    tris: Float[Array, "T+L 3 3"]
+    leaf_tris: Float[Array, "T+L 9"]  # per triangle, in BVH order: v0, v1 - v0, v2 - v0
+    leaf_range: Int[Array, "N 2"]  # (first, count) for leaves, (0, 0) for inner nodes
+    links: Int[Array, "8*N 2"]  # (hit_next, miss_next)
     depth: int = eqx.field(static=True, default=0)
 
 
@@ -80,6 +104,27 @@ def _sah_split(cent: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     return axis, b <= s
 
 
+def _threads(left: np.ndarray, right: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The links ``(hit_next, miss_next)`` of shape (N, 8) for the 8 direction octants: near
+    child first, where the left child holds the lower side of the split along ``axis``.
+    Parents come before their children in node order, so one pass in that order fills them."""
+    n = len(left)
+    hit_next = np.full((n, 8), -1, np.int64)
+    miss_next = np.full((n, 8), -1, np.int64)
+    octants = np.arange(8)
+    for k in range(n):
+        if left[k] < 0:
+            hit_next[k] = miss_next[k]
+            continue
+        negative = (octants >> axis[k]) & 1 == 1  # the ray runs towards the lower side
+        near = np.where(negative, right[k], left[k])
+        far = np.where(negative, left[k], right[k])
+        hit_next[k] = near
+        miss_next[near, octants] = far
+        miss_next[far, octants] = miss_next[k]
+    return hit_next, miss_next
+
+
 def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
     """Build a BVH over ``triangles`` of shape (T, 3, 3) (world space, numpy)."""
     tris = np.asarray(triangles, np.float64)
@@ -87,7 +132,7 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
         raise ValueError(f"build_bvh: triangles must have shape (T, 3, 3) with T > 0, got {tris.shape}")
     lo_all, hi_all = tris.min(1), tris.max(1)
     cent_all = tris.mean(1)
-    nodes_min, nodes_max, left, right, first, count = [], [], [], [], [], []
+    nodes_min, nodes_max, left, right, first, count, axes = [], [], [], [], [], [], []
     order: list[np.ndarray] = []
     n_ordered = 0
     max_depth = 0
@@ -103,6 +148,7 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
         right.append(-1)
         first.append(0)
         count.append(0)
+        axes.append(0)
         if parent >= 0:
             (right if is_right else left)[parent] = k
         split = _sah_split(cent_all[idx], lo_all[idx], hi_all[idx]) if len(idx) > LEAF_SIZE else None
@@ -116,29 +162,29 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
             order.append(idx)
             n_ordered += len(idx)
             continue
-        _, mask = split
+        axes[k], mask = split
         stack.append((idx[~mask], k, True, depth + 1))
         stack.append((idx[mask], k, False, depth + 1))
-    if max_depth + 2 > STACK_SIZE:
-        raise ValueError(f"build_bvh: tree depth {max_depth} exceeds the traversal stack ({STACK_SIZE})")
+    if max_depth > MAX_DEPTH:
+        raise ValueError(f"build_bvh: tree depth {max_depth} exceeds {MAX_DEPTH}")
     order_arr = np.concatenate(order)
-    padded = np.concatenate([tris[order_arr], np.zeros((LEAF_SIZE, 3, 3))], 0)
+    hit_next, miss_next = _threads(np.asarray(left), np.asarray(right), np.asarray(axes))
+    np_dtype = np.dtype(jnp.dtype(dtype).name)
+    # Edges from the vertices rounded to the working precision, as the traversal would compute them.
+    padded = np.concatenate([tris[order_arr], np.zeros((LEAF_SIZE, 3, 3))], 0).astype(np_dtype)
+    v0 = padded[:, 0]
+    leaf_tris = np.concatenate([v0, padded[:, 1] - v0, padded[:, 2] - v0], 1)
+    is_leaf = np.asarray(left) < 0
+    leaf_range = np.stack([np.where(is_leaf, first, 0), np.where(is_leaf, count, 0)], 1)
     return BVH(
-        box_min=jnp.asarray(np.array(nodes_min), dtype), box_max=jnp.asarray(np.array(nodes_max), dtype),
+        boxes=jnp.asarray(np.concatenate([np.array(nodes_min), np.array(nodes_max)], 1), dtype),
         left=jnp.asarray(left, jnp.int32), right=jnp.asarray(right, jnp.int32),
         first=jnp.asarray(first, jnp.int32), count=jnp.asarray(count, jnp.int32),
-        order=jnp.asarray(order_arr, jnp.int32), tris=jnp.asarray(padded, dtype), depth=max_depth,
+        order=jnp.asarray(order_arr, jnp.int32), leaf_tris=jnp.asarray(leaf_tris, dtype),
+        leaf_range=jnp.asarray(leaf_range, jnp.int32),
+        links=jnp.asarray(np.stack([hit_next.reshape(-1), miss_next.reshape(-1)], 1), jnp.int32),
+        depth=max_depth,
     )
-
-
-def _slab(o, inv_d, bmin, bmax, t_max):
-    """Ray-box slab test; returns (hit, t_enter). ``fmin``/``fmax`` ignore the NaN of 0 * inf
-    that appears when the origin lies on a slab plane and the direction is parallel to it."""
-    t0 = (bmin - o) * inv_d
-    t1 = (bmax - o) * inv_d
-    t_enter = jnp.max(jnp.fmin(t0, t1))
-    t_exit = jnp.min(jnp.fmax(t0, t1))
-    return (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_max), t_enter
 
 
 def moller_trumbore(o, d, tri, eps):
@@ -158,55 +204,158 @@ def moller_trumbore(o, d, tri, eps):
     return jnp.where(hit, t, jnp.inf), u, v
 
 
-def bvh_closest(bvh: BVH, o: Float[Array, "3"], d: Float[Array, "3"], t_min, t_max) -> tuple[Array, Array]:
-    """Closest triangle hit by one ray in (t_min, t_max): ``(original triangle index or -1, t)``.
+class _Ray(NamedTuple):
+    """What a step of the walk reads of its ray: origin, direction, its reciprocal, octant."""
 
-    Not differentiable (see the module docstring); callers recompute the hit.
+    ox: Array
+    oy: Array
+    oz: Array
+    dx: Array
+    dy: Array
+    dz: Array
+    ix: Array
+    iy: Array
+    iz: Array
+    octant: Array
+    t_min: Array
+
+
+def _ray(o, d, t_min) -> _Ray:
+    # 1 / d is +-inf for axis-parallel rays, which is what the slab test wants.
+    return _Ray(o[0], o[1], o[2], d[0], d[1], d[2], 1.0 / d[0], 1.0 / d[1], 1.0 / d[2],
+                (d[0] < 0).astype(jnp.int32) + 2 * (d[1] < 0) + 4 * (d[2] < 0), jnp.asarray(t_min, o.dtype))
+
+
+def _step(bvh: BVH, r: _Ray, node, t_best, best, any_hit: bool):
+    """One node of one ray's walk (scalars): ``(next node, closest t, closest triangle in BVH
+    order)``; node -1 (done) stays -1."""
+    eps = jnp.asarray(1e-12 if r.ox.dtype == jnp.float64 else 1e-9, r.ox.dtype)
+    here = jnp.maximum(node, 0)
+    box = bvh.boxes[here]
+    # Slab test (Kay and Kajiya 1986); fmin/fmax ignore the NaN of 0 * inf that appears when
+    # the origin lies on a slab plane and the direction is parallel to it.
+    near, far = [], []
+    for a, (oa, ia) in enumerate(((r.ox, r.ix), (r.oy, r.iy), (r.oz, r.iz))):
+        t0 = (box[a] - oa) * ia
+        t1 = (box[3 + a] - oa) * ia
+        near.append(jnp.fmin(t0, t1))
+        far.append(jnp.fmax(t0, t1))
+    t_enter = jnp.maximum(jnp.maximum(near[0], near[1]), near[2])
+    t_exit = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
+    hit = (node >= 0) & (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
+    rng = bvh.leaf_range[here]
+    start, count = rng[0], jnp.where(hit, rng[1], 0)
+    cand = jax.lax.dynamic_slice(bvh.leaf_tris, (start, 0), (LEAF_SIZE, 9))
+    found = jnp.zeros((), bool)
+    dx, dy, dz = r.dx, r.dy, r.dz
+    for j in range(LEAF_SIZE):
+        # Moller and Trumbore (1997), on the triangle's stored v0 and edges.
+        v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y, e2z = (cand[j, c] for c in range(9))
+        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+        det = e1x * px + e1y * py + e1z * pz
+        ok = jnp.abs(det) > eps
+        inv = 1.0 / jnp.where(ok, det, 1.0)  # double where: degenerate triangles never divide by 0
+        sx, sy, sz = r.ox - v0x, r.oy - v0y, r.oz - v0z
+        u = (sx * px + sy * py + sz * pz) * inv
+        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+        v = (dx * qx + dy * qy + dz * qz) * inv
+        t = (e2x * qx + e2y * qy + e2z * qz) * inv
+        good = (j < count) & ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > r.t_min) & (t < t_best)
+        t_best = jnp.where(good, t, t_best)
+        best = jnp.where(good, start + j, best)
+        found = found | good
+    link = bvh.links[8 * here + r.octant]
+    nxt = jnp.where(node >= 0, jnp.where(hit, link[0], link[1]), -1)
+    if any_hit:
+        nxt = jnp.where(found, -1, nxt)
+    return nxt, t_best, best
+
+
+def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit: bool):
+    """One ray's walk: ``(closest triangle in BVH order or -1, t)``."""
+    r = _ray(o, d, t_min)
+    init = (jnp.int32(0), jnp.asarray(t_max, o.dtype), jnp.int32(-1))
+    _, t_best, best = jax.lax.while_loop(lambda s: s[0] >= 0, lambda s: _step(bvh, r, *s, any_hit), init)
+    return best, t_best
+
+
+def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
+    """The walks of ``n`` rays (``o``, ``d``: (n, 3); ``t_min``, ``t_max``: (n,)) on a work
+    queue of ``n_lanes`` lanes: a lane whose ray is done takes the next ray in the same step,
+    so that the loop runs about ``n * mean steps / n_lanes + max steps`` times, not ``max
+    steps`` times over all ``n`` rays (batched walks run as long as their longest)."""
+    n = o.shape[0]
+    n_lanes = min(n, n_lanes)
+    rays = jax.vmap(_ray)(o, d, t_min)
+    step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
+
+    def body(q):
+        ray_id, lane, node, t_best, best, next_ray, out_best, out_t = q
+        node, t_best, best = step(lane, node, t_best, best)
+        free = node < 0
+        done = free & (ray_id < n)
+        slot = jnp.where(done, ray_id, n)
+        out_best = out_best.at[slot].set(best, mode="drop")
+        out_t = out_t.at[slot].set(t_best, mode="drop")
+        # Free lanes take the next rays, in lane order.
+        new_id = next_ray + exclusive_prefix_sum(free.astype(jnp.int32))
+        take = free & (new_id < n)
+        src = jnp.minimum(new_id, n - 1)
+        lane = jax.tree.map(lambda a, b: jnp.where(take, a[src], b), rays, lane)
+        ray_id = jnp.where(free, jnp.where(take, new_id, n), ray_id)
+        node = jnp.where(take, 0, node)
+        t_best = jnp.where(take, t_max[src], t_best)
+        best = jnp.where(take, -1, best)
+        next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), n)
+        return ray_id, lane, node, t_best, best, next_ray, out_best, out_t
+
+    first = jax.tree.map(lambda a: a[:n_lanes], rays)
+    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), first, jnp.zeros(n_lanes, jnp.int32), t_max[:n_lanes],
+          jnp.full(n_lanes, -1, jnp.int32), jnp.int32(n_lanes), jnp.full(n, -1, jnp.int32),
+          jnp.full(n, jnp.inf, o.dtype))
+    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+    return q[6], q[7]
+
+
+def _batched_walk(any_hit: bool):
+    """The walk of one ray; ``vmap``-ed, the work queue of :func:`_walk_queue` over the batch."""
+
+    @jax.custom_batching.custom_vmap
+    def walk(bvh, o, d, t_min, t_max):
+        return _walk_one(bvh, o, d, t_min, t_max, any_hit)
+
+    @walk.def_vmap
+    def rule(axis_size, in_batched, bvh, o, d, t_min, t_max):
+        bvh_b, *ray_b = in_batched
+        if any(jax.tree.leaves(bvh_b)):
+            # A batch of BVHs (vmap over scenes): every ray walks its own, batched as usual.
+            axes = (jax.tree.map(lambda b: 0 if b else None, bvh_b), *(0 if b else None for b in ray_b))
+            out = jax.vmap(lambda *a: _walk_one(*a, any_hit), in_axes=axes)(bvh, o, d, t_min, t_max)
+            return out, (True, True)
+        o, d, t_min, t_max = (x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+                              for x, b in zip((o, d, t_min, t_max), ray_b, strict=True))
+        return _walk_queue(bvh, o, d, t_min, t_max, any_hit, WALK_LANES), (True, True)
+
+    return walk
+
+
+_WALKS = {False: _batched_walk(False), True: _batched_walk(True)}
+
+
+def bvh_closest(bvh: BVH, o: Float[Array, "3"], d: Float[Array, "3"], t_min, t_max, *,
+                any_hit: bool = False) -> tuple[Array, Array]:
+    """Closest triangle hit by one ray in (t_min, t_max): ``(original triangle index or -1, t)``;
+    with ``any_hit``, the first hit found (for occlusion: whether there is one).
+
+    Written for one ray; ``vmap``-ed over rays it runs them on a work queue
+    (:data:`WALK_LANES` lanes). Not differentiable (see the module docstring); callers
+    recompute the hit.
     """
     o, d = jax.lax.stop_gradient(o), jax.lax.stop_gradient(d)
-    tris = jax.lax.stop_gradient(bvh.tris)
+    bvh = jax.lax.stop_gradient(bvh)
     dtype = o.dtype
-    inv_d = 1.0 / d  # +-inf for axis-parallel rays is what the slab test wants
-    eps = jnp.asarray(1e-12 if dtype == jnp.float64 else 1e-9, dtype)
-    stack = jnp.zeros(STACK_SIZE, jnp.int32)
-    init = (stack, jnp.int32(1), jnp.asarray(t_max, dtype), jnp.int32(-1))
-
-    def cond(state):
-        return state[1] > 0
-
-    def body(state):
-        stack, sp, t_best, best = state
-        sp = sp - 1
-        node = stack[sp]
-        hit, _ = _slab(o, inv_d, bvh.box_min[node], bvh.box_max[node], t_best)
-        is_leaf = bvh.left[node] < 0
-
-        def leaf(args):
-            stack, sp, t_best, best = args
-            start = bvh.first[node]
-            cand = jax.lax.dynamic_slice_in_dim(tris, start, LEAF_SIZE, 0)
-            t, _, _ = moller_trumbore(o, d, cand, eps)
-            valid = (jnp.arange(LEAF_SIZE) < bvh.count[node]) & (t > t_min) & (t < t_best)
-            t = jnp.where(valid, t, jnp.inf)
-            j = jnp.argmin(t)
-            better = t[j] < t_best
-            return stack, sp, jnp.where(better, t[j], t_best), jnp.where(better, start + j, best)
-
-        def inner(args):
-            stack, sp, t_best, best = args
-            l, r = bvh.left[node], bvh.right[node]
-            _, tl = _slab(o, inv_d, bvh.box_min[l], bvh.box_max[l], t_best)
-            _, tr = _slab(o, inv_d, bvh.box_min[r], bvh.box_max[r], t_best)
-            near, far = jnp.where(tl <= tr, l, r), jnp.where(tl <= tr, r, l)
-            stack = stack.at[sp].set(far).at[sp + 1].set(near)  # near popped first
-            return stack, sp + 2, t_best, best
-
-        def skip(args):
-            return args
-
-        branch = jnp.where(hit, jnp.where(is_leaf, 0, 1), 2)
-        return jax.lax.switch(branch, (leaf, inner, skip), (stack, sp, t_best, best))
-
-    _, _, t_best, best = jax.lax.while_loop(cond, body, init)
+    t_min = jax.lax.stop_gradient(jnp.asarray(t_min, dtype))
+    t_max = jax.lax.stop_gradient(jnp.asarray(t_max, dtype))
+    best, t_best = _WALKS[bool(any_hit)](bvh, o, d, t_min, t_max)
     index = jnp.where(best >= 0, bvh.order[jnp.maximum(best, 0)], -1)
     return index, t_best

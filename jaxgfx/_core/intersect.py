@@ -79,11 +79,12 @@ def _triangle_tuv(tri, o: V3, d: V3):
     return t, u, v
 
 
-def _closest_triangle(world: World, accel, o: V3, d: V3, t_min, t_max):
-    """Index of the closest triangle hit in (t_min, t_max), or -1 (one ray, scalars)."""
+def _closest_triangle(world: World, accel, o: V3, d: V3, t_min, t_max, any_hit: bool = False):
+    """Index of the closest triangle hit in (t_min, t_max), or -1 (one ray, scalars); with
+    ``any_hit`` and a BVH, of the first one found."""
     o3, d3 = o.stack(), d.stack()
     if accel is not None:
-        k, _ = bvh_closest(accel, o3, d3, t_min, t_max)
+        k, _ = bvh_closest(accel, o3, d3, t_min, t_max, any_hit=any_hit)
         return k
     eps = 1e-12 if o3.dtype == jnp.float64 else 1e-9
     ts, _, _ = moller_trumbore(o3, d3, world.triangles, eps)
@@ -92,10 +93,12 @@ def _closest_triangle(world: World, accel, o: V3, d: V3, t_min, t_max):
     return jnp.where(jnp.isfinite(ts[k]), k, -1)
 
 
-def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *, skip: int | None = None) -> Hit:
+def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *, skip: int | None = None,
+                any_hit: bool = False) -> Hit:
     """Closest hit with t in (t_min, t_max); ``d`` a unit vector. Object id ``skip`` (a sphere
     or plane, static) is left out: a shadow ray towards a point on a convex emitter cannot be
-    blocked by that emitter."""
+    blocked by that emitter. ``any_hit`` (occlusion): among triangles, any hit in the interval
+    will do, not only the closest (the BVH walk stops at the first)."""
     dtype = o.x.dtype
     inf = jnp.asarray(jnp.inf, dtype)
     zero = jnp.zeros((), dtype)
@@ -127,7 +130,7 @@ def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *,
         best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(lay.n_spheres + k), best_obj)
     if lay.mesh_ranges:
         t_cap = jnp.minimum(best_t, t_max)
-        k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7]),
+        k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7], any_hit),
                   *o, *d, jnp.asarray(t_min, dtype), t_cap)
         found = k >= 0
         k = jnp.maximum(k, 0).astype(jnp.int32)
@@ -163,7 +166,7 @@ def occluded(lay: Layout, world: World, accel, o: V3, d: V3, dist, *, skip: int 
     rounding of a point sampled on it."""
     eps = ray_epsilon(o.x.dtype)
     t_min = eps * jnp.maximum(o.abs_max(), jnp.finfo(o.x.dtype).tiny)
-    return closest_hit(lay, world, accel, o, d, t_min, dist * (1 - 10 * eps), skip=skip).obj >= 0
+    return closest_hit(lay, world, accel, o, d, t_min, dist * (1 - 10 * eps), skip=skip, any_hit=True).obj >= 0
 
 
 def geometric_normal(lay: Layout, world: World, h: Hit, p: V3) -> V3:

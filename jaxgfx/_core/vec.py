@@ -13,9 +13,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array
+import numpy as np
+from jaxtyping import Array, Int
 
-__all__ = ["V3", "sel", "zero3", "safe_unit", "reflect", "no_share", "share", "opaque_one", "lanes"]
+__all__ = ["V3", "sel", "zero3", "safe_unit", "reflect", "no_share", "share", "opaque_one", "lanes",
+           "exclusive_prefix_sum"]
 
 
 class V3(NamedTuple):
@@ -127,3 +129,21 @@ def lanes(fn, *args):
     flat = [jnp.broadcast_to(x, shape).reshape(-1) for x in leaves]
     out = jax.vmap(lambda *xs: fn(*jax.tree.unflatten(treedef, xs)))(*flat)
     return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), out)
+
+
+def exclusive_prefix_sum(x: Int[Array, " n"]) -> Int[Array, " n"]:
+    """``out[i] = x[0] + ... + x[i-1]`` for small non-negative integers (sums below 2^24), as
+    two small matrix products with triangular 0/1 matrices: the entries are laid out as rows of
+    ``c``, summed within each row by ``rows @ strict_upper(c)`` and across rows by
+    ``totals @ strict_upper(r)``. Exact in float32 (every partial sum is an integer below 2^24).
+    XLA's CPU cumsum is a reduce-window (quadratic), and a log-depth
+    ``lax.associative_scan`` compiled to about 40 loops (a third of the queue body's kernels,
+    0.5 s of compile time); the products are 2 library calls, and faster at run time too
+    (32 vs 40 us per 8192 lanes)."""
+    n = x.shape[0]
+    c = min(128, n)
+    r = -(-n // c)
+    xf = jnp.pad(x.astype(jnp.float32), (0, r * c - n)).reshape(r, c)
+    within = xf @ jnp.asarray(np.triu(np.ones((c, c), np.float32), 1))
+    before = jnp.sum(xf, axis=1) @ jnp.asarray(np.triu(np.ones((r, r), np.float32), 1))
+    return (within + before[:, None]).reshape(-1)[:n].astype(x.dtype)

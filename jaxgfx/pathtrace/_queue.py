@@ -6,12 +6,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jaxtyping import Array, Int
+from jaxtyping import Array
 
 from .. import sampling as S
 from .._core.intersect import Hit
-from .._core.vec import V3, opaque_one, sel
+from .._core.vec import V3, exclusive_prefix_sum, opaque_one, sel
 from ..world import flatten
 from ._kernel import Kernel, Path, add_pairs, start, zero_pairs
 from ._plan import (
@@ -164,24 +163,6 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
 
     q = jax.lax.while_loop(cond, body, q0)
     return q.buf.reshape(n_samples, pixels, 3)
-
-
-def exclusive_prefix_sum(x: Int[Array, " n"]) -> Int[Array, " n"]:
-    """``out[i] = x[0] + ... + x[i-1]`` for small non-negative integers (sums below 2^24), as
-    two small matrix products with triangular 0/1 matrices: the entries are laid out as rows of
-    ``c``, summed within each row by ``rows @ strict_upper(c)`` and across rows by
-    ``totals @ strict_upper(r)``. Exact in float32 (every partial sum is an integer below 2^24).
-    XLA's CPU cumsum is a reduce-window (quadratic), and a log-depth
-    ``lax.associative_scan`` compiled to about 40 loops (a third of the queue body's kernels,
-    0.5 s of compile time); the products are 2 library calls, and faster at run time too
-    (32 vs 40 us per 8192 lanes)."""
-    n = x.shape[0]
-    c = min(128, n)
-    r = -(-n // c)
-    xf = jnp.pad(x.astype(jnp.float32), (0, r * c - n)).reshape(r, c)
-    within = xf @ jnp.asarray(np.triu(np.ones((c, c), np.float32), 1))
-    before = jnp.sum(xf, axis=1) @ jnp.asarray(np.triu(np.ones((r, r), np.float32), 1))
-    return (within + before[:, None]).reshape(-1)[:n].astype(x.dtype)
 
 
 def chunk_sums(x, chunk: int):
