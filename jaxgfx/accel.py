@@ -26,8 +26,6 @@ the hit from that triangle differentiably (the discrete choice has no gradient a
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -204,38 +202,24 @@ def moller_trumbore(o, d, tri, eps):
     return jnp.where(hit, t, jnp.inf), u, v
 
 
-class _Ray(NamedTuple):
-    """What a step of the walk reads of its ray: origin, direction, its reciprocal, octant."""
-
-    ox: Array
-    oy: Array
-    oz: Array
-    dx: Array
-    dy: Array
-    dz: Array
-    ix: Array
-    iy: Array
-    iz: Array
-    octant: Array
-    t_min: Array
+def _ray(o, d, t_min):
+    """What a step of the walk reads of its ray, as one row: origin, direction, its reciprocal
+    (+-inf for axis-parallel rays, which is what the slab test wants), t_min."""
+    return jnp.concatenate([o, d, 1.0 / d, jnp.asarray(t_min, o.dtype)[None]])
 
 
-def _ray(o, d, t_min) -> _Ray:
-    # 1 / d is +-inf for axis-parallel rays, which is what the slab test wants.
-    return _Ray(o[0], o[1], o[2], d[0], d[1], d[2], 1.0 / d[0], 1.0 / d[1], 1.0 / d[2],
-                (d[0] < 0).astype(jnp.int32) + 2 * (d[1] < 0) + 4 * (d[2] < 0), jnp.asarray(t_min, o.dtype))
-
-
-def _step(bvh: BVH, r: _Ray, node, t_best, best, any_hit: bool):
-    """One node of one ray's walk (scalars): ``(next node, closest t, closest triangle in BVH
-    order)``; node -1 (done) stays -1."""
-    eps = jnp.asarray(1e-12 if r.ox.dtype == jnp.float64 else 1e-9, r.ox.dtype)
+def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
+    """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
+    node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1."""
+    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = (ray[c] for c in range(10))
+    eps = jnp.asarray(1e-12 if ray.dtype == jnp.float64 else 1e-9, ray.dtype)
+    octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
     here = jnp.maximum(node, 0)
     box = bvh.boxes[here]
     # Slab test (Kay and Kajiya 1986); fmin/fmax ignore the NaN of 0 * inf that appears when
     # the origin lies on a slab plane and the direction is parallel to it.
     near, far = [], []
-    for a, (oa, ia) in enumerate(((r.ox, r.ix), (r.oy, r.iy), (r.oz, r.iz))):
+    for a, (oa, ia) in enumerate(((ox, ix), (oy, iy), (oz, iz))):
         t0 = (box[a] - oa) * ia
         t1 = (box[3 + a] - oa) * ia
         near.append(jnp.fmin(t0, t1))
@@ -246,8 +230,9 @@ def _step(bvh: BVH, r: _Ray, node, t_best, best, any_hit: bool):
     rng = bvh.leaf_range[here]
     start, count = rng[0], jnp.where(hit, rng[1], 0)
     cand = jax.lax.dynamic_slice(bvh.leaf_tris, (start, 0), (LEAF_SIZE, 9))
-    found = jnp.zeros((), bool)
-    dx, dy, dz = r.dx, r.dy, r.dz
+    # The leaf's triangles are tested independently of each other (no chain through the
+    # closest t so far), then the nearest taken: one fused loop instead of one per triangle.
+    ts = []
     for j in range(LEAF_SIZE):
         # Moller and Trumbore (1997), on the triangle's stored v0 and edges.
         v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y, e2z = (cand[j, c] for c in range(9))
@@ -255,16 +240,21 @@ def _step(bvh: BVH, r: _Ray, node, t_best, best, any_hit: bool):
         det = e1x * px + e1y * py + e1z * pz
         ok = jnp.abs(det) > eps
         inv = 1.0 / jnp.where(ok, det, 1.0)  # double where: degenerate triangles never divide by 0
-        sx, sy, sz = r.ox - v0x, r.oy - v0y, r.oz - v0z
+        sx, sy, sz = ox - v0x, oy - v0y, oz - v0z
         u = (sx * px + sy * py + sz * pz) * inv
         qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
         v = (dx * qx + dy * qy + dz * qz) * inv
         t = (e2x * qx + e2y * qy + e2z * qz) * inv
-        good = (j < count) & ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > r.t_min) & (t < t_best)
-        t_best = jnp.where(good, t, t_best)
-        best = jnp.where(good, start + j, best)
-        found = found | good
-    link = bvh.links[8 * here + r.octant]
+        good = (j < count) & ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > t_min)
+        ts.append(jnp.where(good, t, jnp.inf))
+    t_leaf, j_leaf = ts[0], jnp.int32(0)
+    for j in range(1, LEAF_SIZE):
+        take = ts[j] < t_leaf
+        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, jnp.int32(j), j_leaf)
+    found = t_leaf < t_best
+    t_best = jnp.where(found, t_leaf, t_best)
+    best = jnp.where(found, start + j_leaf, best)
+    link = bvh.links[8 * here + octant]
     nxt = jnp.where(node >= 0, jnp.where(hit, link[0], link[1]), -1)
     if any_hit:
         nxt = jnp.where(found, -1, nxt)
@@ -286,12 +276,14 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
     steps`` times over all ``n`` rays (batched walks run as long as their longest)."""
     n = o.shape[0]
     n_lanes = min(n, n_lanes)
+    # A lane reads its ray's row by index in every step (one gather, fused into the step)
+    # rather than carrying the ray's ten numbers, which would be ten more loops per step.
     rays = jax.vmap(_ray)(o, d, t_min)
     step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
 
     def body(q):
-        ray_id, lane, node, t_best, best, next_ray, out_best, out_t = q
-        node, t_best, best = step(lane, node, t_best, best)
+        ray_id, node, t_best, best, next_ray, out_best, out_t = q
+        node, t_best, best = step(rays[jnp.minimum(ray_id, n - 1)], node, t_best, best)
         free = node < 0
         done = free & (ray_id < n)
         slot = jnp.where(done, ray_id, n)
@@ -301,20 +293,18 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
         new_id = next_ray + exclusive_prefix_sum(free.astype(jnp.int32))
         take = free & (new_id < n)
         src = jnp.minimum(new_id, n - 1)
-        lane = jax.tree.map(lambda a, b: jnp.where(take, a[src], b), rays, lane)
         ray_id = jnp.where(free, jnp.where(take, new_id, n), ray_id)
         node = jnp.where(take, 0, node)
         t_best = jnp.where(take, t_max[src], t_best)
         best = jnp.where(take, -1, best)
         next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), n)
-        return ray_id, lane, node, t_best, best, next_ray, out_best, out_t
+        return ray_id, node, t_best, best, next_ray, out_best, out_t
 
-    first = jax.tree.map(lambda a: a[:n_lanes], rays)
-    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), first, jnp.zeros(n_lanes, jnp.int32), t_max[:n_lanes],
+    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), jnp.zeros(n_lanes, jnp.int32), t_max[:n_lanes],
           jnp.full(n_lanes, -1, jnp.int32), jnp.int32(n_lanes), jnp.full(n, -1, jnp.int32),
           jnp.full(n, jnp.inf, o.dtype))
-    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
-    return q[6], q[7]
+    q = jax.lax.while_loop(lambda q: jnp.any(q[1] >= 0), body, q0)
+    return q[5], q[6]
 
 
 def _batched_walk(any_hit: bool):

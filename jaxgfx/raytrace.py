@@ -140,7 +140,7 @@ def ray_batch_size(world: World, has_bvh: bool, n_rays: int) -> int:
     # BVH traversal is a while loop whose state (a stack per ray) is rewritten every step: keep
     # a batch small enough to stay in cache, and lanes that finish early idle less (measured at
     # 128x128 on 20k triangles: 256 rays per batch 0.42 s, 1024: 1.2 s, 4096: 1.7 s, 16384: 3.9 s).
-    cap = 16384 if has_bvh else n_rays
+    cap = 65536 if has_bvh else n_rays
     return int(max(64, min(n_rays, cap, 2**22 // prims)))
 
 

@@ -85,11 +85,26 @@ def mitsuba_available() -> str | None:
     return None
 
 
-def mitsuba_scene(scene, variant: str):
-    """The same scene for Mitsuba 3, from our Scene (camera, spheres, one bounded plane)."""
+def write_obj(path, vertices, faces) -> None:
+    """A triangle mesh as a Wavefront OBJ (vertices printed to round-trip exactly)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64) + 1
+    with open(path, "w") as fh:
+        fh.write("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in v.tolist()))
+        fh.write("".join(f"f {a} {b} {c}\n" for a, b, c in f.tolist()))
+
+
+def mitsuba_scene(scene, variant: str, folder: str | None = None):
+    """The same scene for Mitsuba 3, from our Scene (camera, spheres, bounded planes, meshes).
+
+    Meshes are written as OBJ files into ``folder`` (a temporary folder when None) and loaded
+    as ``"type": "obj"``, with ``face_normals`` for a mesh shaded ``flat``. Diffuse BSDFs are
+    wrapped in ``twosided``: Mitsuba's are one-sided, jaxgfx surfaces two-sided."""
+    import tempfile
+
     import mitsuba as mi
 
-    from ..scene._types import Plane, Sphere
+    from ..scene._types import Mesh, Plane, Sphere
 
     mi.set_variant(variant)
     r, cam = scene.render, scene.camera
@@ -112,7 +127,8 @@ def mitsuba_scene(scene, variant: str):
         d["env"] = {"type": "constant", "radiance": {"type": "rgb", "value": env.tolist()}}
     for i, o in enumerate(scene.objects):
         m = scene.materials[o.material]
-        bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": np.asarray(m.diffuse).tolist()}}
+        bsdf = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {
+            "type": "rgb", "value": np.asarray(m.diffuse).tolist()}}}
         if isinstance(o, Sphere):
             obj = {"type": "sphere", "center": np.asarray(o.center).tolist(), "radius": float(o.radius), "bsdf": bsdf}
         elif isinstance(o, Plane) and o.bounded:
@@ -122,8 +138,13 @@ def mitsuba_scene(scene, variant: str):
             m4 = np.eye(4)
             m4[:3, 0], m4[:3, 1], m4[:3, 2], m4[:3, 3] = t * s, b * s, n, np.asarray(o.point)
             obj = {"type": "rectangle", "to_world": T(m4.tolist()), "bsdf": bsdf}
+        elif isinstance(o, Mesh):
+            folder = folder or tempfile.mkdtemp(prefix="jaxgfx-mitsuba-")
+            path = os.path.join(folder, f"object{i}.obj")
+            write_obj(path, o.vertices, o.faces)
+            obj = {"type": "obj", "filename": path, "face_normals": o.shading == "flat", "bsdf": bsdf}
         else:
-            raise ValueError(f"objects[{i}]: the Mitsuba peer handles spheres and bounded planes only")
+            raise ValueError(f"objects[{i}]: the Mitsuba peer handles spheres, bounded planes and meshes only")
         if "emission" in m.terms:
             obj["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": np.asarray(m.emission).tolist()}}
         d[f"shape{i}"] = obj
@@ -137,6 +158,147 @@ def mitsuba_render(mscene, spp: int, seed: int) -> tuple[np.ndarray, float, floa
     t0, c0 = time.perf_counter(), time.process_time()
     img = np.asarray(mi.render(mscene, spp=spp, seed=seed), np.float64)
     return img, time.perf_counter() - t0, time.process_time() - c0
+
+
+# ----------------------------------------------------------------------------------------------
+# The mesh variant of the benchmark scene
+
+MESH_TRIANGLES = 20_000
+RAY_TRIANGLES = (20_000, 200_000)
+
+
+def sphere_mesh(n_triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    """A unit latitude-longitude sphere of about ``n_triangles`` faces: ``2 n_lon (n_lat - 1)``
+    with ``n_lon`` about ``sqrt(n / 2)`` (20,000 exactly at 20,000)."""
+    from ..geometry.mesh import uv_sphere
+
+    n_lon = max(3, round(np.sqrt(n_triangles / 2)))
+    n_lat = max(2, round(n_triangles / (2 * n_lon)) + 1)
+    return uv_sphere(n_lat, n_lon)
+
+
+def mesh_scene(folder: str, n_triangles: int = MESH_TRIANGLES, **overrides):
+    """``sphere-on-floor`` with its unit sphere replaced by a sphere mesh of about
+    ``n_triangles`` flat-shaded triangles, written to ``folder/sphere.obj`` and read back from
+    there."""
+    import tomllib
+
+    from ..scene import load_scene
+    from ..scenes import path as scene_path
+
+    with open(scene_path("sphere-on-floor"), "rb") as fh:
+        d = tomllib.load(fh)
+    sphere = d["objects"][0]
+    v, f = sphere_mesh(n_triangles)
+    obj = os.path.join(folder, "sphere.obj")
+    write_obj(obj, np.asarray(v) * sphere["radius"] + np.asarray(sphere["center"]), f)
+    d["objects"][0] = {"type": "mesh", "path": obj, "shading": "flat", "material": sphere["material"]}
+    for k, v in overrides.items():
+        d[k] = {**d.get(k, {}), **v}
+    return load_scene(d)
+
+
+def _best_time(fn, repeat: int) -> tuple[float, float]:
+    """Best wall and process CPU seconds of ``fn()`` over ``repeat`` calls (after one warm-up)."""
+    fn()
+    best_w, best_c = np.inf, np.inf
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        best_w, best_c = min(best_w, time.perf_counter() - w0), min(best_c, time.process_time() - c0)
+    return best_w, best_c
+
+
+def ray_rates(scene, variant: str | None, repeat: int = 3, size: int = 256) -> list[dict]:
+    """Rays per second through the scene's closest hit with its BVH, ours against Mitsuba's,
+    on the same rays: ``size`` x ``size`` camera rays (closest hit: object, triangle, t and
+    barycentrics; Mitsuba's ``ray_intersect_preliminary``), then from the points they hit a
+    shadow ray to the centre of the light sphere, stopped short of its surface (occlusion:
+    ours ``occluded``, with the BVH walk stopping at the first hit; Mitsuba's ``ray_test``)."""
+    from .._core.intersect import closest_hit, occluded, offset
+    from .._core.layout import layout
+    from .._core.vec import V3
+    from ..camera import camera_rays
+    from ..scene._types import Sphere
+    from ..world import flatten
+
+    lay, world, accel = layout(scene), flatten(scene), scene.accel
+    o, d = camera_rays(scene.camera, size, size)
+    o = np.asarray(jnp.broadcast_to(o, d.shape).reshape(-1, 3), np.float32)
+    d = np.asarray(d.reshape(-1, 3), np.float32)
+
+    @jax.jit
+    def camera(o, d):
+        h = closest_hit(lay, world, accel, V3.of(o), V3.of(d), 0.0, jnp.inf)
+        return h.obj, h.tri, h.t, h.u, h.v
+
+    obj, _, t, _, _ = (np.asarray(x) for x in camera(o, d))
+    light = [x for x in scene.objects if isinstance(x, Sphere) and "emission" in scene.materials[x.material].terms][0]
+    c, r = np.asarray(light.center, np.float64), float(light.radius)
+    hit = obj >= 0
+    p = o[hit].astype(np.float64) + t[hit, None] * d[hit]
+    to = c - p
+    dist = np.linalg.norm(to, axis=1)
+    s_d = (to / dist[:, None]).astype(np.float32)
+    s_max = (dist - 1.01 * r).astype(np.float32)
+    # The shadow ray's origin leaves the surface towards the light, by the one offset rule.
+    s_o = np.asarray(offset(V3.of(jnp.asarray(p, jnp.float32)), V3.of(jnp.asarray(s_d))).stack(), np.float32)
+
+    @jax.jit
+    def shadow(o, d, dist):
+        return occluded(lay, world, accel, V3.of(o), V3.of(d), dist)
+
+    ours_cam = _best_time(lambda: jax.block_until_ready(camera(o, d)), repeat)
+    ours_sh = _best_time(lambda: jax.block_until_ready(shadow(s_o, s_d, s_max)), repeat)
+    blocked = np.asarray(shadow(s_o, s_d, s_max))
+    n_tri = int(sum(int(x.faces.shape[0]) for x in scene.objects if hasattr(x, "faces")))
+    rows = [{"by": "jaxgfx", "triangles": n_tri, "kind": "camera", "rays": len(o), "wall_s": ours_cam[0],
+             "cpu_s": ours_cam[1], "hits": int(hit.sum())},
+            {"by": "jaxgfx", "triangles": n_tri, "kind": "shadow", "rays": len(s_o), "wall_s": ours_sh[0],
+             "cpu_s": ours_sh[1], "hits": int(blocked.sum())}]
+    if variant and variant.startswith("llvm"):
+        import drjit as dr
+        import mitsuba as mi
+
+        mscene = mitsuba_scene(scene, variant)
+
+        def rays(o, d, maxt=None):
+            ray = mi.Ray3f(mi.Point3f(*(np.ascontiguousarray(o[:, k]) for k in range(3))),
+                           mi.Vector3f(*(np.ascontiguousarray(d[:, k]) for k in range(3))))
+            if maxt is not None:
+                ray.maxt = mi.Float(np.ascontiguousarray(maxt))
+            dr.eval(ray)
+            return ray
+
+        cam_rays, sh_rays = rays(o, d), rays(s_o, s_d, s_max)
+        out = {}
+
+        def m_camera():
+            pi = mscene.ray_intersect_preliminary(cam_rays)
+            dr.eval(pi.t, pi.prim_index, pi.shape_index, pi.prim_uv)
+            dr.sync_thread()
+            out["cam"] = pi
+
+        def m_shadow():
+            b = mscene.ray_test(sh_rays)
+            dr.eval(b)
+            dr.sync_thread()
+            out["sh"] = b
+
+        mi_cam = _best_time(m_camera, repeat)
+        mi_sh = _best_time(m_shadow, repeat)
+        m_hits = int(np.sum(np.isfinite(np.asarray(out["cam"].t))))
+        rows += [{"by": f"mitsuba {variant}", "triangles": n_tri, "kind": "camera", "rays": len(o),
+                  "wall_s": mi_cam[0], "cpu_s": mi_cam[1], "hits": m_hits},
+                 {"by": f"mitsuba {variant}", "triangles": n_tri, "kind": "shadow", "rays": len(s_o),
+                  "wall_s": mi_sh[0], "cpu_s": mi_sh[1], "hits": int(np.sum(np.asarray(out["sh"])))}]
+    for row in rows:
+        row["rays_per_s"] = row["rays"] / row["wall_s"]
+        row["rays_per_cpu_s"] = row["rays"] / row["cpu_s"]
+        print(f"  {row['by']:22s} {row['triangles']:7d} tris {row['kind']:6s} {row['rays']:6d} rays  "
+              f"{row['rays_per_s']:.3g} rays/s  ({row['rays_per_cpu_s']:.3g} per CPU s)  hits {row['hits']}",
+              flush=True)
+    return rows
 
 
 # ----------------------------------------------------------------------------------------------
