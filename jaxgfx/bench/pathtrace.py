@@ -38,6 +38,8 @@ import glob
 import json
 import os
 import re
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -97,11 +99,13 @@ def write_obj(path, vertices, faces) -> None:
 def mitsuba_scene(scene, variant: str, folder: str | None = None):
     """The same scene for Mitsuba 3, from our Scene (camera, spheres, bounded planes, meshes).
 
-    Meshes are written as OBJ files into ``folder`` (a temporary folder when None) and loaded
-    as ``"type": "obj"``, with ``face_normals`` for a mesh shaded ``flat``. Diffuse BSDFs are
-    wrapped in ``twosided``: Mitsuba's are one-sided, jaxgfx surfaces two-sided."""
-    import tempfile
-
+    Meshes are written as OBJ files into ``folder`` (a temporary folder when None, removed once
+    Mitsuba has read them) and loaded as ``"type": "obj"``, with ``face_normals`` for a mesh
+    shaded ``flat``. Diffuse BSDFs are wrapped in ``twosided``: Mitsuba's are one-sided,
+    jaxgfx surfaces two-sided."""
+    if folder is None:
+        with tempfile.TemporaryDirectory(prefix="jaxgfx-mitsuba-") as tmp:
+            return mitsuba_scene(scene, variant, tmp)
     import mitsuba as mi
 
     from ..scene._types import Mesh, Plane, Sphere
@@ -139,7 +143,6 @@ def mitsuba_scene(scene, variant: str, folder: str | None = None):
             m4[:3, 0], m4[:3, 1], m4[:3, 2], m4[:3, 3] = t * s, b * s, n, np.asarray(o.point)
             obj = {"type": "rectangle", "to_world": T(m4.tolist()), "bsdf": bsdf}
         elif isinstance(o, Mesh):
-            folder = folder or tempfile.mkdtemp(prefix="jaxgfx-mitsuba-")
             path = os.path.join(folder, f"object{i}.obj")
             write_obj(path, o.vertices, o.faces)
             obj = {"type": "obj", "filename": path, "face_normals": o.shading == "flat", "bsdf": bsdf}
@@ -209,7 +212,7 @@ def _best_time(fn, repeat: int) -> tuple[float, float]:
     return best_w, best_c
 
 
-def ray_rates(scene, variant: str | None, repeat: int = 3, size: int = 256) -> list[dict]:
+def ray_rates(scene, variant: str | None, repeat: int = 3, size: int = 256, folder: str | None = None) -> list[dict]:
     """Rays per second through the scene's closest hit with its BVH, ours against Mitsuba's,
     on the same rays: ``size`` x ``size`` camera rays (closest hit: object, triangle, t and
     barycentrics; Mitsuba's ``ray_intersect_preliminary``), then from the points they hit a
@@ -260,7 +263,7 @@ def ray_rates(scene, variant: str | None, repeat: int = 3, size: int = 256) -> l
         import drjit as dr
         import mitsuba as mi
 
-        mscene = mitsuba_scene(scene, variant)
+        mscene = mitsuba_scene(scene, variant, folder)
 
         def rays(o, d, maxt=None):
             ray = mi.Ray3f(mi.Point3f(*(np.ascontiguousarray(o[:, k]) for k in range(3))),
@@ -332,6 +335,8 @@ def loglog_slope(x, y) -> float:
 def _ablations(scene, spp: int, repeat: int) -> list[dict]:
     from .. import pathtrace as PT
     from .. import sampling as S
+    from ..pathtrace import _kernel as PTK
+    from ..pathtrace import _queue as PTQ
 
     rows = []
     sc = scene.replace_render(spp=spp, estimator="mis")
@@ -378,20 +383,20 @@ def _ablations(scene, spp: int, repeat: int) -> list[dict]:
         S.sample_pad = orig_pad
 
     # The queue's prefix sum (which lanes take which items) as a log-depth associative scan.
-    orig_ps = PT._exclusive_prefix_sum
-    PT._exclusive_prefix_sum = lambda x: jax.lax.associative_scan(jnp.add, x) - x
+    orig_ps = PTQ.exclusive_prefix_sum
+    PTQ.exclusive_prefix_sum = lambda x: jax.lax.associative_scan(jnp.add, x) - x
     try:
         timed(PT.render_pathtrace, "prefix sum by associative_scan, not 2 matrix products")
     finally:
-        PT._exclusive_prefix_sum = orig_ps
+        PTQ.exclusive_prefix_sum = orig_ps
 
     # No materialised shared values: XLA recomputes them in every fused loop that reads them.
-    orig_share = PT._share
-    PT._share = lambda one, *xs: xs
+    orig_share = PTK.share
+    PTK.share = lambda one, *xs: xs
     try:
         timed(PT.render_pathtrace, "shared weights/geometry recomputed per consumer loop")
     finally:
-        PT._share = orig_share
+        PTK.share = orig_share
 
     orig_cs = S.cos_sin_2pi
     S.cos_sin_2pi = lambda u: (jnp.cos(2 * np.pi * u), jnp.sin(2 * np.pi * u))
@@ -486,12 +491,28 @@ def _aos_vs_soa(repeat: int) -> list[dict]:
 
 
 def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
-        estimators=ESTIMATORS, use_mitsuba=True, ablations=False, first_spp=1024) -> dict:
+        estimators=ESTIMATORS, use_mitsuba=True, ablations=False, first_spp=1024, mesh: int | None = None,
+        ray_triangles=RAY_TRIANGLES, ray_size: int = 256) -> dict:
+    """All the measurements of the module docstring; with ``mesh``, on the scene whose sphere
+    is a mesh of that many triangles, after the rays-per-second table at ``ray_triangles``."""
     from ..scene import load_scene
 
-    scene = load_scene("sphere-on-floor")
+    with tempfile.TemporaryDirectory(prefix="jaxgfx-bench-") as folder:
+        if mesh is None:
+            scene, name = load_scene("sphere-on-floor"), "sphere-on-floor"
+        else:
+            scene = mesh_scene(folder, mesh)
+            n = int(scene.objects[0].faces.shape[0])
+            name = f"sphere-on-floor with the sphere as a {n:,}-triangle mesh (flat normals)"
+        return _run(scene, name, folder, spp_list=spp_list, ref_spp=ref_spp, check_spp=check_spp, repeat=repeat,
+                    estimators=estimators, use_mitsuba=use_mitsuba, ablations=ablations, first_spp=first_spp,
+                    ray_triangles=ray_triangles if mesh is not None else (), ray_size=ray_size)
+
+
+def _run(scene, name, folder, *, spp_list, ref_spp, check_spp, repeat, estimators, use_mitsuba, ablations,
+         first_spp, ray_triangles, ray_size) -> dict:
     r = scene.render
-    out: dict = {"scene": "sphere-on-floor", "size": [r.width, r.height], "max_depth": r.max_depth,
+    out: dict = {"scene": name, "size": [r.width, r.height], "max_depth": r.max_depth, "ray_size": ray_size,
                  "spp": list(spp_list), "ref_spp": ref_spp, "device": str(jax.devices()[0]),
                  "rows": [], "time": time.strftime("%Y-%m-%d %H:%M")}
     try:
@@ -501,12 +522,19 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
     variant = mitsuba_available() if use_mitsuba else None
     out["mitsuba"] = variant or "unavailable"
     print(f"mitsuba: {out['mitsuba']}", flush=True)
+    if ray_triangles:
+        print(f"rays per second ({ray_size}x{ray_size} camera rays and their shadow rays):", flush=True)
+        out["rays"] = []
+        for n in ray_triangles:
+            with tempfile.TemporaryDirectory(dir=folder) as sub:
+                out["rays"] += ray_rates(mesh_scene(sub, n), variant, repeat=max(repeat, 2), size=ray_size,
+                                         folder=sub)
 
     # 1. First image: compile time against the render time of first_spp samples (MIS).
-    from .. import pathtrace as PT
+    from ..pathtrace import _render as PTR
     from ..pathtrace import render_progressive
 
-    PT._COMPILED.clear()
+    PTR._COMPILED.clear()
     load0 = os.getloadavg()[0]
     _, st = render_progressive(scene.replace_render(spp=first_spp), key=jax.random.key(1), progress=False,
                                batch_spp=max(1, first_spp // 8))
@@ -522,7 +550,7 @@ def run(*, spp_list=(1, 4, 16, 64, 256), ref_spp=8192, check_spp=2048, repeat=2,
     # 2. Reference and agreement.
     mscene = None
     if variant:
-        mscene = mitsuba_scene(scene, variant)
+        mscene = mitsuba_scene(scene, variant, folder)
         t0 = time.perf_counter()
         mitsuba_render(mscene, 1, 0)
         out["mitsuba_first_render_s"] = time.perf_counter() - t0
@@ -607,10 +635,40 @@ def summarize(out: dict) -> dict:
 # Reporting
 
 
-def markdown(out: dict, plot_name: str | None) -> str:
+SECTION = "Path tracer"
+MESH_SECTION = "Path tracer on a mesh"
+
+
+def rays_table(rows: list[dict]) -> list[str]:
+    """The rays-per-second rows as a Markdown table, with ours relative to Mitsuba's."""
+    lines = ["| triangles | rays | by | rays | seconds | CPU s | rays/s | rays per CPU s | ours / Mitsuba (wall) "
+             "| ours / Mitsuba (CPU) |", "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    peer = {(r["triangles"], r["kind"]): r for r in rows if r["by"].startswith("mitsuba")}
+    for r in rows:
+        m = peer.get((r["triangles"], r["kind"]))
+        ratio = ratio_c = ""
+        if m is not None and not r["by"].startswith("mitsuba"):
+            ratio = f"{r['rays_per_s'] / m['rays_per_s']:.3f}"
+            ratio_c = f"{r['rays_per_cpu_s'] / m['rays_per_cpu_s']:.3f}"
+        lines.append(f"| {r['triangles']:,} | {r['kind']} | {r['by']} | {r['rays']} | {r['wall_s']:.4f} | "
+                     f"{r['cpu_s']:.4f} | {r['rays_per_s']:.3g} | {r['rays_per_cpu_s']:.3g} | {ratio} | {ratio_c} |")
+    return lines
+
+
+def markdown(out: dict, plot_name: str | None, *, section: str = SECTION, command: str = "jaxgfx bench pathtrace") -> str:
     s = out["summary"]
-    lines = ["## Path tracer", ""]
-    lines.append(f"`jaxgfx bench pathtrace` on `{out['scene']}` ({out['size'][0]}x{out['size'][1]}, box filter, "
+    lines = [f"## {section}", ""]
+    if "rays" in out:
+        lines.append(f"Rays per second through the BVH (`{command}`, same run): {out.get('ray_size', 256)}² camera "
+                     "rays of the benchmark camera (closest hit: object, triangle, t, barycentrics; Mitsuba's "
+                     "`ray_intersect_preliminary`), then one shadow ray from each point they hit to the light "
+                     "sphere, stopped short of it (occlusion: any hit; Mitsuba's `ray_test`). Same rays for "
+                     "both; the scene holds the floor and the light sphere too. Best of the repeats, "
+                     "compiled programs and Dr.Jit kernels reused.")
+        lines.append("")
+        lines += rays_table(out["rays"])
+        lines.append("")
+    lines.append(f"`{command}` on `{out['scene']}` ({out['size'][0]}x{out['size'][1]}, box filter, "
                  f"max_depth {out['max_depth']}); reference: {out['reference']['by']} at "
                  f"{out['reference']['spp']} spp. Mitsuba: {out['mitsuba']}. Measured {out['time']} on "
                  f"{out['device']}, load average {out.get('load_average', '?')} (the 2 cores were shared with "
@@ -690,11 +748,12 @@ def plot(out: dict, path: str) -> None:
     plt.close(fig)
 
 
-def replace_section(md_path: str, section: str) -> None:
-    """Replace the ``## Path tracer`` section of ``md_path`` (create the file if absent)."""
+def replace_section(md_path: str, section: str, heading: str = SECTION) -> None:
+    """Replace the ``## heading`` section of ``md_path`` (create the file if absent)."""
     p = Path(md_path)
     text = p.read_text() if p.exists() else "# Benchmarks\n\n"
-    start = text.find("## Path tracer")
+    m = re.search(rf"^## {re.escape(heading)}\n", text, re.M)
+    start = m.start() if m else -1
     if start < 0:
         text = text.rstrip() + "\n\n" + section
     else:
@@ -714,7 +773,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mitsuba", action="store_true")
     ap.add_argument("--ablations", action="store_true")
     ap.add_argument("--quick", action="store_true", help="spp 1,4,16,64; reference 2048; repeat 1")
-    ap.add_argument("--md", help="markdown file whose '## Path tracer' section is replaced")
+    ap.add_argument("--mesh", type=int, nargs="?", const=MESH_TRIANGLES, metavar="TRIANGLES",
+                    help=f"the sphere as a flat-shaded mesh of about this many triangles (default "
+                         f"{MESH_TRIANGLES}), after a table of rays per second through the BVH")
+    ap.add_argument("--ray-triangles", default=",".join(str(n) for n in RAY_TRIANGLES),
+                    help="with --mesh: the mesh sizes of the rays-per-second table ('' for none)")
+    ap.add_argument("--ray-size", type=int, default=256, help="with --mesh: camera rays per side")
+    ap.add_argument("--md", help="markdown file whose '## Path tracer' section ('## Path tracer on a mesh' "
+                                 "with --mesh) is replaced")
     ap.add_argument("--plot", help="PNG of RMSE against spp and seconds")
     ap.add_argument("--json", help="write all numbers as JSON")
     a = ap.parse_args(argv)
@@ -726,15 +792,27 @@ def main(argv: list[str] | None = None) -> int:
     bad = [e for e in ests if e not in ESTIMATORS]
     if bad:
         ap.error(f"--estimators: unknown {bad}; choose from {ESTIMATORS}")
+    if a.mesh is not None and a.mesh < 20:
+        ap.error(f"--mesh: expected at least 20 triangles, got {a.mesh}")
+    try:
+        ray_tris = tuple(int(x) for x in a.ray_triangles.split(",") if x.strip())
+    except ValueError:
+        ap.error(f"--ray-triangles: expected comma-separated integers, got {a.ray_triangles!r}")
+    if a.ray_size < 1:
+        ap.error(f"--ray-size: expected a positive integer, got {a.ray_size}")
     out = run(spp_list=spp, ref_spp=ref_spp, check_spp=check_spp, repeat=repeat, estimators=ests,
-              use_mitsuba=not a.no_mitsuba, ablations=a.ablations, first_spp=a.first_spp)
+              use_mitsuba=not a.no_mitsuba, ablations=a.ablations, first_spp=a.first_spp, mesh=a.mesh,
+              ray_triangles=ray_tris, ray_size=a.ray_size)
     print(json.dumps(out["summary"], indent=1))
     if a.plot:
         plot(out, a.plot)
         print(f"wrote {a.plot}")
     if a.md:
-        replace_section(a.md, markdown(out, Path(a.plot).name if a.plot else None))
-        print(f"wrote the Path tracer section of {a.md}")
+        section = SECTION if a.mesh is None else MESH_SECTION
+        command = "jaxgfx bench pathtrace " + " ".join(argv if argv is not None else sys.argv[3:])
+        replace_section(a.md, markdown(out, Path(a.plot).name if a.plot else None, section=section,
+                                       command=command.strip()), section)
+        print(f"wrote the {section} section of {a.md}")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0
