@@ -36,7 +36,7 @@ from ._core.vec import exclusive_prefix_sum
 
 __all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
 
-LEAF_SIZE = 4
+LEAF_SIZE = 2
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 _BINS = 12
