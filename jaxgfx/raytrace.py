@@ -51,9 +51,10 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
     return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
 
 
-def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat):
+def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat, found):
     """Phong colour with shadow rays for the lights that cast shadows (``n``, ``v`` arrays,
-    ``p`` and the faced geometric normal ``ngf`` in the core's layout)."""
+    ``p`` and the faced geometric normal ``ngf`` in the core's layout). A ray that hit nothing
+    (``found`` false) gets the background, so its shadow ray has length 0: no walk."""
     vis = []
     p_off = offset(p, ngf)
     for light in scene.lights:
@@ -61,7 +62,7 @@ def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat):
             vis.append(None)
             continue
         wi, dist, _ = light.incidence(p_off)
-        blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
+        blocked = occluded(lay, world, scene.accel, p_off, wi, jnp.where(found, dist, 0.0))
         # A surface facing away from the light is dark anyway; skipping the ray does not change
         # the image, but the shadow ray must start on the lit side to avoid self-shadowing.
         vis.append(jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype))
@@ -100,7 +101,7 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         n = facing(shading_normal(lay, world, hit, ng), d3).stack()
         v = -rd
         mat = world.materials.at(material_index(lay, hit.obj))
-        local = _local(scene, lay, world, p, n, v, ngf, mat)
+        local = _local(scene, lay, world, p, n, v, ngf, mat, found)
         colour = jnp.where(found, local, background)
         acc = acc + jnp.where(active, w * colour, 0.0)
         can_branch = active & found & (dep < depth_limit)
@@ -137,10 +138,9 @@ def ray_batch_size(world: World, has_bvh: bool, n_rays: int) -> int:
     prims = world.sphere_radius.shape[0] + world.plane_point.shape[0] + 1
     if not has_bvh:
         prims += world.triangles.shape[0]
-    # BVH traversal is a while loop whose state (a stack per ray) is rewritten every step: keep
-    # a batch small enough to stay in cache, and lanes that finish early idle less (measured at
-    # 128x128 on 20k triangles: 256 rays per batch 0.42 s, 1024: 1.2 s, 4096: 1.7 s, 16384: 3.9 s).
-    cap = 65536 if has_bvh else n_rays
+    # A batch of rays walks the BVH on a work queue (jaxgfx.accel): the larger the batch, the
+    # smaller the share of the walk's last steps, where few lanes are still busy.
+    cap = 1 << 16 if has_bvh else n_rays
     return int(max(64, min(n_rays, cap, 2**22 // prims)))
 
 
