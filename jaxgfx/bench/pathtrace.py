@@ -636,6 +636,7 @@ def summarize(out: dict) -> dict:
 
 
 SECTION = "Path tracer"
+TARGET_VS_MITSUBA = 2.0  # time to equal error, MIS against Mitsuba
 MESH_SECTION = "Path tracer on a mesh"
 
 
@@ -707,6 +708,13 @@ def markdown(out: dict, plot_name: str | None, *, section: str = SECTION, comman
     lines.append("")
     lines.append("Time to equal error: an unbiased estimator's RMSE² · t is constant, so the ratio of "
                  "RMSE² · t (median over 16 spp and up) is the ratio of the times both need for the same error.")
+    mis = s.get("mis", {})
+    if "time_to_equal_error_vs_mitsuba" in mis:
+        ratio, ratio_c = mis["time_to_equal_error_vs_mitsuba"], mis["cpu_to_equal_error_vs_mitsuba"]
+        verdict = "met" if ratio <= TARGET_VS_MITSUBA else "**not met**"
+        lines.append("")
+        lines.append(f"Target: MIS at most {TARGET_VS_MITSUBA:g}x Mitsuba's time to equal error. Measured "
+                     f"{ratio:.3g}x in wall time ({ratio_c:.3g}x in process CPU time): {verdict}.")
     if "ablations" in out:
         lines.append("")
         lines.append("Ablations (MIS, 64 spp, same run): one part swapped for its naive version.")
@@ -783,6 +791,7 @@ def main(argv: list[str] | None = None) -> int:
                                  "with --mesh) is replaced")
     ap.add_argument("--plot", help="PNG of RMSE against spp and seconds")
     ap.add_argument("--json", help="write all numbers as JSON")
+    ap.add_argument("--from-json", help="measure nothing: write --md / --plot from a --json file of a run")
     a = ap.parse_args(argv)
     spp = [int(x) for x in a.spp.split(",")]
     ref_spp, check_spp, repeat = a.ref_spp, a.check_spp, a.repeat
@@ -792,6 +801,16 @@ def main(argv: list[str] | None = None) -> int:
     bad = [e for e in ests if e not in ESTIMATORS]
     if bad:
         ap.error(f"--estimators: unknown {bad}; choose from {ESTIMATORS}")
+    if a.from_json:
+        out = json.loads(Path(a.from_json).read_text())
+        section = MESH_SECTION if "rays" in out else SECTION
+        if a.plot:
+            plot(out, a.plot)
+        if a.md:
+            replace_section(a.md, markdown(out, Path(a.plot).name if a.plot else None, section=section,
+                                           command=out.get("command", "jaxgfx bench pathtrace")), section)
+            print(f"wrote the {section} section of {a.md}")
+        return 0
     if a.mesh is not None and a.mesh < 20:
         ap.error(f"--mesh: expected at least 20 triangles, got {a.mesh}")
     try:
@@ -803,15 +822,15 @@ def main(argv: list[str] | None = None) -> int:
     out = run(spp_list=spp, ref_spp=ref_spp, check_spp=check_spp, repeat=repeat, estimators=ests,
               use_mitsuba=not a.no_mitsuba, ablations=a.ablations, first_spp=a.first_spp, mesh=a.mesh,
               ray_triangles=ray_tris, ray_size=a.ray_size)
+    out["command"] = ("jaxgfx bench pathtrace " + " ".join(argv if argv is not None else sys.argv[3:])).strip()
     print(json.dumps(out["summary"], indent=1))
     if a.plot:
         plot(out, a.plot)
         print(f"wrote {a.plot}")
     if a.md:
         section = SECTION if a.mesh is None else MESH_SECTION
-        command = "jaxgfx bench pathtrace " + " ".join(argv if argv is not None else sys.argv[3:])
         replace_section(a.md, markdown(out, Path(a.plot).name if a.plot else None, section=section,
-                                       command=command.strip()), section)
+                                       command=out["command"]), section)
         print(f"wrote the {section} section of {a.md}")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
