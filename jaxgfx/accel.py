@@ -32,13 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._core.vec import exclusive_prefix_sum
+from ._core.vec import exclusive_prefix_sum, opaque_one, share
 
 __all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
 
 LEAF_SIZE = 2
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
+WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
 _BINS = 12
 
 
@@ -228,7 +229,7 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     t_exit = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
     hit = (node >= 0) & (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
     rng = bvh.leaf_range[here]
-    start, count = rng[0], jnp.where(hit, rng[1], 0)
+    start, count = rng[0], rng[1]
     cand = jax.lax.dynamic_slice(bvh.leaf_tris, (start, 0), (LEAF_SIZE, 9))
     # The leaf's triangles are tested independently of each other (no chain through the
     # closest t so far), then the nearest taken: one fused loop instead of one per triangle.
@@ -247,11 +248,17 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
         t = (e2x * qx + e2y * qy + e2z * qz) * inv
         good = (j < count) & ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > t_min)
         ts.append(jnp.where(good, t, jnp.inf))
-    t_leaf, j_leaf = ts[0], jnp.int32(0)
+    t_leaf, j_leaf = ts[0], jnp.zeros((), ray.dtype)
     for j in range(1, LEAF_SIZE):
         take = ts[j] < t_leaf
-        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, jnp.int32(j), j_leaf)
-    found = t_leaf < t_best
+        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, float(j), j_leaf)
+    # The box and leaf tests feed three outputs; XLA would copy each test into every output's
+    # loop. Divided by an opaque 1 (exact), they are computed once and stored (see share).
+    one = opaque_one(here.astype(jnp.uint32), ray.dtype)
+    t_leaf, j_leaf, hit_f = share(one, t_leaf, j_leaf, jnp.where(hit, 1.0, 0.0).astype(ray.dtype))
+    hit = hit_f > 0
+    j_leaf = j_leaf.astype(jnp.int32)
+    found = hit & (t_leaf < t_best)
     t_best = jnp.where(found, t_leaf, t_best)
     best = jnp.where(found, start + j_leaf, best)
     link = bvh.links[8 * here + octant]
@@ -283,7 +290,9 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
 
     def body(q):
         ray_id, node, t_best, best, next_ray, out_best, out_t = q
-        node, t_best, best = step(rays[jnp.minimum(ray_id, n - 1)], node, t_best, best)
+        row = rays[jnp.minimum(ray_id, n - 1)]
+        for _ in range(WALK_STEPS):
+            node, t_best, best = step(row, node, t_best, best)
         free = node < 0
         done = free & (ray_id < n)
         slot = jnp.where(done, ray_id, n)
