@@ -52,20 +52,23 @@ def tree_steps(scene: Scene) -> tuple[int, bool]:
     return min(full, MAX_TREE_STEPS), full <= MAX_TREE_STEPS
 
 
-def shadow_rays(scene: Scene, lay, world: World, light, p: V3, ngf: V3):
+def shadow_rays(scene: Scene, lay, world: World, light, p: V3, ngf: V3, found=None):
     """Visibility (1 lit, 0 blocked) of ``light`` from the surface points ``p`` with faced
     geometric normals ``ngf``: one shadow ray each, from ``p`` offset to the lit side (a ray
-    started on the surface would hit it; a surface facing away from the light is dark anyway)."""
+    started on the surface would hit it; a surface facing away from the light is dark anyway).
+    Where ``found`` is false (the camera ray hit nothing) the shadow ray has length 0: no walk."""
     p_off = offset(p, ngf)
     wi, dist, _ = light.incidence(p_off)
+    if found is not None:
+        dist = jnp.where(found, dist, 0.0)
     blocked = occluded(lay, world, scene.accel, p_off, wi, dist)
     return jnp.where(blocked, 0.0, 1.0).astype(p.x.dtype)
 
 
-def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat):
+def _local(scene: Scene, lay, world: World, p: V3, n, v, ngf: V3, mat, found):
     """Phong colour with shadow rays for the lights that cast shadows (``n``, ``v`` arrays,
-    ``p`` and the faced geometric normal ``ngf`` in the core's layout)."""
-    vis = [shadow_rays(scene, lay, world, lt, p, ngf) if lt.ambient() is None and lt.cast_shadows else None
+    ``p`` and the faced geometric normal ``ngf`` in the core's layout; ``found``: the ray hit)."""
+    vis = [shadow_rays(scene, lay, world, lt, p, ngf, found) if lt.ambient() is None and lt.cast_shadows else None
            for lt in scene.lights]
     return phong(mat, p.stack(), n, v, scene.lights, visibility=vis)
 
@@ -113,7 +116,7 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         mat = world.materials.at(material_index(lay, hit.obj))
         if textured:  # textures multiply the hit's diffuse and emission (jaxgfx.texture)
             mat = apply_textures(mat, *hit_factors(scene, lay, world, hit, p, cos_view=ng.dot(d3), spread=spread))
-        local = _local(scene, lay, world, p, n, v, ngf, mat)
+        local = _local(scene, lay, world, p, n, v, ngf, mat, found)
         colour = jnp.where(found, local, background)
         acc = acc + jnp.where(active, w * colour, 0.0)
         can_branch = active & found & (dep < depth_limit)
@@ -141,10 +144,9 @@ def ray_batch_size(world: World, has_bvh: bool, n_rays: int) -> int:
     prims = world.sphere_radius.shape[0] + world.plane_point.shape[0] + 1
     if not has_bvh:
         prims += world.triangles.shape[0]
-    # BVH traversal is a while loop whose state (a stack per ray) is rewritten every step: keep
-    # a batch small enough to stay in cache, and lanes that finish early idle less (batch sizes
-    # compared in docs/benchmarks.md, ray tracer).
-    cap = 256 if has_bvh else n_rays
+    # A batch of rays walks the BVH on a work queue (jaxgfx.accel): the larger the batch, the
+    # smaller the share of the walk's last steps, where few lanes are still busy.
+    cap = 1 << 16 if has_bvh else n_rays
     return int(max(64, min(n_rays, cap, 2**22 // prims)))
 
 
