@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .world import has_textures, textured_materials
+
 __all__ = [
     "WRAPS",
     "bilinear",
@@ -213,19 +215,6 @@ def plane_uv(
 
 # --------------------------------------------------------------------------------------------
 # Materials with textures.
-
-
-def has_textures(scene) -> bool:
-    """Whether a material used by an object has a texture (static: decides if texture code is
-    compiled at all)."""
-    return bool(textured_materials(scene))
-
-
-def textured_materials(scene) -> tuple[str, ...]:
-    """Names of the materials in use that have a ``diffuse_texture`` or ``emission_texture``."""
-    used = sorted({o.material for o in scene.objects})
-    return tuple(n for n in used if scene.materials[n].diffuse_texture is not None
-                 or scene.materials[n].emission_texture is not None)
 
 
 def material_textures(scene) -> dict:

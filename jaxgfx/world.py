@@ -14,8 +14,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .scene._types import Material, Mesh, Plane, Scene, Sphere
 
-__all__ = ["MaterialTable", "World", "flatten", "mesh_triangles", "mesh_corner_normals",
-           "material_table", "scene_terms"]
+__all__ = ["MaterialTable", "World", "flatten", "mesh_triangles", "mesh_corner_normals", "has_textures",
+           "material_table", "scene_terms", "textured_materials"]
 
 
 class MaterialTable(eqx.Module):
@@ -57,6 +57,19 @@ def scene_terms(scene: Scene) -> frozenset:
     for name in used:
         out = out | scene.materials[name].terms
     return out
+
+
+def has_textures(scene) -> bool:
+    """Whether a material used by an object has a texture (static: decides if texture code is
+    compiled at all)."""
+    return bool(textured_materials(scene))
+
+
+def textured_materials(scene) -> tuple[str, ...]:
+    """Names of the materials in use that have a ``diffuse_texture`` or ``emission_texture``."""
+    used = sorted({o.material for o in scene.objects})
+    return tuple(n for n in used if scene.materials[n].diffuse_texture is not None
+                 or scene.materials[n].emission_texture is not None)
 
 
 class World(eqx.Module):
@@ -130,8 +143,6 @@ def flatten(scene: Scene) -> World:
 
 
 def _triangle_uvs(scene: Scene, meshes):
-    from .texture import has_textures
-
     if not has_textures(scene):
         return None
     if not meshes:
