@@ -15,6 +15,8 @@ one, or two pixel footprints, legitimately differ):
 - ``raster`` and ``raytrace`` shade by one rule (course Phong, the same shading normals):
   without shadows at least 97% of the interior pixels within 0.03 of each other, with shadow
   maps against shadow rays at least 95%;
+- in every method the cube renders the same with ``shading = "flat"`` as with ``"smooth"``
+  (its ``vn`` are its face normals) and the curved meshes do not;
 - ``pathtrace`` against ``raytrace`` where the physics coincide: diffuse surfaces lit directly
   (``max_depth = 2``) by a small emissive sphere of radius r and radiance Le, against a point
   light of intensity Le r^2 at its centre with inverse-square falloff. A sphere light wholly
@@ -106,6 +108,17 @@ def mesh_scene(obj_path, *, method="raytrace", shadows=False, emissive=True, sha
         },
         "objects": objects,
     }
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _unoptimised_programs():
+    """Compiling is most of this module's time (some 30 programs, each run on a 32x32 image a
+    few times), and XLA's optimisation passes are most of compiling: without them the module
+    takes about 40% less CPU time. The programs compute the same operations, unfused."""
+    before = jax.config.jax_disable_most_optimizations
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
 
 
 @pytest.fixture(scope="module")
