@@ -115,7 +115,7 @@ def _unoptimised_programs():
     """Compiling is most of this module's time (some 30 programs, each run on a 32x32 image a
     few times), and XLA's optimisation passes are most of compiling: without them the module
     takes about 40% less CPU time. The programs compute the same operations, unfused."""
-    before = jax.config.jax_disable_most_optimizations
+    before = jax.config.read("jax_disable_most_optimizations")
     jax.config.update("jax_disable_most_optimizations", True)
     yield
     jax.config.update("jax_disable_most_optimizations", before)
