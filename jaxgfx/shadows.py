@@ -244,14 +244,14 @@ def depth_pass(
     faces: Int[Array, "F 3"],
     *,
     size: int,
-    receivers: Float[Array, "... 3"] | None = None,
-    receiver_mask: Array | None = None,
-    pcf: int = 1,
+    **fit,
 ) -> ShadowMap:
     """Rasterize the world-space triangles from ``light`` into a :class:`ShadowMap` of ``size``.
 
     Uses the camera's rasterizer (:func:`jaxgfx.raster.rasterize`), once for a directional light
-    and over the six cube faces (``lax.map``: compiled once) for a point light.
+    and over the six cube faces (``lax.map``: compiled once) for a point light. ``fit`` are
+    :func:`fit_directional`'s ``receivers``, ``receiver_mask`` and ``pcf`` (a directional
+    light's map is fitted to them; a point light's cube map needs no fit).
     """
     from .raster import rasterize
 
@@ -260,10 +260,7 @@ def depth_pass(
     neighbours = edge_neighbours(faces)
     hom = T.to_homogeneous(positions)
     if light.shadow_map == "directional":
-        view, proj, eye = fit_directional(
-            light.direction, positions, size=size, receivers=receivers,
-            receiver_mask=receiver_mask, pcf=pcf,
-        )
+        view, proj, eye = fit_directional(light.direction, positions, size=size, **fit)
         clip = hom @ (proj @ view).T
         frags = rasterize(clip, faces, height=size, width=size)
         tri_id = frags.tri_id[None]
