@@ -23,12 +23,12 @@ def _time(scene, repeats: int):
     compiled = _render_jit.lower(scene, key).compile()
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(scene, key))  # warm-up
-    best = np.inf
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(compiled(scene, key))
-        best = min(best, time.perf_counter() - t0)
-    return compile_s, best
+        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return compile_s, best, best_cpu
 
 
 def bumpy_mesh_scene(level: int = 5, size: int = 256) -> dict:
@@ -55,13 +55,13 @@ def run(size: int = 256, repeats: int = 3, level: int = 5, brute: bool = True) -
 
     rows = []
     s = load_scene("default", overrides={"render": {"width": size, "height": size}})
-    c, t = _time(s, repeats)
-    rows.append({"case": f"default {size}x{size}", "triangles": 0, "compile_s": c, "render_s": t,
+    c, t, cpu = _time(s, repeats)
+    rows.append({"case": f"default {size}x{size}", "triangles": 0, "compile_s": c, "render_s": t, "cpu_s": cpu,
                  "rays_per_s": size * size / t})
     s = load_scene(bumpy_mesh_scene(level, size))
     n_tri = int(s.objects[0].faces.shape[0])
-    c, t = _time(s, repeats)
-    rows.append({"case": f"mesh {size}x{size}, BVH", "triangles": n_tri, "compile_s": c, "render_s": t,
+    c, t, cpu = _time(s, repeats)
+    rows.append({"case": f"mesh {size}x{size}, BVH", "triangles": n_tri, "compile_s": c, "render_s": t, "cpu_s": cpu,
                  "rays_per_s": size * size / t})
     if brute:
         # The peer tests every ray against every triangle; at full size that takes minutes, so it
@@ -69,21 +69,23 @@ def run(size: int = 256, repeats: int = 3, level: int = 5, brute: bool = True) -
         small = max(size // 16, 8)
         s_brute = load_scene(bumpy_mesh_scene(level, small))
         s_brute = eqx.tree_at(lambda z: z.accel, s_brute, None, is_leaf=lambda x: x is None)
-        c, t_b = _time(s_brute, 1)
+        c, t_b, cpu = _time(s_brute, 1)
         rate = small * small / t_b
         rows.append({"case": f"mesh {small}x{small}, brute force (peer)", "triangles": n_tri,
-                     "compile_s": c, "render_s": t_b, "rays_per_s": rate,
+                     "compile_s": c, "render_s": t_b, "cpu_s": cpu, "rays_per_s": rate,
                      "ratio": (size * size / t) / rate})
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| case | triangles | compile (s) | render (s) | camera rays/s | BVH speed-up |",
-           "|---|---:|---:|---:|---:|---:|"]
+    out = ["| case | triangles | compile (s) | render (s) | render CPU (s) | camera rays/s | "
+           "camera rays per CPU s | BVH speed-up |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         ratio = f"{r['ratio']:.1f}x" if "ratio" in r else ""
+        pixels = r["rays_per_s"] * r["render_s"]
         out.append(f"| {r['case']} | {r['triangles']} | {r['compile_s']:.2f} | {r['render_s']:.3f} | "
-                   f"{r['rays_per_s']:.3g} | {ratio} |")
+                   f"{r['cpu_s']:.3f} | {r['rays_per_s']:.3g} | {pixels / r['cpu_s']:.3g} | {ratio} |")
     return "\n".join(out)
 
 
