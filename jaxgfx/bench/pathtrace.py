@@ -71,6 +71,20 @@ def _point_drjit_at_llvm() -> None:
         os.environ["DRJIT_LIBLLVM_PATH"] = max(found)[1]
 
 
+def machine() -> str:
+    """``"N cores, CPU model"`` of this machine (Linux: from /proc/cpuinfo)."""
+    model = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return f"{os.cpu_count()} cores, {model}"
+
+
 def mitsuba_available() -> str | None:
     """The Mitsuba variant to use (``llvm_ad_rgb`` if it runs, else ``scalar_rgb``), or None."""
     _point_drjit_at_llvm()
@@ -513,8 +527,9 @@ def _run(scene, name, folder, *, spp_list, ref_spp, check_spp, repeat, estimator
          first_spp, ray_triangles, ray_size) -> dict:
     r = scene.render
     out: dict = {"scene": name, "size": [r.width, r.height], "max_depth": r.max_depth, "ray_size": ray_size,
+                 "machine": machine(),
                  "spp": list(spp_list), "ref_spp": ref_spp, "device": str(jax.devices()[0]),
-                 "rows": [], "time": time.strftime("%Y-%m-%d %H:%M")}
+                 "rows": [], "time": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     try:
         out["load_average"] = [round(float(x), 2) for x in os.getloadavg()]
     except OSError:  # pragma: no cover
@@ -642,7 +657,7 @@ MESH_SECTION = "Path tracer on a mesh"
 
 def rays_table(rows: list[dict]) -> list[str]:
     """The rays-per-second rows as a Markdown table, with ours relative to Mitsuba's."""
-    lines = ["| triangles | rays | by | rays | seconds | CPU s | rays/s | rays per CPU s | ours / Mitsuba (wall) "
+    lines = ["| triangles | kind | by | rays | seconds | CPU s | rays/s | rays per CPU s | ours / Mitsuba (wall) "
              "| ours / Mitsuba (CPU) |", "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     peer = {(r["triangles"], r["kind"]): r for r in rows if r["by"].startswith("mitsuba")}
     for r in rows:
@@ -671,8 +686,8 @@ def markdown(out: dict, plot_name: str | None, *, section: str = SECTION, comman
         lines.append("")
     lines.append(f"`{command}` on `{out['scene']}` ({out['size'][0]}x{out['size'][1]}, box filter, "
                  f"max_depth {out['max_depth']}); reference: {out['reference']['by']} at "
-                 f"{out['reference']['spp']} spp. Mitsuba: {out['mitsuba']}. Measured {out['time']} on "
-                 f"{out['device']}, load average {out.get('load_average', '?')} (the 2 cores were shared with "
+                 f"{out['reference']['spp']} spp. Mitsuba: {out['mitsuba']}. Measured {out['time']} UTC on "
+                 f"{out['device']} ({out.get('machine', '?')}), load average {out.get('load_average', '?')} (the 2 cores were shared with "
                  "other jobs: absolute seconds are inflated, ratios measured in the same run much less).")
     lines.append("")
     if "agreement" in out:
@@ -803,6 +818,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--estimators: unknown {bad}; choose from {ESTIMATORS}")
     if a.from_json:
         out = json.loads(Path(a.from_json).read_text())
+        out.setdefault("machine", machine())  # a file without it: this machine, which must be the one it ran on
         section = MESH_SECTION if "rays" in out else SECTION
         if a.plot:
             plot(out, a.plot)
@@ -822,7 +838,11 @@ def main(argv: list[str] | None = None) -> int:
     out = run(spp_list=spp, ref_spp=ref_spp, check_spp=check_spp, repeat=repeat, estimators=ests,
               use_mitsuba=not a.no_mitsuba, ablations=a.ablations, first_spp=a.first_spp, mesh=a.mesh,
               ray_triangles=ray_tris, ray_size=a.ray_size)
-    out["command"] = ("jaxgfx bench pathtrace " + " ".join(argv if argv is not None else sys.argv[3:])).strip()
+    args = list(argv if argv is not None else sys.argv[3:])
+    if "--json" in args:  # where the numbers were saved is no part of how they were measured
+        i = args.index("--json")
+        del args[i:i + 2]
+    out["command"] = " ".join(["jaxgfx bench pathtrace", *args])
     print(json.dumps(out["summary"], indent=1))
     if a.plot:
         plot(out, a.plot)
