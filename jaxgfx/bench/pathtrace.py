@@ -27,8 +27,15 @@ What is measured, all in one run so that ratios compare like with like:
    polynomial, and arrays of (N, 3) vectors against structure of arrays (on the intersection
    kernel alone).
 
-Writes a table and a plot: ``--md`` (the ``## Path tracer`` section of docs/benchmarks.md
-is replaced, other sections are left alone) and ``--plot`` (PNG).
+``--mesh``: the same scene with its sphere replaced by a sphere mesh of 20,000 flat-shaded
+triangles, written to an OBJ file in a temporary folder and read back (Mitsuba loads the same
+file as ``"type": "obj"`` with ``face_normals``), after a table of rays per second through the
+BVH at 20,000 and 200,000 triangles: camera rays (closest hit) and shadow rays (occlusion),
+ours against Mitsuba's ``ray_intersect_preliminary`` and ``ray_test`` on the same rays.
+
+Writes a table and a plot: ``--md`` (the ``## Path tracer`` section of docs/benchmarks.md, or
+``## Path tracer on a mesh`` with ``--mesh``, is replaced, other sections are left alone) and
+``--plot`` (PNG); ``--from-json`` writes them again from the ``--json`` of a run.
 """
 
 from __future__ import annotations
