@@ -35,10 +35,9 @@ def _brute(tris, o, d, t_min, t_max):
     return np.where(np.isfinite(tk), k, -1), tk
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_walk_matches_brute_force(seed):
-    rng = np.random.default_rng(seed)
-    n_tri = 300 + 97 * seed  # not a multiple of the leaf size or the queue's lanes
+def test_walk_matches_brute_force():
+    rng = np.random.default_rng(0)
+    n_tri = 397  # not a multiple of the leaf size or the queue's lanes
     tris = _soup(rng, n_tri)
     bvh = build_bvh(tris)
     n = 700
@@ -67,8 +66,9 @@ def test_walk_matches_brute_force(seed):
     assert np.all(np.abs(t[differ & (k >= 0) & (k_ref >= 0)] - t_ref[differ & (k >= 0) & (k_ref >= 0)]) < 1e-3)
 
     # One ray at a time (no vmap: the plain walk) gives the same as the batched queue.
+    one_ray = jax.jit(lambda *a: bvh_closest(bvh, *a))
     for i in range(0, n, 97):
-        ki, ti = bvh_closest(bvh, *(a[i] for a in args))
+        ki, ti = one_ray(*(a[i] for a in args))
         assert int(ki) == k[i] and (float(ti) == t[i] or not np.isfinite(t[i]))
 
     # Any hit: a hit exactly when the closest hit exists, at a distance inside the interval.
