@@ -14,6 +14,7 @@ from .._core.vec import V3, exclusive_prefix_sum, opaque_one, sel
 from ..world import flatten
 from ._kernel import Kernel, Path, add_pairs, start, zero_pairs
 from ._plan import (
+    BVH_QUEUE_LANES,
     MAX_QUEUE_ITEMS,
     MAX_UNBOUNDED_DEPTH,
     QUEUE_LANES,
@@ -39,7 +40,9 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
     kernel = Kernel(sp, scene, world, one=opaque_one(seeds[0], dtype))
     pixels = sp.height * sp.width
     items = n_samples * pixels
-    n_lanes = min(items, QUEUE_LANES if n_lanes is None else n_lanes)
+    if n_lanes is None:
+        n_lanes = BVH_QUEUE_LANES if sp.has_accel else QUEUE_LANES
+    n_lanes = min(items, n_lanes)
     base = S.key_to_seed(key)
     depth = sp.max_depth
 
