@@ -110,15 +110,33 @@ def test_every_method_renders_textured_objects(method):
     assert np.abs(img - ref).max() > 1e-2
 
 
-def test_gradient_reaches_the_texture():
-    scene = load_scene(QUAD, overrides={"render": {"method": "raster", "width": 8, "height": 8}})
-    tex = scene.get("materials.t.diffuse_texture")
-    grad = jax.grad(lambda t: jnp.sum(jaxgfx.render(scene.with_value("materials.t.diffuse_texture", t))))(tex)
-    g = np.asarray(grad)
-    assert np.all(np.isfinite(g))
-    # The image is linear in the texture: the gradient of its sum is each texel's total weight,
-    # >= 0; the seen texels (the view spans 80% of the quad) all get a positive share.
-    assert np.all(g >= 0) and g.sum() == pytest.approx(8 * 8 * 3, rel=1e-4)
+# pathtrace is left out for time: its reverse pass compiled for minutes on 2 cores (its texture
+# code is the raytrace one, through the same hit_factors).
+@pytest.mark.parametrize("method", ["raster", "soft", "raytrace"])
+def test_texture_gradients_match_central_differences(method):
+    scene = load_scene(SCENE, overrides={"render": {"method": method}})
+    paths = ("materials.t.diffuse_texture", "materials.e.emission_texture")
+
+    def total(textures):
+        s = scene
+        for path, t in zip(paths, textures, strict=True):
+            s = s.with_value(path, t)
+        return jnp.sum(jaxgfx.render(s))
+
+    textures = tuple(scene.get(p) for p in paths)
+    grads = jax.grad(total)(textures)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
+    rng = np.random.default_rng(0)
+    direction = tuple(jnp.asarray(rng.standard_normal(t.shape), t.dtype) for t in textures)
+    h = 1e-2
+    plus = float(total(tuple(t + h * d for t, d in zip(textures, direction, strict=True))))
+    minus = float(total(tuple(t - h * d for t, d in zip(textures, direction, strict=True))))
+    along = sum(float(jnp.sum(g * d)) for g, d in zip(grads, direction, strict=True))
+    # The sum of 432 float32 values of order 0.1-1 rounds to ~1e-5; over 2h that is 5e-4 of
+    # the difference quotient; the truncation error (h^2, the image is at most quadratic in the
+    # textures for these path lengths) is below that.
+    assert along == pytest.approx((plus - minus) / (2 * h), rel=1e-3, abs=2e-3)
+    assert abs(along) > 0.1
 
 
 @pytest.mark.parametrize("method", ["raster", "raytrace"])
