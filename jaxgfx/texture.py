@@ -272,7 +272,7 @@ def fragment_factors(scene, face_material: Int[Array, " F"], fragments):
     face's corner uvs (:func:`scene_face_uvs`), perspective-correct as the barycentrics are.
     For an image of fragments ``(H, W)`` the lookup is trilinear, its level of detail from the
     screen-space derivatives of ``uv`` (:func:`screen_uv_derivatives`, neighbours on the same
-    object); other shapes get bilinear lookups in level 0."""
+    object, periodic on spheres); other shapes get bilinear lookups in level 0."""
     from .tessellate import face_objects
 
     tri = jnp.maximum(fragments.tri_id, 0)
@@ -280,8 +280,11 @@ def fragment_factors(scene, face_material: Int[Array, " F"], fragments):
     uv = jnp.einsum("...k,...kc->...c", fragments.bary.astype(corners.dtype), corners)
     lod = None
     if fragments.tri_id.ndim == 2:
+        from .scene._types import Sphere
+
         objects = jnp.asarray(face_objects(scene))[tri]
-        dx, dy = screen_uv_derivatives(uv, jnp.where(fragments.mask, objects, -1))
+        spheres = jnp.asarray([isinstance(o, Sphere) for o in scene.objects])[objects]
+        dx, dy = screen_uv_derivatives(uv, jnp.where(fragments.mask, objects, -1), periodic=spheres)
         lod = functools.partial(level_of_detail, dx, dy)
     return texture_factors(scene, face_material[tri], uv, lod)
 
@@ -393,18 +396,27 @@ def hit_uv(lay, world, h, p) -> Float[Array, "*S 2"]:
 
 
 def screen_uv_derivatives(
-    uv: Float[Array, "H W 2"], surface: Int[Array, "H W"]
+    uv: Float[Array, "H W 2"], surface: Int[Array, "H W"], *, periodic=False,
 ) -> tuple[Float[Array, "H W 2"], Float[Array, "H W 2"]]:
     """Screen-space derivatives ``(d uv / dx, d uv / dy)`` per pixel (``x`` along a row, ``y``
     down the image) from its neighbours: along each axis the shorter of the forward and backward
     differences to a neighbour on the same ``surface`` (an object id per pixel, -1 for none),
     0 where neither neighbour is. The shorter one because a texture seam (a sphere's
-    ``u = 0 = 1``, a mesh's atlas) jumps on one side of a pixel only. Not differentiated: the
-    derivatives only choose a filter width."""
+    ``u = 0 = 1``, a mesh's atlas) jumps on one side of a pixel only. Where ``periodic`` (a
+    bool, or one per pixel: the rasterizer sets it on spheres) each difference is taken modulo 1
+    into ``[-0.5, 0.5]`` (with repeat wrap ``uv`` and ``uv + 1`` are the same texel), so that a
+    seam crossed on both sides (a pixel along a sphere's seam whose neighbours above and below
+    lie on either side of it) is not read as a footprint of a whole texture; a true footprint
+    of more than half the texture per pixel (a sphere a few pixels wide) is then
+    under-estimated. Not differentiated: the derivatives only choose a filter width."""
     def axis_diff(axis):
         n = uv.shape[axis]
         fwd = jnp.roll(uv, -1, axis) - uv
         bwd = uv - jnp.roll(uv, 1, axis)
+        if periodic is not False:
+            wrap = jnp.asarray(periodic)[..., None] if jnp.ndim(periodic) else periodic
+            fwd = jnp.where(wrap, fwd - jnp.round(fwd), fwd)
+            bwd = jnp.where(wrap, bwd - jnp.round(bwd), bwd)
         idx = jnp.arange(n)
         shape = [1, 1]
         shape[axis] = n

@@ -194,3 +194,16 @@ def test_per_corner_uvs_and_untextured_scenes_compile_no_texture():
     plain = load_scene("seed-sphere")
     assert not has_textures(plain) and flatten(plain).triangle_uvs is None
     assert all(m.diffuse_texture is None and m.emission_texture is None for m in plain.materials.values())
+
+
+def test_screen_derivatives_across_a_periodic_seam():
+    # Down a pixel column on a sphere's seam the true u runs 0.97, 0.99, 1.01, 1.03, but faces
+    # lifted by 1 and faces that are not alternate: pixel 2 reads 0.01 between 0.99 and 1.03.
+    # Modulo 1 every difference is the true 0.02; without, pixel 2 sees a jump on both sides.
+    u = np.array([[0.97], [0.99], [0.01], [1.03]], np.float32)
+    uv = jnp.asarray(np.stack([u, np.zeros_like(u)], -1))  # (4, 1, 2)
+    surface = jnp.zeros((4, 1), jnp.int32)
+    _, dy = T.screen_uv_derivatives(uv, surface, periodic=True)
+    np.testing.assert_allclose(np.abs(np.asarray(dy)[..., 0]), 0.02, atol=1e-6)
+    _, dy = T.screen_uv_derivatives(uv, surface)
+    assert np.abs(np.asarray(dy)[2, 0, 0]) > 0.9
