@@ -110,9 +110,10 @@ def test_every_method_renders_textured_objects(method):
     assert np.abs(img - ref).max() > 1e-2
 
 
-# pathtrace is left out for time: its reverse pass compiled for minutes on 2 cores (its texture
-# code is the raytrace one, through the same hit_factors).
-@pytest.mark.parametrize("method", ["raster", "soft", "raytrace"])
+# Left out for time: pathtrace, whose reverse pass compiled for minutes on 2 cores (its texture
+# code is the raytrace one, through the same hit_factors), and raster, whose derivatives the
+# texture fit below uses (jvp and vjp) and checks by recovering the texture.
+@pytest.mark.parametrize("method", ["soft", "raytrace"])
 def test_texture_gradients_match_central_differences(method):
     scene = load_scene(SCENE, overrides={"render": {"method": method}})
     paths = ("materials.t.diffuse_texture", "materials.e.emission_texture")
