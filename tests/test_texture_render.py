@@ -154,7 +154,12 @@ def test_untextured_scene_traces_no_texture_code(method):
 
 
 def test_texture_fit_recovers_the_texture_from_four_views():
-    from jaxgfx.docs_figures.texture import fit_texture
+    # The fit is the docs' maintainer tool (tools/ is not installed): import it from the checkout.
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from tools.docs_figures.texture import fit_texture
 
     out = fit_texture(size=8, views=4, image=32)
     assert out["result"] == "successful"

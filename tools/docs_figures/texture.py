@@ -1,4 +1,4 @@
-"""The texture fit of docs/inverse.md: ``python -m jaxgfx.docs_figures.texture [--out DIR]``.
+"""The texture fit of docs/inverse.md: ``python -m tools.docs_figures.texture [--out DIR]``.
 
 An albedo texture (``materials.quad.diffuse_texture``, ``size`` x ``size`` texels) is recovered
 from ``views`` renders of a textured quad seen from different sides, the classic demo of
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..scene import load_scene
+from jaxgfx.scene import load_scene
 
 PATH = "materials.quad.diffuse_texture"
 
@@ -60,7 +60,7 @@ def quad_scene(size: int, image: int, method: str = "raster"):
 def render_views(scene, texture, positions):
     """``(V, H, W, 3)``: the scene with ``texture`` seen from each camera position (one program
     for all views, ``vmap`` over the camera position)."""
-    from ..render import render_fn
+    from jaxgfx.render import render_fn
 
     draw = render_fn(scene.render.method)
     scene = scene.with_value(PATH, texture)
@@ -114,7 +114,7 @@ def figure(out: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..fit import linear_to_srgb
+    from jaxgfx.fit import linear_to_srgb
 
     ims = out["images"]
     n = len(ims["views"])

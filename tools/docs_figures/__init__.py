@@ -1,0 +1,1 @@
+"""Pictures of the docs (``python -m tools.docs_figures.<name>`` from the repository root)."""
