@@ -6,8 +6,8 @@ import fnmatch
 from collections.abc import Callable
 from pathlib import Path
 
-from ._runner import GradeResult, TestResult, run_submission, start_zygote
-from .references import ReferenceError, TestSpec, load_tests, public_dir
+from ._runner import GradeResult, TestResult, run_submission
+from .references import PUBLIC_DIGEST, ReferenceError, TestSpec, load_tests, public_dir
 
 __all__ = ["grade", "select_tests"]
 
@@ -51,6 +51,8 @@ def grade(
     feedback_dir: str | Path | None = None,
     drop_user: str | None = None,
     on_result: Callable[[TestResult], None] | None = None,
+    hide: list[str | Path] = (),
+    digests: dict[str, str] | None = None,
 ) -> GradeResult:
     """Grade the exercise modules in ``submission`` (a folder like ``exercises/``).
 
@@ -63,26 +65,30 @@ def grade(
       memory_mb: address-space allowance per worker above the JAX runtime's own (None: no limit).
       jobs: workers at a time (default: the number of CPUs).
       feedback_dir: where image-diff PNGs of failing image tests go (None: not written).
-      drop_user: run workers as this user when the grader runs as root (Gradescope).
+      drop_user: run workers as this user when the grader runs as root (batch mode, Gradescope).
+      hide: more folders the workers must not see (where results go, other submissions).
+      digests: ``{folder: manifest digest}`` kept outside the reference folders: a folder whose
+        manifest does not hash to its digest is refused (an edited array plus an edited manifest).
     """
     if timeout <= 0:
         raise ValueError(f"timeout must be > 0 seconds, got {timeout}")
     if memory_mb is not None and memory_mb < 64:
         raise ValueError(f"memory_mb must be at least 64 (or None for no limit), got {memory_mb}")
-    start_zygote()  # overlaps the zygote's imports with loading the references
     if hidden is not None:
         _not_dumpable()
+    digests = dict(digests or {})
     tests: list[TestSpec] = []
     if public:
-        tests += load_tests(public_dir())
+        tests += load_tests(public_dir(), digest=digests.get(str(public_dir()), PUBLIC_DIGEST))
     if hidden is not None:
         hdir = Path(hidden)
         if not hdir.is_dir():
             raise ReferenceError(f"--hidden {hidden}: no such folder; build one with "
                                  "jaxgfx grade --build-references --hidden DIR --seed S")
-        tests += load_tests(hdir)
+        tests += load_tests(hdir, digest=digests.get(str(hdir)))
     tests = select_tests(tests, only=only, modules=modules)
     if not tests:
         raise ValueError("no tests selected: check --only / --modules")
+    hide = [*hide, *([hidden] if hidden is not None else [])]
     return run_submission(submission, tests, timeout=timeout, memory_mb=memory_mb, jobs=jobs,
-                          feedback_dir=feedback_dir, drop_user=drop_user, on_result=on_result)
+                          feedback_dir=feedback_dir, drop_user=drop_user, on_result=on_result, hide=hide)

@@ -1,33 +1,37 @@
-"""Running a submission's tests in workers, with time and memory limits, and judging them.
+"""Running a submission's tests in sandboxed workers, one request at a time, and judging them.
 
-One worker process per exercise module, forked from a zygote that imported jax but ran nothing
-(:mod:`jaxgfx.grading._worker`); up to ``jobs`` workers at a time. The worker gets inputs only;
-outputs come back over a pipe and are compared here (:mod:`jaxgfx.grading.checks`). A worker
-that crashes, exits or overruns its test's time limit is killed (its whole process group) and a
-fresh one continues with the remaining tests, so one bad function costs only its own test.
+Modules are dealt out to up to ``jobs`` workers (:mod:`jaxgfx.grading._worker`), each under a
+supervisor (:mod:`jaxgfx.grading._supervisor`) in the isolation :func:`jaxgfx.grading._sandbox.plan`
+chose. The grader sends a worker one request at a time (import a module, run a test) with a fresh
+nonce and accepts exactly one reply of the expected form per request; anything else costs the
+test being run and the worker. When a test ends the supervisor kills whatever it left running.
+Values are compared here (:mod:`jaxgfx.grading.checks`); exports of the ``jit``, ``vmap`` and
+gradient tests run in a judge process on the grader's inputs. A worker that crashes, exits or
+overruns its test's time limit is killed with everything it started, and a fresh one continues
+with the remaining tests, so one bad function costs only its own test.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import multiprocessing as mp
 import multiprocessing.connection as mpc
 import os
 import re
+import secrets
 import shutil
 import signal
-import tempfile
+import stat
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from . import _integrity, _wire, checks
+from . import _integrity, _sandbox, _wire, checks
 from .references import TestSpec
 
-__all__ = ["TestResult", "GradeResult", "run_submission", "module_files"]
+__all__ = ["TestResult", "GradeResult", "run_submission", "module_files", "refused", "worker_view"]
 
 _MODULE_RE = re.compile(r"^(\d\d_[A-Za-z0-9_]+)\.py$")
+_MAX_SOURCE = 1 << 20  # bytes of one submitted module
 
 
 @dataclasses.dataclass
@@ -85,65 +89,40 @@ class GradeResult:
 
 
 def module_files(submission: Path) -> dict[str, Path]:
-    """``{"01_transforms": path}`` for the exercise modules in a folder."""
+    """``{"01_transforms": path}`` for the exercise modules in a folder (symbolic links, devices and
+    fifos included: :func:`refused` says which of them cannot be graded)."""
     out = {}
-    if submission.is_file():
+    if submission.is_file() or submission.is_symlink():
         m = _MODULE_RE.match(submission.name)
         if m:
             out[m.group(1)] = submission
         return out
     for p in sorted(submission.iterdir()):
         m = _MODULE_RE.match(p.name)
-        if m and p.is_file():
+        if m:
             out[m.group(1)] = p
     return out
 
 
-_CTX = None
-
-
-def _context():
-    global _CTX
-    if _CTX is None:
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["jaxgfx.grading._worker"])
-        _CTX = ctx
-    return _CTX
-
-
-def start_zygote() -> None:
-    """Start the zygote now (it imports jax and jaxgfx in the background while the grader loads
-    the references); the first worker waits for it either way."""
-    from multiprocessing import forkserver
-
-    _context()
-    forkserver.ensure_running()
-
-
-@contextlib.contextmanager
-def _clean_preparation():
-    """Start workers without the grader's ``__main__`` and ``sys.argv``.
-
-    multiprocessing re-imports the parent's main script in the child and copies its argv (which
-    names the hidden folder). Neither belongs in a process that runs student code, and a main
-    script that is stdin or pytest cannot be re-imported anyway.
-    """
-    import multiprocessing.spawn as mp_spawn
-
-    orig = mp_spawn.get_preparation_data
-
-    def prep(name):
-        data = orig(name)
-        data.pop("init_main_from_path", None)
-        data.pop("init_main_from_name", None)
-        data["sys_argv"] = ["jaxgfx-grade-worker"]
-        return data
-
-    mp_spawn.get_preparation_data = prep
+def refused(path: Path) -> str | None:
+    """Why a submitted file is not read (never following a link): None for a regular file."""
     try:
-        yield
-    finally:
-        mp_spawn.get_preparation_data = orig
+        st = os.lstat(path)
+    except OSError as e:
+        return f"{path.name} cannot be read: {e.strerror}"
+    if stat.S_ISLNK(st.st_mode):
+        return f"{path.name} is a symbolic link; submit the file itself (links are not followed)"
+    if not stat.S_ISREG(st.st_mode):
+        return f"{path.name} is not a regular file (a device, fifo or socket); submit a Python file"
+    if st.st_size > _MAX_SOURCE:
+        return f"{path.name} is {st.st_size} bytes, more than the {_MAX_SOURCE} a module may have"
+    return None
+
+
+def _read_source(path: Path) -> str:
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read(_MAX_SOURCE + 1).decode("utf-8", "replace")
 
 
 def _signal_name(code: int) -> str:
@@ -186,40 +165,102 @@ def _describe_call(function: str, c: dict, k: int, n: int) -> str:
     return f"call {k + 1} of {n}: {text}"
 
 
+_EXPORT_MODES = ("jit", "vmap", "grad", "check_grads")
+_STATUSES = {"ok", "timeout", "not_implemented", "error", "forbidden"}
+# The keys each reply may have, by the request it answers (anything else is refused).
+_REPLY_KEYS = {
+    "config": ({"event", "nonce"}, set()),
+    "import": ({"event", "nonce", "stdout", "stdout_bytes"}, {"status", "message", "traceback"}),
+    "test": ({"event", "nonce", "status", "seconds", "stdout", "stdout_bytes"}, {"outputs", "message", "traceback"}),
+    "judge": ({"event", "nonce", "status"}, {"outputs", "message"}),
+    "bye": ({"event", "nonce", "cpu_seconds"}, set()),
+}
+_REPLY_EVENTS = {"config": {"ready"}, "import": {"imported", "import_error"}, "test": {"result"},
+                 "judge": {"judged"}, "bye": {"done"}}
+
+
+def _check_reply(op: str, header: dict) -> str | None:
+    """Why a reply is not of the form its request asked for (None when it is)."""
+    need, may = _REPLY_KEYS[op]
+    keys = set(header)
+    if not need <= keys:
+        return f"missing {sorted(need - keys)}"
+    if keys - need - may:
+        return f"unexpected fields {sorted(keys - need - may)}"
+    if header["event"] not in _REPLY_EVENTS[op]:
+        return f"event {header['event']!r} does not answer a {op!r} request"
+    if "status" in header and header["status"] not in _STATUSES:
+        return f"unknown status {header['status']!r}"
+    for k in ("stdout", "message", "traceback"):
+        if k in header and not isinstance(header[k], str):
+            return f"{k} is not text"
+    for k in ("stdout_bytes", "seconds", "cpu_seconds"):
+        if k in header and (isinstance(header[k], bool) or not isinstance(header[k], (int, float))):
+            return f"{k} is not a number"
+    if op in ("test", "judge") and (header["status"] == "ok") != ("outputs" in header):
+        return "outputs must come with status ok, and only then"
+    return None
+
+
+def _spec_view(x):
+    """Arrays replaced by their shape and dtype (what an export needs, and all it gets)."""
+    import numpy as np
+
+    if isinstance(x, np.ndarray):
+        return {"__spec__": [list(x.shape), str(x.dtype)]}
+    if isinstance(x, list):
+        return [_spec_view(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(_spec_view(v) for v in x)
+    if isinstance(x, dict):
+        return {k: _spec_view(v) for k, v in x.items()}
+    return x
+
+
+def worker_view(spec: TestSpec) -> dict:
+    """What a worker may see of a test: never the expected outputs, and for the tests judged on an
+    export not even the input values (only their shapes and dtypes)."""
+    calls = [{"args": c["args"], "kwargs": c["kwargs"]} for c in spec.calls]
+    if spec.mode in _EXPORT_MODES:
+        calls = [{"args": _spec_view(c["args"]), "kwargs": _spec_view(c["kwargs"])} for c in calls]
+    return {"module": spec.module, "function": spec.function, "mode": spec.mode, "calls": calls,
+            "in_axes": spec.in_axes, "keys": spec.keys}
+
+
 @dataclasses.dataclass
 class _Worker:
     label: str
     modules: dict[str, Path]
     tests: list[tuple[int, TestSpec]]  # (global index, spec) still to run, in order
-    proc: object = None
-    conn: object = None
-    current: int | None = None
-    importing: str | None = None
-    phase: str = "starting"  # starting | running
-    deadline: float = 0.0
+    proc: _sandbox.Supervised | None = None
+    pending: dict | None = None  # the one outstanding request: op, nonce, index / module, deadline
+    answered: dict[str, int | None] = dataclasses.field(default_factory=dict)  # nonce -> test index
+    imported: set[str] = dataclasses.field(default_factory=set)
+    import_output: dict[str, str] = dataclasses.field(default_factory=dict)
     restarts_without_progress: int = 0
     progressed: bool = False
+    started: float = 0.0
 
 
 class _Session:
     def __init__(self, tests: list[TestSpec], *, timeout: float, memory_mb: int | None, output_cap: int,
-                 drop_user: str | None, feedback_dir: Path | None, detail_hidden: bool,
+                 feedback_dir: Path | None, detail_hidden: bool, runtime: Path, iso: _sandbox.Isolation,
                  on_result: Callable[[TestResult], None] | None, path_map: dict[str, str]):
         self.tests = tests
         self.timeout = timeout
         self.memory_mb = memory_mb
         self.output_cap = output_cap
-        self.drop_user = drop_user
         self.feedback_dir = feedback_dir
         self.detail_hidden = detail_hidden
+        self.runtime = runtime
+        self.iso = iso
         self.on_result = on_result
         self.path_map = path_map
         self.results: dict[int, TestResult] = {}
         self.module_seconds: dict[str, float] = {}
-        self._started: dict[int, float] = {}
-        self._mark: dict[str, float] = {}
         self.cpu_seconds = 0.0
-        self.notes: list[str] = []
+        self.notes: list[str] = list(iso.notes)
+        self._judge: _sandbox.Supervised | None = None
 
     # ---------------------------------------------------------------- results
 
@@ -250,9 +291,12 @@ class _Session:
                     message += f"\n(could not write the image diff: {e})"
         if saved:
             message += "\nimage diff (reference | submission | difference): " + ", ".join(saved)
+        message = message.strip()
+        if status != "passed" and spec.docs:
+            message += f"\nsee {spec.docs}"
         r = TestResult(
             id=spec.id, module=spec.module, name=spec.name, max_score=spec.points, score=score,
-            status=status, reason=reason, message=self._clean(message.strip()), output=self._clean(output),
+            status=status, reason=reason, message=self._clean(message), output=self._clean(output),
             seconds=round(seconds, 3), visibility=spec.visibility, tags=spec.tags,
             description=spec.description, images=saved,
         )
@@ -260,29 +304,38 @@ class _Session:
         if self.on_result is not None:
             self.on_result(r)
 
-    def judge(self, index: int, header: dict, arrays: list) -> None:
-        spec = self.tests[index]
-        status = header.get("status")
+    def _output(self, w: _Worker, spec: TestSpec, header: dict) -> str:
         out = str(header.get("stdout", ""))
         n_out = int(header.get("stdout_bytes", 0) or 0)
         if n_out > len(out.encode()):
             out += f"\n[... output truncated: {n_out} bytes printed, the first {self.output_cap} kept]"
-        secs = float(header.get("seconds", 0.0) or 0.0)
+        at_import = w.import_output.pop(spec.module, "")
+        if at_import:
+            out = f"[printed while importing {spec.module}.py]\n{at_import}\n" + ("[printed by this test]\n" + out
+                                                                                 if out else "")
+        return out
+
+    def judge(self, index: int, header: dict, arrays: list, out: str) -> None:
+        spec = self.tests[index]
+        status = header["status"]
+        secs = float(header.get("seconds", 0.0))
         detail = spec.set == "public" or self.detail_hidden
-        if header.get("violations"):
-            names = ", ".join(header["violations"])
-            self.record(index, "forbidden", f"calls {names}, the library's own version of what this exercise "
-                        "asks you to write: 0 points. Write it yourself.", output=out, seconds=secs)
-            return
         if status == "ok":
             try:
-                got = _wire.tree_from_wire(header.get("outputs"), arrays)
+                got = _wire.tree_from_wire(header["outputs"], arrays)
+                if spec.mode in _EXPORT_MODES:
+                    got = self._run_exports(spec, got)
                 params = dict(spec.check)
                 if detail and "labels" not in params and len(spec.calls) > 1:
                     params["labels"] = [_describe_call(spec.function, c, k, len(spec.calls))
                                         for k, c in enumerate(spec.calls)]
+                if spec.mode == "pure":
+                    params["inputs"] = [c["args"] for c in spec.calls]
                 v = checks.evaluate(params, spec.expected if spec.expected is not None else
                                     [None] * len(spec.calls), got, detail=detail)
+            except _ExportFailed as e:
+                self.record(index, "error", str(e), output=out, seconds=secs)
+                return
             except Exception as e:  # noqa: BLE001 - a malformed reply is the submission's fault
                 self.record(index, "error", f"could not judge the returned value: {type(e).__name__}: {e}",
                             output=out, seconds=secs)
@@ -297,54 +350,101 @@ class _Session:
         elif status == "not_implemented":
             self.record(index, "not_implemented", f"not implemented yet ({msg})", output=out, seconds=secs)
         elif status == "forbidden":
-            self.record(index, "forbidden", msg, output=out, seconds=secs)
+            self.record(index, "forbidden", msg + ": 0 points", output=out, seconds=secs)
         else:
             tb = header.get("traceback")
             if tb and detail:
                 msg += "\n" + str(tb)
             self.record(index, "error", f"raised an error: {msg}", output=out, seconds=secs)
 
+    # ---------------------------------------------------------------- the judge
+
+    def _run_exports(self, spec: TestSpec, got) -> list:
+        """Run each call's export in the judge on the grader's inputs; the outputs to compare."""
+        if not isinstance(got, list) or len(got) != len(spec.calls):
+            raise _ExportFailed(f"expected one export per call ({len(spec.calls)}), got {checks.describe_value(got)}")
+        outs = []
+        for c, g in zip(spec.calls, got, strict=True):
+            if not isinstance(g, dict) or set(g) != {"export"}:
+                raise _ExportFailed(f"expected an export, got {checks.describe_value(g)}")
+            data = {"export": g["export"], "args": c["args"], "kwargs": c["kwargs"]}
+            if spec.grad is not None:
+                data["argnums"] = list(spec.grad["argnums"])
+            if "cotangent" in c:
+                data["cotangent"] = c["cotangent"]
+            outs.append(self._judge_call(spec.mode, data))
+        return outs
+
+    def _judge_call(self, kind: str, data: dict):
+        for attempt in (0, 1):
+            if self._judge is None or self._judge.exit_status is not None:
+                self._judge = self._start_proc()
+                if self._judge is None:
+                    raise _ExportFailed("the grader could not start its judge process")
+            blobs: list = []
+            nonce = secrets.token_hex(16)
+            try:
+                self._judge.req.send_bytes(_wire.encode(
+                    {"op": "judge", "nonce": nonce, "kind": kind, "data": _wire.to_wire_tree(data, blobs)}, blobs))
+                header, arrays = self._await(self._judge, nonce, "judge", self.timeout + 10.0)
+            except _Dead as e:
+                self._judge.end()
+                self._judge = None
+                if attempt:
+                    raise _ExportFailed(f"running the exported function failed: {e}") from None
+                continue
+            if header["status"] != "ok":
+                raise _ExportFailed(f"the function traced and exported, but running the export failed: "
+                                    f"{header.get('message', header['status'])}")
+            return _wire.tree_from_wire(header["outputs"], arrays)
+        raise _ExportFailed("the judge process failed")
+
+    def _await(self, proc: _sandbox.Supervised, nonce: str, op: str, timeout: float) -> tuple[dict, list]:
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise _Dead(f"no answer in {timeout:g} s")
+            ready = mpc.wait([proc.rep, proc], timeout=left)
+            if proc.rep in ready:
+                try:
+                    header, arrays = _wire.decode(proc.rep.recv_bytes(_wire.MAX_MESSAGE))
+                except (EOFError, OSError, _wire.WireError) as e:
+                    raise _Dead(str(e) or type(e).__name__) from None
+                if header.get("nonce") != nonce:
+                    raise _Dead("an answer to another request")
+                why = _check_reply(op, header)
+                if why:
+                    raise _Dead(f"a malformed answer ({why})")
+                return header, arrays
+            if proc in ready:
+                msg = proc.line(1.0)
+                if msg is None or "exit" in msg:
+                    raise _Dead(_exit_message(proc.exit_status, self.memory_mb))
+
+    def _start_proc(self) -> _sandbox.Supervised | None:
+        try:
+            proc = _sandbox.Supervised(self.runtime, self.iso)
+        except (_sandbox.ProtocolError, OSError) as e:
+            self.notes.append(f"a worker could not be started: {e}")
+            return None
+        nonce = secrets.token_hex(16)
+        try:
+            proc.req.send_bytes(_wire.encode({"op": "config", "nonce": nonce, "output_cap": self.output_cap,
+                                              "memory_mb": self.memory_mb, "timeout": self.timeout}))
+            self._await(proc, nonce, "config", 120.0)
+        except (_Dead, OSError) as e:
+            proc.end()
+            self.notes.append(f"a worker did not start: {e}")
+            return None
+        return proc
+
+    def close(self) -> None:
+        if self._judge is not None:
+            self._judge.end()
+            self._judge = None
+
     # ---------------------------------------------------------------- workers
-
-    def start(self, w: _Worker) -> None:
-        ctx = _context()
-        r, s = ctx.Pipe(duplex=False)
-        needed = {spec.module for _, spec in w.tests}
-        job = {
-            "modules": {m: str(p) for m, p in w.modules.items() if m in needed},
-            "tests": [spec.worker_view(i) for i, spec in w.tests],
-            "timeout": self.timeout, "import_timeout": self.timeout,
-            "memory_mb": self.memory_mb, "output_cap": self.output_cap, "drop_user": self.drop_user,
-        }
-        from . import _worker
-
-        p = ctx.Process(target=_worker.worker_main, args=(s, job), daemon=True)
-        with _clean_preparation():
-            p.start()
-        s.close()
-        self._started[id(w)] = time.perf_counter()
-        w.proc, w.conn, w.current, w.importing, w.phase, w.progressed = p, r, None, None, "starting", False
-        # Starting covers the fork and the JAX backend; imports and tests have their own limits.
-        w.deadline = time.monotonic() + 60.0 + self.timeout
-
-    def kill(self, w: _Worker) -> None:
-        p = w.proc
-        if p is None:
-            return
-        self._started.pop(id(w), None)
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError, OSError):
-            pass
-        try:
-            p.kill()
-        except Exception:  # noqa: BLE001
-            pass
-        p.join(5)
-        try:
-            w.conn.close()
-        except Exception:  # noqa: BLE001
-            pass
 
     def fail_remaining(self, w: _Worker, reason: str, message: str, module: str | None = None) -> None:
         """Fail the worker's remaining tests (of one module, or all)."""
@@ -357,135 +457,200 @@ class _Session:
                 keep.append((i, spec))
         w.tests = keep
 
-    def _clock(self, module: str, now: float) -> None:
-        t0 = self._mark.get(module)
+    def _send(self, w: _Worker, op: str, header: dict, blobs=(), **info) -> None:
+        nonce = secrets.token_hex(16)  # drawn now: the worker cannot know it before it is asked
+        w.pending = {"op": op, "nonce": nonce, "deadline": time.monotonic() + self.timeout + 5.0, **info}
+        w.proc.req.send_bytes(_wire.encode({"op": op, "nonce": nonce, **header}, list(blobs)))
+
+    def next_request(self, w: _Worker) -> None:
+        w.tests = [(i, s) for i, s in w.tests if i not in self.results]
+        if not w.tests:
+            self._send(w, "bye", {})
+            return
+        i, spec = w.tests[0]
+        if spec.module not in w.imported:
+            path = self.submission_copy[spec.module]
+            self._send(w, "import", {"module": spec.module, "path": str(path)}, module=spec.module)
+            return
+        blobs: list = []
+        tree = _wire.to_wire_tree(worker_view(spec), blobs)
+        self._send(w, "test", {"test": tree}, blobs, index=i)
+
+    def violation(self, w: _Worker, why: str) -> None:
+        """The worker sent what was not asked for: the outstanding test is an error, the worker goes."""
+        p = w.pending or {}
+        msg = (f"the worker sent a message the grader did not ask for ({why}); only the outputs of the "
+               "test being run are accepted: 0 points")
+        if "index" in p:
+            self.record(p["index"], "error", msg)
+            w.progressed = True
+        elif "module" in p:
+            self.fail_remaining(w, "error", msg, module=p["module"])
+            w.progressed = True
+
+    def accept(self, w: _Worker, header: dict, arrays: list) -> bool:
+        """One reply; False when the worker must go (finished, or broke the protocol)."""
+        p = w.pending
+        nonce = header.get("nonce")
+        if p is None or nonce != p["nonce"]:
+            if isinstance(nonce, str) and nonce in w.answered and w.answered[nonce] is not None:
+                self.record(w.answered[nonce], "error", "the worker sent a second reply for this test: 0 points")
+            self.violation(w, "a reply to no outstanding request" if p is None or not isinstance(nonce, str)
+                           or nonce not in w.answered else "a second reply")
+            return False
+        why = _check_reply(p["op"], header)
+        if why:
+            self.violation(w, f"a malformed reply: {why}")
+            return False
+        w.pending = None
+        w.answered[nonce] = p.get("index")
+        op = p["op"]
+        if op == "bye":
+            self.cpu_seconds += float(header["cpu_seconds"])
+            return False
+        if op == "import":
+            module = p["module"]
+            self.sweep(w)
+            text = str(header.get("stdout", ""))
+            if header["event"] == "import_error":
+                msg = f"the module could not be imported: {header.get('message', '')}"
+                if header.get("status") == "forbidden":
+                    for i, spec in w.tests:
+                        if spec.module == module:
+                            self.record(i, "forbidden", header.get("message", "") + ": 0 points", output=text)
+                    w.tests = [(i, s) for i, s in w.tests if s.module != module]
+                else:
+                    if header.get("traceback"):
+                        msg += "\n" + str(header["traceback"])
+                    self.fail_remaining(w, "error", msg, module=module)
+                w.progressed = True
+            else:
+                w.imported.add(module)
+                if text:
+                    w.import_output[module] = text
+            self._mark_time(module)
+        elif op == "test":
+            i = p["index"]
+            self.sweep(w)
+            spec = self.tests[i]
+            self.judge(i, header, arrays, self._output(w, spec, header))
+            self._mark_time(spec.module)
+            w.progressed = True
+        if w.proc.exit_status is not None:
+            return False
+        self.next_request(w)
+        return True
+
+    def sweep(self, w: _Worker) -> None:
+        try:
+            w.proc.sweep()
+        except _sandbox.ProtocolError:
+            pass
+
+    def _mark_time(self, module: str) -> None:
+        now = time.perf_counter()
+        t0 = self._marks.get(module)
         if t0 is not None:
             self.module_seconds[module] = self.module_seconds.get(module, 0.0) + now - t0
-        self._mark[module] = now
-
-    def on_message(self, w: _Worker, header: dict, arrays: list) -> bool:
-        """Handle one message; False when the worker is finished."""
-        ev = header.get("event")
-        now = time.monotonic()
-        if ev == "note":
-            text = str(header.get("text", ""))[:500]
-            if text not in self.notes:
-                self.notes.append(text)
-        elif ev == "import":
-            w.importing = str(header.get("module"))
-            w.phase = "running"
-            self._mark[w.importing] = time.perf_counter()
-            w.deadline = now + self.timeout + 3.0
-        elif ev == "import_error":
-            module = str(header.get("module"))
-            msg = f"the module could not be imported: {header.get('message', '')}"
-            if header.get("traceback"):
-                msg += "\n" + str(header["traceback"])
-            self.fail_remaining(w, "error", msg, module=module)
-            w.importing = None
-            w.deadline = now + self.timeout + 3.0
-        elif ev == "imported":
-            w.importing = None
-            w.deadline = now + self.timeout + 3.0
-        elif ev == "start":
-            w.current = int(header["index"])
-            w.deadline = now + self.timeout + 3.0  # the alarm fires first; this is the backstop
-        elif ev == "result":
-            i = int(header["index"])
-            self.judge(i, header, arrays)
-            self._clock(self.tests[i].module, time.perf_counter())
-            w.tests = [(j, s) for j, s in w.tests if j != i]
-            w.current = None
-            w.progressed = True
-            w.deadline = now + self.timeout + 3.0
-        elif ev == "done":
-            self.cpu_seconds += float(header.get("cpu_seconds", 0.0) or 0.0)
-            return False
-        return True
+        self._marks[module] = now
 
     def on_death(self, w: _Worker, reason: str, message: str) -> None:
         """The worker died or was killed: charge the running test (or the module being
-        imported), then the caller restarts a worker for the rest."""
-        if w.current is not None:
-            self.record(w.current, reason, message)
-            w.tests = [(j, s) for j, s in w.tests if j != w.current]
+        imported); the caller starts a worker for the rest."""
+        p = w.pending or {}
+        if "index" in p:
+            if p["index"] not in self.results:
+                self.record(p["index"], reason, message)
             w.progressed = True
-        elif w.importing is not None:
-            self.fail_remaining(w, reason, f"{message} while importing the module", module=w.importing)
+        elif "module" in p:
+            self.fail_remaining(w, reason, f"{message} while importing the module", module=p["module"])
             w.progressed = True
-        elif w.phase == "starting":
-            w.restarts_without_progress += 1
-            if w.restarts_without_progress >= 2:
-                self.fail_remaining(w, reason, f"{message} while starting the worker")
-            return
         if not w.progressed:
             w.restarts_without_progress += 1
-        if w.restarts_without_progress >= 3:
+        if w.restarts_without_progress >= 2:
             self.fail_remaining(w, reason, message)
 
+    def stop(self, w: _Worker) -> int | None:
+        status = w.proc.end() if w.proc is not None else None
+        w.proc = None
+        w.pending = None
+        w.imported = set()
+        return status
+
     def run(self, workers: list[_Worker], jobs: int) -> None:
-        queue = list(workers)
+        self._marks: dict[str, float] = {}
+        queue = [w for w in workers if w.tests]
         active: list[_Worker] = []
-        while queue or active:
-            while queue and len(active) < jobs:
-                w = queue.pop(0)
-                if w.tests:
-                    self.start(w)
+        try:
+            while queue or active:
+                while queue and len(active) < jobs:
+                    w = queue.pop(0)
+                    w.progressed = False
+                    w.proc = self._start_proc()
+                    if w.proc is None:
+                        self.fail_remaining(w, "crash", "the worker process could not be started")
+                        continue
+                    for m in w.modules:
+                        self._marks[m] = time.perf_counter()
                     active.append(w)
-            if not active:
-                continue
-            now = time.monotonic()
-            wait_for = max(0.0, min(w.deadline for w in active) - now)
-            handles = [w.conn for w in active] + [w.proc.sentinel for w in active]
-            ready = mpc.wait(handles, timeout=min(wait_for, 5.0))
-            for w in list(active):
-                finished = False
-                if w.conn in ready or w.proc.sentinel in ready:
-                    try:
-                        while w.conn.poll():
-                            data = w.conn.recv_bytes(_wire.MAX_MESSAGE)
-                            header, arrays = _wire.decode(data)
-                            if not self.on_message(w, header, arrays):
-                                finished = True
-                                break
-                    except (EOFError, OSError, _wire.WireError) as e:
-                        w.proc.join(2)
-                        if isinstance(e, EOFError) or w.proc.exitcode is not None:
-                            message = _exit_message(w.proc.exitcode, self.memory_mb)
-                            reason = "crash"
-                        else:
-                            message = f"the reply could not be read ({e}); too large?"
-                            reason = "error"
-                        self.kill(w)
-                        self.on_death(w, reason, message)
-                        active.remove(w)
-                        if w.tests:
-                            queue.insert(0, w)
-                        continue
-                    if not finished and w.proc.sentinel in ready and not w.conn.poll():
-                        w.proc.join(2)
-                        self.kill(w)
-                        self.on_death(w, "crash", _exit_message(w.proc.exitcode, self.memory_mb))
-                        active.remove(w)
-                        if w.tests:
-                            queue.insert(0, w)
-                        continue
-                if finished:
-                    self.kill(w)  # also reaps anything the submission left running
-                    active.remove(w)
-                    if w.tests:  # "done" without all results (should not happen): rerun the rest
-                        queue.insert(0, w)
+                    self.next_request(w)
+                if not active:
                     continue
-                if time.monotonic() > w.deadline:
-                    self.kill(w)
-                    if w.current is not None:
+                now = time.monotonic()
+                wait_for = max(0.0, min(w.pending["deadline"] for w in active) - now)
+                handles = [w.proc.rep for w in active] + [w.proc for w in active]
+                ready = mpc.wait(handles, timeout=min(wait_for, 5.0))
+                for w in list(active):
+                    keep = True
+                    if w.proc.rep in ready:
+                        try:
+                            header, arrays = _wire.decode(w.proc.rep.recv_bytes(_wire.MAX_MESSAGE))
+                            keep = self.accept(w, header, arrays)
+                        except EOFError:
+                            w.proc.line(2.0)
+                            self.on_death(w, "crash", _exit_message(w.proc.exit_status, self.memory_mb))
+                            keep = False
+                        except (OSError, _wire.WireError) as e:
+                            self.violation(w, f"an unreadable reply: {e}")
+                            keep = False
+                        except Exception as e:  # noqa: BLE001 - whatever a reply does, the grade goes on
+                            self.violation(w, f"{type(e).__name__}: {e}")
+                            keep = False
+                    elif w.proc in ready:
+                        w.proc.line(1.0)
+                        if w.proc.exit_status is not None or w.proc.sup.poll() is not None:
+                            # Replies sent just before the exit are still in the pipe.
+                            try:
+                                while keep and w.proc.rep.poll():
+                                    header, arrays = _wire.decode(w.proc.rep.recv_bytes(_wire.MAX_MESSAGE))
+                                    keep = self.accept(w, header, arrays)
+                            except (EOFError, OSError, _wire.WireError):
+                                pass
+                            if w.pending is not None and w.pending["op"] != "bye":
+                                self.on_death(w, "crash", _exit_message(w.proc.exit_status, self.memory_mb))
+                            keep = False
+                    elif w.pending is not None and time.monotonic() > w.pending["deadline"]:
                         self.on_death(w, "timeout", f"timed out after {self.timeout:g} s (the process was "
                                       "killed: it did not respond to the alarm)")
-                    else:
-                        self.on_death(w, "timeout", f"timed out after {self.timeout:g} s")
-                    active.remove(w)
-                    if w.tests:
-                        queue.insert(0, w)
+                        keep = False
+                    if not keep:
+                        self.stop(w)
+                        active.remove(w)
+                        w.tests = [(i, s) for i, s in w.tests if i not in self.results]
+                        if w.tests:
+                            queue.insert(0, w)
+        finally:
+            for w in active:
+                self.stop(w)
+            self.close()
+
+
+class _Dead(Exception):
+    """A judge or a starting worker died, hung or broke the protocol."""
+
+
+class _ExportFailed(Exception):
+    """The test's export could not be run (the message says why)."""
 
 
 def _cost(spec: TestSpec) -> float:
@@ -523,66 +688,70 @@ def run_submission(
     detail_hidden: bool = False,
     on_result: Callable[[TestResult], None] | None = None,
     group_modules: bool = True,
+    hide: list[str | Path] = (),
 ) -> GradeResult:
     """Grade the exercise modules in ``submission`` (a folder, or one ``NN_topic.py``) on ``tests``.
 
-    Modules missing from the folder score 0 on their tests ("file not found"). Every test gets a
-    result, whatever the submission does. With ``group_modules`` the modules are dealt out to
-    ``jobs`` workers (each runs its modules one after the other, paying JAX's warm-up once);
-    otherwise each module gets a worker of its own.
+    Modules missing from the folder score 0 on their tests ("file not found"); symbolic links,
+    devices and fifos are refused unread. Every test gets a result, whatever the submission does.
+    With ``group_modules`` the modules are dealt out to ``jobs`` workers (each runs its modules one
+    after the other, paying JAX's warm-up once); otherwise each module gets a worker of its own.
+    ``hide`` adds folders the workers must not see (a hidden set, a results folder). When this
+    returns, every process the submission started is gone.
     """
     t0 = time.perf_counter()
-    sub = Path(submission).resolve()
-    if not sub.exists():
+    sub = Path(os.path.abspath(submission))
+    if not sub.exists() and not sub.is_symlink():
         raise FileNotFoundError(f"submission {submission!s} does not exist")
     files = module_files(sub)
     fb = Path(feedback_dir) if feedback_dir is not None else None
-    tmp = None
-    path_map: dict[str, str] = {}
-    if drop_user and os.geteuid() == 0:
-        # The worker will run as drop_user: give it a readable private copy of the files.
-        tmp = Path(tempfile.mkdtemp(prefix="jaxgfx-grade-"))
-        os.chmod(tmp, 0o755)
-        for name, p in list(files.items()):
-            q = tmp / p.name
-            shutil.copyfile(p, q)
-            os.chmod(q, 0o644)
-            path_map[str(q)] = str(p)
-            files[name] = q
-    session = _Session(tests, timeout=timeout, memory_mb=memory_mb, output_cap=output_cap,
-                       drop_user=drop_user, feedback_dir=fb, detail_hidden=detail_hidden,
-                       on_result=on_result, path_map=path_map)
-    by_module: dict[str, list[tuple[int, TestSpec]]] = {}
-    sources: dict[str, str] = {}
-    for i, spec in enumerate(tests):
-        path = files.get(spec.module)
-        if path is None:
-            session.record(i, "missing", f"{spec.module}.py not found in {sub}")
-            continue
-        if spec.module not in sources:
-            try:
-                sources[spec.module] = path.read_text(encoding="utf-8", errors="replace")
-            except OSError as e:
-                sources[spec.module] = ""
-                session.record(i, "error", f"could not read {path}: {e}")
-                continue
-        used = _integrity.forbidden_uses(sources[spec.module], spec.forbid, function=spec.function)
-        if used:
-            session.record(i, "forbidden", f"uses {', '.join(used)}, the library's own version of what this "
-                           "exercise asks you to write: 0 points. Write it yourself (the static check found it "
-                           "in the source).")
-            continue
-        by_module.setdefault(spec.module, []).append((i, spec))
-    n_jobs = max(1, int(jobs or os.cpu_count() or 1))
-    workers = _group(by_module, files, n_jobs if group_modules else len(by_module))
+    runtime = _sandbox.build_runtime()
     try:
+        iso = _sandbox.plan(runtime, drop_user=drop_user,
+                            hide=[str(sub if sub.is_dir() else sub.parent), *(str(h) for h in hide)])
+        path_map: dict[str, str] = {}
+        session = _Session(tests, timeout=timeout, memory_mb=memory_mb, output_cap=output_cap,
+                           feedback_dir=fb, detail_hidden=detail_hidden, runtime=runtime, iso=iso,
+                           on_result=on_result, path_map=path_map)
+        session.submission_copy = {}
+        by_module: dict[str, list[tuple[int, TestSpec]]] = {}
+        sources: dict[str, str | None] = {}
+        for i, spec in enumerate(tests):
+            path = files.get(spec.module)
+            if path is None:
+                session.record(i, "missing", f"{spec.module}.py not found in {sub}")
+                continue
+            if spec.module not in sources:
+                why = refused(path)
+                if why is None:
+                    try:
+                        sources[spec.module] = _read_source(path)
+                    except OSError as e:
+                        why = f"could not read {path.name}: {e.strerror}"
+                if why is not None:
+                    sources[spec.module] = None
+                    session.notes.append(why)
+                else:
+                    q = runtime / "submission" / f"{spec.module}.py"
+                    q.write_text(sources[spec.module], encoding="utf-8")
+                    os.chmod(q, 0o644)
+                    session.submission_copy[spec.module] = q
+                    path_map[str(q)] = str(path)
+            if sources[spec.module] is None:
+                session.record(i, "error", refused(path) or f"could not read {path.name}")
+                continue
+            used = _integrity.forbidden_uses(sources[spec.module], spec.forbid, function=spec.function)
+            if used:
+                session.record(i, "forbidden", f"uses {', '.join(used)}, the library's own version of what this "
+                               "exercise asks you to write: 0 points. Write it yourself (the static check found it "
+                               "in the source).")
+                continue
+            by_module.setdefault(spec.module, []).append((i, spec))
+        n_jobs = max(1, int(jobs or os.cpu_count() or 1))
+        workers = _group(by_module, files, n_jobs if group_modules else len(by_module))
         session.run(workers, n_jobs)
     finally:
-        for w in workers:
-            if w.proc is not None and w.proc.is_alive():
-                session.kill(w)
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(runtime, ignore_errors=True)
     for i in range(len(tests)):
         if i not in session.results:  # defensive: every test gets a row
             session.record(i, "error", "internal: the grader lost this test's result")

@@ -1,76 +1,62 @@
-"""The grading worker: runs one submission module's tests in a child process.
+"""The grading worker: runs one submission's tests, one request at a time, in a sandbox.
 
-The grader forks one worker per exercise module from a *zygote* (multiprocessing's forkserver,
-started as a fresh interpreter that has imported jax, numpy and jaxgfx but run no computation;
-forking after JAX's backend has started is unsafe, forking before it is fine). The worker:
+Started by its supervisor (:mod:`jaxgfx.grading._supervisor`) as a fresh interpreter whose only
+jaxgfx is the *worker runtime*: this module, :mod:`~jaxgfx.grading._wire` and the supervisor,
+copied into a private folder. The library, the suite builders, ``grading._refs`` and every
+reference file are not importable here, and under the supervisor's namespaces not even on disk.
 
-1. redirects fd 1 and 2 into a pipe drained by a thread, keeping the first ``output_cap`` bytes of
-   each test's output (a submission that prints megabytes only costs time);
-2. starts the backend, then limits its address space (``RLIMIT_AS``: the backend's own reservation
-   plus ``memory_mb``) and disables core dumps;
-3. when run as root with ``drop_user`` set (Gradescope), drops to that user, so files the grader
-   made root-only (hidden references) cannot be opened;
-4. replaces the library functions that the tests forbid (``forbid``) by guards that record a call;
-5. imports the submission and runs the tests one by one, each under a ``setitimer`` alarm,
-   sending "start" before and "result" after each test.
+The grader sends one request at a time over a pipe (fd 4) and reads one reply per request from
+another (fd 3), both in :mod:`~jaxgfx.grading._wire`'s format (JSON plus ``.npy``, never pickle).
+Each request carries a nonce drawn by the grader when it asks; a reply must repeat it. Requests:
 
-It receives the tests' inputs only; expected outputs never leave the grader. Replies use
-:mod:`jaxgfx.grading._wire` (JSON + ``.npy``), never pickle. A crash, ``os._exit`` or a hang the
-alarm cannot interrupt is handled by the grader, which kills the process group and starts a new
-worker for the remaining tests.
+- ``config``: output cap and memory allowance; the worker starts JAX's CPU backend, limits its
+  address space (``RLIMIT_AS``: the backend's own reservation plus ``memory_mb``) and says ready;
+- ``import``: import one submission module (its prints are captured and returned);
+- ``test``: run one test. Plain calls, purity and Monte Carlo tests run eagerly and return their
+  outputs. The ``jit``, ``vmap``, ``grad`` and ``check_grads`` tests receive only the shapes and
+  dtypes of their array inputs and return a serialized ``jax.export`` of the jitted function
+  (``vmap``: with a symbolic batch size; gradients: with its VJP); the grader runs that export in
+  a separate judge process on the real inputs and compares with the references. A function that
+  cannot be traced cannot be exported, and whatever the submission patches here, an export must
+  itself compute the right values to earn anything;
+- ``judge`` (only sent to a judge, a worker that never imports student code): deserialize an
+  export, refuse custom calls outside a short list, run it (or its gradient, or
+  ``jax.test_util.check_grads`` on it, in float64) on the grader's inputs and return the outputs.
+
+fd 1 and 2 go into a pipe drained by a thread, keeping the first ``output_cap`` bytes per test.
+Each test runs under a ``setitimer`` alarm; a crash or a hang the alarm cannot stop is the
+grader's to handle (its supervisor kills the worker and a new one takes the remaining tests).
 """
 
 from __future__ import annotations
 
-import functools
-import importlib
 import importlib.util
 import os
+import re
 import resource
 import signal
 import sys
 import threading
 import time
 import traceback
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
 
 from . import _wire
 
-# Imported here so that the zygote has them loaded (the worker only forks from it).
-try:  # pragma: no cover - exercised in the zygote
-    import jax
-    import jax.numpy as jnp
-    import jax.test_util  # noqa: F401
+import jax  # noqa: E402 - after the runtime's own imports, so a broken jax is reported by the grader
+import jax.numpy as jnp  # noqa: E402
+import jax.test_util  # noqa: E402,F401
+from jax import export as jax_export  # noqa: E402
 
-    import jaxgfx  # noqa: F401
-    import jaxgfx.camera  # noqa: F401
-    import jaxgfx.geometry  # noqa: F401
-    import jaxgfx.shading  # noqa: F401
-    import jaxgfx.transforms  # noqa: F401
-except Exception:  # noqa: BLE001 - a broken library module must not stop grading
-    pass
-for _optional in ("jaxgfx.raster", "jaxgfx.montecarlo", "jaxgfx.shadows"):
-    try:
-        importlib.import_module(_optional)
-    except Exception:  # noqa: BLE001 - not written yet, or broken: its guards are skipped
-        pass
-
-__all__ = ["worker_main", "GradeTimeout", "ForbiddenCall"]
+__all__ = ["main", "GradeTimeout"]
 
 
 class GradeTimeout(BaseException):
     """Raised by the alarm; a BaseException so that ``except Exception`` in a submission
     does not swallow it."""
-
-
-class ForbiddenCall(BaseException):
-    """Raised when a submission calls the library function it is asked to write."""
-
-
-_ACTIVE_FORBID: set[str] = set()
-_VIOLATIONS: set[str] = set()
 
 
 # ------------------------------------------------------------------ output capture
@@ -149,38 +135,6 @@ class _Capture:
         return text, total
 
 
-# ------------------------------------------------------------------ integrity guards
-
-
-def _install_guards(names: list[str]) -> list[str]:
-    """Replace each ``module.attr`` (and every jaxgfx re-export of it) by a recording guard."""
-    installed = []
-    for full in sorted(set(names)):
-        modname, attr = full.rsplit(".", 1)
-        try:
-            mod = importlib.import_module(modname)
-            orig = getattr(mod, attr)
-        except Exception:  # noqa: BLE001 - library part missing: nothing to guard
-            continue
-
-        def guard(*args, __full=full, __orig=orig, **kwargs):
-            if __full in _ACTIVE_FORBID:
-                _VIOLATIONS.add(__full)
-                raise ForbiddenCall(f"{__full} is the library's reference for this exercise")
-            return __orig(*args, **kwargs)
-
-        functools.update_wrapper(guard, orig)
-        for m in list(sys.modules.values()):
-            name = getattr(m, "__name__", "") or ""
-            if not name.startswith("jaxgfx") or name.startswith("jaxgfx.grading"):
-                continue
-            for k, v in list(vars(m).items()):
-                if v is orig:
-                    setattr(m, k, guard)
-        installed.append(full)
-    return installed
-
-
 # ------------------------------------------------------------------ running one test
 
 
@@ -188,51 +142,27 @@ def _on_alarm(signum, frame):
     raise GradeTimeout()
 
 
-def _split_static(args: tuple, kwargs: dict):
-    """Arrays are traced; Python values (ints, strings, ...) stay static under jit/vmap."""
-    idx = [i for i, a in enumerate(args) if isinstance(a, np.ndarray)]
-    kw = [k for k, v in kwargs.items() if isinstance(v, np.ndarray)]
-
-    def rebuild(arrs, kw_arrs):
-        a = list(args)
-        for i, x in zip(idx, arrs, strict=True):
-            a[i] = x
-        k = dict(kwargs)
-        k.update(kw_arrs)
-        return a, k
-
-    return idx, kw, rebuild
+def _is_spec(x: Any) -> bool:
+    return isinstance(x, dict) and set(x) == {"__spec__"}
 
 
-def _call_jit(f, args, kwargs):
-    idx, kw, rebuild = _split_static(args, kwargs)
+def _split(args: list, kwargs: dict, is_array):
+    """Positions of the traced (array) arguments and a function of them that calls ``f``."""
+    idx = [i for i, a in enumerate(args) if is_array(a)]
+    kw = [k for k, v in kwargs.items() if is_array(v)]
 
-    def g(arrs, kw_arrs):
-        a, k = rebuild(arrs, kw_arrs)
-        return f(*a, **k)
+    def bind(f):
+        def g(arrs, kw_arrs):
+            a = list(args)
+            for i, x in zip(idx, arrs, strict=True):
+                a[i] = x
+            k = dict(kwargs)
+            k.update(kw_arrs)
+            return f(*a, **k)
 
-    return jax.jit(g)([args[i] for i in idx], {k: kwargs[k] for k in kw})
+        return g
 
-
-def _call_vmap(f, args, kwargs, in_axes):
-    idx = [i for i, ax in enumerate(in_axes) if ax is not None]
-
-    def g(*batched):
-        a = list(args)
-        for i, x in zip(idx, batched, strict=True):
-            a[i] = x
-        return f(*a, **kwargs)
-
-    return jax.vmap(g)(*[args[i] for i in idx])
-
-
-def _loop_items(f, args, kwargs, in_axes):
-    n = next(args[i].shape[0] for i, ax in enumerate(in_axes) if ax is not None)
-    outs = []
-    for b in range(n):
-        a = [x[b] if ax is not None else x for x, ax in zip(args, in_axes, strict=True)]
-        outs.append(f(*a, **kwargs))
-    return outs
+    return idx, kw, bind
 
 
 def _to_numpy(tree: Any) -> Any:
@@ -250,73 +180,53 @@ def _to_numpy(tree: Any) -> Any:
     return tree
 
 
+def _export(f, c: dict, test: dict) -> np.ndarray:
+    """A serialized ``jax.export`` of ``f`` for this call's shapes (see the module docstring)."""
+    mode = test["mode"]
+    args, kwargs = list(c["args"]), dict(c["kwargs"])
+    idx, kw, bind = _split(args, kwargs, _is_spec)
+    g = bind(f)
+    x64 = mode == "check_grads"
+
+    def sds(spec, batched: tuple = ()):
+        shape, dtype = spec["__spec__"]
+        dt = np.dtype(dtype)
+        if x64 and dt.kind == "f":
+            dt = np.dtype(np.float64)
+        return jax.ShapeDtypeStruct(tuple(batched) + tuple(shape[len(batched):]), dt)
+
+    if mode == "vmap":
+        axes = [test["in_axes"][i] if i < len(test["in_axes"]) else None for i in idx]
+        (b,) = jax_export.symbolic_shape("b")
+
+        def fn(arrs, kw_arrs):
+            return jax.vmap(lambda *xs: g(list(xs), kw_arrs), in_axes=tuple(axes))(*arrs)
+
+        arr_specs = [sds(args[i], (b,) if ax is not None else ()) for i, ax in zip(idx, axes, strict=True)]
+    else:
+        fn = g
+        arr_specs = [sds(args[i]) for i in idx]
+    kw_specs = {k: sds(kwargs[k]) for k in kw}
+    with jax.enable_x64(x64):
+        exported = jax_export.export(jax.jit(fn))(arr_specs, kw_specs)
+        data = exported.serialize(vjp_order=1 if mode in ("grad", "check_grads") else 0)
+    return np.frombuffer(bytes(data), np.uint8)
+
+
 def _run_mode(f, test: dict) -> Any:
     mode = test["mode"]
     calls = test["calls"]
     if mode == "call":
         return [_to_numpy(f(*c["args"], **c["kwargs"])) for c in calls]
-    if mode == "jit":
-        out = []
-        for c in calls:
-            eager = _to_numpy(f(*c["args"], **c["kwargs"]))
-            jitted = _to_numpy(_call_jit(f, c["args"], c["kwargs"]))
-            out.append({"eager": eager, "jit": jitted})
-        return out
-    if mode == "vmap":
-        out = []
-        for c in calls:
-            axes = test["in_axes"]
-            batched = _to_numpy(_call_vmap(f, c["args"], c["kwargs"], axes))
-            items = [_to_numpy(o) for o in _loop_items(f, c["args"], c["kwargs"], axes)]
-            out.append({"vmap": batched, "loop": items})
-        return out
+    if mode in ("jit", "vmap", "grad", "check_grads"):
+        return [{"export": _export(f, c, test)} for c in calls]
     if mode == "pure":
         out = []
         for c in calls:
-            before = [np.array(a, copy=True) if isinstance(a, np.ndarray) else None for a in c["args"]]
             first = _to_numpy(f(*c["args"], **c["kwargs"]))
             second = _to_numpy(f(*c["args"], **c["kwargs"]))
-            mutated = [i for i, (a, b) in enumerate(zip(c["args"], before, strict=True))
-                       if b is not None and not np.array_equal(a, b, equal_nan=True)]
-            out.append({"first": first, "second": second, "mutated": mutated})
-        return out
-    if mode == "grad":
-        out = []
-        argnums = tuple(test["grad"]["argnums"])
-        for c in calls:
-            cot = jnp.asarray(c["cotangent"])
-            args = c["args"]
-
-            def scalar(*diff, args=args, c=c, cot=cot, argnums=argnums):
-                a = list(args)
-                for i, x in zip(argnums, diff, strict=True):
-                    a[i] = x
-                return jnp.sum(jnp.asarray(f(*a, **c["kwargs"])) * cot)
-
-            grads = jax.grad(scalar, argnums=tuple(range(len(argnums))))(
-                *[jnp.asarray(args[i]) for i in argnums])
-            out.append(_to_numpy(tuple(grads)))
-        return out
-    if mode == "check_grads":
-        out = []
-        argnums = tuple(test["grad"]["argnums"])
-        for c in calls:
-            with jax.enable_x64(True):
-                args = [a.astype(np.float64) if isinstance(a, np.ndarray) and a.dtype.kind == "f" else a
-                        for a in c["args"]]
-
-                def fn(*diff, args=args, c=c, argnums=argnums):
-                    a = list(args)
-                    for i, x in zip(argnums, diff, strict=True):
-                        a[i] = x
-                    return f(*a, **c["kwargs"])
-
-                try:
-                    jax.test_util.check_grads(fn, tuple(jnp.asarray(args[i]) for i in argnums),
-                                              order=1, modes=("rev",))
-                    out.append("ok")
-                except AssertionError as e:
-                    out.append("gradient differs from finite differences: " + str(e)[:600])
+            after = [a if isinstance(a, np.ndarray) else None for a in c["args"]]
+            out.append({"first": first, "second": second, "after": after})
         return out
     if mode == "keys":
         spec = test["keys"]
@@ -324,13 +234,12 @@ def _run_mode(f, test: dict) -> Any:
         compiled: dict[str, Any] = {}  # one program for all calls whose static arguments agree
         for c in calls:
             keys = jax.random.split(jax.random.key(int(spec["seed"])), int(spec["count"]))
-            idx, kw, rebuild = _split_static(c["args"], c["kwargs"])
+            idx, kw, bind = _split(c["args"], c["kwargs"], lambda a: isinstance(a, np.ndarray))
             static = repr([(i, a) for i, a in enumerate(c["args"]) if i not in idx]) + repr(
                 sorted((k, v) for k, v in c["kwargs"].items() if k not in kw))
 
-            def h(k, arrs, kw_arrs, rebuild=rebuild):
-                a, kk = rebuild(arrs, kw_arrs)
-                return f(k, *a, **kk)
+            def h(k, arrs, kw_arrs, bind=bind):
+                return bind(lambda *a, **kk: f(k, *a, **kk))(arrs, kw_arrs)
 
             arrs = [c["args"][i] for i in idx]
             kw_arrs = {k: c["kwargs"][k] for k in kw}
@@ -357,15 +266,32 @@ def _short_tb(e: BaseException, limit: int = 4000) -> str:
     return text if len(text) <= limit else "...\n" + text[-limit:]
 
 
-def _send(conn, header: dict, blobs=()) -> None:
-    conn.send_bytes(_wire.encode(header, list(blobs)))
+def _library_import(e: BaseException) -> str | None:
+    """The jaxgfx module a submission tried to import (the library is not there to be used)."""
+    name = getattr(e, "name", None) or ""
+    if isinstance(e, ImportError) and (name == "jaxgfx" or name.startswith("jaxgfx.")):
+        return name
+    return None
+
+
+def _failure(e: BaseException, timeout: float) -> dict:
+    if isinstance(e, GradeTimeout):
+        return {"status": "timeout", "message": f"timed out after {timeout:g} s"}
+    lib = _library_import(e)
+    if lib is not None:
+        return {"status": "forbidden", "message": f"imports {lib}: the jaxgfx library is not available to "
+                "graded code (it holds the reference versions of the exercises); write it yourself"}
+    if isinstance(e, NotImplementedError):
+        return {"status": "not_implemented", "message": str(e) or "raises NotImplementedError"}
+    if isinstance(e, _wire.WireError):
+        return {"status": "error", "message": f"unsupported return value: {e}"}
+    if isinstance(e, RecursionError):
+        return {"status": "error", "message": f"RecursionError: {e}"}
+    return {"status": "error", "message": f"{type(e).__name__}: {e}"[:2000], "traceback": _short_tb(e)}
 
 
 def _run_one(f, test: dict, timeout: float, capture: _Capture) -> tuple[dict, list]:
-    _VIOLATIONS.clear()
-    _ACTIVE_FORBID.clear()
-    _ACTIVE_FORBID.update(test.get("forbid", ()))
-    header: dict = {"event": "result", "index": test["index"]}
+    header: dict = {"event": "result"}
     blobs: list = []
     t0 = time.perf_counter()
     signal.setitimer(signal.ITIMER_REAL, timeout)
@@ -376,32 +302,77 @@ def _run_one(f, test: dict, timeout: float, capture: _Capture) -> tuple[dict, li
             header.update(status="ok", outputs=tree)
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
-    except GradeTimeout:
-        header.update(status="timeout", message=f"timed out after {timeout:g} s")
-        blobs = []
-    except ForbiddenCall as e:
-        header.update(status="forbidden", message=str(e))
-        blobs = []
-    except NotImplementedError as e:
-        header.update(status="not_implemented", message=str(e) or "raises NotImplementedError")
-        blobs = []
-    except _wire.WireError as e:
-        header.update(status="error", message=f"unsupported return value: {e}")
-        blobs = []
-    except RecursionError as e:
-        header.update(status="error", message=f"RecursionError: {e}")
-        blobs = []
     except BaseException as e:  # noqa: BLE001 - anything the submission raises (incl. SystemExit)
-        header.update(status="error", message=f"{type(e).__name__}: {e}"[:2000], traceback=_short_tb(e))
+        header.update(_failure(e, timeout))
         blobs = []
     header["seconds"] = time.perf_counter() - t0
-    _ACTIVE_FORBID.clear()
-    if _VIOLATIONS:
-        header["violations"] = sorted(_VIOLATIONS)
     text, total = capture.collect()
     header["stdout"] = text
     header["stdout_bytes"] = total
     return header, blobs
+
+
+# ------------------------------------------------------------------ the judge
+
+# Custom calls a judged export may contain: typed FFI calls (XLA checks their buffers against the
+# HLO types) of jax's own CPU lowerings, and the annotations shape polymorphism adds. Anything else
+# (a legacy custom call reads raw pointers by an opaque descriptor) is refused unrun.
+_CUSTOM_CALL_OK = re.compile(r"^(lapack_[a-z0-9_]+_ffi|Sharding|SPMDFullToShardShape|SPMDShardToFullShape|"
+                             r"shape_assertion|annotate_device_placement|cu_threefry2x32_ffi)$")
+_CUSTOM_CALL = re.compile(r"custom_call\s*@([A-Za-z0-9_.$-]+)|call_target_name\s*=\s*\"([^\"]*)\"")
+
+
+def _judge(req: dict, arrays: list) -> Any:
+    kind = req["kind"]
+    data = _wire.tree_from_wire(req["data"], arrays)
+    blob = data["export"]
+    if not isinstance(blob, np.ndarray) or blob.dtype != np.uint8 or blob.ndim != 1:
+        raise ValueError("the reply for this test holds no export")
+    exported = jax_export.deserialize(bytearray(blob.tobytes()))
+    text = exported.mlir_module()
+    for m in _CUSTOM_CALL.finditer(text):
+        target = m.group(1) or m.group(2)
+        if not _CUSTOM_CALL_OK.match(target):
+            raise ValueError(f"the export calls the custom call {target!r}, which the grader does not run")
+    args, kwargs = list(data["args"]), dict(data["kwargs"])
+    idx, kw, _ = _split(args, kwargs, lambda a: isinstance(a, np.ndarray))
+    x64 = kind == "check_grads"
+    with jax.enable_x64(x64):
+        def cast(a):
+            return a.astype(np.float64) if x64 and a.dtype.kind == "f" else a
+
+        arrs = [jnp.asarray(cast(args[i])) for i in idx]
+        kw_arrs = {k: jnp.asarray(cast(kwargs[k])) for k in kw}
+        if kind in ("jit", "vmap"):
+            return _to_numpy(exported.call(arrs, kw_arrs))
+        pos = [idx.index(int(i)) for i in data["argnums"]]
+
+        def with_diff(diff):
+            a = list(arrs)
+            for p, x in zip(pos, diff, strict=True):
+                a[p] = x
+            return exported.call(a, kw_arrs)
+
+        if kind == "grad":
+            cot = jnp.asarray(data["cotangent"])
+
+            def scalar(*diff):
+                return jnp.sum(jnp.asarray(with_diff(diff)) * cot)
+
+            return _to_numpy(tuple(jax.grad(scalar, argnums=tuple(range(len(pos))))(*[arrs[p] for p in pos])))
+        if kind == "check_grads":
+            value = _to_numpy(exported.call(arrs, kw_arrs))
+            try:
+                jax.test_util.check_grads(lambda *d: with_diff(d), tuple(arrs[p] for p in pos), order=1,
+                                          modes=("rev",))
+                verdict = "ok"
+            except AssertionError as e:
+                verdict = "gradient differs from finite differences: " + str(e)[:600]
+            return {"value": value, "grads": verdict}
+    raise ValueError(f"unknown judge kind {kind!r}")
+
+
+# ------------------------------------------------------------------ main loop
 
 
 def _vm_bytes() -> int:
@@ -413,39 +384,6 @@ def _vm_bytes() -> int:
     except OSError:
         pass
     return 0
-
-
-def _readable_as(user: str, paths: list[str]) -> bool:
-    """Whether ``user`` can read the Python installation and the submission (checked with the
-    effective ids only, so that root can still switch back)."""
-    import pwd
-
-    pw = pwd.getpwnam(user)
-    os.setegid(pw.pw_gid)
-    os.seteuid(pw.pw_uid)
-    try:
-        return all(os.access(p, os.R_OK, effective_ids=True) for p in paths)
-    finally:
-        os.seteuid(0)
-        os.setegid(0)
-
-
-def _drop_privileges(user: str, paths: list[str]) -> str | None:
-    """Become ``user`` for good; returns a note when that would break imports (then stays)."""
-    import pwd
-
-    try:
-        pw = pwd.getpwnam(user)
-    except KeyError:
-        return f"no user {user!r}: workers ran with the grader's privileges"
-    if not _readable_as(user, paths):
-        return (f"the Python installation is not readable by {user!r} (e.g. under /root): workers ran "
-                "with the grader's privileges, so they could read the hidden references")
-    os.setgroups([])
-    os.setgid(pw.pw_gid)
-    os.setuid(pw.pw_uid)
-    os.environ["HOME"] = "/tmp"
-    return None
 
 
 def _import(name: str, path: str, timeout: float):
@@ -460,84 +398,85 @@ def _import(name: str, path: str, timeout: float):
         signal.setitimer(signal.ITIMER_REAL, 0)
 
 
-def worker_main(conn, job: dict) -> None:
-    """Entry point of the forked worker (see the module docstring). Never returns normally.
+def main(reply_fd: int, request_fd: int) -> None:
+    """Entry point of the worker process (see the module docstring). Never returns normally."""
+    rep = Connection(reply_fd, readable=False)
+    req = Connection(request_fd, writable=False)
 
-    ``job["modules"]`` maps module names to files; the tests run in order, each module imported
-    (under its own alarm) just before its first test, so the JAX warm-up (compiling the basic
-    operations) is paid once per worker rather than once per module.
-    """
-    try:
-        os.setpgid(0, 0)  # own process group: the grader kills it whole on timeout
-    except OSError:
-        pass
-    capture = _Capture(int(job.get("output_cap", 16384)))
+    def send(header: dict, blobs=()) -> None:
+        rep.send_bytes(_wire.encode(header, list(blobs)))
+
+    def receive() -> tuple[dict, list]:
+        try:
+            return _wire.decode(req.recv_bytes(_wire.MAX_MESSAGE))
+        except (EOFError, OSError):
+            os._exit(0)  # the grader is gone
+
+    config, _ = receive()
+    capture = _Capture(int(config.get("output_cap", 16384)))
     signal.signal(signal.SIGALRM, _on_alarm)
-    if job.get("fast_compile", True):
-        # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations
-        # (about 20% less CPU for the whole suite). Read when the backend starts, just below.
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-                                   " --xla_llvm_disable_expensive_passes=true").strip()
     # Grading is small arrays: the CPU backend, also on machines with a GPU (two workers would
     # each try to reserve most of its memory, and RLIMIT_AS does not mix with GPU drivers).
-    jax.config.update("jax_platforms", job.get("platform", "cpu"))
+    jax.config.update("jax_platforms", "cpu")
     jnp.zeros(()).block_until_ready()  # start the backend before the memory limit
-    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    mem = job.get("memory_mb")
+    mem = config.get("memory_mb")
     if mem:
         limit = _vm_bytes() + int(mem) * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-    note = None
-    if job.get("drop_user") and os.geteuid() == 0:
-        import importlib.util as _u
-
-        paths = [os.path.dirname(jax.__file__), os.path.dirname(np.__file__), *job["modules"].values()]
-        spec = _u.find_spec("jax.experimental.multihost_utils")  # a lazily imported module
-        if spec is not None and spec.origin:
-            paths.append(spec.origin)
-        note = _drop_privileges(job["drop_user"], paths)
-    _install_guards([n for t in job["tests"] for n in t.get("forbid", ())])
     capture.collect()
-    if note:
-        _send(conn, {"event": "note", "text": note})
+    send({"event": "ready", "nonce": config["nonce"]})
+    timeout = float(config["timeout"])
     modules: dict[str, Any] = {}
-    failed: set[str] = set()
-    for test in job["tests"]:
-        name = test["module"]
-        if name in failed:
-            continue
-        if name not in modules:
-            _send(conn, {"event": "import", "module": name})
+    while True:
+        header, arrays = receive()
+        op, nonce = header.get("op"), header.get("nonce")
+        if op == "import":
+            name = str(header["module"])
             try:
-                modules[name] = _import(f"submission_{name}", job["modules"][name], float(job["import_timeout"]))
-            except GradeTimeout:
-                text, _ = capture.collect()
-                _send(conn, {"event": "import_error", "module": name, "stdout": text, "message":
-                             f"importing the module timed out after {job['import_timeout']:g} s"})
-                failed.add(name)
-                continue
+                modules[name] = _import(f"submission_{name}", str(header["path"]), timeout)
             except BaseException as e:  # noqa: BLE001 - syntax errors, import errors, sys.exit at import
-                text, _ = capture.collect()
-                _send(conn, {"event": "import_error", "module": name, "message": f"{type(e).__name__}: {e}"[:2000],
-                             "traceback": _short_tb(e), "stdout": text})
-                failed.add(name)
+                text, total = capture.collect()
+                fail = _failure(e, timeout)
+                if fail["status"] == "timeout":
+                    fail["message"] = f"importing the module timed out after {timeout:g} s"
+                send({"event": "import_error", "nonce": nonce, **fail, "stdout": text, "stdout_bytes": total})
                 continue
             text, total = capture.collect()
-            _send(conn, {"event": "imported", "module": name, "stdout": text, "stdout_bytes": total})
-        f = getattr(modules[name], test["function"], None)
-        _send(conn, {"event": "start", "index": test["index"]})
-        if not callable(f):
-            _send(conn, {"event": "result", "index": test["index"], "status": "error",
-                         "message": f"the module has no function {test['function']!r}",
-                         "seconds": 0.0, "stdout": "", "stdout_bytes": 0})
-            continue
-        header, blobs = _run_one(f, test, float(job["timeout"]), capture)
-        try:
-            _send(conn, header, blobs)
-        except _wire.WireError as e:
-            _send(conn, {"event": "result", "index": test["index"], "status": "error",
-                         "message": f"unsupported return value: {e}", "seconds": header["seconds"],
-                         "stdout": header.get("stdout", ""), "stdout_bytes": header.get("stdout_bytes", 0)})
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    _send(conn, {"event": "done", "cpu_seconds": ru.ru_utime + ru.ru_stime})
-    os._exit(0)
+            send({"event": "imported", "nonce": nonce, "stdout": text, "stdout_bytes": total})
+        elif op == "test":
+            test = _wire.tree_from_wire(header["test"], arrays)
+            f = getattr(modules.get(test["module"]), test["function"], None)
+            if not callable(f):
+                send({"event": "result", "nonce": nonce, "status": "error",
+                      "message": f"the module has no function {test['function']!r}",
+                      "seconds": 0.0, "stdout": "", "stdout_bytes": 0})
+                continue
+            out, blobs = _run_one(f, test, timeout, capture)
+            out["nonce"] = nonce
+            try:
+                send(out, blobs)
+            except _wire.WireError as e:
+                send({"event": "result", "nonce": nonce, "status": "error", "message": f"unsupported return value: {e}",
+                      "seconds": out["seconds"], "stdout": out.get("stdout", ""),
+                      "stdout_bytes": out.get("stdout_bytes", 0)})
+        elif op == "judge":
+            signal.setitimer(signal.ITIMER_REAL, timeout)
+            blobs: list = []
+            try:
+                try:
+                    tree = _wire.to_wire_tree(_judge(header, arrays), blobs)
+                finally:
+                    signal.setitimer(signal.ITIMER_REAL, 0)
+                out = {"event": "judged", "nonce": nonce, "status": "ok", "outputs": tree}
+            except GradeTimeout:
+                out, blobs = {"event": "judged", "nonce": nonce, "status": "timeout",
+                              "message": f"running the exported function took more than {timeout:g} s"}, []
+            except Exception as e:  # noqa: BLE001 - a broken or forged export
+                out, blobs = {"event": "judged", "nonce": nonce, "status": "error",
+                              "message": f"{type(e).__name__}: {e}"[:1500]}, []
+            capture.collect()
+            send(out, blobs)
+        else:  # "bye" and anything unknown
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            send({"event": "done", "nonce": nonce, "cpu_seconds": ru.ru_utime + ru.ru_stime})
+            os._exit(0)

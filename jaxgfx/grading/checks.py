@@ -49,6 +49,22 @@ def _fmt_values(a: np.ndarray, n: int = 6) -> str:
     return "[" + body + (", ..." if flat.size > n else "") + "]"
 
 
+def _fmt_whole(a: np.ndarray) -> str:
+    """A small array in its shape (rows on their own lines), so a transposed matrix shows as one."""
+    a = np.asarray(a)
+    if a.dtype.kind == "f":
+        a = a.astype(np.float64)
+    text = np.array2string(a, precision=6, separator=", ", suppress_small=False, max_line_width=100)
+    return text.replace("\n", "\n             ")
+
+
+def _show_both(e: np.ndarray, x: np.ndarray) -> str:
+    return f"\n    expected {_fmt_whole(e)}\n    got      {_fmt_whole(x)}"
+
+
+SMALL = 16  # arrays of at most this many entries are shown whole in failure messages
+
+
 def describe_value(x: Any) -> str:
     """Short description of a value: arrays by shape and dtype, others by type."""
     if isinstance(x, np.ndarray):
@@ -91,6 +107,8 @@ def _compare_array(exp: np.ndarray, got: Any, p: dict, where: str, detail: bool)
             msg = f"{where}{int(differ.sum())} of {exp.size} entries differ"
             if detail:
                 msg += (f"; first at index {idx}: expected {_fmt_num(exp[idx])}, got {_fmt_num(g[idx])}")
+                if 1 < exp.size <= SMALL:
+                    msg += _show_both(exp, g)
             raise Mismatch(msg, (exp, g))
         return
     e = exp.astype(np.float64)
@@ -121,11 +139,15 @@ def _compare_array(exp: np.ndarray, got: Any, p: dict, where: str, detail: bool)
         msg = (f"{where}{int(bad.sum())} of {e.size} values are outside the tolerance "
                f"(|got - expected| <= {atol:g}" + (f" + {rtol:g} |expected|" if rtol else "") + ")")
         if detail:
-            msg += (f"; largest error {float(err[worst]):.3g} at index {tuple(int(i) for i in worst)}: "
+            first = tuple(int(i) for i in np.argwhere(bad)[0]) if e.ndim else ()
+            worst_t = tuple(int(i) for i in worst)
+            msg += (f"; largest error {float(err[worst]):.3g} at index {worst_t}: "
                     f"expected {_fmt_num(e[worst])}, got {_fmt_num(x[worst])}")
-            if 1 < e.size <= 32:
-                msg += f"\n    expected {_fmt_values(e)}\n    got      {_fmt_values(x)}"
-            elif e.ndim >= 2 and e.size > 32:
+            if first != worst_t:
+                msg += f"; first difference at index {first}: expected {_fmt_num(e[first])}, got {_fmt_num(x[first])}"
+            if 1 < e.size <= SMALL:
+                msg += _show_both(e, x)
+            elif e.ndim >= 2 and e.size > SMALL:
                 # Images and other big arrays: the whole element (pixel, row) at the worst index.
                 sub = tuple(int(i) for i in worst[:-1])
                 msg += (f"\n    at {sub}: expected {_fmt_values(e[sub])}, got {_fmt_values(x[sub])}; "
@@ -401,8 +423,43 @@ def _finite(exp, got, i, p, detail):
 
 @_per_call
 def _grads_ok(exp, got, i, p, detail):
-    if got != "ok":
-        raise Mismatch(str(got))
+    """check_grads on the grader's side: the export's values must be right, and its reverse-mode
+    gradient must agree with finite differences of the export itself (float64)."""
+    if not isinstance(got, dict) or set(got) != {"value", "grads"}:
+        raise Mismatch(f"internal: unexpected result {describe_value(got)}")
+    if exp is not None:
+        _compare_tree(exp, got["value"], p, "values: ", detail)
+    if got["grads"] != "ok":
+        raise Mismatch(str(got["grads"]))
+
+
+def _pure(p: dict, expected: list, got: list, detail: bool) -> Verdict:
+    """Two calls in a row: both must give the expected values, and the inputs must be unchanged."""
+    inputs = p.get("inputs") or [None] * len(expected)
+    q = {k: v for k, v in p.items() if k != "inputs"}
+
+    @_per_call
+    def one(exp, g, i, pp, det):
+        if not isinstance(g, dict) or set(g) != {"first", "second", "after"}:
+            raise Mismatch(f"internal: unexpected result {describe_value(g)}")
+        after, before = g["after"], inputs[i]
+        if before is not None:
+            if not isinstance(after, list) or len(after) != len(before):
+                raise Mismatch("internal: the arguments after the call did not come back")
+            changed = [k for k, (a, b) in enumerate(zip(before, after, strict=True)) if isinstance(a, np.ndarray)
+                       and not (isinstance(b, np.ndarray) and b.shape == a.shape
+                                and np.array_equal(a, b, equal_nan=True))]
+            if changed:
+                raise Mismatch(f"the function changed its input argument(s) {changed} in place; "
+                               "pure functions return new arrays")
+        _compare_tree(exp, g["first"], pp, "first call: ", det)
+        try:
+            _compare_tree(exp, g["second"], pp, "", det)
+        except Mismatch as m:
+            raise Mismatch("a second call with the same inputs gave another result (hidden state?): "
+                           + m.message) from None
+
+    return one(q, expected, got, detail)
 
 
 @_per_call
@@ -479,6 +536,7 @@ CHECKS: dict[str, Callable[[dict, list, list, bool], Verdict]] = {
     "hemisphere": _hemisphere,
     "finite": _finite,
     "check_grads": _grads_ok,
+    "pure": _pure,
     "constraints": _constraints,
     "loop_mesh": _loop_mesh,
 }

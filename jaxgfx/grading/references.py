@@ -32,7 +32,11 @@ __all__ = [
     "public_dir",
     "verify_references",
     "ReferenceError",
+    "manifest_digest",
+    "PUBLIC_DIGEST",
 ]
+
+from ._public_digest import PUBLIC_DIGEST  # noqa: E402 - the public set's digest, kept outside its folder
 
 FORMAT = 1
 
@@ -68,11 +72,13 @@ class TestSpec:
     visibility: str = "visible"
     set: str = "public"
 
-    def worker_view(self, index: int) -> dict:
-        """What the worker may see: inputs and options, never the expected outputs."""
-        return {"index": index, "id": self.id, "module": self.module, "function": self.function, "mode": self.mode,
-                "calls": self.calls, "in_axes": self.in_axes, "keys": self.keys, "grad": self.grad,
-                "forbid": list(self.forbid)}
+    @property
+    def docs(self) -> str:
+        """Where a student reads up on this test: the exercise's docstring and the guide's section."""
+        section = ("other-kinds-of-tests" if self.mode != "call" or self.check.get("kind") in ("choice", "ztest")
+                   else "reading-the-report")
+        return (f"exercises/{self.module}.py ({self.function}) and "
+                f"docs/student-guide.md#{section}")
 
 
 # ------------------------------------------------------------------ encoding
@@ -205,6 +211,8 @@ def build_references(
                     if "cotangent" in c:
                         enc["cotangent"] = writer.value(np.asarray(c["cotangent"]), f"{base}/cot{i}")
                     calls.append(enc)
+                if case.expected is None and case.mode in _SELF_MODES:
+                    case = _with_expected(case, cases)
                 expected = None if case.expected is None else [
                     writer.value(e, f"{base}/exp{i}") for i, e in enumerate(case.expected)]
                 tid = f"{module}/{case.name}" if set_name == "public" else f"hidden/{module}/{case.name}"
@@ -232,7 +240,82 @@ def build_references(
         "files": files, "digest": digest,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    manifest["manifest_sha256"] = manifest_digest(out)
+    if set_name == "public" and out.resolve() == public_dir():
+        (Path(__file__).resolve().parent / "_public_digest.py").write_text(
+            '"""The sha256 of the public references\' manifest.json, kept outside their folder, so that\n'
+            'an edited array together with an edited manifest is refused. Written by\n'
+            '``jaxgfx grade --build-references``."""\n\n'
+            f'PUBLIC_DIGEST = "{manifest["manifest_sha256"]}"\n')
     return manifest
+
+
+def manifest_digest(ref_dir: str | Path) -> str:
+    """The sha256 of a reference folder's manifest.json (which lists the sha256 of every file)."""
+    return _sha256(Path(ref_dir) / "manifest.json")
+
+
+# Test modes whose expected values the builders leave to a sibling test of the same function.
+_SELF_MODES = ("jit", "vmap", "pure", "check_grads")
+
+
+def _same_call(a: dict, b: dict) -> bool:
+    def same(x, y) -> bool:
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            return (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and x.shape == y.shape
+                    and x.dtype == y.dtype and np.array_equal(x, y))
+        if isinstance(x, (list, tuple)) and isinstance(y, (list, tuple)):
+            return len(x) == len(y) and all(same(u, v) for u, v in zip(x, y, strict=True))
+        if isinstance(x, dict) and isinstance(y, dict):
+            return set(x) == set(y) and all(same(x[k], y[k]) for k in x)
+        return type(x) is type(y) and x == y
+
+    return same(a["args"], b["args"]) and same(a["kwargs"], b["kwargs"])
+
+
+def _with_expected(case, cases):
+    """The expected outputs of a jit / vmap / purity / check_grads test, taken from a test of the
+    same function whose calls include the same inputs (for vmap: each item of the batch), with
+    that test's tolerance. So these tests judge values on their inputs, not only self-agreement."""
+    def stack(items):
+        if isinstance(items[0], tuple):
+            return tuple(stack([it[k] for it in items]) for k in range(len(items[0])))
+        return np.stack([np.asarray(it) for it in items])
+
+    for other in cases:
+        if other.function != case.function or other.mode != "call" or other.expected is None:
+            continue
+        if other.check.get("kind") != "allclose":
+            continue
+
+        def lookup(c):
+            for oc, oe in zip(other.calls, other.expected, strict=True):
+                if _same_call(c, oc):
+                    return oe
+            raise KeyError
+
+        try:
+            if case.mode == "vmap":
+                exp = []
+                for c in case.calls:
+                    n = next(a.shape[0] for a, ax in zip(c["args"], case.in_axes, strict=True) if ax is not None)
+                    items = [{"args": [a[b] if ax is not None else a for a, ax in zip(c["args"], case.in_axes,
+                                                                                    strict=True)],
+                              "kwargs": c["kwargs"]} for b in range(n)]
+                    exp.append(stack([lookup(it) for it in items]))
+            else:
+                exp = [lookup(c) for c in case.calls]
+        except KeyError:
+            continue
+        check = {k: v for k, v in other.check.items() if k not in ("partial", "image", "labels")}
+        if case.mode == "pure":
+            check["kind"] = "pure"
+        elif case.mode == "check_grads":
+            check["kind"] = "check_grads"
+        else:
+            check["kind"] = "allclose"
+        return dataclasses.replace(case, expected=exp, check=check)
+    raise RuntimeError(f"{case.name}: no test of {case.function} with the same inputs to take expected values from")
 
 
 # ------------------------------------------------------------------ load
@@ -254,12 +337,19 @@ def verify_references(ref_dir: str | Path) -> list[str]:
     return bad
 
 
-def load_tests(ref_dir: str | Path, *, check: bool = True) -> list[TestSpec]:
-    """The tests of a reference folder, with inputs and expected outputs loaded."""
+def load_tests(ref_dir: str | Path, *, check: bool = True, digest: str | None = None) -> list[TestSpec]:
+    """The tests of a reference folder, with inputs and expected outputs loaded.
+
+    ``digest``: the sha256 of its manifest.json, kept somewhere else (see :func:`manifest_digest`);
+    a folder whose manifest does not match it is refused, however consistent the folder is.
+    """
     root = Path(ref_dir)
     if not (root / "cases.json").exists():
         raise ReferenceError(f"{root} has no cases.json; build one with jaxgfx grade --build-references "
                              "[--hidden DIR --seed S]")
+    if digest is not None and (not (root / "manifest.json").exists() or manifest_digest(root) != digest):
+        raise ReferenceError(f"{root}: manifest.json does not match the digest kept outside the folder "
+                             f"({digest[:12]}...): the references were edited; rebuild them")
     if check:
         bad = verify_references(root)
         if bad:

@@ -21,7 +21,8 @@ def _first_line(text: str, width: int) -> str:
 
 
 def _score(x: float) -> str:
-    return f"{x:g}" if float(x).is_integer() else f"{x:.2f}".rstrip("0")
+    # Up to four significant digits, never rounded to two places (0.125 stays 0.125).
+    return f"{float(x):.4g}"
 
 
 def format_table(result: GradeResult, *, details: bool = True, width: int = 100) -> str:

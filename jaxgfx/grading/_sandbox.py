@@ -1,0 +1,292 @@
+"""Where and as whom the grading workers run: the worker runtime, the isolation plan, and a handle
+on one supervised worker process (grader side).
+
+The *worker runtime* is a private folder holding a package ``jaxgfx`` with nothing but
+``grading/_worker.py``, ``_wire.py`` and ``_supervisor.py``. Workers are fresh interpreters
+(``python -I -S``) whose path is that folder plus the folders of jax and numpy, so the library,
+the suite builders, ``grading._refs`` and the references are not importable in them. What the
+plan adds, as far as the machine allows (:func:`plan`):
+
+- as root with mount and PID namespaces (:func:`namespaces_available`): the real package, the
+  source checkout around it, the reference folders, the hidden set, the submission's own folder
+  and the results folder are covered by empty file systems in the worker's mount namespace,
+  ``/proc`` shows the worker's PID namespace only, ``/tmp`` is private;
+- as root with ``drop_user``: the worker runs as that user (``nobody``), so it cannot undo those
+  mounts, signal the grader, or read root-only files; where the Python installation sits under a
+  folder that user cannot enter (``/root``), the namespace re-exposes just the installation;
+- otherwise (not root): the worker runs as the grader's user, with the runtime and the
+  containment of :mod:`~jaxgfx.grading._supervisor`; files on disk stay readable by path, which
+  the report's notes say.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import select
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+__all__ = ["Isolation", "plan", "build_runtime", "namespaces_available", "Supervised", "ProtocolError"]
+
+_RUNTIME_FILES = ("_worker.py", "_wire.py", "_supervisor.py")
+
+# Per-worker limits. JAX's CPU client runs a thread pool per core, and threads count against
+# RLIMIT_NPROC (for the worker's user, across all its processes): 512 leaves room for several
+# workers' pools while stopping a fork bomb. Files: outputs are returned through the pipe, so a
+# worker has no business writing more than a few MB. Descriptors: the runtime needs a few dozen.
+LIMITS = {"nproc": 512, "fsize": 64 * 1024 * 1024, "nofile": 256}
+
+
+class ProtocolError(RuntimeError):
+    """A worker or supervisor said something it should not have."""
+
+
+def _package_dir() -> Path:
+    import jaxgfx
+
+    return Path(jaxgfx.__file__).resolve().parent
+
+
+def site_dirs() -> list[str]:
+    """Folders that hold jax, jaxlib, numpy and their dependencies (not the jaxgfx package)."""
+    import jax
+    import numpy as np
+
+    out = []
+    for mod_file in (jax.__file__, np.__file__):
+        d = str(Path(mod_file).resolve().parent.parent)
+        if d not in out:
+            out.append(d)
+    return out
+
+
+def _runtime_parent() -> str:
+    # Not under /tmp or /dev/shm: the worker gets private ones of those in its namespace.
+    for cand in ("/var/tmp", tempfile.gettempdir()):
+        if os.path.isdir(cand) and os.access(cand, os.W_OK):
+            return cand
+    return tempfile.gettempdir()
+
+
+def build_runtime() -> Path:
+    """A fresh worker runtime folder (world-readable, so a dropped user can import it)."""
+    root = Path(tempfile.mkdtemp(prefix="jaxgfx-rt-", dir=_runtime_parent()))
+    os.chmod(root, 0o755)
+    pkg = root / "jaxgfx" / "grading"
+    pkg.mkdir(parents=True)
+    for d in (root / "jaxgfx", pkg):
+        os.chmod(d, 0o755)
+    (root / "jaxgfx" / "__init__.py").write_text('"""The grading worker runtime (no library)."""\n')
+    (pkg / "__init__.py").write_text("")
+    src = Path(__file__).resolve().parent
+    for name in _RUNTIME_FILES:
+        shutil.copyfile(src / name, pkg / name)
+    for p in (root / "jaxgfx" / "__init__.py", pkg / "__init__.py", *(pkg / n for n in _RUNTIME_FILES)):
+        os.chmod(p, 0o644)
+    sub = root / "submission"
+    sub.mkdir()
+    os.chmod(sub, 0o755)
+    return root
+
+
+def _probe(fn) -> bool:
+    """Run ``fn`` in a forked child; whether it exited 0 (the grader's own state is untouched)."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os._exit(0 if fn() else 1)
+        except BaseException:  # noqa: BLE001
+            os._exit(1)
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status) == 0
+
+
+@functools.lru_cache(maxsize=1)
+def namespaces_available() -> bool:
+    """Whether this process may create mount and PID namespaces (root with CAP_SYS_ADMIN)."""
+    if sys.platform != "linux" or os.geteuid() != 0:
+        return False
+    from . import _supervisor as S
+
+    return _probe(lambda: S._libc.unshare(S.CLONE_NEWNS | S.CLONE_NEWPID) == 0)
+
+
+@dataclasses.dataclass
+class Isolation:
+    uid: int | None
+    gid: int | None
+    namespaces: bool
+    hide: list[str]
+    expose: list[str]
+    notes: list[str]
+
+
+def _readable_by(uid: int, gid: int, paths: list[str], expose: list[str] | None) -> bool:
+    """Whether ``uid`` can read ``paths`` (inside a namespace that re-exposes ``expose``)."""
+    from . import _supervisor as S
+
+    def check() -> bool:
+        if expose is not None:
+            if S._libc.unshare(S.CLONE_NEWNS) != 0:
+                return False
+            S._mount("none", "/", None, S.MS_REC | S.MS_PRIVATE)
+            scratch = tempfile.mkdtemp(prefix="jaxgfx-probe-")
+            for inner in expose:
+                S._expose(inner, scratch)
+        os.setgroups([])
+        os.setgid(gid)
+        os.setuid(uid)
+        return all(os.access(p, os.R_OK) for p in paths)
+
+    return _probe(check)
+
+
+def plan(runtime: Path, *, drop_user: str | None, hide: list[str]) -> Isolation:
+    """How the workers of this grade run (see the module docstring)."""
+    notes: list[str] = []
+    ns = namespaces_available()
+    pkg = _package_dir()
+    covered = [str(pkg)]
+    if (pkg.parent / "pyproject.toml").exists():  # a source checkout: solutions/ sits beside it
+        covered.append(str(pkg.parent))
+    covered += [str(Path(h).resolve()) for h in hide if h]
+    rt = str(runtime.resolve())
+    covered = [c for c in dict.fromkeys(covered) if not rt.startswith(c.rstrip("/") + "/")]
+    expose = list(dict.fromkeys([sys.base_prefix, sys.prefix, *site_dirs()]))
+    uid = gid = None
+    if drop_user and os.geteuid() == 0:
+        import pwd
+
+        try:
+            pw = pwd.getpwnam(drop_user)
+        except KeyError:
+            notes.append(f"no user {drop_user!r}: workers ran with the grader's privileges")
+            pw = None
+        if pw is not None:
+            import jax
+
+            need = [sys.executable, jax.__file__, str(runtime / "jaxgfx" / "grading" / "_worker.py")]
+            if _readable_by(pw.pw_uid, pw.pw_gid, need, expose if ns else None):
+                uid, gid = pw.pw_uid, pw.pw_gid
+            else:
+                notes.append(f"the Python installation is not readable by {drop_user!r}: workers ran with the "
+                             "grader's privileges")
+    elif drop_user:
+        notes.append(f"--drop-user {drop_user} needs root: workers ran as the grader's user")
+    if not ns and (drop_user or hide):
+        notes.append("no mount namespaces here: files the workers' user can read stay readable by path")
+    return Isolation(uid=uid, gid=gid, namespaces=ns, hide=covered if ns else [], expose=expose if ns else [],
+                     notes=notes)
+
+
+class Supervised:
+    """One worker under its supervisor; requests go to the worker, sweeps to the supervisor."""
+
+    def __init__(self, runtime: Path, iso: Isolation, *, fast_compile: bool = True):
+        r_req, w_req = os.pipe()
+        r_rep, w_rep = os.pipe()
+        env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "LANG": "C.UTF-8"}
+        boot = ("import sys; sys.path[:0] = [sys.argv[1]]\n"
+                "from jaxgfx.grading._supervisor import main; main()")
+        self.sup = subprocess.Popen([sys.executable, "-I", "-S", "-c", boot, str(runtime)], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, pass_fds=(r_req, w_rep), env=env, close_fds=True)
+        os.close(r_req)
+        os.close(w_rep)
+        xla = os.environ.get("XLA_FLAGS", "")
+        if fast_compile:
+            # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations.
+            xla += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+        cfg = {"fds": [r_req, w_rep], "uid": iso.uid, "gid": iso.gid, "namespaces": iso.namespaces,
+               "hide": iso.hide, "expose": iso.expose, "runtime": str(runtime), "site": site_dirs(),
+               "python": sys.executable, "limits": LIMITS,
+               "env": {"XLA_FLAGS": xla.strip(), "JAX_PLATFORMS": "cpu", "TF_CPP_MIN_LOG_LEVEL": "2"}}
+        self.sup.stdin.write((json.dumps(cfg) + "\n").encode())
+        self.sup.stdin.flush()
+        self.req = Connection(w_req, readable=False)
+        self.rep = Connection(r_rep, writable=False)
+        self._buf = b""
+        self.exit_status: int | None = None
+        self.ended = False
+        ready = self.line(30.0)
+        if ready is None or "ready" not in ready:
+            self.end()
+            raise ProtocolError(f"the worker's supervisor did not start ({ready})")
+        self.namespaces = bool(ready.get("namespaces"))
+
+    # ---------------------------------------------------------------- supervisor channel
+
+    def fileno(self) -> int:
+        return self.sup.stdout.fileno()
+
+    def line(self, timeout: float) -> dict | None:
+        """The supervisor's next status line (None on timeout or when it is gone)."""
+        deadline = time.monotonic() + timeout
+        while b"\n" not in self._buf:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            r, _, _ = select.select([self.fileno()], [], [], left)
+            if not r:
+                return None
+            data = os.read(self.fileno(), 4096)
+            if not data:
+                return None
+            self._buf += data
+        line, self._buf = self._buf.split(b"\n", 1)
+        msg = json.loads(line)
+        if "exit" in msg:
+            self.exit_status = msg["exit"]
+        return msg
+
+    def _cmd(self, cmd: str) -> None:
+        try:
+            self.sup.stdin.write((json.dumps({"cmd": cmd}) + "\n").encode())
+            self.sup.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass
+
+    def sweep(self, timeout: float = 10.0) -> None:
+        """Kill whatever the submission left running; returns when it is gone."""
+        self._cmd("sweep")
+        while True:
+            msg = self.line(timeout)
+            if msg is None:
+                raise ProtocolError("the supervisor did not answer a sweep")
+            if "swept" in msg:
+                return
+            if "exit" in msg:
+                return  # the worker died meanwhile: the caller sees exit_status
+
+    def end(self) -> int | None:
+        """Kill the worker and everything it started, wait until all are gone; the exit status."""
+        if self.ended:
+            return self.exit_status
+        self.ended = True
+        self._cmd("end")
+        while self.exit_status is None:
+            if self.line(15.0) is None:
+                break
+        try:
+            self.sup.wait(15)
+        except subprocess.TimeoutExpired:
+            self.sup.kill()
+            self.sup.wait()
+        for c in (self.req, self.rep):
+            try:
+                c.close()
+            except OSError:
+                pass
+        for f in (self.sup.stdin, self.sup.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+        return self.exit_status
