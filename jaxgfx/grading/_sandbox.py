@@ -158,9 +158,11 @@ def plan(runtime: Path, *, drop_user: str | None, hide: list[str]) -> Isolation:
     if (pkg.parent / "pyproject.toml").exists():  # a source checkout: solutions/ sits beside it
         covered.append(str(pkg.parent))
     covered += [str(Path(h).resolve()) for h in hide if h]
-    rt = str(runtime.resolve())
-    covered = [c for c in dict.fromkeys(covered) if not rt.startswith(c.rstrip("/") + "/")]
     expose = list(dict.fromkeys([sys.base_prefix, sys.prefix, *site_dirs()]))
+    # Never cover what the worker needs: the runtime, the Python installation, and their ancestors.
+    needed = [str(runtime.resolve()), *expose, sys.executable]
+    covered = [c for c in dict.fromkeys(covered)
+               if c != "/" and not any(n == c or n.startswith(c.rstrip("/") + "/") for n in needed)]
     uid = gid = None
     if drop_user and os.geteuid() == 0:
         import pwd

@@ -59,6 +59,68 @@ class GradeTimeout(BaseException):
     does not swallow it."""
 
 
+class ForbiddenCall(BaseException):
+    """Raised when graded code calls into the jaxgfx library (which is not there to call)."""
+
+
+# ------------------------------------------------------------------ the absent library
+
+
+class _LibraryStub:
+    """Stands for any name under ``jaxgfx`` outside the runtime: importing it works (so a module
+    that imports a library helper it never uses still grades), calling it raises ForbiddenCall.
+    It holds no implementation: the library's code is not in this process or on its disk."""
+
+    def __init__(self, name: str):
+        object.__setattr__(self, "_name", name)
+
+    def __getattr__(self, attr: str):
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        return _LibraryStub(f"{self._name}.{attr}")
+
+    def __call__(self, *args, **kwargs):
+        raise ForbiddenCall(f"calls {self._name}: the jaxgfx library (the reference versions of the "
+                            "exercises) is not available to graded code; write it yourself")
+
+    def __repr__(self) -> str:
+        return f"<not available to graded code: {self._name}>"
+
+
+class _StubModule(type(sys)):
+    def __getattr__(self, attr: str):
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        return _LibraryStub(f"{self.__name__}.{attr}")
+
+
+class _LibraryFinder:
+    """Last on ``sys.meta_path``: any ``jaxgfx`` module the runtime lacks becomes a stub module."""
+
+    @staticmethod
+    def find_spec(fullname, path=None, target=None):
+        if not fullname.startswith("jaxgfx."):
+            return None
+        return importlib.util.spec_from_loader(fullname, _LibraryFinder, is_package=True)
+
+    @staticmethod
+    def create_module(spec):
+        m = _StubModule(spec.name)
+        m.__path__ = []
+        return m
+
+    @staticmethod
+    def exec_module(module):
+        return None
+
+
+def _runtime_getattr(name: str):
+    """``jaxgfx.<name>`` for names the runtime package lacks (re-exports such as jaxgfx.rotate_z)."""
+    if name.startswith("__"):
+        raise AttributeError(name)
+    return _LibraryStub(f"jaxgfx.{name}")
+
+
 # ------------------------------------------------------------------ output capture
 
 
@@ -277,6 +339,8 @@ def _library_import(e: BaseException) -> str | None:
 def _failure(e: BaseException, timeout: float) -> dict:
     if isinstance(e, GradeTimeout):
         return {"status": "timeout", "message": f"timed out after {timeout:g} s"}
+    if isinstance(e, ForbiddenCall):
+        return {"status": "forbidden", "message": str(e)}
     lib = _library_import(e)
     if lib is not None:
         return {"status": "forbidden", "message": f"imports {lib}: the jaxgfx library is not available to "
@@ -413,6 +477,9 @@ def main(reply_fd: int, request_fd: int) -> None:
             os._exit(0)  # the grader is gone
 
     config, _ = receive()
+    sys.argv = ["jaxgfx-grade-worker"]
+    sys.meta_path.append(_LibraryFinder)
+    sys.modules["jaxgfx"].__getattr__ = _runtime_getattr
     capture = _Capture(int(config.get("output_cap", 16384)))
     signal.signal(signal.SIGALRM, _on_alarm)
     # Grading is small arrays: the CPU backend, also on machines with a GPU (two workers would

@@ -3,6 +3,12 @@
 Each student's results.json (and feedback pictures) is written the moment that student is done,
 and their rows are appended to the CSV at once, so nothing is lost if a later submission (or
 the machine) dies; ``resume=True`` skips students that already have a results.json.
+
+Each submission is graded as in Gradescope's container: run as root, the workers drop to
+``nobody`` unless told otherwise, and (where the kernel allows namespaces) see neither the other
+students' folders, nor the output folder, nor the hidden set. A student folder that is a symbolic
+link, and links, devices or fifos among the modules, are refused with a message, never followed.
+Every results.json is written after all of that student's processes are gone.
 """
 
 from __future__ import annotations
@@ -21,11 +27,12 @@ __all__ = ["grade_batch", "students_in"]
 
 
 def students_in(batch_dir: str | Path) -> list[Path]:
-    """The student folders of a batch, sorted by name (hidden folders skipped)."""
+    """The student folders of a batch, sorted by name (hidden folders skipped; symbolic links are
+    listed, and refused when graded)."""
     root = Path(batch_dir)
     if not root.is_dir():
         raise FileNotFoundError(f"--batch {batch_dir}: no such folder")
-    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+    return sorted(p for p in root.iterdir() if (p.is_symlink() or p.is_dir()) and not p.name.startswith((".", "_")))
 
 
 def _write_summary(path: Path, summary: dict[str, dict]) -> None:
@@ -56,6 +63,9 @@ def grade_batch(
     ``out_dir/grades.csv``) and a per-student ``out_dir/summary.csv``.
     """
     students = students_in(batch_dir)
+    if os.geteuid() == 0 and grade_kwargs.get("drop_user") is None:
+        grade_kwargs["drop_user"] = "nobody"
+    hide = [str(Path(batch_dir).resolve()), str(Path(out_dir).resolve()), *grade_kwargs.pop("hide", ())]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_file = Path(csv_path) if csv_path is not None else out / "grades.csv"
@@ -86,8 +96,18 @@ def grade_batch(
                     if bar is not None:
                         bar.update(1)
                     continue
+            if sdir.is_symlink():
+                sout.mkdir(parents=True, exist_ok=True)
+                text = f"{name} is a symbolic link, not a folder: refused (links are never followed)"
+                (sout / "error.txt").write_text(text + "\n")
+                summary[name] = {"score": 0, "error": text}
+                results[name] = text
+                _write_summary(summary_path, summary)
+                if bar is not None:
+                    bar.update(1)
+                continue
             try:
-                res = grade(sdir, feedback_dir=sout / "feedback", **grade_kwargs)
+                res = grade(sdir, feedback_dir=sout / "feedback", hide=hide, **grade_kwargs)
                 write_results_json(res, done)
                 write_csv([(name, res)], csv_file, append=True)
                 summary[name] = {"score": res.score, "max_score": res.max_score,

@@ -32,7 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--modules", nargs="+", help="run / build only these modules (e.g. 01_transforms)")
     p.add_argument("--feedback", default="grade-feedback",
                    help="folder for image-diff PNGs of failing image tests (default grade-feedback/; 'none' to skip)")
-    p.add_argument("--drop-user", help="as root, run workers as this user (Gradescope: nobody)")
+    p.add_argument("--drop-user", help="as root, run workers as this user (Gradescope and --batch: nobody)")
+    p.add_argument("--hidden-digest", metavar="SHA256",
+                   help="the hidden set's manifest digest (printed when it was built): refuse a set that differs")
     p.add_argument("--quiet", action="store_true", help="only the table, no details of failures")
     p.add_argument("--no-progress", action="store_true", help="no live progress line")
     g = p.add_argument_group("instructor")
@@ -65,6 +67,8 @@ def _build(args) -> int:
     m = build_references(out, seed=seed, set_name=set_name, modules=args.modules)
     print(f"wrote {m['tests']} {set_name} tests ({m['points']:g} points, seed {seed}) to {out}")
     print(f"manifest digest {m['digest']}")
+    print(f"manifest.json sha256 {m['manifest_sha256']} (keep it apart from the folder; grade with "
+          "--hidden-digest to refuse an edited set)")
     return 0
 
 
@@ -96,7 +100,9 @@ def _grade(args) -> int:
     try:
         res = grade(path, hidden=args.hidden, public=not args.no_public, only=args.only, modules=args.modules,
                     timeout=args.timeout, memory_mb=args.memory or None, jobs=args.jobs,
-                    feedback_dir=feedback, drop_user=args.drop_user, on_result=show)
+                    feedback_dir=feedback, drop_user=args.drop_user, on_result=show,
+                    hide=[str(Path(args.json).resolve().parent)] if args.json else [],
+                    digests={str(Path(args.hidden)): args.hidden_digest} if args.hidden and args.hidden_digest else None)
     except (ReferenceError, ValueError, FileNotFoundError) as e:
         print(f"jaxgfx grade: {e}", file=sys.stderr)
         return 2
@@ -118,7 +124,9 @@ def _batch(args) -> int:
     results = grade_batch(args.batch, out_dir=args.out, csv_path=args.csv, resume=args.resume,
                           progress=not args.no_progress, hidden=args.hidden, public=not args.no_public,
                           only=args.only, modules=args.modules, timeout=args.timeout,
-                          memory_mb=args.memory or None, jobs=args.jobs, drop_user=args.drop_user)
+                          memory_mb=args.memory or None, jobs=args.jobs, drop_user=args.drop_user,
+                          digests={str(Path(args.hidden)): args.hidden_digest}
+                          if args.hidden and args.hidden_digest else None)
     for student, res in results.items():
         if isinstance(res, str):
             print(f"{student:<24} {res}")

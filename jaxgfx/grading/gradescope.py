@@ -4,12 +4,17 @@ Gradescope unpacks the zip into ``/autograder/source``, runs ``setup.sh`` once t
 image, then, once per submission in a fresh container, runs ``run_autograder``, which must write
 ``/autograder/results/results.json``. The bundle holds:
 
-    setup.sh           installs pinned Python dependencies and the bundled jaxgfx
+    setup.sh           installs the pinned Python dependencies (not jaxgfx itself: see below)
     run_autograder     copies the submission's NN_topic.py files into a work folder and grades it
     requirements.txt   versions of this machine's jax, numpy, ... (the references were built with them)
-    jaxgfx_src/        this jaxgfx (package + public references)
-    hidden/            the hidden test set (if given), made root-only before grading
-    grade_args         extra arguments (timeout, memory, --drop-user nobody)
+    jaxgfx_src/        this jaxgfx (package + public references), imported through PYTHONPATH
+    hidden/            the hidden test set (if given)
+    grade_args         extra arguments (timeout, memory, --drop-user nobody, the hidden set's digest)
+
+jaxgfx is deliberately not installed into site-packages, where the workers' user could read it:
+``run_autograder`` makes the whole source folder (package, references, hidden set) root-only,
+and the workers, running as ``nobody`` from a runtime without the library, cannot open it. The
+hidden set's manifest digest sits in ``grade_args``, outside the hidden folder.
 
 ``run_autograder`` reads ``AUTOGRADER_ROOT``, ``JAXGFX_SUBMISSION``, ``JAXGFX_RESULTS`` and
 ``JAXGFX_PYTHON`` so that it can be tried locally (``tests/test_grading.py`` does).
@@ -35,8 +40,7 @@ if ! command -v python3 >/dev/null; then
 fi
 python3 -m pip install --upgrade pip
 python3 -m pip install -r requirements.txt
-python3 -m pip install ./jaxgfx_src
-python3 -c "import jaxgfx.grading; print('jaxgfx grading ready')"
+PYTHONPATH=./jaxgfx_src python3 -c "import jaxgfx.grading; print('jaxgfx grading ready')"
 """
 
 RUN_AUTOGRADER = r"""#!/usr/bin/env bash
@@ -52,14 +56,17 @@ WORK="$(mktemp -d)"
 chmod 755 "$WORK"
 # Only the exercise modules count, wherever they sit in the upload (a zipped folder is fine).
 find "$SUB" -type f -name '[0-9][0-9]_*.py' -exec cp {} "$WORK"/ \;
+# The workers run as nobody: package, references and hidden set must be root-only.
+chmod -R go-rwx "$SRC/jaxgfx_src" 2>/dev/null || true
 HIDDEN_ARGS=()
 if [ -d "$SRC/hidden" ]; then
-  chmod -R go-rwx "$SRC/hidden" 2>/dev/null || true   # the workers run as nobody: they cannot read it
+  chmod -R go-rwx "$SRC/hidden" 2>/dev/null || true
   HIDDEN_ARGS=(--hidden "$SRC/hidden")
 fi
 export PYTHONPATH="$SRC/jaxgfx_src${PYTHONPATH:+:$PYTHONPATH}"
 read -r -a EXTRA < "$SRC/grade_args"
-"$PY" -m jaxgfx.grading.cli "$WORK" --json "$RES/results.json" "${HIDDEN_ARGS[@]}" "${EXTRA[@]}" --no-progress
+"$PY" -m jaxgfx.grading.cli "$WORK" --json "$RES/results.json" "${HIDDEN_ARGS[@]}" "${EXTRA[@]}" --no-progress \
+  --feedback none
 STATUS=$?
 if [ ! -s "$RES/results.json" ]; then
   "$PY" -c 'import json, sys; json.dump({"score": 0, "tests": [], "output": "The autograder itself failed (exit status " + sys.argv[2] + "); please tell your instructor."}, open(sys.argv[1], "w"))' "$RES/results.json" "$STATUS"
@@ -68,7 +75,8 @@ rm -rf "$WORK"
 exit 0
 """
 
-_PINNED = ("jax", "jaxlib", "numpy", "equinox", "jaxtyping", "optimistix", "lineax", "scikit-image", "tqdm")
+_PINNED = ("jax", "jaxlib", "numpy", "equinox", "jaxtyping", "optimistix", "lineax", "scikit-image", "tqdm",
+           "flatbuffers")
 
 
 def _requirements() -> str:
@@ -113,8 +121,12 @@ def build_bundle(
     bad = verify_references(public_dir())
     if bad:
         raise ValueError(f"the public references do not match their manifest ({bad[0]}, ...): rebuild them first")
+    digest_arg = ""
     if hidden_dir is not None:
+        from .references import manifest_digest
+
         load_tests(hidden_dir)  # refuses a broken or incomplete hidden set before shipping it
+        digest_arg = f" --hidden-digest {manifest_digest(hidden_dir)}"
     out = Path(zip_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,7 +136,8 @@ def build_bundle(
         for name in ("setup.sh", "run_autograder"):
             os.chmod(root / name, 0o755)
         (root / "requirements.txt").write_text(_requirements())
-        (root / "grade_args").write_text(f"--timeout {timeout:g} --memory {int(memory_mb)} --drop-user {drop_user}\n")
+        (root / "grade_args").write_text(f"--timeout {timeout:g} --memory {int(memory_mb)} --drop-user {drop_user}"
+                                         f"{digest_arg}\n")
         _copy_package(root / "jaxgfx_src")
         if hidden_dir is not None:
             shutil.copytree(hidden_dir, root / "hidden")

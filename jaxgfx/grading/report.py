@@ -104,12 +104,23 @@ def results_json(result: GradeResult, *, output: str | None = None) -> dict:
 
 
 def write_results_json(result: GradeResult, path: str | Path, **kw) -> Path:
-    """Write results.json atomically (a crash mid-write never leaves half a file)."""
+    """Write results.json atomically (a crash mid-write never leaves half a file). The temporary
+    file is created fresh (``O_EXCL``), so a link planted at a predictable name is never written
+    through, and the rename replaces whatever sits at ``path``, a link included."""
+    import tempfile
+
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(p.suffix + ".tmp")
-    tmp.write_text(json.dumps(results_json(result, **kw), indent=1) + "\n")
-    os.replace(tmp, p)
+    fd, tmp = tempfile.mkstemp(prefix=".results-", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(json.dumps(results_json(result, **kw), indent=1) + "\n")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, p)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
     return p
 
 
