@@ -482,6 +482,15 @@ def main(reply_fd: int, request_fd: int) -> None:
     sys.modules["jaxgfx"].__getattr__ = _runtime_getattr
     capture = _Capture(int(config.get("output_cap", 16384)))
     signal.signal(signal.SIGALRM, _on_alarm)
+    # A compilation cache entry is code that later processes run, so a submission's programs must
+    # not land where other submissions' workers or the grader read them: jaxgfx.render does not turn
+    # its cache on in a worker.
+    os.environ["JAXGFX_CACHE"] = "0"
+    if config.get("fast_compile", True):
+        # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations
+        # (about 20% less CPU for the whole suite). Read when the backend starts, just below.
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+                                   " --xla_llvm_disable_expensive_passes=true").strip()
     # Grading is small arrays: the CPU backend, also on machines with a GPU (two workers would
     # each try to reserve most of its memory, and RLIMIT_AS does not mix with GPU drivers).
     jax.config.update("jax_platforms", "cpu")
