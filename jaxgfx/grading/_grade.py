@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -65,7 +66,9 @@ def grade(
       memory_mb: address-space allowance per worker above the JAX runtime's own (None: no limit).
       jobs: workers at a time (default: the number of CPUs).
       feedback_dir: where image-diff PNGs of failing image tests go (None: not written).
-      drop_user: run workers as this user when the grader runs as root (batch mode, Gradescope).
+      drop_user: run workers as this user when the grader runs as root (default ``nobody``: a
+        worker that keeps root could undo its sandbox; pass ``"root"`` to keep it, never for
+        submissions you do not trust).
       hide: more folders the workers must not see (where results go, other submissions).
       digests: ``{folder: manifest digest}`` kept outside the reference folders: a folder whose
         manifest does not hash to its digest is refused (an edited array plus an edited manifest).
@@ -74,6 +77,8 @@ def grade(
         raise ValueError(f"timeout must be > 0 seconds, got {timeout}")
     if memory_mb is not None and memory_mb < 64:
         raise ValueError(f"memory_mb must be at least 64 (or None for no limit), got {memory_mb}")
+    if drop_user is None and os.geteuid() == 0:
+        drop_user = "nobody"
     if hidden is not None:
         _not_dumpable()
     digests = dict(digests or {})

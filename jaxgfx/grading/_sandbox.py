@@ -10,7 +10,8 @@ plan adds, as far as the machine allows (:func:`plan`):
 - as root with mount and PID namespaces (:func:`namespaces_available`): the real package, the
   source checkout around it, the reference folders, the hidden set, the submission's own folder
   and the results folder are covered by empty file systems in the worker's mount namespace,
-  ``/proc`` shows the worker's PID namespace only, ``/tmp`` is private;
+  ``/proc`` shows the worker's PID namespace only, ``/tmp``, ``/var/tmp``, ``/dev/shm`` and the
+  other world-writable folders are private and empty (nothing written there outlives the worker);
 - as root with ``drop_user``: the worker runs as that user (``nobody``), so it cannot undo those
   mounts, signal the grader, or read root-only files; where the Python installation sits under a
   folder that user cannot enter (``/root``), the namespace re-exposes just the installation;
@@ -25,6 +26,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 import select
 import shutil
 import subprocess
@@ -68,8 +70,16 @@ def site_dirs() -> list[str]:
     return out
 
 
+# World-writable folders: each worker gets empty private ones (in its mount namespace), so that
+# nothing it writes there outlives it or reaches another worker.
+PRIVATE_DIRS = ("/tmp", "/var/tmp", "/dev/shm", "/run/lock", "/var/lock")
+
+
 def _runtime_parent() -> str:
-    # Not under /tmp or /dev/shm: the worker gets private ones of those in its namespace.
+    # Not under a folder the worker gets a private copy of. As root, /run (root-only, writable):
+    # the dropped user can read the runtime there but not add to it.
+    if os.geteuid() == 0 and os.path.isdir("/run") and os.access("/run", os.W_OK):
+        return "/run"
     for cand in ("/var/tmp", tempfile.gettempdir()):
         if os.path.isdir(cand) and os.access(cand, os.W_OK):
             return cand
@@ -95,6 +105,41 @@ def build_runtime() -> Path:
     sub.mkdir()
     os.chmod(sub, 0o755)
     return root
+
+
+def other_installations() -> list[str]:
+    """Source folders of jaxgfx that an installation points at (an editable install's finder
+    mapping, a ``direct_url.json``): they hold the library and the references too."""
+    import glob
+    import json as _json
+    from importlib import metadata
+    from urllib.parse import unquote, urlparse
+
+    out: list[str] = []
+    for site in site_dirs():
+        for finder in glob.glob(os.path.join(site, "__editable__*jaxgfx*finder.py")):
+            try:
+                text = Path(finder).read_text()
+            except OSError:
+                continue
+            m = re.search(r"MAPPING\s*(?::[^=]*)?=\s*(\{.*?\})", text, re.S)
+            if m:
+                for single, double in re.findall(r"'([^']+)'|\"([^\"]+)\"", m.group(1)):
+                    if (single or double).startswith("/"):
+                        out.append(single or double)
+        if os.path.isdir(os.path.join(site, "jaxgfx")):
+            out.append(os.path.join(site, "jaxgfx"))
+    try:
+        url = _json.loads(metadata.distribution("jaxgfx").read_text("direct_url.json") or "{}").get("url", "")
+        if url.startswith("file:"):
+            out.append(unquote(urlparse(url).path))
+    except (metadata.PackageNotFoundError, ValueError, OSError):
+        pass
+    # A source checkout's whole folder (solutions/ sits beside the package).
+    for p in list(out):
+        if os.path.basename(p.rstrip("/")) == "jaxgfx" and os.path.exists(os.path.join(os.path.dirname(p), "pyproject.toml")):
+            out.append(os.path.dirname(p.rstrip("/")))
+    return list(dict.fromkeys(os.path.realpath(p) for p in out if os.path.exists(p)))
 
 
 def _probe(fn) -> bool:
@@ -157,6 +202,7 @@ def plan(runtime: Path, *, drop_user: str | None, hide: list[str]) -> Isolation:
     covered = [str(pkg)]
     if (pkg.parent / "pyproject.toml").exists():  # a source checkout: solutions/ sits beside it
         covered.append(str(pkg.parent))
+    covered += other_installations()
     covered += [str(Path(h).resolve()) for h in hide if h]
     expose = list(dict.fromkeys([sys.base_prefix, sys.prefix, *site_dirs()]))
     # Never cover what the worker needs: the runtime, the Python installation, and their ancestors.
@@ -209,6 +255,7 @@ class Supervised:
         cfg = {"fds": [r_req, w_rep], "uid": iso.uid, "gid": iso.gid, "namespaces": iso.namespaces,
                "hide": iso.hide, "expose": iso.expose, "runtime": str(runtime), "site": site_dirs(),
                "python": sys.executable, "limits": LIMITS,
+               "private": [d for d in PRIVATE_DIRS if not str(runtime.resolve()).startswith(d + "/")],
                "env": {"XLA_FLAGS": xla.strip(), "JAX_PLATFORMS": "cpu", "TF_CPP_MIN_LOG_LEVEL": "2"}}
         self.sup.stdin.write((json.dumps(cfg) + "\n").encode())
         self.sup.stdin.flush()

@@ -246,7 +246,7 @@ class Supervisor:
             _mount("none", "/", None, MS_REC | MS_PRIVATE)
             _mount("proc", "/proc", "proc", MS_NOSUID | MS_NODEV | MS_NOEXEC)
             for d in cfg.get("private", ["/tmp", "/dev/shm"]):
-                if os.path.isdir(d):
+                if os.path.isdir(d) and not os.path.islink(d):
                     _mount("none", d, "tmpfs", MS_NOSUID | MS_NODEV, "size=256m,mode=1777")
             tmp = tempfile.mkdtemp(prefix="work-", dir="/tmp")
             if uid is not None:

@@ -32,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--modules", nargs="+", help="run / build only these modules (e.g. 01_transforms)")
     p.add_argument("--feedback", default="grade-feedback",
                    help="folder for image-diff PNGs of failing image tests (default grade-feedback/; 'none' to skip)")
-    p.add_argument("--drop-user", help="as root, run workers as this user (Gradescope and --batch: nobody)")
+    p.add_argument("--drop-user", help="as root, run workers as this user (default nobody)")
     p.add_argument("--hidden-digest", metavar="SHA256",
                    help="the hidden set's manifest digest (printed when it was built): refuse a set that differs")
     p.add_argument("--quiet", action="store_true", help="only the table, no details of failures")
