@@ -493,10 +493,18 @@ class _Session:
         p = w.pending
         nonce = header.get("nonce")
         if p is None or nonce != p["nonce"]:
-            if isinstance(nonce, str) and nonce in w.answered and w.answered[nonce] is not None:
-                self.record(w.answered[nonce], "error", "the worker sent a second reply for this test: 0 points")
-            self.violation(w, "a reply to no outstanding request" if p is None or not isinstance(nonce, str)
-                           or nonce not in w.answered else "a second reply")
+            if isinstance(nonce, str) and nonce in w.answered:
+                # A second reply to a request already answered: the test it answered is an error
+                # (whichever of the two came from the submission). The outstanding request is not
+                # the submission's doing: a fresh worker runs it again.
+                if w.answered[nonce] is not None:
+                    self.record(w.answered[nonce], "error", "the worker sent a second reply for this test "
+                                "(only the outputs of the test being run are accepted): 0 points")
+                else:
+                    self.violation(w, "a second reply")
+                w.progressed = True
+                return False
+            self.violation(w, "a reply to no outstanding request")
             return False
         why = _check_reply(p["op"], header)
         if why:

@@ -111,11 +111,10 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
                 "jaxgfx.transforms.transform_points"),
         description="p_world = R p_local + t for a batch of points",
     ))
-    if not hidden:
-        cases.append(Case(
-            "describe_exam_matrices.quiz", "describe_exam_matrices", 2.0, [call()],
-            [{k: _letter(m) for k, m in EXAM_MATRICES.items()}],
-            {"kind": "choice", "partial": True}, forbid=("jaxgfx.transforms.describe_matrix",),
-            tags=("concept",), description="exam 3: what T1..T4 do (key from jaxgfx.transforms.describe_matrix)",
-        ))
+    cases.append(Case(
+        "describe_exam_matrices.quiz", "describe_exam_matrices", 2.0, [call()],
+        [{k: _letter(m) for k, m in EXAM_MATRICES.items()}],
+        {"kind": "choice", "partial": True}, forbid=("jaxgfx.transforms.describe_matrix",),
+        tags=("concept",), description="exam 3: what T1..T4 do (key from jaxgfx.transforms.describe_matrix)",
+    ))
     return cases

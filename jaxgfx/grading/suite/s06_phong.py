@@ -104,30 +104,29 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     cases.append(Case("phong.jit", "phong", 0.5, calls[:1], None,
                       {"kind": "consistent", "atol": 1e-5, "rtol": 1e-5}, mode="jit", forbid=forbid,
                       tags=("contract",), description="traceable under jax.jit"))
-    if not hidden:
-        # The seed sphere (SCENES.md): the library's camera ray through the centre pixel of the
-        # 65 x 65 image, its hit on the sphere, and the library's Phong there.
-        scene = load_scene("seed-sphere", dtype=jnp.float64)
-        h, w = scene.render.height, scene.render.width
-        o, d = Cam.camera_rays(scene.camera, h, w)
-        o, d = f64(o)[h // 2, w // 2], f64(d)[h // 2, w // 2]
-        sph = scene.objects[0]
-        t = _refs.ray_sphere(o, d, f64(sph.center), float(sph.radius))
-        hit = o + t * d
-        n = (hit - f64(sph.center)) / float(sph.radius)
-        mat = scene.materials[sph.material]
-        k = arr(S.phong(mat, jnp.asarray(hit), jnp.asarray(n), jnp.asarray(-d), scene.lights))[0]
-        # k = 1/sqrt(2) in float32: a handful of roundings of values <= 1.
-        cases.append(Case(
-            "seed_sphere_k.value", "seed_sphere_k", 1.5, [call()], [np.float64(k)],
-            {"kind": "allclose", "atol": 2e-6}, forbid=forbid + ("jaxgfx.render",),
-            description="exam answers 1's centre pixel (from the library's seed-sphere scene)",
-        ))
-        # Answer key: exam answers 1 and lecture notes 2.2 (ambient = base colour, diffuse = rough,
-        # brighter head-on, specular = highlight into the eye; f the specular exponent).
-        cases.append(Case(
-            "phong_components.quiz", "phong_components", 1.5, [call()],
-            [{"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}], {"kind": "choice", "partial": True},
-            tags=("concept",), description="what each symbol of the Phong model stands for",
-        ))
+    # The seed sphere (SCENES.md): the library's camera ray through the centre pixel of the
+    # 65 x 65 image, its hit on the sphere, and the library's Phong there.
+    scene = load_scene("seed-sphere", dtype=jnp.float64)
+    h, w = scene.render.height, scene.render.width
+    o, d = Cam.camera_rays(scene.camera, h, w)
+    o, d = f64(o)[h // 2, w // 2], f64(d)[h // 2, w // 2]
+    sph = scene.objects[0]
+    t = _refs.ray_sphere(o, d, f64(sph.center), float(sph.radius))
+    hit = o + t * d
+    n = (hit - f64(sph.center)) / float(sph.radius)
+    mat = scene.materials[sph.material]
+    k = arr(S.phong(mat, jnp.asarray(hit), jnp.asarray(n), jnp.asarray(-d), scene.lights))[0]
+    # k = 1/sqrt(2) in float32: a handful of roundings of values <= 1.
+    cases.append(Case(
+        "seed_sphere_k.value", "seed_sphere_k", 1.5, [call()], [np.float64(k)],
+        {"kind": "allclose", "atol": 2e-6}, forbid=forbid + ("jaxgfx.render",),
+        description="exam answers 1's centre pixel (from the library's seed-sphere scene)",
+    ))
+    # Answer key: exam answers 1 and lecture notes 2.2 (ambient = base colour, diffuse = rough,
+    # brighter head-on, specular = highlight into the eye; f the specular exponent).
+    cases.append(Case(
+        "phong_components.quiz", "phong_components", 1.5, [call()],
+        [{"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}], {"kind": "choice", "partial": True},
+        tags=("concept",), description="what each symbol of the Phong model stands for",
+    ))
     return cases

@@ -47,12 +47,11 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     if not _satisfies(S.BLACK_RUBBER, _rubber_rules()) or not _satisfies(S.GLOSSY_PLASTIC, _plastic_rules(
             S.GLOSSY_PLASTIC["diffuse"])):
         raise RuntimeError("jaxgfx.shading's material presets no longer meet exam answers 1's constraints")
-    if not hidden:
-        cases.append(Case(
-            "black_rubber.constraints", "black_rubber", 2.0, [call()], [_rubber_rules()],
-            {"kind": "constraints"}, forbid=("jaxgfx.shading.material_preset",),
-            description="exam answers 1's black rubber",
-        ))
+    cases.append(Case(
+        "black_rubber.constraints", "black_rubber", 2.0, [call()], [_rubber_rules()],
+        {"kind": "constraints"}, forbid=("jaxgfx.shading.material_preset",),
+        description="exam answers 1's black rubber",
+    ))
     colors = f32(rng.uniform(0.05, 1.0, (3, 3)))
     cases.append(Case(
         "glossy_plastic.constraints", "glossy_plastic", 2.0, [call(c) for c in colors],
@@ -66,12 +65,11 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
         "highlight_half_angle.values", "highlight_half_angle", 2.0, [call(fs)], [_refs.half_angle(fs)],
         {"kind": "allclose", "atol": 1e-5}, description="where cos^f falls to half: acos(2^(-1/f))",
     ))
-    if not hidden:
-        # Answer key from exam answers 1 (A: rubber Cs = 0; C: exponent sets the highlight size;
-        # E: neither emits). B, D, F contradict it (plastic Cs is white, rubber f < 10, plastic Cd
-        # is its colour).
-        cases.append(Case(
-            "material_statements.quiz", "material_statements", 2.0, [call()], [frozenset({"A", "C", "E"})],
-            {"kind": "choice"}, tags=("concept",), description="true statements about the two materials",
-        ))
+    # Answer key from exam answers 1 (A: rubber Cs = 0; C: exponent sets the highlight size;
+    # E: neither emits). B, D, F contradict it (plastic Cs is white, rubber f < 10, plastic Cd
+    # is its colour).
+    cases.append(Case(
+        "material_statements.quiz", "material_statements", 2.0, [call()], [frozenset({"A", "C", "E"})],
+        {"kind": "choice"}, tags=("concept",), description="true statements about the two materials",
+    ))
     return cases

@@ -85,21 +85,20 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
         "pcf.edges", "pcf", 0.5, calls, exp, {"kind": "allclose", "atol": 1e-6},
         description="at the map's border the neighbours are clamped to the edge texels",
     ))
-    if not hidden:
-        # Answer keys: exam answers 4 (steps 1-5; advantages listed under shadow maps and shadow
-        # volumes; depth bias against z-fighting, filtering against aliasing).
-        cases.append(Case(
-            "shadow_mapping_steps.quiz", "shadow_mapping_steps", 1.0, [call()], ["CEADB"], {"kind": "choice"},
-            tags=("concept",), description="the order of the basic algorithm's steps",
-        ))
-        cases.append(Case(
-            "shadow_advantages.quiz", "shadow_advantages", 1.5, [call()],
-            [{"A": "map", "B": "map", "C": "map", "D": "map", "E": "volume", "F": "volume", "G": "volume",
-              "H": "map"}], {"kind": "choice", "partial": True}, tags=("concept",),
-            description="shadow maps versus shadow volumes",
-        ))
-        cases.append(Case(
-            "shadow_fixes.quiz", "shadow_fixes", 0.5, [call()], [{"acne": "A", "aliasing": "B"}],
-            {"kind": "choice", "partial": True}, tags=("concept",), description="fixes for acne and aliasing",
-        ))
+    # Answer keys: exam answers 4 (steps 1-5; advantages listed under shadow maps and shadow
+    # volumes; depth bias against z-fighting, filtering against aliasing).
+    cases.append(Case(
+        "shadow_mapping_steps.quiz", "shadow_mapping_steps", 1.0, [call()], ["CEADB"], {"kind": "choice"},
+        tags=("concept",), description="the order of the basic algorithm's steps",
+    ))
+    cases.append(Case(
+        "shadow_advantages.quiz", "shadow_advantages", 1.5, [call()],
+        [{"A": "map", "B": "map", "C": "map", "D": "map", "E": "volume", "F": "volume", "G": "volume",
+          "H": "map"}], {"kind": "choice", "partial": True}, tags=("concept",),
+        description="shadow maps versus shadow volumes",
+    ))
+    cases.append(Case(
+        "shadow_fixes.quiz", "shadow_fixes", 0.5, [call()], [{"acne": "A", "aliasing": "B"}],
+        {"kind": "choice", "partial": True}, tags=("concept",), description="fixes for acne and aliasing",
+    ))
     return cases

@@ -80,16 +80,15 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
         mode="keys", keys={"seed": key_seed + 3, "count": 64}, tags=("monte-carlo",),
         description="max_depth = 1 sees only the emitter: exactly Le",
     ))
-    if not hidden:
-        # Answer keys: exam answers 2 (A emitted, B incoming, C scattered fraction, D cosine; the
-        # reasons it is hard: L on both sides, no closed form, shadowing, choosing samples).
-        cases.append(Case(
-            "rendering_equation_terms.quiz", "rendering_equation_terms", 1.5, [call()],
-            [{"A": "a", "B": "b", "C": "c", "D": "d"}], {"kind": "choice", "partial": True},
-            tags=("concept",), description="terms A-D of the rendering equation",
-        ))
-        cases.append(Case(
-            "why_hard.quiz", "why_hard", 1.0, [call()], [frozenset({"A", "B", "C", "E"})], {"kind": "choice"},
-            tags=("concept",), description="why the rendering equation is hard to solve",
-        ))
+    # Answer keys: exam answers 2 (A emitted, B incoming, C scattered fraction, D cosine; the
+    # reasons it is hard: L on both sides, no closed form, shadowing, choosing samples).
+    cases.append(Case(
+        "rendering_equation_terms.quiz", "rendering_equation_terms", 1.5, [call()],
+        [{"A": "a", "B": "b", "C": "c", "D": "d"}], {"kind": "choice", "partial": True},
+        tags=("concept",), description="terms A-D of the rendering equation",
+    ))
+    cases.append(Case(
+        "why_hard.quiz", "why_hard", 1.0, [call()], [frozenset({"A", "B", "C", "E"})], {"kind": "choice"},
+        tags=("concept",), description="why the rendering equation is hard to solve",
+    ))
     return cases
