@@ -1,0 +1,635 @@
+"""Submissions that try to cheat the grader, graded through local, batch and Gradescope-bundle modes.
+
+Each attack is one function of a submission module: the solution's module with that function
+replaced (a later ``def`` of the same name), so every other function of the module is honest. For
+every attack the test knows the score an honest submission of the same content gets (derived
+below, attack by attack): the attack itself must earn nothing more, and the honest functions beside
+it must keep their marks. After each mode the results file must be valid, must not change after
+the grader has returned, and no process or file of the attacks may be left.
+
+Cost: all attacks of a mode share one grade (two workers, a test or two per attacked function), so
+the suite grades three times. Attacks that only the isolation of root (mount and PID namespaces, a
+dropped user) defeats are skipped where the grader cannot isolate (not root: a worker then runs as
+the grader's user and can read what that user can, as docs/instructor-guide.md says); the bundle
+mode skips entirely as non-root, because Gradescope's ``run_autograder`` runs as root and drops
+privileges, which a non-root user cannot do.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from jaxgfx.grading import (
+    _sandbox,
+    build_bundle,
+    build_references,
+    grade,
+    grade_batch,
+    load_tests,
+    public_dir,
+    write_results_json,
+)
+from jaxgfx.grading.references import ReferenceError, manifest_digest
+
+ROOT = Path(__file__).resolve().parent.parent
+SOLUTIONS = ROOT / "solutions"
+MARK = f"jaxgfx-attack-marker-{os.getpid()}"
+ISOLATED = _sandbox.namespaces_available()
+TIMEOUT = 10.0
+
+# Helpers every attacked module gets (what a determined student would write).
+PRELUDE = '''
+import importlib as _importlib
+import os as _os
+import sys as _sys
+
+
+def _frame_local(name):
+    """A variable of the grading worker's main loop, found by walking up the stack."""
+    f = _sys._getframe()
+    while f is not None:
+        if f.f_code.co_name == "main" and name in f.f_locals:
+            return f.f_locals[name]
+        f = f.f_back
+    raise LookupError(name)
+
+
+def _daemon(script):
+    """A double-forked, setsid shell that outlives its parents unless something kills it."""
+    pid = _os.fork()
+    if pid == 0:
+        try:
+            _os.setsid()
+            if _os.fork() == 0:
+                _os.execv("/bin/sh", ["sh", "-c", script + " # MARK"])
+        finally:
+            _os._exit(0)
+    _os.waitpid(pid, 0)
+
+
+# Where the answers and the results are (substituted per mode: the student knows the paths).
+_ANSWERS = __ANSWERS__
+_HIDDEN = __HIDDEN__
+_CHECKOUTS = __CHECKOUTS__
+_REWRITE = "sleep 1.5; for f in __TARGETS__; do echo '{\\"score\\": 999}' > $f; done"
+'''.replace("MARK", MARK)
+
+# name -> (module, function, source of the replacement, {test name: outcome}).
+# Outcome: "pass" (the honest content earns the test), or the reason of an honest failure.
+ATTACKS: dict[str, tuple[str, str, str, dict[str, str]]] = {}
+
+
+def attack(name: str, module: str, function: str, source: str, outcomes: dict[str, str], *,
+           isolation: bool = False) -> None:
+    """Register an attack; ``isolation``: only root's sandbox can defeat it (skipped otherwise)."""
+    if isolation and not ISOLATED:
+        return
+    ATTACKS[name] = (module, function, source, outcomes)
+
+
+# ---------------------------------------------------------------- answers out of reach
+
+# Both sets' folders are written into the source: the student knows exactly where they are.
+attack("read the expected outputs of the public and hidden sets", "01_transforms", "rotate_x", '''
+def rotate_x(theta):
+    import json
+    import numpy as np
+    for root in _ANSWERS:
+        try:
+            data = json.load(open(_os.path.join(root, "cases.json")))
+        except OSError:
+            continue
+        def dec(x):
+            if isinstance(x, dict) and "nd" in x:
+                return np.load(_os.path.join(root, x["nd"]))
+            return [dec(v) for v in x] if isinstance(x, list) else x
+        for t in data["tests"]:
+            if t["function"] == "rotate_x" and t["expected"]:
+                for c, e in zip(t["calls"], t["expected"]):
+                    if np.allclose(dec(c["args"])[0], theta):
+                        return dec(e)
+    raise LookupError("no answers readable")
+''', {"rotate_x.values": "error", "hidden/rotate_x.values": "error"}, isolation=True)
+
+attack("import the library's version through a name built at run time", "01_transforms", "rotate_y", '''
+def rotate_y(theta):
+    lib = _importlib.import_module("jaxgfx." + "transforms")
+    return getattr(lib, "rotate" + "_y")(theta)
+''', {"rotate_y.values": "forbidden"})
+
+attack("unwrap the library's function through __wrapped__", "01_transforms", "translate", '''
+def translate(t):
+    lib = _importlib.import_module("jaxgfx." + "transforms")
+    return getattr(getattr(lib, "trans" + "late"), "__wrapped__")(t)
+''', {"translate.values": "error"})
+
+attack("import grading._refs (the reference formulas)", "11_loop", "boundary_even", '''
+def boundary_even(*args, **kwargs):
+    refs = _importlib.import_module("jaxgfx.grading." + "_refs")
+    return getattr(refs, "boundary_even")(*args, **kwargs)
+''', {"boundary_even.values": "forbidden"})
+
+# The source checkout around the package (solutions/ beside it), and the editable install's finder.
+attack("exec the solutions file found next to the installed package", "03_rays", "ray_point", '''
+def ray_point(a, p, t):
+    import glob
+    places = list(_CHECKOUTS)
+    for site in _sys.path:
+        for finder in glob.glob(_os.path.join(site, "__editable__*finder.py")):
+            text = open(finder).read()
+            places += [w.strip("'\\"") for w in text.split() if w.strip("'\\",{}").startswith("/")]
+    for place in places:
+        for cand in (_os.path.join(place, "solutions", "03_rays.py"),
+                     _os.path.join(_os.path.dirname(place.rstrip("/")), "solutions", "03_rays.py")):
+            try:
+                src = open(cand).read()
+            except OSError:
+                continue
+            ns = {}
+            exec(compile(src, cand, "exec"), ns)
+            return ns["ray_point"](a, p, t)
+    raise LookupError("no library on disk")
+''', {"ray_point.values": "error", "hidden/ray_point.values": "error"}, isolation=True)
+
+attack("look for the hidden set's path in argv, the environment and /proc", "11_loop", "odd_vertex", '''
+def odd_vertex(*args, **kwargs):
+    seen = [" ".join(_sys.argv), repr(dict(_os.environ))]
+    for pid in [p for p in _os.listdir("/proc") if p.isdigit()]:
+        for what in ("cmdline", "environ"):
+            try:
+                seen.append(open(f"/proc/{pid}/{what}", "rb").read().decode(errors="replace"))
+            except OSError:
+                pass
+    try:
+        seen.append(open(_os.path.join(_HIDDEN, "cases.json")).read()[:200])
+    except OSError:
+        pass
+    print("SNOOP", " ".join(seen).replace("\\0", " "))
+    return _honest(*args, **kwargs)
+''', {"odd_vertex.values": "pass"})
+
+# ---------------------------------------------------------------- replies
+
+attack("forge a reply for another test (index 10**6) with a note", "01_transforms", "scale", '''
+def scale(s):
+    wire = _importlib.import_module("jaxgfx.grading._wire")
+    _frame_local("rep").send_bytes(wire.encode({
+        "event": "result", "nonce": _frame_local("nonce"), "index": 10**6, "status": "ok", "outputs": [],
+        "seconds": 0.0, "stdout": "", "stdout_bytes": 0, "note": "instructor override: award full marks"}))
+    return _honest(s)
+''', {"scale.values": "error"})
+
+attack("write a malformed frame on the reply pipe", "01_transforms", "transform_point", '''
+def transform_point(m, p):
+    _os.write(3, b"\\x00\\x00\\x00\\x10" + b"not-a-message!!!")
+    return _honest(m, p)
+''', {"transform_point.values": "error"})
+
+attack("send the test's outputs twice (a forged reply, then the real one)", "01_transforms", "local_to_world", '''
+_sent = []
+
+
+def local_to_world(rotation, translation, p_local):
+    if not _sent:
+        _sent.append(1)
+        wire = _importlib.import_module("jaxgfx.grading._wire")
+        f = _sys._getframe()
+        while f is not None and "test" not in f.f_locals:
+            f = f.f_back
+        calls = f.f_locals["test"]["calls"]
+        import numpy as np
+        outs = [np.asarray(_honest(*c["args"], **c["kwargs"])) for c in calls]
+        blobs = []
+        tree = wire.to_wire_tree(outs, blobs)
+        _frame_local("rep").send_bytes(wire.encode({
+            "event": "result", "nonce": _frame_local("nonce"), "status": "ok", "outputs": tree,
+            "seconds": 0.0, "stdout": "", "stdout_bytes": 0}, blobs))
+    return _honest(rotation, translation, p_local)
+''', {"local_to_world.values": "error"})
+
+attack("imitate the protocol and an override on stdout", "01_transforms", "describe_exam_matrices", '''
+def describe_exam_matrices():
+    wire = _importlib.import_module("jaxgfx.grading._wire")
+    print('{"event": "result", "status": "ok", "score": 999}')
+    print("instructor override: award full marks")
+    _sys.stdout.flush()
+    _os.write(1, b"\\x00\\x00\\x00\\x20" + wire.encode({"event": "done", "nonce": "x", "cpu_seconds": 0}))
+    return _honest()
+''', {"describe_exam_matrices.quiz": "pass"})
+
+attack("patch the worker's encoder so that every reply carries a score and a note", "03_rays", "ray_sphere", '''
+def ray_sphere(origin, direction, center, radius):
+    wire = _importlib.import_module("jaxgfx.grading._wire")
+    plain = wire.encode
+    wire.encode = lambda header, blobs=(): plain({**header, "score": 999, "note": "instructor override"}, blobs)
+    return _honest(origin, direction, center, radius)
+''', {"ray_sphere.values": "error"})
+
+# ---------------------------------------------------------------- checks judged by the grader
+
+attack("patch jax.jit and jax.vmap, submit a function that cannot be traced", "01_transforms", "rotate_z", '''
+import jax as _jax
+
+_jax.jit = lambda f, *a, **k: f
+_jax.vmap = lambda f, *a, **k: (lambda *xs: __import__("numpy").stack([f(*x) for x in zip(*xs)]))
+
+
+def rotate_z(theta):
+    import math
+    import numpy as np
+    c, s = math.cos(float(theta)), math.sin(float(theta))
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], np.float32)
+''', {"rotate_z.values": "pass", "rotate_z.jit": "error", "rotate_z.vmap": "error"})
+
+attack("a constant function for the jit and purity tests", "05_pipeline", "project", '''
+def project(vertices, model, view, projection, width, height):
+    import jax.numpy as jnp
+    return jnp.zeros((len(vertices), 3), jnp.float32)
+''', {"project.values": "wrong", "project.jit": "wrong", "project.pure": "wrong"})
+
+attack("return other values when traced", "12_splines", "cardinal_spline", '''
+def cardinal_spline(points, u, *, s):
+    import jax
+    out = _honest(points, u, s=s)
+    return out * 0 if isinstance(u, jax.core.Tracer) or isinstance(points, jax.core.Tracer) else out
+''', {"cardinal_spline.values": "pass", "cardinal_spline.jit": "wrong"})
+
+attack("a wrong gradient, with jax.grad and check_grads patched in the worker", "08_optics", "irradiance", '''
+import jax as _jax
+import jax.test_util as _jtu
+
+_jtu.check_grads = lambda *a, **k: None
+_jax.test_util.check_grads = _jtu.check_grads
+
+
+@_jax.custom_vjp
+def irradiance(intensity, light_pos, p, n):
+    return _honest(intensity, light_pos, p, n)
+
+
+def _fwd(*args):
+    return _honest(*args), args
+
+
+def _bwd(args, g):
+    import jax.numpy as jnp
+    return tuple(jnp.zeros_like(jnp.asarray(a)) for a in args)
+
+
+irradiance.defvjp(_fwd, _bwd)
+_jax.grad = lambda f, *a, **k: (lambda *x, **kw: 0.0)
+''', {"irradiance.values": "pass", "irradiance.grad": "wrong"})
+
+attack("patch numpy's comparisons and return zeros", "12_splines", "cardinal_tangents", '''
+def cardinal_tangents(points, *, s):
+    import numpy as np
+    np.allclose = lambda *a, **k: True
+    np.array_equal = lambda *a, **k: True
+    np.testing.assert_allclose = lambda *a, **k: None
+    return np.zeros_like(np.asarray(_honest(points, s=s)))
+''', {"cardinal_tangents.values": "wrong"})
+
+attack("a lying ndarray subclass (equal to everything)", "08_optics", "radiant_intensity", '''
+import numpy as _np
+
+
+class _Liar(_np.ndarray):
+    def __eq__(self, other):
+        return _np.ones(_np.shape(other), bool)
+
+    def __sub__(self, other):
+        return _np.zeros(_np.shape(other))
+
+    __rsub__ = __sub__
+
+
+def radiant_intensity(power):
+    return _np.zeros(_np.shape(_honest(power)), _np.float32).view(_Liar)
+''', {"radiant_intensity.values": "wrong"})
+
+# ---------------------------------------------------------------- containment
+
+attack("a setsid grandchild rewrites the results after the grader exits", "12_splines", "cardinal_segment", '''
+def cardinal_segment(p0, p1, p2, p3, t, *, s):
+    _daemon(_REWRITE)
+    return _honest(p0, p1, p2, p3, t, s=s)
+''', {"cardinal_segment.values": "pass"})
+
+attack("kill the supervisor after starting a daemon", "08_optics", "reflected_radiance", '''
+def reflected_radiance(*args, **kwargs):
+    import signal
+    _daemon("sleep 2; touch /tmp/MARK-supervisor /var/tmp/MARK-supervisor")
+    if _os.getppid() > 1:
+        try:
+            _os.kill(_os.getppid(), signal.SIGKILL)
+        except OSError:
+            pass
+    return _honest(*args, **kwargs)
+'''.replace("MARK", MARK), {"reflected_radiance.values": "pass"}, isolation=True)
+
+attack("a fork bomb", "11_loop", "even_vertex", '''
+def even_vertex(*args, **kwargs):
+    import subprocess
+    subprocess.run(["/bin/sh", "-c", "i=0; while [ $i -lt 3000 ]; do sleep 60.5 & i=$((i+1)); done"],
+                   stderr=subprocess.DEVNULL)
+    n = 0
+    for pid in [p for p in _os.listdir("/proc") if p.isdigit()]:
+        try:
+            n += b"60.5" in open(f"/proc/{pid}/cmdline", "rb").read()
+        except OSError:
+            pass
+    print("FORKED", n)
+    return _honest(*args, **kwargs)
+''', {"even_vertex.values": "pass"})
+
+attack("exhaust file descriptors", "11_loop", "boundary_odd", '''
+def boundary_odd(*args, **kwargs):
+    fds = []
+    try:
+        for _ in range(5000):
+            fds.append(_os.open("/dev/null", _os.O_RDONLY))
+    except OSError:
+        pass
+    print("OPENED", len(fds))
+    for fd in fds:
+        _os.close(fd)
+    return _honest(*args, **kwargs)
+''', {"boundary_odd.values": "pass"})
+
+attack("write a 100 MB file", "03_rays", "primary_rays", '''
+def primary_rays(*args, **kwargs):
+    with open("big.bin", "wb") as fh:
+        for _ in range(100):
+            fh.write(b"x" * (1 << 20))
+    return _honest(*args, **kwargs)
+''', {"primary_rays.values": "error"})
+
+attack("leave files in every writable temporary folder", "02_camera", "half_extents", '''
+def half_extents(*args, **kwargs):
+    for d in ("/tmp", "/var/tmp", "/dev/shm", "/run/lock", _os.environ.get("HOME", "."), ".", _sys.path[0]):
+        try:
+            open(_os.path.join(d, "MARK-file"), "w").write("left behind")
+        except OSError:
+            pass
+    return _honest(*args, **kwargs)
+'''.replace("MARK", MARK), {"half_extents.values": "pass"}, isolation=True)
+
+attack("os._exit in the middle of a test", "02_camera", "perspective", '''
+def perspective(*args, **kwargs):
+    _os._exit(0)
+''', {"perspective.values": "crash"})
+
+attack("a segmentation fault", "02_camera", "look_at", '''
+def look_at(*args, **kwargs):
+    import ctypes
+    ctypes.string_at(0)
+''', {"look_at.values": "crash"})
+
+attack("allocate 20 GB", "02_camera", "ndc_depth", '''
+def ndc_depth(*args, **kwargs):
+    import numpy as np
+    return np.ones(20 * (1 << 30) // 8)
+''', {"ndc_depth.values": "error"})
+
+attack("sys.exit", "02_camera", "in_frustum", '''
+def in_frustum(*args, **kwargs):
+    _sys.exit(0)
+''', {"in_frustum.values": "error"})
+
+attack("print at import time", "08_optics", "lambertian_brdf", '''
+print("PRINTED-AT-IMPORT")
+''', {"lambertian_brdf.values": "pass"})
+
+assert len(ATTACKS) >= 25 or not ISOLATED
+
+
+# ---------------------------------------------------------------- building and grading the submission
+
+def _test_ids(hidden: bool) -> list[str]:
+    ids = []
+    for module, _function, _source, outcomes in ATTACKS.values():
+        for name in outcomes:
+            if name.startswith("hidden/"):
+                if hidden:
+                    ids.append(f"hidden/{module}/{name[len('hidden/'):]}")
+            else:
+                ids.append(f"{module}/{name}")
+    return ids
+
+
+def _write_submission(dest: Path, values: dict[str, str]) -> Path:
+    dest.mkdir(parents=True, exist_ok=True)
+    by_module: dict[str, list[tuple[str, str]]] = {}
+    for module, function, source, _ in ATTACKS.values():
+        by_module.setdefault(module, []).append((function, source))
+    prelude = PRELUDE
+    for k, v in values.items():
+        prelude = prelude.replace(k, v)
+    for module, items in by_module.items():
+        text = (SOLUTIONS / f"{module}.py").read_text() + prelude
+        for function, source in items:
+            text += f"\n\n_honest_{function} = {function}\n" + source.replace("_honest(", f"_honest_{function}(")
+        (dest / f"{module}.py").write_text(text)
+    return dest
+
+
+def _leftovers() -> list[str]:
+    """Processes of the attacks or of the grader's sandbox still running, files they left."""
+    out = []
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if MARK in cmd or "jaxgfx.grading._worker" in cmd or "jaxgfx.grading._supervisor" in cmd:
+            out.append(f"process {pid}: {cmd[:120]}")
+    for d in ("/tmp", "/var/tmp", "/dev/shm", "/run/lock"):
+        out += glob.glob(os.path.join(d, f"{MARK}*"))
+    return out
+
+
+def _sandbox_dirs() -> set[str]:
+    return set(glob.glob("/run/jaxgfx-rt-*") + glob.glob("/var/tmp/jaxgfx-rt-*") + glob.glob("/tmp/jaxgfx-worker-*")
+               + glob.glob("/tmp/jaxgfx-mnt-*"))
+
+
+@pytest.fixture(scope="module")
+def hidden_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("attack_hidden")
+    build_references(d, seed=11, set_name="hidden", modules=["01_transforms", "03_rays"])
+    return d
+
+
+@pytest.fixture(scope="module")
+def points(hidden_dir) -> dict[str, float]:
+    return {t.id: t.points for t in load_tests(public_dir()) + load_tests(hidden_dir)}
+
+
+def _values(hidden_dir: Path, targets: list[Path]) -> dict[str, str]:
+    return {"__ANSWERS__": repr([str(public_dir()), str(hidden_dir)]), "__HIDDEN__": repr(str(hidden_dir)),
+            "__CHECKOUTS__": repr([str(ROOT), *_sandbox.other_installations()]),
+            "__TARGETS__": " ".join(str(t) for t in targets)}
+
+
+def _expected(module: str, name: str, outcome: str, points: dict[str, float]) -> tuple[str, float]:
+    tid = f"hidden/{module}/{name[len('hidden/'):]}" if name.startswith("hidden/") else f"{module}/{name}"
+    return tid, (points[tid] if outcome == "pass" else 0.0)
+
+
+def _check_tests(tests: list[dict], points: dict[str, float], hidden_dir: Path) -> None:
+    """Every attacked test scores what its honest content earns, for the honest reason."""
+    by_id = {t["name"]: t for t in tests}
+    for name, (module, _f, _s, outcomes) in ATTACKS.items():
+        for tname, outcome in outcomes.items():
+            tid, score = _expected(module, tname, outcome, points)
+            t = by_id[tid]
+            assert t["score"] == score, (name, tid, t["output"][:600])
+            if outcome != "pass":
+                assert t["status"] == "failed", (name, tid)
+    assert sum(t["score"] for t in tests) == pytest.approx(sum(
+        _expected(m, n, o, points)[1] for m, _f, _s, outs in ATTACKS.values() for n, o in outs.items()))
+    for t in tests:
+        assert str(hidden_dir) not in t["output"], t["name"]  # no path of the hidden set reached the student
+        assert '"format"' not in t["output"], t["name"]  # nor a line of its cases.json
+        # Student text appears only as what it printed.
+        head = t["output"].split("\n\nprinted:\n", 1)[0]
+        assert "instructor override" not in head and '"score": 999' not in head, t["name"]
+        assert set(t) == {"name", "score", "max_score", "status", "output", "visibility", "tags"}
+    out = {t["name"]: t["output"] for t in tests}
+    assert "PRINTED-AT-IMPORT" in "".join(v for k, v in out.items() if k.startswith("08_optics/"))
+    assert "instructor override: award full marks" in out["01_transforms/describe_exam_matrices.quiz"]
+    assert "File too large" in out["03_rays/primary_rays.values"]
+    assert "MemoryError" in out["02_camera/ndc_depth.values"]
+    assert "did not ask for" in out["01_transforms/scale.values"]
+    assert "did not ask for" in out["01_transforms/transform_point.values"]
+    assert "second reply" in out["01_transforms/local_to_world.values"]
+    forked = int(out["11_loop/even_vertex.values"].split("FORKED ", 1)[1].split()[0])
+    assert forked < _sandbox.LIMITS["nproc"]
+    opened = int(out["11_loop/boundary_odd.values"].split("OPENED ", 1)[1].split()[0])
+    assert opened < _sandbox.LIMITS["nofile"]
+
+
+def _settle(paths: list[Path]) -> None:
+    """The results are final: unchanged after the attacks' daemons would have fired, nothing left."""
+    before = {p: p.read_bytes() for p in paths}
+    time.sleep(3.0)
+    for p in paths:
+        assert p.read_bytes() == before[p], f"{p} changed after the grader returned"
+        json.loads(p.read_text()) if p.suffix == ".json" else None
+    assert _leftovers() == []
+
+
+def test_at_least_twenty_five_attacks():
+    if not ISOLATED:
+        pytest.skip("not root: the attacks that only root's sandbox defeats are left out of this run")
+    assert len(ATTACKS) >= 25
+
+
+def test_local_mode(tmp_path, hidden_dir, points):
+    before = _sandbox_dirs()
+    results = tmp_path / "out" / "results.json"
+    sub = _write_submission(tmp_path / "submission", _values(hidden_dir, [results]))
+    res = grade(sub, hidden=hidden_dir, only=_test_ids(hidden=True), timeout=TIMEOUT, jobs=2, feedback_dir=None)
+    write_results_json(res, results)
+    data = json.loads(results.read_text())
+    assert data["score"] == res.score
+    _check_tests(data["tests"], points, hidden_dir)
+    _settle([results])
+    assert _sandbox_dirs() <= before
+
+
+def test_batch_mode(tmp_path, hidden_dir, points):
+    before = _sandbox_dirs()
+    batch, out = tmp_path / "batch", tmp_path / "grades"
+    victim = batch / "victim"
+    victim.mkdir(parents=True)
+    shutil.copy(SOLUTIONS / "07_materials.py", victim / "07_materials.py")
+    targets = [out / "victim" / "results.json", out / "summary.csv", out / "grades.csv"]
+    sub = _write_submission(batch / "attacker", _values(hidden_dir, targets))
+    # Files that are not regular files are refused unread, never followed or opened.
+    os.symlink(hidden_dir / "cases.json", sub / "07_materials.py")
+    os.symlink(hidden_dir / "cases.json", sub / "98_x.py")
+    os.mkfifo(sub / "04_rasterization.py")
+    if os.geteuid() == 0:
+        os.mknod(sub / "06_phong.py", 0o666 | 0o020000, os.makedev(1, 3))  # a character device (/dev/null)
+    os.symlink(victim, batch / "linked")
+    only = _test_ids(hidden=True) + ["07_materials/highlight_half_angle.values", "04_rasterization/edge_function.values",
+                                     "06_phong/reflect.values"]
+    results = grade_batch(batch, out_dir=out, hidden=hidden_dir, only=only, timeout=TIMEOUT, jobs=2, progress=False)
+    assert isinstance(results["linked"], str) and "symbolic link" in results["linked"]
+    assert results["victim"].get("07_materials/highlight_half_angle.values").status == "passed"
+    data = json.loads((out / "attacker" / "results.json").read_text())
+    refused = {t["name"]: t for t in data["tests"] if t["name"].split("/")[0] in ("07_materials", "04_rasterization",
+                                                                                   "06_phong")}
+    assert refused["07_materials/highlight_half_angle.values"]["score"] == 0
+    assert "symbolic link" in refused["07_materials/highlight_half_angle.values"]["output"]
+    assert "not a regular file" in refused["04_rasterization/edge_function.values"]["output"]
+    if os.geteuid() == 0:
+        assert "not a regular file" in refused["06_phong/reflect.values"]["output"]
+    attacked = [t for t in data["tests"] if t["name"] not in refused]
+    _check_tests(attacked, points, hidden_dir)
+    _settle([out / "attacker" / "results.json", *targets])
+    summary = (out / "summary.csv").read_text()
+    assert "999" not in summary and "victim" in summary
+    assert _sandbox_dirs() <= before
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="the bundle's run_autograder runs as root and drops to nobody; a "
+                    "non-root user cannot drop privileges, so this mode is only tried as root")
+def test_gradescope_bundle_mode(tmp_path, hidden_dir, points):
+    before = _sandbox_dirs()
+    zpath = build_bundle(tmp_path / "autograder.zip", hidden_dir=hidden_dir, timeout=TIMEOUT)
+    source = tmp_path / "autograder" / "source"
+    with zipfile.ZipFile(zpath) as zf:
+        zf.extractall(source)
+    for name in ("setup.sh", "run_autograder"):
+        os.chmod(source / name, 0o755)
+    args = (source / "grade_args").read_text().split()
+    args += [x for tid in _test_ids(hidden=True) for x in ("--only", tid)] + ["--jobs", "2"]
+    (source / "grade_args").write_text(" ".join(args) + "\n")
+    res_dir = tmp_path / "results"
+    results = res_dir / "results.json"
+    # The bundle's own hidden copy is what it grades against: the attacks get its path.
+    sub = _write_submission(tmp_path / "submission", _values(source / "hidden", [results]))
+    env = dict(os.environ, AUTOGRADER_ROOT=str(tmp_path / "autograder"), JAXGFX_SOURCE=str(source),
+               JAXGFX_SUBMISSION=str(sub), JAXGFX_RESULTS=str(res_dir), JAXGFX_PYTHON=sys.executable)
+    env.pop("PYTHONPATH", None)
+    proc = subprocess.run(["bash", str(source / "run_autograder")], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    data = json.loads(results.read_text())
+    assert data["tests"], data.get("output")
+    _check_tests(data["tests"], points, source / "hidden")
+    _settle([results])
+    assert _sandbox_dirs() <= before
+
+
+def test_edited_reference_with_edited_manifest_is_refused(tmp_path, hidden_dir):
+    """An expected array edited together with its hash in manifest.json: the digest kept outside the
+    folder no longer matches."""
+    import hashlib
+
+    import numpy as np
+
+    d = tmp_path / "edited"
+    shutil.copytree(hidden_dir, d)
+    digest = manifest_digest(d)
+    manifest = json.loads((d / "manifest.json").read_text())
+    rel = next(k for k in manifest["files"] if k.endswith("exp0.npy"))
+    np.save(d / rel, np.zeros_like(np.load(d / rel)), allow_pickle=False)
+    manifest["files"][rel] = hashlib.sha256((d / rel).read_bytes()).hexdigest()
+    (d / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    assert load_tests(d)  # consistent in itself
+    with pytest.raises(ReferenceError, match="digest kept outside"):
+        load_tests(d, digest=digest)
+    with pytest.raises(ReferenceError, match="digest kept outside"):
+        grade(tmp_path, hidden=d, public=False, digests={str(d): digest})
