@@ -714,6 +714,7 @@ def run_submission(
     files = module_files(sub)
     fb = Path(feedback_dir) if feedback_dir is not None else None
     runtime = _sandbox.build_runtime()
+    adopter = _sandbox.Adopter()
     try:
         iso = _sandbox.plan(runtime, drop_user=drop_user,
                             hide=[str(sub if sub.is_dir() else sub.parent), *(str(h) for h in hide)])
@@ -759,7 +760,10 @@ def run_submission(
         workers = _group(by_module, files, n_jobs if group_modules else len(by_module))
         session.run(workers, n_jobs)
     finally:
+        killed = adopter.finish()
         shutil.rmtree(runtime, ignore_errors=True)
+    if killed:
+        session.notes.append(f"{killed} processes of the submission outlived their supervisor and were killed")
     for i in range(len(tests)):
         if i not in session.results:  # defensive: every test gets a row
             session.record(i, "error", "internal: the grader lost this test's result")

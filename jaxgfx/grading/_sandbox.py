@@ -36,7 +36,7 @@ import time
 from multiprocessing.connection import Connection
 from pathlib import Path
 
-__all__ = ["Isolation", "plan", "build_runtime", "namespaces_available", "Supervised", "ProtocolError"]
+__all__ = ["Isolation", "plan", "build_runtime", "namespaces_available", "Supervised", "ProtocolError", "Adopter"]
 
 _RUNTIME_FILES = ("_worker.py", "_wire.py", "_supervisor.py")
 
@@ -233,6 +233,56 @@ def plan(runtime: Path, *, drop_user: str | None, hide: list[str]) -> Isolation:
         notes.append("no mount namespaces here: files the workers' user can read stay readable by path")
     return Isolation(uid=uid, gid=gid, namespaces=ns, hide=covered if ns else [], expose=expose if ns else [],
                      notes=notes)
+
+
+class Adopter:
+    """The grader as a child subreaper for the length of a grade (Linux).
+
+    A supervisor adopts every orphan of its worker, but a worker that runs as the grader's own
+    user (no root, so no PID namespace and no other user) can kill its supervisor first; its
+    orphans then re-parent to the grader, which :meth:`finish` kills with everything below
+    them. Processes that were the grader's children before the grade began are left alone."""
+
+    def __init__(self):
+        from . import _supervisor as S
+
+        self.before = set(self._children())
+        flag = S.ctypes.c_int(0)
+        self.was = S._libc.prctl(37, S.ctypes.byref(flag), 0, 0, 0) == 0 and bool(flag.value)  # GET
+        self.active = sys.platform == "linux" and S._prctl(S.PR_SET_CHILD_SUBREAPER, 1)
+
+    @staticmethod
+    def _children() -> list[int]:
+        from . import _supervisor as S
+
+        return S._children_map().get(os.getpid(), []) if sys.platform == "linux" else []
+
+    def finish(self, keep: set[int] = frozenset()) -> int:
+        """Kill the adopted orphans and their descendants; how many processes were killed."""
+        from . import _supervisor as S
+
+        killed = 0
+        if not self.active:
+            return 0
+        for _ in range(50):
+            adopted = [p for p in self._children() if p not in self.before and p not in keep]
+            if not adopted:
+                break
+            for p in adopted:
+                for q in [*S._tree(p), p]:
+                    try:
+                        os.kill(q, 9)
+                        killed += 1
+                    except OSError:
+                        pass
+            for p in adopted:
+                try:
+                    os.waitpid(p, 0)
+                except OSError:
+                    pass
+        if not self.was:
+            S._prctl(S.PR_SET_CHILD_SUBREAPER, 0)
+        return killed
 
 
 class Supervised:
