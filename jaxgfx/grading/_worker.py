@@ -42,14 +42,13 @@ import traceback
 from multiprocessing.connection import Connection
 from typing import Any
 
+import jax
+import jax.numpy as jnp
+import jax.test_util  # noqa: F401 - the judge's check_grads
 import numpy as np
+from jax import export as jax_export
 
 from . import _wire
-
-import jax  # noqa: E402 - after the runtime's own imports, so a broken jax is reported by the grader
-import jax.numpy as jnp  # noqa: E402
-import jax.test_util  # noqa: E402,F401
-from jax import export as jax_export  # noqa: E402
 
 __all__ = ["main", "GradeTimeout"]
 
@@ -301,7 +300,7 @@ def _run_mode(f, test: dict) -> Any:
                 sorted((k, v) for k, v in c["kwargs"].items() if k not in kw))
 
             def h(k, arrs, kw_arrs, bind=bind):
-                return bind(lambda *a, **kk: f(k, *a, **kk))(arrs, kw_arrs)
+                return bind(lambda *xs, **kk: f(k, *xs, **kk))(arrs, kw_arrs)
 
             arrs = [c["args"][i] for i in idx]
             kw_arrs = {k: c["kwargs"][k] for k in kw}

@@ -288,7 +288,7 @@ def _with_expected(case, cases):
         if other.check.get("kind") != "allclose":
             continue
 
-        def lookup(c):
+        def lookup(c, other=other):
             for oc, oe in zip(other.calls, other.expected, strict=True):
                 if _same_call(c, oc):
                     return oe
