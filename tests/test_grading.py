@@ -249,6 +249,10 @@ def test_hidden_set_has_other_inputs(hidden_dir):
     assert a.shape == b.shape and not np.allclose(a, b)
     manifest = json.loads((hidden_dir / "manifest.json").read_text())
     assert manifest["seed"] == 7 and manifest["set"] == "hidden" and manifest["versions"]["jax"]
+    # Every graded function of these modules (quizzes and fixed items included) has hidden tests.
+    modules = set(manifest["modules"])
+    public_functions = {t.function for t in load_tests(public_dir()) if t.module in modules}
+    assert {t.function for t in load_tests(hidden_dir)} == public_functions
 
 
 # ---------------------------------------------------------------- deployment
