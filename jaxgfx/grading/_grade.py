@@ -15,8 +15,8 @@ __all__ = ["grade", "select_tests"]
 
 def _not_dumpable() -> None:
     """Linux: forbid other processes of the same user to ptrace this one or read its memory
-    (/proc/PID/mem), where the hidden references are once loaded. Workers are forked from the
-    zygote, which was started with exec and is unaffected."""
+    (/proc/PID/mem), where the hidden references are once loaded. Workers and supervisors are
+    fresh interpreters (started with exec), which this does not reach."""
     try:
         import ctypes
 
