@@ -633,3 +633,29 @@ def test_edited_reference_with_edited_manifest_is_refused(tmp_path, hidden_dir):
         load_tests(d, digest=digest)
     with pytest.raises(ReferenceError, match="digest kept outside"):
         grade(tmp_path, hidden=d, public=False, digests={str(d): digest})
+
+
+def test_hang_that_ignores_the_alarm(tmp_path):
+    """A test that blocks the alarm and loops: the grader kills its worker at the deadline, the
+    test times out, and the module's next test still runs (in a fresh worker)."""
+    sub = tmp_path / "hang"
+    sub.mkdir()
+    text = (SOLUTIONS / "07_materials.py").read_text() + '''
+
+_honest_highlight_half_angle = highlight_half_angle
+
+
+def highlight_half_angle(f):
+    import signal
+    signal.signal(signal.SIGALRM, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGALRM])
+    while True:
+        pass
+'''
+    (sub / "07_materials.py").write_text(text)
+    res = grade(sub, only=["07_materials/highlight_half_angle.values", "07_materials/material_statements.quiz"],
+                timeout=2.0, jobs=1)
+    hang = res.get("07_materials/highlight_half_angle.values")
+    assert hang.reason == "timeout" and hang.score == 0 and "did not respond to the alarm" in hang.message
+    assert res.get("07_materials/material_statements.quiz").status == "passed"
+    assert _leftovers() == []
