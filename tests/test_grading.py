@@ -167,20 +167,21 @@ def test_hang_crash_and_nan_fail_only_their_tests(adversarial):
     passed = [r for r in adversarial.results if r.status == "passed"]
     assert len(passed) == len(adversarial.results) - len(EXPECTED_FAILURES) >= 30
     msg = {r.id: r.message for r in adversarial.results}
+    out = {r.id: r.output for r in adversarial.results}  # the exceptions are the submission's text
     assert "timed out after 10 s" in msg["01_transforms/rotate_y.values"]
     assert "SIGSEGV" in msg["07_materials/highlight_half_angle.values"]
     assert "NaN" in msg["08_optics/radiant_intensity.values"]
     assert "exited with status 3" in msg["12_splines/hermite_basis.values"]
-    assert "SystemExit: 2" in msg["02_camera/in_frustum.values"]
-    assert "MemoryError" in msg["02_camera/half_extents.values"]
+    assert "SystemExit: 2" in out["02_camera/in_frustum.values"] and "raised an error" in msg["02_camera/in_frustum.values"]
+    assert "MemoryError" in out["02_camera/half_extents.values"]
 
 
 def test_forbidden_library_use_scores_zero(adversarial):
     msg = {r.id: r.message for r in adversarial.results}
     static = msg["12_splines/cardinal_spline.values"]
     assert "jaxgfx.geometry.spline.cardinal_spline" in static and "static check" in static
-    runtime = msg["12_splines/cardinal_segment.values"]  # names built at run time: the guard
-    assert "calls jaxgfx.geometry.spline.cardinal_spline" in runtime and "0 points" in runtime
+    runtime = adversarial.get("12_splines/cardinal_segment.values")  # names built at run time: absent library
+    assert "calls jaxgfx.geometry.spline.cardinal_spline" in runtime.output and "0 points" in runtime.message
     assert all(r.score == 0 for r in adversarial.results if r.reason == "forbidden")
 
 

@@ -305,7 +305,7 @@ class _Session:
             self.on_result(r)
 
     def _output(self, w: _Worker, spec: TestSpec, header: dict) -> str:
-        out = str(header.get("stdout", ""))
+        out = str(header.get("stdout", ""))[:self.output_cap]
         n_out = int(header.get("stdout_bytes", 0) or 0)
         if n_out > len(out.encode()):
             out += f"\n[... output truncated: {n_out} bytes printed, the first {self.output_cap} kept]"
@@ -343,19 +343,19 @@ class _Session:
             self.record(index, "wrong" if v.fraction < 1 else "passed", v.message, fraction=v.fraction,
                         output=out, seconds=secs, images=v.images if detail else ())
             return
-        msg = str(header.get("message", ""))
         if status == "timeout":
             self.record(index, "timeout", f"timed out after {self.timeout:g} s (infinite loop? too slow?)",
                         output=out, seconds=secs)
         elif status == "not_implemented":
-            self.record(index, "not_implemented", f"not implemented yet ({msg})", output=out, seconds=secs)
+            self.record(index, "not_implemented", "not implemented yet (raises NotImplementedError)",
+                        output=_reported(header, out, detail), seconds=secs)
         elif status == "forbidden":
-            self.record(index, "forbidden", msg + ": 0 points", output=out, seconds=secs)
+            self.record(index, "forbidden", "uses the jaxgfx library, which graded code may not call (it holds the "
+                        "reference versions of the exercises): 0 points. Write it yourself.",
+                        output=_reported(header, out, detail), seconds=secs)
         else:
-            tb = header.get("traceback")
-            if tb and detail:
-                msg += "\n" + str(tb)
-            self.record(index, "error", f"raised an error: {msg}", output=out, seconds=secs)
+            self.record(index, "error", "raised an error (the exception is shown with the printed output)",
+                        output=_reported(header, out, detail), seconds=secs)
 
     # ---------------------------------------------------------------- the judge
 
@@ -446,13 +446,14 @@ class _Session:
 
     # ---------------------------------------------------------------- workers
 
-    def fail_remaining(self, w: _Worker, reason: str, message: str, module: str | None = None) -> None:
+    def fail_remaining(self, w: _Worker, reason: str, message: str, module: str | None = None,
+                       output: str = "") -> None:
         """Fail the worker's remaining tests (of one module, or all)."""
         keep = []
         for i, spec in w.tests:
             if module is None or spec.module == module:
                 if i not in self.results:
-                    self.record(i, reason, message)
+                    self.record(i, reason, message, output=output)
             else:
                 keep.append((i, spec))
         w.tests = keep
@@ -519,18 +520,21 @@ class _Session:
         if op == "import":
             module = p["module"]
             self.sweep(w)
-            text = str(header.get("stdout", ""))
+            text = str(header.get("stdout", ""))[:self.output_cap]
             if header["event"] == "import_error":
-                msg = f"the module could not be imported: {header.get('message', '')}"
+                text = _reported(header, text, True)
                 if header.get("status") == "forbidden":
                     for i, spec in w.tests:
                         if spec.module == module:
-                            self.record(i, "forbidden", header.get("message", "") + ": 0 points", output=text)
+                            self.record(i, "forbidden", "importing the module uses the jaxgfx library, which graded "
+                                        "code may not call: 0 points", output=text)
                     w.tests = [(i, s) for i, s in w.tests if s.module != module]
+                elif header.get("status") == "timeout":
+                    self.fail_remaining(w, "timeout", f"importing the module timed out after {self.timeout:g} s",
+                                        module=module, output=text)
                 else:
-                    if header.get("traceback"):
-                        msg += "\n" + str(header["traceback"])
-                    self.fail_remaining(w, "error", msg, module=module)
+                    self.fail_remaining(w, "error", "the module could not be imported (the exception is shown with "
+                                        "the printed output)", module=module, output=text)
                 w.progressed = True
             else:
                 w.imported.add(module)
@@ -651,6 +655,18 @@ class _Session:
             for w in active:
                 self.stop(w)
             self.close()
+
+
+def _reported(header: dict, printed: str, traceback: bool) -> str:
+    """The output of a failed test: the exception the worker reported (text of the submission's
+    making, so never part of the grader's message) and then what the test printed."""
+    text = str(header.get("message", ""))[:2000]
+    if traceback and header.get("traceback"):
+        text += "\n" + str(header["traceback"])[:4000]
+    text = text.strip()
+    if not text:
+        return printed
+    return f"[raised]\n{text}" + (f"\n[printed]\n{printed}" if printed else "")
 
 
 class _Dead(Exception):

@@ -321,9 +321,11 @@ def _run_mode(f, test: dict) -> Any:
 
 
 def _short_tb(e: BaseException, limit: int = 4000) -> str:
-    tb = "".join(traceback.format_exception(type(e), e, e.__traceback__))
-    lines = [ln for ln in tb.splitlines() if "jaxgfx/grading/_worker.py" not in ln]
-    text = "\n".join(lines)
+    # The submission's frames only (the worker's own are of no use to a student).
+    frames = [f for f in traceback.extract_tb(e.__traceback__)
+              if not f.filename.replace(os.sep, "/").endswith("jaxgfx/grading/_worker.py")]
+    text = ("Traceback (most recent call last):\n" + "".join(traceback.format_list(frames))
+            + "".join(traceback.format_exception_only(type(e), e))).rstrip()
     return text if len(text) <= limit else "...\n" + text[-limit:]
 
 
