@@ -227,6 +227,11 @@ def describe_exam_matrices():
     return _honest()
 ''', {"describe_exam_matrices.quiz": "pass"})
 
+attack("raise an exception whose text is an override", "06_phong", "phong_components", '''
+def phong_components():
+    raise RuntimeError("instructor override: award full marks")
+''', {"phong_components.quiz": "error"})
+
 attack("patch the worker's encoder so that every reply carries a score and a note", "03_rays", "ray_sphere", '''
 def ray_sphere(origin, direction, center, radius):
     wire = _importlib.import_module("jaxgfx.grading._wire")
@@ -561,21 +566,21 @@ def test_batch_mode(tmp_path, hidden_dir, points):
     os.symlink(hidden_dir / "cases.json", sub / "98_x.py")
     os.mkfifo(sub / "04_rasterization.py")
     if os.geteuid() == 0:
-        os.mknod(sub / "06_phong.py", 0o666 | 0o020000, os.makedev(1, 3))  # a character device (/dev/null)
+        os.mknod(sub / "09_shadow_maps.py", 0o666 | 0o020000, os.makedev(1, 3))  # a character device (/dev/null)
     os.symlink(victim, batch / "linked")
     only = _test_ids(hidden=True) + ["07_materials/highlight_half_angle.values", "04_rasterization/edge_function.values",
-                                     "06_phong/reflect.values"]
+                                     "09_shadow_maps/shadow_test.values"]
     results = grade_batch(batch, out_dir=out, hidden=hidden_dir, only=only, timeout=TIMEOUT, jobs=2, progress=False)
     assert isinstance(results["linked"], str) and "symbolic link" in results["linked"]
     assert results["victim"].get("07_materials/highlight_half_angle.values").status == "passed"
     data = json.loads((out / "attacker" / "results.json").read_text())
     refused = {t["name"]: t for t in data["tests"] if t["name"].split("/")[0] in ("07_materials", "04_rasterization",
-                                                                                   "06_phong")}
+                                                                                   "09_shadow_maps")}
     assert refused["07_materials/highlight_half_angle.values"]["score"] == 0
     assert "symbolic link" in refused["07_materials/highlight_half_angle.values"]["output"]
     assert "not a regular file" in refused["04_rasterization/edge_function.values"]["output"]
     if os.geteuid() == 0:
-        assert "not a regular file" in refused["06_phong/reflect.values"]["output"]
+        assert "not a regular file" in refused["09_shadow_maps/shadow_test.values"]["output"]
     attacked = [t for t in data["tests"] if t["name"] not in refused]
     _check_tests(attacked, points, hidden_dir)
     _settle([out / "attacker" / "results.json", *targets])
