@@ -372,3 +372,22 @@ def test_results_json_marks_failures(solutions_result):
     res = solutions_result
     data = results_json(res)
     assert data["score"] == res.score and all(t["tags"] for t in data["tests"])
+
+
+def test_feedback_shows_small_arrays_whole_and_exact_scores():
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(4, 4))
+    v = checks.evaluate({"kind": "allclose", "atol": 1e-6}, [m], [m.T.astype(np.float32)])
+    # Both matrices whole, row by row: the transpose shows as one.
+    assert f"expected {checks._fmt_whole(m)}" in v.message
+    assert f"got      {checks._fmt_whole(m.T.astype(np.float32))}" in v.message
+    big = rng.normal(size=(5, 7))
+    bad = big.astype(np.float32).copy()
+    bad[2, 3] += 1.0
+    v = checks.evaluate({"kind": "allclose", "atol": 1e-6}, [big], [bad])
+    assert "at index (2, 3)" in v.message and "expected [[" not in v.message
+    from jaxgfx.grading import GradeResult, TestResult
+
+    r = TestResult(id="m/t", module="m", name="t", max_score=0.5, score=0.125, status="failed", reason="wrong")
+    res = GradeResult(submission="s", results=[r], seconds=1.0)
+    assert "0.125 / 0.5" in format_table(res) and results_json(res)["score"] == 0.125
