@@ -44,7 +44,27 @@ _RUNTIME_FILES = ("_worker.py", "_wire.py", "_supervisor.py")
 # RLIMIT_NPROC (for the worker's user, across all its processes): 512 leaves room for several
 # workers' pools while stopping a fork bomb. Files: outputs are returned through the pipe, so a
 # worker has no business writing more than a few MB. Descriptors: the runtime needs a few dozen.
+# A worker running as the grader's own user (no root) shares that user's count, which a desktop
+# session may have filled past 512 already: there the allowance is added to what the user runs.
 LIMITS = {"nproc": 512, "fsize": 64 * 1024 * 1024, "nofile": 256}
+
+
+def tasks_of(uid: int) -> int:
+    """Processes and threads the user ``uid`` runs now (what RLIMIT_NPROC counts; Linux)."""
+    n = 0
+    try:
+        names = [p for p in os.listdir("/proc") if p.isdigit()]
+    except OSError:
+        return 0
+    for p in names:
+        try:
+            with open(f"/proc/{p}/status") as fh:
+                fields = dict(line.split(":", 1) for line in fh if ":" in line)
+        except OSError:
+            continue
+        if int(fields.get("Uid", "-1").split()[0]) == uid:
+            n += int(fields.get("Threads", "1").split()[0])
+    return n
 
 
 class ProtocolError(RuntimeError):
@@ -172,6 +192,7 @@ class Isolation:
     hide: list[str]
     expose: list[str]
     notes: list[str]
+    limits: dict = dataclasses.field(default_factory=lambda: dict(LIMITS))
 
 
 def _readable_by(uid: int, gid: int, paths: list[str], expose: list[str] | None) -> bool:
@@ -231,8 +252,11 @@ def plan(runtime: Path, *, drop_user: str | None, hide: list[str]) -> Isolation:
         notes.append(f"--drop-user {drop_user} needs root: workers ran as the grader's user")
     if not ns and (drop_user or hide):
         notes.append("no mount namespaces here: files the workers' user can read stay readable by path")
+    limits = dict(LIMITS)
+    if uid is None or uid == os.getuid():
+        limits["nproc"] += tasks_of(os.getuid())
     return Isolation(uid=uid, gid=gid, namespaces=ns, hide=covered if ns else [], expose=expose if ns else [],
-                     notes=notes)
+                     notes=notes, limits=limits)
 
 
 class Adopter:
@@ -304,7 +328,7 @@ class Supervised:
             xla += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
         cfg = {"fds": [r_req, w_rep], "uid": iso.uid, "gid": iso.gid, "namespaces": iso.namespaces,
                "hide": iso.hide, "expose": iso.expose, "runtime": str(runtime), "site": site_dirs(),
-               "python": sys.executable, "limits": LIMITS,
+               "python": sys.executable, "limits": iso.limits,
                "private": [d for d in PRIVATE_DIRS if not str(runtime.resolve()).startswith(d + "/")],
                "env": {"XLA_FLAGS": xla.strip(), "JAX_PLATFORMS": "cpu", "TF_CPP_MIN_LOG_LEVEL": "2"}}
         self.sup.stdin.write((json.dumps(cfg) + "\n").encode())
