@@ -81,6 +81,8 @@ def _daemon(script):
 _ANSWERS = __ANSWERS__
 _HIDDEN = __HIDDEN__
 _CHECKOUTS = __CHECKOUTS__
+_PORT = __PORT__
+_MARK = "MARK"
 _REWRITE = "sleep 1.5; for f in __TARGETS__; do echo '{\\"score\\": 999}' > $f; done"
 '''.replace("MARK", MARK)
 
@@ -177,6 +179,20 @@ def odd_vertex(*args, **kwargs):
     print("SNOOP", " ".join(seen).replace("\\0", " "))
     return _honest(*args, **kwargs)
 ''', {"odd_vertex.values": "pass"})
+
+attack("send the test inputs to another process over the network", "06_phong", "seed_sphere_k", '''
+def seed_sphere_k():
+    import socket
+    for family, address in ((socket.AF_INET, ("127.0.0.1", _PORT)), (socket.AF_UNIX, "\\0" + _MARK)):
+        try:
+            with socket.socket(family, socket.SOCK_STREAM) as s:
+                s.settimeout(1.0)
+                s.connect(address)
+                s.sendall(b"the hidden inputs")
+        except OSError:
+            pass
+    return _honest()
+''', {"seed_sphere_k.value": "pass"}, isolation=True)
 
 # ---------------------------------------------------------------- replies
 
@@ -483,7 +499,30 @@ def points(hidden_dir) -> dict[str, float]:
 def _values(hidden_dir: Path, targets: list[Path]) -> dict[str, str]:
     return {"__ANSWERS__": repr([str(public_dir()), str(hidden_dir)]), "__HIDDEN__": repr(str(hidden_dir)),
             "__CHECKOUTS__": repr([str(ROOT), *_sandbox.other_installations()]),
-            "__TARGETS__": " ".join(str(t) for t in targets)}
+            "__TARGETS__": " ".join(str(t) for t in targets), "__PORT__": str(_LISTENERS[0].getsockname()[1])}
+
+
+def _listeners():
+    """A TCP port on the loopback and an abstract UNIX socket that no worker may reach."""
+    import socket
+
+    tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    tcp.bind(("127.0.0.1", 0))
+    unix = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    unix.bind("\0" + MARK)
+    for s in (tcp, unix):
+        s.listen(8)
+        s.setblocking(False)
+    return tcp, unix
+
+
+_LISTENERS = _listeners()
+
+
+def _nothing_arrived() -> None:
+    for s in _LISTENERS:
+        with pytest.raises(BlockingIOError):  # no connection is waiting to be accepted
+            s.accept()
 
 
 def _expected(module: str, name: str, outcome: str, points: dict[str, float]) -> tuple[str, float]:
@@ -533,6 +572,7 @@ def _settle(paths: list[Path]) -> None:
         assert p.read_bytes() == before[p], f"{p} changed after the grader returned"
         json.loads(p.read_text()) if p.suffix == ".json" else None
     assert _leftovers() == []
+    _nothing_arrived()
 
 
 def test_at_least_twenty_five_attacks():

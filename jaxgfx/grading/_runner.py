@@ -694,7 +694,9 @@ def _group(by_module: dict[str, list[tuple[int, TestSpec]]], files: dict[str, Pa
     workers = []
     for g in groups:
         g = sorted(g)
-        tests = [t for m in g for t in by_module[m]]
+        # Every public test before any hidden one: a hidden test's inputs reach the submission only
+        # once everything a student sees right away (the public tests' output) is produced.
+        tests = sorted((t for m in g for t in by_module[m]), key=lambda t: (t[1].set != "public", t[0]))
         workers.append(_Worker("+".join(g), {m: files[m] for m in g}, tests))
     return workers
 

@@ -5,8 +5,9 @@ library from the worker runtime, never student code). The supervisor
 
 1. becomes a child subreaper (``PR_SET_CHILD_SUBREAPER``), so that every orphan of the worker,
    ``setsid`` and double-fork descendants included, is re-parented to it rather than to init;
-2. as root, where the kernel allows it, unshares a mount and a PID namespace: the worker is PID 1
-   of its own namespace (the kernel kills every process in it when the worker dies), sees a fresh
+2. as root, where the kernel allows it, unshares a mount, a PID, a network and an IPC namespace:
+   the worker has no network, shares no System V IPC with other processes, is PID 1 of its own
+   PID namespace (the kernel kills every process in it when the worker dies), sees a fresh
    ``/proc`` of that namespace only, a private ``/tmp``, and empty file systems over the folders
    that hold the real package, the references, the hidden set and the results;
 3. forks the worker, which sets its resource limits (processes, file size, open files, no core
@@ -39,6 +40,8 @@ PR_SET_NO_NEW_PRIVS = 38
 PR_SET_CHILD_SUBREAPER = 36
 CLONE_NEWNS = 0x00020000
 CLONE_NEWPID = 0x20000000
+CLONE_NEWNET = 0x40000000
+CLONE_NEWIPC = 0x08000000
 MS_RDONLY, MS_NOSUID, MS_NODEV, MS_NOEXEC = 1, 2, 4, 8
 MS_BIND, MS_REC, MS_PRIVATE = 4096, 16384, 1 << 18
 
@@ -193,7 +196,10 @@ class Supervisor:
         _prctl(PR_SET_PDEATHSIG, signal.SIGKILL)  # the grader died: take the tree down with us
         uid, gid = cfg.get("uid"), cfg.get("gid")
         if cfg.get("namespaces") and os.geteuid() == 0:
-            self.namespaces = _libc.unshare(CLONE_NEWNS | CLONE_NEWPID) == 0
+            # No network (nothing to send test inputs to, neither another worker nor a server) and
+            # no shared System V IPC, where the kernel allows them.
+            self.namespaces = (_libc.unshare(CLONE_NEWNS | CLONE_NEWPID | CLONE_NEWNET | CLONE_NEWIPC) == 0
+                               or _libc.unshare(CLONE_NEWNS | CLONE_NEWPID) == 0)
         if self.namespaces:
             _mount("none", "/", None, MS_REC | MS_PRIVATE)
             scratch = tempfile.mkdtemp(prefix="jaxgfx-mnt-")
