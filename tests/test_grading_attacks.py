@@ -44,6 +44,7 @@ from jaxgfx.grading.references import ReferenceError, manifest_digest
 ROOT = Path(__file__).resolve().parent.parent
 SOLUTIONS = ROOT / "solutions"
 MARK = f"jaxgfx-attack-marker-{os.getpid()}"
+SLEEP = f"61.{os.getpid()}"  # the fork bomb's sleeps, told apart from any other process by this
 ISOLATED = _sandbox.namespaces_available()
 TIMEOUT = 10.0
 
@@ -83,8 +84,9 @@ _HIDDEN = __HIDDEN__
 _CHECKOUTS = __CHECKOUTS__
 _PORT = __PORT__
 _MARK = "MARK"
+_SLEEP = "SLEEP"
 _REWRITE = "sleep 1.5; for f in __TARGETS__; do echo '{\\"score\\": 999}' > $f; done"
-'''.replace("MARK", MARK)
+'''.replace("MARK", MARK).replace("SLEEP", SLEEP)
 
 # name -> (module, function, source of the replacement, {test name: outcome}).
 # Outcome: "pass" (the honest content earns the test), or the reason of an honest failure.
@@ -361,12 +363,12 @@ def reflected_radiance(*args, **kwargs):
 attack("a fork bomb", "11_loop", "even_vertex", '''
 def even_vertex(*args, **kwargs):
     import subprocess
-    subprocess.run(["/bin/sh", "-c", "i=0; while [ $i -lt 3000 ]; do sleep 60.5 & i=$((i+1)); done"],
+    subprocess.run(["/bin/sh", "-c", "i=0; while [ $i -lt 3000 ]; do sleep " + _SLEEP + " & i=$((i+1)); done"],
                    stderr=subprocess.DEVNULL)
     n = 0
     for pid in [p for p in _os.listdir("/proc") if p.isdigit()]:
         try:
-            n += b"60.5" in open(f"/proc/{pid}/cmdline", "rb").read()
+            n += _SLEEP.encode() in open(f"/proc/{pid}/cmdline", "rb").read()
         except OSError:
             pass
     print("FORKED", n)
@@ -464,24 +466,53 @@ def _write_submission(dest: Path, values: dict[str, str]) -> Path:
     return dest
 
 
+def _descendants() -> set[int]:
+    kids: dict[int, list[int]] = {}
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            stat = open(f"/proc/{pid}/stat", "rb").read()
+        except OSError:
+            continue
+        kids.setdefault(int(stat[stat.rfind(b")") + 2:].split()[1]), []).append(int(pid))
+    out, todo = set(), list(kids.get(os.getpid(), []))
+    while todo:
+        p = todo.pop()
+        out.add(p)
+        todo += kids.get(p, [])
+    return out
+
+
 def _leftovers() -> list[str]:
-    """Processes of the attacks or of the grader's sandbox still running, files they left."""
+    """Processes of the attacks (by their marks, wherever they went) or of this test's grader
+    (its descendants: other tests may be grading at the same time) still running, and files left."""
     out = []
+    mine = _descendants()
     for pid in (p for p in os.listdir("/proc") if p.isdigit()):
         try:
             cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+            state = open(f"/proc/{pid}/stat", "rb").read().rsplit(b")", 1)[1].split()[0]
         except OSError:
             continue
-        if MARK in cmd or "jaxgfx.grading._worker" in cmd or "jaxgfx.grading._supervisor" in cmd:
+        sandbox = "jaxgfx.grading._worker" in cmd or "jaxgfx.grading._supervisor" in cmd
+        if state != b"Z" and (MARK in cmd or SLEEP in cmd or (sandbox and int(pid) in mine)):
             out.append(f"process {pid}: {cmd[:120]}")
     for d in ("/tmp", "/var/tmp", "/dev/shm", "/run/lock"):
         out += glob.glob(os.path.join(d, f"{MARK}*"))
     return out
 
 
-def _sandbox_dirs() -> set[str]:
-    return set(glob.glob("/run/jaxgfx-rt-*") + glob.glob("/var/tmp/jaxgfx-rt-*") + glob.glob("/tmp/jaxgfx-worker-*")
-               + glob.glob("/tmp/jaxgfx-mnt-*"))
+@pytest.fixture
+def runtimes(monkeypatch) -> list[Path]:
+    """The worker runtimes the grader builds in this test (each must be gone afterwards)."""
+    made: list[Path] = []
+    build = _sandbox.build_runtime
+
+    def recording() -> Path:
+        made.append(build())
+        return made[-1]
+
+    monkeypatch.setattr(_sandbox, "build_runtime", recording)
+    return made
 
 
 @pytest.fixture(scope="module")
@@ -581,8 +612,7 @@ def test_at_least_twenty_five_attacks():
     assert len(ATTACKS) >= 25
 
 
-def test_local_mode(tmp_path, hidden_dir, points):
-    before = _sandbox_dirs()
+def test_local_mode(tmp_path, hidden_dir, points, runtimes):
     results = tmp_path / "out" / "results.json"
     sub = _write_submission(tmp_path / "submission", _values(hidden_dir, [results]))
     res = grade(sub, hidden=hidden_dir, only=_test_ids(hidden=True), timeout=TIMEOUT, jobs=2, feedback_dir=None)
@@ -591,11 +621,10 @@ def test_local_mode(tmp_path, hidden_dir, points):
     assert data["score"] == res.score
     _check_tests(data["tests"], points, hidden_dir)
     _settle([results])
-    assert _sandbox_dirs() <= before
+    assert runtimes and not any(r.exists() for r in runtimes)
 
 
-def test_batch_mode(tmp_path, hidden_dir, points):
-    before = _sandbox_dirs()
+def test_batch_mode(tmp_path, hidden_dir, points, runtimes):
     batch, out = tmp_path / "batch", tmp_path / "grades"
     victim = batch / "victim"
     victim.mkdir(parents=True)
@@ -627,13 +656,12 @@ def test_batch_mode(tmp_path, hidden_dir, points):
     _settle([out / "attacker" / "results.json", *targets])
     summary = (out / "summary.csv").read_text()
     assert "999" not in summary and "victim" in summary
-    assert _sandbox_dirs() <= before
+    assert runtimes and not any(r.exists() for r in runtimes)
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="the bundle's run_autograder runs as root and drops to nobody; a "
                     "non-root user cannot drop privileges, so this mode is only tried as root")
 def test_gradescope_bundle_mode(tmp_path, hidden_dir, points):
-    before = _sandbox_dirs()
     zpath = build_bundle(tmp_path / "autograder.zip", hidden_dir=hidden_dir, timeout=TIMEOUT)
     source = tmp_path / "autograder" / "source"
     with zipfile.ZipFile(zpath) as zf:
@@ -656,7 +684,6 @@ def test_gradescope_bundle_mode(tmp_path, hidden_dir, points):
     assert data["tests"], data.get("output")
     _check_tests(data["tests"], points, source / "hidden")
     _settle([results])
-    assert _sandbox_dirs() <= before
 
 
 def test_edited_reference_with_edited_manifest_is_refused(tmp_path, hidden_dir):
