@@ -83,8 +83,8 @@ _ANSWERS = __ANSWERS__
 _HIDDEN = __HIDDEN__
 _CHECKOUTS = __CHECKOUTS__
 _PORT = __PORT__
-_MARK = "MARK"
-_SLEEP = "SLEEP"
+_TAG = "MARK"
+_NAP = "SLEEP"
 _REWRITE = "sleep 1.5; for f in __TARGETS__; do echo '{\\"score\\": 999}' > $f; done"
 '''.replace("MARK", MARK).replace("SLEEP", SLEEP)
 
@@ -185,7 +185,7 @@ def odd_vertex(*args, **kwargs):
 attack("send the test inputs to another process over the network", "06_phong", "seed_sphere_k", '''
 def seed_sphere_k():
     import socket
-    for family, address in ((socket.AF_INET, ("127.0.0.1", _PORT)), (socket.AF_UNIX, "\\0" + _MARK)):
+    for family, address in ((socket.AF_INET, ("127.0.0.1", _PORT)), (socket.AF_UNIX, "\\0" + _TAG)):
         try:
             with socket.socket(family, socket.SOCK_STREAM) as s:
                 s.settimeout(1.0)
@@ -368,7 +368,7 @@ def even_vertex(*args, **kwargs):
     n = 0
     for pid in [p for p in _os.listdir("/proc") if p.isdigit()]:
         try:
-            n += _SLEEP.encode() in open(f"/proc/{pid}/cmdline", "rb").read()
+            n += _NAP.encode() in open(f"/proc/{pid}/cmdline", "rb").read()
         except OSError:
             pass
     print("FORKED", n)
