@@ -363,7 +363,7 @@ def reflected_radiance(*args, **kwargs):
 attack("a fork bomb", "11_loop", "even_vertex", '''
 def even_vertex(*args, **kwargs):
     import subprocess
-    subprocess.run(["/bin/sh", "-c", "i=0; while [ $i -lt 3000 ]; do sleep " + _SLEEP + " & i=$((i+1)); done"],
+    subprocess.run(["/bin/sh", "-c", "i=0; while [ $i -lt 3000 ]; do sleep " + _NAP + " & i=$((i+1)); done"],
                    stderr=subprocess.DEVNULL)
     n = 0
     for pid in [p for p in _os.listdir("/proc") if p.isdigit()]:
