@@ -40,9 +40,9 @@ __all__ = ["Isolation", "plan", "build_runtime", "namespaces_available", "Superv
 
 _RUNTIME_FILES = ("_worker.py", "_wire.py", "_supervisor.py")
 
-# Per-worker limits. JAX's CPU client runs a thread pool per core, and threads count against
-# RLIMIT_NPROC (for the worker's user, across all its processes): 512 leaves room for several
-# workers' pools while stopping a fork bomb. Files: outputs are returned through the pipe, so a
+# Per-worker limits. JAX's CPU client runs a thread pool per core, and threads count as tasks:
+# 512 leaves room for its pools while stopping a fork bomb. As root the supervisor counts them in
+# a pids cgroup of the worker's own; otherwise RLIMIT_NPROC counts them per user. Files: outputs are returned through the pipe, so a
 # worker has no business writing more than a few MB. Descriptors: the runtime needs a few dozen.
 # A worker running as the grader's own user (no root) shares that user's count, which a desktop
 # session may have filled past 512 already: there the allowance is added to what the user runs.

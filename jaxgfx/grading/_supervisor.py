@@ -10,7 +10,9 @@ library from the worker runtime, never student code). The supervisor
    PID namespace (the kernel kills every process in it when the worker dies), sees a fresh
    ``/proc`` of that namespace only, a private ``/tmp``, and empty file systems over the folders
    that hold the real package, the references, the hidden set and the results;
-3. forks the worker, which sets its resource limits (processes, file size, open files, no core
+3. as root, where a pids controller is there, makes a cgroup that holds at most the worker's
+   allowance of processes and threads (its own tree's alone), and forks the worker, which joins
+   it, sets its resource limits (processes where there is no cgroup, file size, open files, no core
    dumps), drops to the unprivileged user when asked, and ``exec``s a fresh interpreter that can
    import only the worker runtime (no library, no suite builders, no references);
 4. on ``sweep`` (the grader sends it when a test ends) kills every process of the worker's tree
@@ -122,6 +124,44 @@ def _tree(root: int) -> list[int]:
     return out
 
 
+def _make_cgroup(limit: int) -> str | None:
+    """A fresh cgroup with the pids controller, holding at most ``limit`` tasks (processes and
+    threads of the worker's tree alone, whatever its user runs elsewhere); None where there is
+    none to make (not root, no pids controller)."""
+    bases = []
+    if os.path.isfile("/sys/fs/cgroup/pids/cgroup.procs"):  # cgroup v1
+        bases.append("/sys/fs/cgroup/pids")
+    try:
+        with open("/sys/fs/cgroup/cgroup.subtree_control") as fh:  # cgroup v2, pids delegated
+            if "pids" in fh.read().split():
+                bases.append("/sys/fs/cgroup")
+    except OSError:
+        pass
+    for base in bases:
+        path = os.path.join(base, f"jaxgfx-grade-{os.getpid()}")
+        try:
+            os.mkdir(path, 0o755)
+            with open(os.path.join(path, "pids.max"), "w") as fh:
+                fh.write(str(int(limit)))
+            return path
+        except OSError:
+            try:
+                os.rmdir(path)
+            except OSError:
+                pass
+    return None
+
+
+def _cgroup_pids(path: str | None) -> list[int]:
+    if path is None:
+        return []
+    try:
+        with open(os.path.join(path, "cgroup.procs")) as fh:
+            return [int(x) for x in fh.read().split()]
+    except OSError:
+        return []
+
+
 class Supervisor:
     def __init__(self, cfg: dict):
         self.cfg = cfg
@@ -130,13 +170,14 @@ class Supervisor:
         self.ns = None
         self.tmp = None
         self.status = None
+        self.cgroup: str | None = None
 
     # ------------------------------------------------------------ the worker's tree
 
     def members(self) -> list[int]:
         """Every process the worker started (the worker excluded), wherever it re-parented."""
         me = os.getpid()
-        found = set(_tree(me))
+        found = set(_tree(me)) | set(_cgroup_pids(self.cgroup))
         if self.ns is not None:
             for name in os.listdir("/proc"):
                 if name.isdigit() and _pid_ns(int(name)) == self.ns:
@@ -219,6 +260,8 @@ class Supervisor:
             if uid is not None:
                 os.chown(self.tmp, uid, gid)
             os.chmod(self.tmp, 0o700)
+        if os.geteuid() == 0:
+            self.cgroup = _make_cgroup(int(cfg.get("limits", {}).get("nproc") or 512))
         r_req, w_rep = cfg["fds"]
         pid = os.fork()
         if pid == 0:  # the worker
@@ -244,6 +287,14 @@ class Supervisor:
         cfg = self.cfg
         uid, gid = cfg.get("uid"), cfg.get("gid")
         tmp = self.tmp
+        lim = dict(cfg.get("limits", {}))
+        if self.cgroup is not None:
+            try:
+                with open(os.path.join(self.cgroup, "cgroup.procs"), "w") as fh:
+                    fh.write("0")  # this process, and so everything it starts
+                lim["nproc"] = None  # counted by the cgroup for this tree alone, not per user
+            except OSError:
+                pass
         if self.namespaces:
             # A mount namespace of its own, so that its /proc (of the new PID namespace) and its
             # private /tmp do not change what the supervisor sees.
@@ -258,7 +309,6 @@ class Supervisor:
             if uid is not None:
                 os.chown(tmp, uid, gid)
             os.chmod(tmp, 0o700)
-        lim = cfg.get("limits", {})
         for name, value in (("RLIMIT_CORE", 0), ("RLIMIT_NPROC", lim.get("nproc")),
                             ("RLIMIT_FSIZE", lim.get("fsize")), ("RLIMIT_NOFILE", lim.get("nofile"))):
             if value is not None:
@@ -337,6 +387,14 @@ class Supervisor:
             time.sleep(0.005)
         if self.tmp is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
+        if self.cgroup is not None:
+            for _ in range(200):  # empty once the killed tasks are reaped
+                try:
+                    os.rmdir(self.cgroup)
+                    break
+                except OSError:
+                    self.sweep(include_worker=True, wait=0.05)
+                    time.sleep(0.01)
         sys.stdout.write(json.dumps({"exit": self.status}) + "\n")
         sys.stdout.flush()
 
