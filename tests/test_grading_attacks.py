@@ -8,7 +8,7 @@ it must keep their marks. After each mode the results file must be valid, must n
 the grader has returned, and no process or file of the attacks may be left.
 
 Cost: all attacks of a mode share one grade (two workers, a test or two per attacked function), so
-the suite grades three times. Attacks that only the isolation of root (mount and PID namespaces, a
+the suite grades three times, plus one small grade for a hang that ignores the alarm. Attacks that only the isolation of root (mount and PID namespaces, a
 dropped user) defeats are skipped where the grader cannot isolate (not root: a worker then runs as
 the grader's user and can read what that user can, as docs/instructor-guide.md says); the bundle
 mode skips entirely as non-root, because Gradescope's ``run_autograder`` runs as root and drops
@@ -635,17 +635,20 @@ def test_batch_mode(tmp_path, hidden_dir, points, runtimes):
     os.symlink(hidden_dir / "cases.json", sub / "07_materials.py")
     os.symlink(hidden_dir / "cases.json", sub / "98_x.py")
     os.mkfifo(sub / "04_rasterization.py")
+    (sub / "10_rendering_equation.py").write_text("# " + "x" * (2 << 20) + "\n")  # 2 MB: more than a module may be
     if os.geteuid() == 0:
         os.mknod(sub / "09_shadow_maps.py", 0o666 | 0o020000, os.makedev(1, 3))  # a character device (/dev/null)
     os.symlink(victim, batch / "linked")
     only = _test_ids(hidden=True) + ["07_materials/highlight_half_angle.values", "04_rasterization/edge_function.values",
-                                     "09_shadow_maps/shadow_test.values"]
+                                     "09_shadow_maps/shadow_test.values", "10_rendering_equation/why_hard.quiz"]
     results = grade_batch(batch, out_dir=out, hidden=hidden_dir, only=only, timeout=TIMEOUT, jobs=2, progress=False)
     assert isinstance(results["linked"], str) and "symbolic link" in results["linked"]
     assert results["victim"].get("07_materials/highlight_half_angle.values").status == "passed"
     data = json.loads((out / "attacker" / "results.json").read_text())
-    refused = {t["name"]: t for t in data["tests"] if t["name"].split("/")[0] in ("07_materials", "04_rasterization",
-                                                                                   "09_shadow_maps")}
+    refused = {t["name"]: t for t in data["tests"] if t["name"].split("/")[0] in (
+        "07_materials", "04_rasterization", "09_shadow_maps", "10_rendering_equation")}
+    assert all(t["score"] == 0 for t in refused.values())
+    assert "more than the 1048576" in refused["10_rendering_equation/why_hard.quiz"]["output"]
     assert refused["07_materials/highlight_half_angle.values"]["score"] == 0
     assert "symbolic link" in refused["07_materials/highlight_half_angle.values"]["output"]
     assert "not a regular file" in refused["04_rasterization/edge_function.values"]["output"]
