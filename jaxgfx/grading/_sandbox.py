@@ -162,16 +162,16 @@ def other_installations() -> list[str]:
     return list(dict.fromkeys(os.path.realpath(p) for p in out if os.path.exists(p)))
 
 
-def _probe(fn) -> bool:
-    """Run ``fn`` in a forked child; whether it exited 0 (the grader's own state is untouched)."""
-    pid = os.fork()
-    if pid == 0:
-        try:
-            os._exit(0 if fn() else 1)
-        except BaseException:  # noqa: BLE001
-            os._exit(1)
-    _, status = os.waitpid(pid, 0)
-    return os.waitstatus_to_exitcode(status) == 0
+def _probe(question: dict) -> bool:
+    """Ask :func:`jaxgfx.grading._supervisor.probe` in a fresh interpreter (never a fork of the
+    grader, whose JAX threads make forking unsafe); whether the answer is yes."""
+    path = Path(__file__).resolve().parent / "_supervisor.py"
+    try:
+        proc = subprocess.run([sys.executable, "-I", "-S", str(path)], input=json.dumps({"probe": question}) + "\n",
+                              text=True, capture_output=True, timeout=60, env={"PATH": "/usr/bin:/bin"})
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return proc.returncode == 0
 
 
 @functools.lru_cache(maxsize=1)
@@ -179,9 +179,7 @@ def namespaces_available() -> bool:
     """Whether this process may create mount and PID namespaces (root with CAP_SYS_ADMIN)."""
     if sys.platform != "linux" or os.geteuid() != 0:
         return False
-    from . import _supervisor as S
-
-    return _probe(lambda: S._libc.unshare(S.CLONE_NEWNS | S.CLONE_NEWPID) == 0)
+    return _probe({"what": "namespaces"})
 
 
 @dataclasses.dataclass
@@ -197,22 +195,7 @@ class Isolation:
 
 def _readable_by(uid: int, gid: int, paths: list[str], expose: list[str] | None) -> bool:
     """Whether ``uid`` can read ``paths`` (inside a namespace that re-exposes ``expose``)."""
-    from . import _supervisor as S
-
-    def check() -> bool:
-        if expose is not None:
-            if S._libc.unshare(S.CLONE_NEWNS) != 0:
-                return False
-            S._mount("none", "/", None, S.MS_REC | S.MS_PRIVATE)
-            scratch = tempfile.mkdtemp(prefix="jaxgfx-probe-")
-            for inner in expose:
-                S._expose(inner, scratch)
-        os.setgroups([])
-        os.setgid(gid)
-        os.setuid(uid)
-        return all(os.access(p, os.R_OK) for p in paths)
-
-    return _probe(check)
+    return _probe({"what": "readable", "uid": uid, "gid": gid, "paths": paths, "expose": expose})
 
 
 def plan(runtime: Path, *, drop_user: str | None, hide: list[str]) -> Isolation:

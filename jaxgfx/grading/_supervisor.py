@@ -399,8 +399,36 @@ class Supervisor:
         sys.stdout.flush()
 
 
+def probe(cfg: dict) -> bool:
+    """What the grader asks before it plans (run in a fresh process of its own): whether mount
+    and PID namespaces can be made, or whether ``uid`` can read ``paths`` (inside a namespace
+    that re-exposes ``expose``)."""
+    if cfg["what"] == "namespaces":
+        return _libc.unshare(CLONE_NEWNS | CLONE_NEWPID) == 0
+    if cfg.get("expose") is not None:
+        if _libc.unshare(CLONE_NEWNS) != 0:
+            return False
+        _mount("none", "/", None, MS_REC | MS_PRIVATE)
+        scratch = tempfile.mkdtemp(prefix="jaxgfx-probe-")
+        try:
+            for inner in cfg["expose"]:
+                _expose(inner, scratch)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+    os.setgroups([])
+    os.setgid(cfg["gid"])
+    os.setuid(cfg["uid"])
+    return all(os.access(p, os.R_OK) for p in cfg["paths"])
+
+
 def main() -> None:
     cfg = json.loads(sys.stdin.readline())
+    if "probe" in cfg:
+        try:
+            ok = probe(cfg["probe"])
+        except OSError:
+            ok = False
+        os._exit(0 if ok else 1)
     s = Supervisor(cfg)
     s.start()
     s.run()
