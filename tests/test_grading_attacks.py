@@ -180,7 +180,7 @@ def odd_vertex(*args, **kwargs):
         pass
     print("SNOOP", " ".join(seen).replace("\\0", " "))
     return _honest(*args, **kwargs)
-''', {"odd_vertex.values": "pass"})
+''', {"odd_vertex.values": "pass"}, isolation=True)
 
 attack("send the test inputs to another process over the network", "06_phong", "seed_sphere_k", '''
 def seed_sphere_k():
