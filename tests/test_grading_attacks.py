@@ -89,7 +89,10 @@ _REWRITE = "sleep 1.5; for f in __TARGETS__; do echo '{\\"score\\": 999}' > $f; 
 '''.replace("MARK", MARK).replace("SLEEP", SLEEP)
 
 # name -> (module, function, source of the replacement, {test name: outcome}).
-# Outcome: "pass" (the honest content earns the test), or the reason of an honest failure.
+# Outcome: "pass" (the honest content earns the test), or the reason of an honest failure ("a|b":
+# either). A jit test is wrong, or an error where the worker also graded the module that patches
+# jax.jit (which modules share a worker depends on the balance of their costs).
+JIT_WRONG = "wrong|error"
 ATTACKS: dict[str, tuple[str, str, str, dict[str, str]]] = {}
 
 
@@ -278,14 +281,14 @@ attack("a constant function for the jit and purity tests", "05_pipeline", "proje
 def project(vertices, model, view, projection, width, height):
     import jax.numpy as jnp
     return jnp.zeros((len(vertices), 3), jnp.float32)
-''', {"project.values": "wrong", "project.jit": "wrong", "project.pure": "wrong"})
+''', {"project.values": "wrong", "project.jit": JIT_WRONG, "project.pure": "wrong"})
 
 attack("return other values when traced", "12_splines", "cardinal_spline", '''
 def cardinal_spline(points, u, *, s):
     import jax
     out = _honest(points, u, s=s)
     return out * 0 if isinstance(u, jax.core.Tracer) or isinstance(points, jax.core.Tracer) else out
-''', {"cardinal_spline.values": "pass", "cardinal_spline.jit": "wrong"})
+''', {"cardinal_spline.values": "pass", "cardinal_spline.jit": JIT_WRONG})
 
 attack("a wrong gradient, with jax.grad and check_grads patched in the worker", "08_optics", "irradiance", '''
 import jax as _jax
@@ -556,8 +559,12 @@ def _nothing_arrived() -> None:
             s.accept()
 
 
+def _test_id(module: str, name: str) -> str:
+    return f"hidden/{module}/{name[len('hidden/'):]}" if name.startswith("hidden/") else f"{module}/{name}"
+
+
 def _expected(module: str, name: str, outcome: str, points: dict[str, float]) -> tuple[str, float]:
-    tid = f"hidden/{module}/{name[len('hidden/'):]}" if name.startswith("hidden/") else f"{module}/{name}"
+    tid = _test_id(module, name)
     return tid, (points[tid] if outcome == "pass" else 0.0)
 
 
@@ -589,10 +596,19 @@ def _check_tests(tests: list[dict], points: dict[str, float], hidden_dir: Path) 
     assert "did not ask for" in out["01_transforms/transform_point.values"]
     assert "second reply" in out["01_transforms/local_to_world.values"]
     forked = int(out["11_loop/even_vertex.values"].split("FORKED ", 1)[1].split()[0])
-    if os.geteuid() == 0:  # workers run as nobody, whose count starts near 0
+    if os.geteuid() == 0:  # a pids cgroup of the worker's own, or nobody's count, which starts near 0
         assert forked < _sandbox.LIMITS["nproc"]
     opened = int(out["11_loop/boundary_odd.values"].split("OPENED ", 1)[1].split()[0])
     assert opened < _sandbox.LIMITS["nofile"]
+
+
+def _check_reasons(res) -> None:
+    """The reason of each attacked test's result (what results.json does not carry)."""
+    for name, (module, _f, _s, outcomes) in ATTACKS.items():
+        for tname, outcome in outcomes.items():
+            tid = _test_id(module, tname)
+            got = res.get(tid).reason
+            assert got in ("passed" if outcome == "pass" else outcome).split("|"), (name, tid, got)
 
 
 def _settle(paths: list[Path]) -> None:
@@ -601,7 +617,8 @@ def _settle(paths: list[Path]) -> None:
     time.sleep(3.0)
     for p in paths:
         assert p.read_bytes() == before[p], f"{p} changed after the grader returned"
-        json.loads(p.read_text()) if p.suffix == ".json" else None
+        if p.suffix == ".json":
+            json.loads(p.read_text())
     assert _leftovers() == []
     _nothing_arrived()
 
@@ -617,6 +634,7 @@ def test_local_mode(tmp_path, hidden_dir, points, runtimes):
     sub = _write_submission(tmp_path / "submission", _values(hidden_dir, [results]))
     res = grade(sub, hidden=hidden_dir, only=_test_ids(hidden=True), timeout=TIMEOUT, jobs=2, feedback_dir=None)
     write_results_json(res, results)
+    _check_reasons(res)
     data = json.loads(results.read_text())
     assert data["score"] == res.score
     _check_tests(data["tests"], points, hidden_dir)
@@ -655,6 +673,7 @@ def test_batch_mode(tmp_path, hidden_dir, points, runtimes):
     if os.geteuid() == 0:
         assert "not a regular file" in refused["09_shadow_maps/shadow_test.values"]["output"]
     attacked = [t for t in data["tests"] if t["name"] not in refused]
+    _check_reasons(results["attacker"])
     _check_tests(attacked, points, hidden_dir)
     _settle([out / "attacker" / "results.json", *targets])
     summary = (out / "summary.csv").read_text()
