@@ -309,7 +309,8 @@ class Supervised:
         if fast_compile:
             # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations.
             xla += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-        cfg = {"fds": [r_req, w_rep], "uid": iso.uid, "gid": iso.gid, "namespaces": iso.namespaces,
+        self.tmp = tempfile.mkdtemp(prefix="jaxgfx-worker-")  # the worker's, where it has no private /tmp
+        cfg = {"fds": [r_req, w_rep], "tmp": self.tmp, "uid": iso.uid, "gid": iso.gid, "namespaces": iso.namespaces,
                "hide": iso.hide, "expose": iso.expose, "runtime": str(runtime), "site": site_dirs(),
                "python": sys.executable, "limits": iso.limits,
                "private": [d for d in PRIVATE_DIRS if not str(runtime.resolve()).startswith(d + "/")],
@@ -395,4 +396,5 @@ class Supervised:
                 f.close()
             except OSError:
                 pass
+        shutil.rmtree(self.tmp, ignore_errors=True)
         return self.exit_status

@@ -256,7 +256,8 @@ class Supervisor:
                     pass
             shutil.rmtree(scratch, ignore_errors=True)
         else:
-            self.tmp = tempfile.mkdtemp(prefix="jaxgfx-worker-", dir=cfg.get("tmp_parent"))
+            # Made by the grader, which also deletes it if this supervisor is killed first.
+            self.tmp = cfg.get("tmp") or tempfile.mkdtemp(prefix="jaxgfx-worker-")
             if uid is not None:
                 os.chown(self.tmp, uid, gid)
             os.chmod(self.tmp, 0o700)
