@@ -167,20 +167,21 @@ def test_hang_crash_and_nan_fail_only_their_tests(adversarial):
     passed = [r for r in adversarial.results if r.status == "passed"]
     assert len(passed) == len(adversarial.results) - len(EXPECTED_FAILURES) >= 30
     msg = {r.id: r.message for r in adversarial.results}
+    out = {r.id: r.output for r in adversarial.results}  # the exceptions are the submission's text
     assert "timed out after 10 s" in msg["01_transforms/rotate_y.values"]
     assert "SIGSEGV" in msg["07_materials/highlight_half_angle.values"]
     assert "NaN" in msg["08_optics/radiant_intensity.values"]
     assert "exited with status 3" in msg["12_splines/hermite_basis.values"]
-    assert "SystemExit: 2" in msg["02_camera/in_frustum.values"]
-    assert "MemoryError" in msg["02_camera/half_extents.values"]
+    assert "SystemExit: 2" in out["02_camera/in_frustum.values"] and "raised an error" in msg["02_camera/in_frustum.values"]
+    assert "MemoryError" in out["02_camera/half_extents.values"]
 
 
 def test_forbidden_library_use_scores_zero(adversarial):
     msg = {r.id: r.message for r in adversarial.results}
     static = msg["12_splines/cardinal_spline.values"]
     assert "jaxgfx.geometry.spline.cardinal_spline" in static and "static check" in static
-    runtime = msg["12_splines/cardinal_segment.values"]  # names built at run time: the guard
-    assert "calls jaxgfx.geometry.spline.cardinal_spline" in runtime and "0 points" in runtime
+    runtime = adversarial.get("12_splines/cardinal_segment.values")  # names built at run time: absent library
+    assert "calls jaxgfx.geometry.spline.cardinal_spline" in runtime.output and "0 points" in runtime.message
     assert all(r.score == 0 for r in adversarial.results if r.reason == "forbidden")
 
 
@@ -249,6 +250,10 @@ def test_hidden_set_has_other_inputs(hidden_dir):
     assert a.shape == b.shape and not np.allclose(a, b)
     manifest = json.loads((hidden_dir / "manifest.json").read_text())
     assert manifest["seed"] == 7 and manifest["set"] == "hidden" and manifest["versions"]["jax"]
+    # Every graded function of these modules (quizzes and fixed items included) has hidden tests.
+    modules = set(manifest["modules"])
+    public_functions = {t.function for t in load_tests(public_dir()) if t.module in modules}
+    assert {t.function for t in load_tests(hidden_dir)} == public_functions
 
 
 # ---------------------------------------------------------------- deployment
@@ -367,3 +372,22 @@ def test_results_json_marks_failures(solutions_result):
     res = solutions_result
     data = results_json(res)
     assert data["score"] == res.score and all(t["tags"] for t in data["tests"])
+
+
+def test_feedback_shows_small_arrays_whole_and_exact_scores():
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(4, 4))
+    v = checks.evaluate({"kind": "allclose", "atol": 1e-6}, [m], [m.T.astype(np.float32)])
+    # Both matrices whole, row by row: the transpose shows as one.
+    assert f"expected {checks._fmt_whole(m)}" in v.message
+    assert f"got      {checks._fmt_whole(m.T.astype(np.float32))}" in v.message
+    big = rng.normal(size=(5, 7))
+    bad = big.astype(np.float32).copy()
+    bad[2, 3] += 1.0
+    v = checks.evaluate({"kind": "allclose", "atol": 1e-6}, [big], [bad])
+    assert "at index (2, 3)" in v.message and "expected [[" not in v.message
+    from jaxgfx.grading import GradeResult, TestResult
+
+    r = TestResult(id="m/t", module="m", name="t", max_score=0.5, score=0.125, status="failed", reason="wrong")
+    res = GradeResult(submission="s", results=[r], seconds=1.0)
+    assert "0.125 / 0.5" in format_table(res) and results_json(res)["score"] == 0.125
