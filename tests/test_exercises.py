@@ -1,7 +1,7 @@
 """The exercise kit itself: stubs mirror solutions, and the solutions' worked numbers are right.
 
 These run in-process (no grader): signatures and docstrings of ``exercises/`` and ``solutions/``
-agree (STYLE.md 10), the stubs are exactly what the generator makes from the solutions, every
+agree (one source for both), the stubs are exactly what the generator makes from the solutions, every
 stub raises NotImplementedError, and the course's worked numbers (seed sphere, exam 3) are
 checked against analytic values, including the course's two known typos.
 """
@@ -39,7 +39,7 @@ def test_at_least_twelve_modules():
 @pytest.mark.parametrize("sol", SOLUTIONS, ids=lambda p: p.stem)
 def test_stub_matches_solution(sol: Path):
     stub = EXERCISES / sol.name
-    # Same public functions, signatures and docstrings (STYLE.md 10).
+    # Same public functions, signatures and docstrings (stubs are generated from the solutions).
     assert public_signatures(stub.read_text()) == public_signatures(sol.read_text())
     # And the stub is exactly the generator's output (so `jaxgfx grade --make-stubs` is up to date).
     assert stub.read_text() == make_stub(sol.read_text(), points=points_by_function(public_dir(), sol.stem))

@@ -1,6 +1,6 @@
 """``jaxgfx bench pathtrace``: error against samples and against seconds, our estimators and Mitsuba 3.
 
-The scene is the built-in ``sphere-on-floor`` (issue 5): 128 x 128, box filter, max_depth 8,
+The scene is the built-in ``sphere-on-floor``: 128 x 128, box filter, max_depth 8,
 45 degree vertical field of view, a diffuse sphere on a diffuse square floor under a small
 spherical area light, black environment. Mitsuba 3, when installed, renders the same scene
 (built from a Python dict: ``fov_axis = "y"``, box ``rfilter``, ``path`` integrator with the

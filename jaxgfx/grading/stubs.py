@@ -1,7 +1,7 @@
 """Exercise stubs from solutions: same signatures, docstrings and constants; bodies that raise.
 
 ``exercises/NN_topic.py`` is generated from ``solutions/NN_topic.py`` by :func:`make_stub`, so the
-two cannot drift apart (STYLE.md 10); the module docstring gains the list of graded tests and
+two cannot drift apart; the module docstring gains the list of graded tests and
 their points, read from the public references.
 """
 

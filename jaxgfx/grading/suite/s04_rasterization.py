@@ -31,7 +31,7 @@ def _centres(h, w):
 
 
 def _raster_reference(tris, colors, h, w):
-    try:  # the library rasterizer, once it lands: same conventions (SCENES.md), clip = (x, y, z, 1)
+    try:  # the library rasterizer where it imports: same conventions (docs/conventions.md), clip = (x, y, z, 1)
         import jax.numpy as jnp
 
         from ...raster import rasterize  # type: ignore[import-not-found]

@@ -104,7 +104,7 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     cases.append(Case("phong.jit", "phong", 0.5, calls[:1], None,
                       {"kind": "consistent", "atol": 1e-5, "rtol": 1e-5}, mode="jit", forbid=forbid,
                       tags=("contract",), description="traceable under jax.jit"))
-    # The seed sphere (SCENES.md): the library's camera ray through the centre pixel of the
+    # The seed sphere (docs/scene-format.md): the library's camera ray through the centre pixel of the
     # 65 x 65 image, its hit on the sphere, and the library's Phong there.
     scene = load_scene("seed-sphere", dtype=jnp.float64)
     h, w = scene.render.height, scene.render.width
