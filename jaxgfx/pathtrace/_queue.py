@@ -136,8 +136,8 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
         # Every lane asks for work in the first step, and afterwards a lane asks once for every
         # path that ends; so after a step, next_item - n_lanes paths have ended, and the ones
         # that ended before that step have been written. Done when all items are written: a
-        # scalar test, where reducing over the lanes' states compiled to 4 kernels (and ran
-        # a reduction over all lanes in every step).
+        # scalar test, where reducing over the lanes' states compiles to kernels of its own
+        # and runs a reduction over all lanes in every step.
         return q.before - n_lanes < items
 
     def body(q):

@@ -149,8 +149,8 @@ def _compiled_batch(sp: Plan, per_batch: int, small, large, static, key, acc):
     The scene's small arrays (camera, materials, spheres, planes: at most
     :data:`BAKE_MAX_SIZE` entries each) are compiled in as constants rather than passed in:
     XLA then folds the setup computed from them (camera basis, material constants, ...) at
-    compile time. Passed in, that setup compiled to about 40 scalar kernels of their own, which
-    cost about 10 % of the compile time, since each kernel has a fixed cost of some 10 ms.
+    compile time. Passed in, that setup compiles to many small scalar kernels, each with a fixed
+    compile cost (docs/pathtrace.md, "The first image", has the measurements).
     Large arrays (meshes) stay arguments, so that XLA never folds work done on them.
     """
     leaves, treedef = jax.tree.flatten(large)
