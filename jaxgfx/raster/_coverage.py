@@ -33,7 +33,8 @@ from jaxtyping import Array, Float, Int
 
 from ._clip import NearPolygon, near_polygon
 
-__all__ = ["coverage_depth", "coverage_key", "depth_key", "bounding_boxes", "edge_setup", "polygon_drawn"]
+__all__ = ["coverage_depth", "coverage_key", "depth_key", "bounding_boxes", "edge_setup", "polygon_drawn",
+           "homogeneous_coverage", "clip_boxes", "DEPTH_KEYS"]
 
 
 def _cross(dx, dy, qx, qy):
@@ -192,4 +193,176 @@ def bounding_boxes(
     j0, cols = span(min4(xs), max4(xl), width, margin_x)
     i0, rows = span(min4(ys), max4(yl), height, margin_y)
     ok = drawn & jnp.isfinite(min4(xs) + max4(xl) + min4(ys) + max4(yl))
+    return jnp.stack([i0, j0, jnp.where(ok, rows, 0), jnp.where(ok, cols, 0)], axis=-1)
+
+
+# --- OpenGL's rules for any clip-space input (the hard rasterizer) ----------------------------
+
+DEPTH_KEYS = ("ndc", "clip_z")
+
+
+def _lex_less(p, q):
+    """``p < q`` lexicographically on ``(x, y, w)``: the canonical order of an edge's ends."""
+    return (p[0] < q[0]) | ((p[0] == q[0]) & ((p[1] < q[1]) | ((p[1] == q[1]) & (p[3] < q[3]))))
+
+
+def _homogeneous_det(v: list) -> Array:
+    """``det[x; y; w]`` of the corners, as ``C0 . ((C1 - C0) x (C2 - C0))``: exactly 0 for a
+    triangle with two equal corners even where XLA contracts products into FMAs (the expanded
+    form then leaves the rounding error of one product)."""
+    e1 = [v[1][c] - v[0][c] for c in (0, 1, 3)]
+    e2 = [v[2][c] - v[0][c] for c in (0, 1, 3)]
+    n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+    return v[0][0] * n[0] + v[0][1] * n[1] + v[0][3] * n[2]
+
+
+def homogeneous_coverage(
+    tri: Float[Array, "*B 3 4"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
+    height: int, width: int, cull_backfaces: bool = False, depth_key: str = "ndc",
+) -> Float[Array, "*B"]:
+    """The z-buffer key of the sample ``(px, py)`` on the triangle clipped to ``-w <= z <= w``,
+    ``+inf`` where it is not covered. Elementwise over leading dimensions, no gathers.
+
+    2D homogeneous rasterization (Olano and Greer 1997), which gives exactly what clipping
+    against the near and far planes before the divide gives, without building the polygon.
+    With ``a_k = x_k - x w_k`` and ``b_k = y_k - y w_k`` for the sample's NDC ``(x, y)``, the
+    edge function of the edge between corners ``i`` and ``j`` is ``lam_k = a_i b_j - a_j b_i``
+    (``k`` the third corner); the triangle's only point seen along the sample's ray is
+    ``P = sum_k lam_k C_k / sum_k lam_k``, and ``P_w = det[x; y; w] / sum_k lam_k``. So the
+    sample sees a point of the triangle with ``w > 0`` exactly when every ``lam_k`` has the
+    sign of ``det[x; y; w]`` (the orientation of the visible part on screen); it is covered
+    when that point also satisfies ``-w <= z <= w``. Points with ``w <= 0`` are never drawn
+    (they fail ``z >= -w`` or ``z <= w``), and nothing is divided by a corner's ``w``.
+
+    Top-left rule: a sample with ``lam_k = 0`` belongs to the triangle when the edge's inward
+    normal in pixel space points to +X, or to +Y (down) when it is horizontal. ``lam_k`` is
+    formed from the edge's ends in a canonical order and then negated as needed, so two
+    triangles sharing an edge get exactly opposite values (watertight).
+
+    ``depth_key``: ``"ndc"`` returns ``P_z / P_w`` (OpenGL's depth test); ``"clip_z"`` returns
+    ``P_z``, which orders the fragments of one perspective or orthographic projection alike
+    (``z_c = a w - b`` with ``a, b >= 0`` along every ray) and keeps float32's relative
+    precision at any near/far ratio. Either is written as ``z_0 + sum_k b_k (z_k - z_0)`` (and
+    likewise ``w``), so a triangle of constant depth gives exactly that depth and exact ties go
+    to the lower index.
+    """
+    x = px * (2.0 / width) - 1.0
+    y = 1.0 - py * (2.0 / height)
+    v = [[tri[..., k, c] for c in range(4)] for k in range(3)]
+    a = [vk[0] - x * vk[3] for vk in v]
+    b = [vk[1] - y * vk[3] for vk in v]
+    X, Y, Wc = ([vk[c] for vk in v] for c in (0, 1, 3))
+    det = _homogeneous_det(v)
+    orient = jnp.where(det > 0, 1.0, -1.0)
+    inside = det != 0
+    if cull_backfaces:
+        inside = inside & (det > 0)  # CCW in NDC is front-facing (OpenGL's default)
+    lam = []
+    for i, j in ((1, 2), (2, 0), (0, 1)):
+        first = _lex_less(v[i], v[j])
+        u, w_ = (jnp.where(first, i_, j_) for i_, j_ in ((a[i], a[j]), (a[j], a[i])))
+        bu, bw = (jnp.where(first, i_, j_) for i_, j_ in ((b[i], b[j]), (b[j], b[i])))
+        s = jnp.where(first, orient, -orient)  # edge i -> j in canonical order, then inward
+        # a_u b_v - a_v b_u written with differences: exactly 0 for equal ends, FMA or not.
+        ef = s * (u * (bw - bu) - (w_ - u) * bu)
+        # d(lam)/dx and d(lam)/dy (lam is affine in x, y): the inward normal's direction.
+        yu, yv = jnp.where(first, Y[i], Y[j]), jnp.where(first, Y[j], Y[i])
+        xu, xv = jnp.where(first, X[i], X[j]), jnp.where(first, X[j], X[i])
+        wu, wv = jnp.where(first, Wc[i], Wc[j]), jnp.where(first, Wc[j], Wc[i])
+        gx = s * (wv * yu - wu * yv)
+        gy = s * (xv * wu - xu * wv)
+        # Pixel X grows with x, pixel Y against y: +X <=> gx > 0; +Y <=> gy < 0.
+        top_left = (gx > 0) | ((gx == 0) & (gy < 0))
+        inside = inside & ((ef > 0) | ((ef == 0) & top_left))
+        lam.append(ef)
+    total = lam[0] + lam[1] + lam[2]
+    inv = 1.0 / jnp.where(total == 0, 1.0, total)  # 0 only where not inside; kept finite
+
+    def at(c):
+        c0 = v[0][c]
+        return c0 + (lam[1] * (v[1][c] - c0) + lam[2] * (v[2][c] - c0)) * inv
+
+    zp, wp = at(2), at(3)
+    covered = inside & (wp > 0) & (zp >= -wp) & (zp <= wp)
+    key = zp if depth_key == "clip_z" else zp / jnp.where(wp > 0, wp, 1.0)
+    return jnp.where(covered, key, jnp.inf)
+
+
+def clip_boxes(
+    tri: Float[Array, "N 3 4"], *, height: int, width: int, cull_backfaces: bool = False,
+    jitter: bool = False,
+) -> Int[Array, "N 4"]:
+    """``(i0, j0, rows, cols)`` of the pixels whose sample can see each triangle clipped to
+    ``-w <= z <= w`` (:func:`homogeneous_coverage`); rows = cols = 0 when it has none.
+
+    The clipped polygon's corners are the ends of each edge's part inside both planes
+    (Liang and Barsky 1984, two planes), projected, plus, when the line ``z = w = 0`` meets the
+    triangle, that point: it has ``w = 0``, so the visible part reaches the border of the
+    screen and the whole screen is taken. Corners with ``w <= 0`` do the same. The box is grown
+    by a few float32 roundings of the corner so that a centre exactly on a corner (which the
+    edge functions may count as inside) is never left out.
+    """
+    v = [[tri[..., k, c] for c in range(4)] for k in range(3)]
+    X, Y, Wc = ([vk[c] for vk in v] for c in (0, 1, 3))
+    det = _homogeneous_det(v)
+    drawn = det != 0
+    if cull_backfaces:
+        drawn = drawn & (det > 0)
+    near = [vk[2] + vk[3] for vk in v]
+    far = [vk[3] - vk[2] for vk in v]
+    big = jnp.asarray(jnp.inf, tri.dtype)
+    lo_x = lo_y = big
+    hi_x = hi_y = -big
+    unbounded = jnp.zeros(det.shape, bool)
+    any_edge = jnp.zeros(det.shape, bool)
+    for e in range(3):
+        ka, kb = e, (e + 1) % 3
+        t0 = jnp.zeros_like(det)
+        t1 = jnp.ones_like(det)
+        ok = jnp.ones(det.shape, bool)
+        for d in (near, far):
+            da, db = d[ka], d[kb]
+            ok = ok & ~((da < 0) & (db < 0))
+            t = da / jnp.where(da == db, 1.0, da - db)
+            t0 = jnp.where((da < 0) & (db >= 0), jnp.maximum(t0, t), t0)
+            t1 = jnp.where((da >= 0) & (db < 0), jnp.minimum(t1, t), t1)
+        ok = ok & (t0 <= t1)
+        any_edge = any_edge | ok
+        for t in (t0, t1):
+            p = [v[ka][c] + t * (v[kb][c] - v[ka][c]) for c in (0, 1, 3)]
+            # An edge end that is a corner is taken exactly (t = 0 or 1 above gives it anyway).
+            p = [jnp.where(t == 0, v[ka][c], jnp.where(t == 1, v[kb][c], pc))
+                 for c, pc in zip((0, 1, 3), p, strict=True)]
+            w_ok = p[2] > 0
+            unbounded = unbounded | (ok & ~w_ok)
+            w = jnp.where(w_ok, p[2], 1.0)
+            sx = (p[0] / w + 1) * (width / 2)
+            sy = (1 - p[1] / w) * (height / 2)
+            lo_x = jnp.where(ok, jnp.minimum(lo_x, sx), lo_x)
+            hi_x = jnp.where(ok, jnp.maximum(hi_x, sx), hi_x)
+            lo_y = jnp.where(ok, jnp.minimum(lo_y, sy), lo_y)
+            hi_y = jnp.where(ok, jnp.maximum(hi_y, sy), hi_y)
+    # The point of the triangle's plane with z = w = 0: barycentrics along Z x W.
+    Z = [vk[2] for vk in v]
+    cz = [Z[1] * Wc[2] - Z[2] * Wc[1], Z[2] * Wc[0] - Z[0] * Wc[2], Z[0] * Wc[1] - Z[1] * Wc[0]]
+    pos = (cz[0] >= 0) & (cz[1] >= 0) & (cz[2] >= 0)
+    neg = (cz[0] <= 0) & (cz[1] <= 0) & (cz[2] <= 0)
+    nonzero = (cz[0] != 0) | (cz[1] != 0) | (cz[2] != 0)
+    some_behind = (Wc[0] <= 0) | (Wc[1] <= 0) | (Wc[2] <= 0)
+    unbounded = unbounded | ((pos | neg) & (nonzero | some_behind))
+    lo_off, hi_off = (-0.5, 0.5) if jitter else (0.0, 0.0)
+    # Corner positions are good to a few ulps of their size; 2^-16 relative covers that.
+    slack_x = (jnp.abs(lo_x) + jnp.abs(hi_x) + 1.0) * 2.0**-16
+    slack_y = (jnp.abs(lo_y) + jnp.abs(hi_y) + 1.0) * 2.0**-16
+
+    def span(lo, hi, n, slack):
+        lo = jnp.where(unbounded, -1.0, jnp.clip(lo - slack - 0.5 - hi_off, -1.0, n + 1.0))
+        hi = jnp.where(unbounded, n + 1.0, jnp.clip(hi + slack - 0.5 - lo_off, -1.0, n + 1.0))
+        first = jnp.maximum(jnp.ceil(lo).astype(jnp.int32), 0)
+        last = jnp.minimum(jnp.floor(hi).astype(jnp.int32), n - 1)
+        return first, jnp.maximum(last - first + 1, 0)
+
+    j0, cols = span(lo_x, hi_x, width, jnp.where(jnp.isfinite(slack_x), slack_x, 0.0))
+    i0, rows = span(lo_y, hi_y, height, jnp.where(jnp.isfinite(slack_y), slack_y, 0.0))
+    ok = drawn & any_edge & (unbounded | jnp.isfinite(lo_x + hi_x + lo_y + hi_y))
     return jnp.stack([i0, j0, jnp.where(ok, rows, 0), jnp.where(ok, cols, 0)], axis=-1)

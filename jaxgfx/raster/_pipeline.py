@@ -112,8 +112,10 @@ def render_raster(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array,
     background = scene.render.background.astype(scene.dtype)
 
     def raster(offsets):
+        # Every vertex comes from the camera's one perspective matrix: clip z orders the
+        # fragments as NDC z does, and float32 keeps it apart at any near/far ratio.
         return rasterize(clip, faces, height=r.height, width=r.width,
-                         cull_backfaces=r.cull_backfaces, offsets=offsets)
+                         cull_backfaces=r.cull_backfaces, offsets=offsets, depth_key="clip_z")
 
     def shade(frags, maps=None):
         colour, _, _ = shade_fragments(scene, table, positions, normals, faces, face_material,

@@ -1,22 +1,29 @@
 """``rasterize``: clip-space triangles to a G-buffer (triangle id, barycentrics, depth).
 
-The stages of lecture notes 3.2 after the vertex shader:
+The stages of lecture notes 3.2 after the vertex shader, with OpenGL's rules for any clip-space
+input (not only the kit's own projections):
 
-1. primitive assembly: near-plane clipping in homogeneous coordinates (``_clip``);
-2. coverage of pixel centres by the clipped polygon with the top-left rule (``_coverage``);
-3. the z-buffer (lecture notes Algorithm 1, with the nearest fragment winning): binned by
-   triangle size (``_bins``), each chunk of pairs merged with two scatter-min passes, depth then
-   triangle index, so ties go to the lower index exactly. The depth compared is clip-space
-   ``z`` (``_coverage.depth_key``), not NDC ``z/w``: the same order, but float32 keeps it apart
-   at any near/far ratio (NDC z cannot tell 100 from 100.5 at near/far = 1e-4/1e6). The
-   fragments still return NDC depth, as SCENES.md documents;
+1. trivial reject by outcodes (:func:`outcodes`): a face wholly outside one plane of the view
+   volume costs nothing more;
+2. coverage of pixel centres by the triangle clipped to ``-w <= z <= w`` (near *and* far plane,
+   before the divide), with the top-left rule: 2D homogeneous rasterization (Olano and Greer
+   1997, ``_coverage.homogeneous_coverage``), which needs no clipped polygon per pair and never
+   divides by a corner's ``w``; only the bounding boxes are built from the clipped polygon;
+3. the z-buffer (lecture notes Algorithm 1, the nearest fragment winning): binned by triangle
+   size (``_bins``), each chunk of pairs merged with two scatter-min passes, depth then triangle
+   index, so ties go to the lower index exactly. The depth compared is NDC ``z/w`` (OpenGL), or,
+   with ``depth_key="clip_z"``, clip-space ``z``: the same order for one perspective or
+   orthographic projection, and float32 keeps it apart at any near/far ratio (NDC z cannot tell
+   100 from 100.5 at near/far = 1e-4/1e6). ``render_raster`` asks for the latter, since all its
+   vertices come from the camera's one perspective matrix;
 4. perspective-correct barycentrics of each pixel's winner with respect to the *original*
-   triangle, from its homogeneous 2D coordinates (Olano and Greer 1997): no divide by w, so they
-   are right for triangles that cross the near plane too, and differentiable in ``clip``.
+   triangle, from its homogeneous 2D coordinates: no divide by w, so they are right for
+   triangles that cross the near plane too, and differentiable in ``clip``; ``depth`` is the
+   winner's NDC ``z/w``.
 
 Coverage and visibility are discrete (no gradient); barycentrics and depth are recomputed from
 ``clip`` per pixel, so gradients flow to interior fragments' attributes and positions, as in
-nvdiffrast's ``rasterize`` (edges need an antialiasing or soft pass for geometry gradients).
+nvdiffrast's ``rasterize``; :func:`jaxgfx.raster.antialias` adds the gradients at silhouettes.
 """
 
 from __future__ import annotations
@@ -28,10 +35,13 @@ from jaxtyping import Array, Float, Int
 
 from .._safe import axis_sum, safe_div
 from ._bins import DEFAULT_BUDGET, sweep
-from ._coverage import bounding_boxes, coverage_key
+from ._coverage import DEPTH_KEYS, clip_boxes, homogeneous_coverage
 from ._fragments import Fragments
 
-__all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions", "check_mesh_args"]
+__all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions",
+           "check_mesh_args", "bounding_boxes"]
+
+bounding_boxes = clip_boxes  # the boxes rasterize bins with (triangles clipped to -w <= z <= w)
 
 _NO_TRIANGLE = np.iinfo(np.int32).max
 
@@ -151,8 +161,8 @@ def _compact_boxes(
         f = jax.lax.dynamic_slice(faces, (first, zero), (chunk, 3))
         idx = first + lane
         tri = clip[f]
-        box = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
-                             jitter=jitter)
+        box = clip_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
+                         jitter=jitter)
         ok = (jax.lax.dynamic_slice(live, (first,), (chunk,)) & (idx >= c * chunk)
               & (box[:, 2] * box[:, 3] > 0))
         pos = jnp.nonzero(ok, size=chunk, fill_value=0)[0]
@@ -170,7 +180,7 @@ def _compact_boxes(
 
 def _visible_triangles(
     clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], *, height: int, width: int,
-    cull_backfaces: bool, offsets: Float[Array, "H W 2"] | None, budget: int,
+    cull_backfaces: bool, offsets: Float[Array, "H W 2"] | None, budget: int, depth_key: str,
 ) -> Int[Array, "H W"]:
     """The z-buffer pass: index of the nearest triangle per pixel sample, -1 where none."""
     ids, tri, boxes = _compact_boxes(clip, faces, height=height, width=width,
@@ -188,8 +198,8 @@ def _visible_triangles(
         py = i.astype(tri.dtype) + 0.5
         if offsets is not None:
             px, py = px + off_x[pix], py + off_y[pix]
-        depth = coverage_key(tri[row], px, py, height=height, width=width,
-                             cull_backfaces=cull_backfaces)
+        depth = homogeneous_coverage(tri[row], px, py, height=height, width=width,
+                                     cull_backfaces=cull_backfaces, depth_key=depth_key)
         depth = jnp.where(valid, depth, jnp.inf)
         ok = depth < jnp.inf
         pix = jnp.where(ok, pix, n_pix)
@@ -217,6 +227,7 @@ def rasterize(
     cull_backfaces: bool = False,
     offsets: Float[Array, "H W 2"] | None = None,
     budget: int = DEFAULT_BUDGET,
+    depth_key: str = "ndc",
 ) -> Fragments:
     """Hard rasterization of clip-space triangles into a ``(height, width)`` G-buffer.
 
@@ -229,14 +240,23 @@ def rasterize(
       offsets: optional ``(H, W, 2)`` sample offsets in pixel units in [-0.5, 0.5) (x right,
         y down, as ``jaxgfx.camera.sample_offsets``), for supersampling.
       budget: pairs per block of the binned sweep (memory / speed trade-off; results identical).
+      depth_key: what the z-buffer compares. ``"ndc"`` (default, OpenGL): NDC depth ``z/w``, right
+        for any clip-space input. ``"clip_z"``: clip-space ``z``, the same order when every
+        vertex comes from one perspective or orthographic projection (``z_c = a w - b``,
+        ``a, b >= 0``), and far better conditioned: at near/far = 1e-10, float32 NDC depth
+        cannot tell 100 from 100.5, clip z can. ``render_raster`` uses it for its own geometry.
 
     Returns:
       :class:`Fragments` with ``tri_id (H, W)``, ``bary (H, W, 3)``, ``depth (H, W)``.
-      A pixel is covered when its sample is inside the near-clipped triangle by the top-left rule
-      and its depth is at most 1 (the far plane); the nearest covering triangle wins, ties going
-      to the lower face index.
+      OpenGL's rules: a pixel is covered when its sample is inside the triangle clipped to
+      ``-w <= z <= w`` (near and far plane, before the divide, so no fragment has ``w <= 0``),
+      by the top-left rule; the nearest covering triangle (smallest key) wins, exact ties going
+      to the lower face index; ``depth`` is the winner's NDC depth ``z/w`` at the sample.
     """
     clip, faces = check_mesh_args("rasterize", clip, faces, height, width)
+    if depth_key not in DEPTH_KEYS:
+        raise ValueError(f"rasterize: depth_key must be one of {DEPTH_KEYS}, got {depth_key!r}; "
+                         "'ndc' is right for any clip-space input")
     if offsets is not None and jnp.shape(offsets) != (height, width, 2):
         raise ValueError(f"rasterize: offsets must have shape ({height}, {width}, 2), got "
                          f"{jnp.shape(offsets)}; pass one sample's offsets, e.g. sample_offsets(...)[s]")
@@ -246,7 +266,8 @@ def rasterize(
         tri_id = _visible_triangles(
             jax.lax.stop_gradient(clip), faces, height=height, width=width,
             cull_backfaces=cull_backfaces,
-            offsets=None if offsets is None else jax.lax.stop_gradient(offsets), budget=budget)
+            offsets=None if offsets is None else jax.lax.stop_gradient(offsets), budget=budget,
+            depth_key=depth_key)
     mask = tri_id >= 0
     px, py = sample_positions(height, width, offsets, clip.dtype)
     x = px * (2.0 / width) - 1.0
@@ -278,11 +299,11 @@ def overdraw(
     if faces.shape[0] == 0:
         return jnp.zeros((height, width), jnp.int32)
     tri = jax.lax.stop_gradient(clip[faces])
-    boxes = bounding_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces)
+    boxes = clip_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces)
 
     def body(count, t, i, j, valid):
-        depth = coverage_key(tri[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5,
-                             height=height, width=width, cull_backfaces=cull_backfaces)
+        depth = homogeneous_coverage(tri[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5,
+                                     height=height, width=width, cull_backfaces=cull_backfaces)
         hit = valid & (depth < jnp.inf)
         return count.at[jnp.where(hit, i * width + j, n_pix)].add(1)
 
