@@ -10,7 +10,6 @@ plain differentiable arithmetic, so gradients flow to the camera, lights and geo
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 

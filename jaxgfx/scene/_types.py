@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .. import transforms as T
+from .._core.lights import AbstractLight, AmbientLight, DirectionalLight, PointLight
 
 __all__ = [
     "RenderSettings",
@@ -23,6 +24,7 @@ __all__ = [
     "PointLight",
     "DirectionalLight",
     "AmbientLight",
+    "AbstractLight",
     "Light",
     "Material",
     "Sphere",
@@ -33,6 +35,7 @@ __all__ = [
     "Scene",
     "METHODS",
     "ESTIMATORS",
+    "SHADING_MODES",
 ]
 
 METHODS = ("raster", "soft", "raytrace", "pathtrace")
@@ -89,31 +92,6 @@ class Camera(eqx.Module):
         return ry * aspect, ry
 
 
-class PointLight(eqx.Module):
-    """Isotropic point light with intensity ``color`` (W/sr in ``pathtrace``)."""
-
-    position: Float[Array, "3"]
-    color: Float[Array, "3"]
-    falloff: str = eqx.field(static=True, default="none")  # "none" | "inverse_square"
-    cast_shadows: bool = eqx.field(static=True, default=False)
-
-
-class DirectionalLight(eqx.Module):
-    """Light from infinitely far away; ``direction`` points from the light towards the scene."""
-
-    direction: Float[Array, "3"]
-    color: Float[Array, "3"]
-    cast_shadows: bool = eqx.field(static=True, default=False)
-    falloff: str = eqx.field(static=True, default="none")
-
-
-class AmbientLight(eqx.Module):
-    """Constant ambient light Ia (course Phong only)."""
-
-    color: Float[Array, "3"]
-    cast_shadows: bool = eqx.field(static=True, default=False)
-
-
 Light = Union[PointLight, DirectionalLight, AmbientLight]
 
 
@@ -157,12 +135,23 @@ class Plane(eqx.Module):
     bounded: bool = eqx.field(static=True, default=False)
 
 
+SHADING_MODES = ("smooth", "flat")
+
+
 class Mesh(eqx.Module):
-    """Triangle mesh in world space (any transform of the file was applied at load)."""
+    """Triangle mesh in world space (any transform of the file was applied at load).
+
+    ``shading`` (static) chooses the shading normal of every method: ``"flat"`` is the geometric
+    face normal; ``"smooth"`` interpolates ``normals`` across each face when the mesh has its own
+    (per corner, from OBJ ``vn`` or the scene file's ``normals`` key), otherwise area-weighted
+    vertex normals (:func:`jaxgfx.geometry.corner_normals` resolves the three cases).
+    """
 
     vertices: Float[Array, "V 3"]
     faces: Int[Array, "F 3"]
     material: str = eqx.field(static=True)
+    normals: Float[Array, "F 3 3"] | None = None  # the mesh's own unit normals, per face corner
+    shading: str = eqx.field(static=True, default="smooth")
 
 
 Object = Union[Sphere, Plane, Mesh]
