@@ -2,11 +2,13 @@
 top-left rule, near-plane clipping, the seed sphere, gradients and the shadow hook.
 
 The reference below is written from SCENES.md and the Direct3D/OpenGL rasterization rules, not
-from jaxgfx's code: it clips each triangle to the near plane as a *polygon* (Sutherland-Hodgman
-in homogeneous coordinates), tests every pixel centre against the polygon's edges by the
-top-left rule, solves a 3x3 linear system for the perspective-correct barycentrics of the
-original triangle and keeps the nearest depth (ties: the lower index, as the loop runs upwards
-and replaces only on strictly nearer).
+from jaxgfx's code: it clips each triangle to the near and far planes as a *polygon*
+(Sutherland-Hodgman in homogeneous coordinates, ``-w <= z <= w``), tests every pixel centre
+against the polygon's edges by the top-left rule, checks that against a per-pixel test (the
+perspective-correct barycentrics of the original triangle from a 3x3 linear system: the point
+on the pixel's ray is seen when they are all >= 0 and it lies in the view volume), and keeps
+the nearest NDC depth ``z/w`` (ties: the lower index, as the loop runs upwards and replaces
+only on strictly nearer), as OpenGL does.
 """
 
 from __future__ import annotations
@@ -27,17 +29,23 @@ H, W = 24, 32  # every rasterize test uses this size, so it compiles once per dt
 
 # --- Reference rasterizer (plain float64 numpy loops) ---------------------------------------
 
-def _clip_polygon(poly):
+def _clip_plane(poly, dist):
     out = []
     for k in range(len(poly)):
         cur, nxt = poly[k], poly[(k + 1) % len(poly)]
-        dc, dn = cur[2] + cur[3], nxt[2] + nxt[3]
+        dc, dn = dist(cur), dist(nxt)
         if dc >= 0:
             out.append(cur)
         if (dc >= 0) != (dn >= 0):
             a, b, da, db = (cur, nxt, dc, dn) if dc >= 0 else (nxt, cur, dn, dc)
             out.append(a + da / (da - db) * (b - a))
     return out
+
+
+def _clip_polygon(poly):
+    """Sutherland-Hodgman in homogeneous clip space: near ``z >= -w``, then far ``z <= w``."""
+    poly = _clip_plane(poly, lambda p: p[2] + p[3])
+    return _clip_plane(poly, lambda p: p[3] - p[2]) if poly else poly
 
 
 def _segment_distance(px, py, ax, ay, bx, by):
@@ -65,27 +73,47 @@ def reference_rasterize(clip, faces, height, width, cull=False):
         poly = np.array(_clip_polygon(list(tri)))
         if len(poly) < 3:
             continue
-        sx = (poly[:, 0] / poly[:, 3] + 1) * width / 2
-        sy = (1 - poly[:, 1] / poly[:, 3]) * height / 2
-        n = len(poly)
-        area = sum(sx[k] * sy[(k + 1) % n] - sx[(k + 1) % n] * sy[k] for k in range(n))
-        if area == 0 or (cull and area > 0):  # front faces are CCW in NDC = negative area here
+        det = np.linalg.det(tri[:, [0, 1, 3]])
+        # The clipped polygon keeps the triangle's winding: on screen it is counter-clockwise in
+        # NDC (front-facing) when det[x; y; w] > 0 (each corner's w > 0 scales it positively).
+        if det == 0 or (cull and det < 0):
             continue
-        orient = 1.0 if area > 0 else -1.0
+        orient = np.sign(det)
+        # Edges as homogeneous lines A x B in (x, y, w): right even for a polygon corner at
+        # w ~ 0 (the point z = w = 0 of the triangle, whose visible part then reaches infinity).
+        hom = poly[:, [0, 1, 3]]
+        n = len(poly)
         inside = np.ones((height, width), bool)
+        tri_margin = np.full((height, width), np.inf)
         for k in range(n):
-            ax, ay, bx, by = sx[k], sy[k], sx[(k + 1) % n], sy[(k + 1) % n]
-            e = orient * ((bx - ax) * (py - ay) - (by - ay) * (px - ax))
-            margin = np.minimum(margin, _segment_distance(px, py, ax, ay, bx, by))
-            nx, ny = -orient * (by - ay), orient * (bx - ax)  # inward normal
-            top_left = nx > 0 or (nx == 0 and ny > 0)
+            lx, ly, lw = orient * np.cross(hom[k], hom[(k + 1) % n])
+            e = lx * x + ly * y + lw
+            # Pixel X grows with x, pixel Y against y: the inward normal is (lx, -ly) on screen.
+            top_left = lx > 0 or (lx == 0 and -ly > 0)
             inside &= (e > 0) | ((e == 0) & top_left)
+            ends = poly[[k, (k + 1) % n]]
+            if np.all(ends[:, 3] > 1e-9 * np.abs(ends[:, :2]).max()):
+                sx = (ends[:, 0] / ends[:, 3] + 1) * width / 2
+                sy = (1 - ends[:, 1] / ends[:, 3]) * height / 2
+                d = _segment_distance(px, py, sx[0], sy[0], sx[1], sy[1])
+            else:  # an end at infinity: the distance to the whole line (never larger)
+                d = np.abs(e) / np.hypot(2 * lx / width, 2 * ly / height)
+            margin = np.minimum(margin, d)
+            tri_margin = np.minimum(tri_margin, d)
+        # Per pixel, the point of the original triangle on the pixel's ray: barycentrics from
+        # sum b_k (x_k - x w_k) = sum b_k (y_k - y w_k) = 0, sum b_k = 1. It is seen when it lies
+        # in the triangle (b >= 0) and in the view volume (w > 0, -w <= z <= w): the same set as
+        # the clipped polygon's inside, away from its boundary.
+        a = np.stack([tri[:, 0] - x[..., None] * tri[:, 3], tri[:, 1] - y[..., None] * tri[:, 3],
+                      np.ones((height, width, 3))], -2)
+        b_all = np.linalg.solve(a, np.broadcast_to([0.0, 0.0, 1.0], (height, width, 3))[..., None])[..., 0]
+        p = b_all @ tri
+        seen = np.all(b_all >= 0, -1) & (p[..., 3] > 0) & (np.abs(p[..., 2]) <= p[..., 3])
+        clear = tri_margin > 1e-6
+        assert np.array_equal(seen[clear], inside[clear]), f"reference disagrees with itself, face {f}"
         for i, j in zip(*np.nonzero(inside), strict=True):
-            a = np.stack([tri[:, 0] - x[i, j] * tri[:, 3], tri[:, 1] - y[i, j] * tri[:, 3], np.ones(3)])
-            b = np.linalg.solve(a, [0.0, 0.0, 1.0])
+            b = b_all[i, j]
             z = (b @ tri[:, 2]) / (b @ tri[:, 3])
-            if z > 1:
-                continue
             if z < depth[i, j]:  # strictly nearer: on a tie the earlier (lower) index stays
                 second[i, j] = depth[i, j]
                 tri_id[i, j], depth[i, j], bary[i, j] = f, z, b
@@ -169,6 +197,80 @@ def test_matches_reference_float64_exactly():
     assert np.array_equal(tid[sure], ref_id[sure])
     cov = ref_id >= 0
     np.testing.assert_allclose(depth[cov & sure], ref_depth[cov & sure], atol=1e-12)
+
+
+def random_clip_space(seed, n=36):
+    """Clip-space triangles with unrelated ``z`` and ``w`` per corner: mixed signs of ``w``,
+    corners behind the near plane, beyond the far plane and inside, as a user's own clip-space
+    source (not one projection matrix) gives them."""
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(-1.5, 3.0, (n, 3))
+    xy = rng.uniform(-1.6, 1.6, (n, 3, 2)) * np.abs(w)[..., None] + rng.normal(0, 0.3, (n, 3, 2))
+    z = rng.uniform(-1.6, 1.6, (n, 3)) * np.abs(w) + rng.normal(0, 0.3, (n, 3))
+    clip = np.concatenate([xy, z[..., None], w[..., None]], -1).reshape(-1, 4).astype(np.float32)
+    return clip, np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_any_clip_space_input_matches_reference(seed):
+    clip, faces = random_clip_space(seed)
+    tri = clip.reshape(-1, 3, 4).astype(np.float64)
+    w, near, far = tri[..., 3], tri[..., 2] + tri[..., 3], tri[..., 3] - tri[..., 2]
+    mixed_w = ((w > 0).any(1) & (w < 0).any(1)).sum()
+    crosses_near = ((near > 0).any(1) & (near < 0).any(1)).sum()
+    crosses_far = ((far > 0).any(1) & (far < 0).any(1)).sum()
+    assert mixed_w >= 10 and crosses_near >= 10 and crosses_far >= 10  # every case is exercised
+    fr = raster(clip, faces)
+    ref_id, ref_depth, ref_bary, margin, gap = reference_rasterize(clip, faces, H, W)
+    tid = np.asarray(fr.tri_id)
+    assert (ref_id >= 0).mean() > 0.5
+    # As in test_matches_reference_float32: centres within 1e-3 px of a clipped polygon's edge
+    # (the near and far cuts included) and depth near-ties may go either way in float32.
+    sure = (margin > 1e-3) & (gap > 1e-5)
+    assert sure.mean() > 0.85
+    assert np.array_equal(tid[sure], ref_id[sure]), np.argwhere((tid != ref_id) & sure)[:5]
+    both = (tid == ref_id) & (ref_id >= 0)
+    depth = np.asarray(fr.depth)
+    assert np.all(np.abs(depth[tid >= 0]) <= 1 + 1e-6)  # only points inside -w <= z <= w, w > 0
+    # NDC depth z/w: float32 roundings amplified by the winner's depth slope and by 1/w (w down
+    # to ~1e-2 here); 1e-4 relative to the depth's range of 2.
+    np.testing.assert_allclose(depth[both], ref_depth[both], atol=2e-4)
+    np.testing.assert_allclose(np.asarray(fr.bary)[both], ref_bary[both], atol=2e-3)
+
+
+_raster32_clip_z = jax.jit(lambda c, f: rasterize(c, f, height=H, width=W, depth_key="clip_z"))
+
+
+def test_depth_keys_for_one_projection():
+    # Geometry from one perspective matrix: clip-space z orders fragments as NDC z does, so
+    # the pipeline's better-conditioned key gives the same winners and the same NDC depth.
+    clip, faces, _ = random_triangles(4)
+    pad_c = np.tile(np.float32([0, 0, 0, 1]), (_MAX_V, 1))
+    pad_c[: len(clip)] = clip
+    pad_f = np.zeros((_MAX_F, 3), np.int32)
+    pad_f[: len(faces)] = faces
+    ndc = raster(clip, faces)
+    cz = _raster32_clip_z(jnp.asarray(pad_c), jnp.asarray(pad_f))
+    _, _, _, margin, gap = reference_rasterize(clip, faces, H, W)
+    sure = gap > 1e-5
+    assert sure.mean() > 0.9
+    assert np.array_equal(np.asarray(ndc.tri_id)[sure], np.asarray(cz.tri_id)[sure])
+    np.testing.assert_array_equal(np.asarray(ndc.depth)[sure], np.asarray(cz.depth)[sure])
+
+    # near/far = 1e-10 (1e-4 to 1e6): two full-screen triangles at distances 100.5 (listed first)
+    # and 100. Their float32 NDC depths round to one value (1 - 2e-6 and 1 - 1.99e-6 differ by
+    # less than half an ulp of 1), so OpenGL's key ties and keeps the lower index, the farther
+    # one; clip-space z (100.5 vs 100 up to a common scale) keeps the nearer one.
+    proj = np.asarray(T.perspective_fov(60.0, W / H, 1e-4, 1e6), np.float64)
+    cam = np.array([[[-3 * d, -2 * d, -d], [3 * d, -2 * d, -d], [0, 3 * d, -d]] for d in (100.5, 100.0)])
+    far_near = (np.concatenate([cam, np.ones((2, 3, 1))], -1) @ proj.T).reshape(-1, 4).astype(np.float32)
+    pad_c[:6] = far_near
+    pad_f[:2] = [[0, 1, 2], [3, 4, 5]]
+    pad_f[2:] = 0
+    ndc = np.asarray(_raster32(jnp.asarray(pad_c), jnp.asarray(pad_f)).tri_id)
+    cz = np.asarray(_raster32_clip_z(jnp.asarray(pad_c), jnp.asarray(pad_f)).tri_id)
+    assert np.all(cz == 1)
+    assert np.all(ndc == 0)
 
 
 def _grid_mesh(n_x, n_y, x0, y0, step):
@@ -429,18 +531,18 @@ def test_shadow_pass_only_for_shadow_casting_lights(monkeypatch):
 
 # --- Optional: the fill rule against OpenGL (Mesa llvmpipe) -------------------------------------
 
-def test_fill_rule_matches_opengl():
+def _opengl(clip, faces):
+    """Face id and window depth per pixel from OpenGL (Mesa llvmpipe through moderngl/EGL)."""
     moderngl = pytest.importorskip("moderngl")
     try:
         ctx = moderngl.create_standalone_context(backend="egl")
     except Exception as err:  # no EGL on this machine
         pytest.skip(f"no OpenGL context: {err}")
-    clip, faces, _ = random_triangles(3)
     prog = ctx.program(
         vertex_shader="#version 330\nin vec4 p; in float id; flat out float v_id;\n"
                       "void main() { gl_Position = p; v_id = id; }",
         fragment_shader="#version 330\nflat in float v_id; out vec4 c;\n"
-                        "void main() { c = vec4(v_id, 0, 0, 1); }",
+                        "void main() { c = vec4(v_id, gl_FragCoord.z, 0, 1); }",
     )
     data = np.concatenate([clip[faces.reshape(-1)],
                            np.repeat(np.arange(len(faces), dtype=np.float32), 3)[:, None]], 1)
@@ -452,9 +554,20 @@ def test_fill_rule_matches_opengl():
     ctx.enable(moderngl.DEPTH_TEST)
     fbo.clear(-1.0, 0.0, 0.0, 1.0, depth=1.0)
     vao.render()
-    gl = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(H, W, 4)[::-1, :, 0]
+    gl = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(H, W, 4)[::-1]
     ctx.release()
-    tid = np.asarray(raster(clip, faces).tri_id)
+    return gl[..., 0].round().astype(int), gl[..., 1]
+
+
+@pytest.mark.parametrize("source", ["camera", "clip_space"])
+def test_fill_rule_and_depth_match_opengl(source):
+    if source == "camera":
+        clip, faces, _ = random_triangles(3)
+    else:
+        clip, faces = random_clip_space(13)
+    gl_id, gl_depth = _opengl(clip, faces)
+    fr = raster(clip, faces)
+    tid = np.asarray(fr.tri_id)
     _, _, _, margin, gap = reference_rasterize(clip, faces, H, W)
     # GL snaps vertices to 1/256 pixel (8 sub-pixel bits) before its top-left test, so centres
     # within 1/128 px of an edge may differ; its depth buffer is 24-bit fixed point over the NDC
@@ -462,4 +575,8 @@ def test_fill_rule_matches_opengl():
     # own way, so depth gaps below 1e-5 may differ too.
     sure = (margin > 1 / 128) & (gap > 1e-5)
     assert sure.mean() > 0.9
-    assert np.array_equal(gl.round().astype(int)[sure], tid[sure])
+    assert np.array_equal(gl_id[sure], tid[sure]), np.argwhere((gl_id != tid) & sure)[:5]
+    # Window depth (NDC z + 1) / 2 of the winner; GL interpolates it linearly in screen space
+    # from the clipped polygon's corners, in float32 (with its snapped positions): 1e-4.
+    both = sure & (tid >= 0)
+    np.testing.assert_allclose(gl_depth[both], (np.asarray(fr.depth)[both] + 1) / 2, atol=1e-4)

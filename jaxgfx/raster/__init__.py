@@ -1,13 +1,15 @@
 """The hard rasterizer: clip space to a G-buffer, and the scene pipeline built on it.
 
-- :func:`rasterize` (``_rasterize``): near-plane clipping, top-left coverage, binned z-buffer,
-  perspective-correct barycentrics; returns :class:`Fragments` (``_fragments``).
+- :func:`rasterize` (``_rasterize``): OpenGL's rules for any clip-space input (clipped to
+  ``-w <= z <= w`` before the divide, the nearest NDC depth wins), top-left coverage, binned
+  z-buffer, perspective-correct barycentrics; returns :class:`Fragments` (``_fragments``).
 - :func:`interpolate`: vertex attributes at the fragments.
 - :func:`render_raster` (``_pipeline``): ``method = "raster"`` for a scene.
 - :func:`outcodes`, :func:`face_survivors`: the trivial reject in clip space.
 
-Stages live in their own modules: ``_clip`` (primitive assembly, near-plane clipping),
-``_coverage`` (edge functions, top-left rule, depth plane), ``_bins`` (pair binning).
+Stages live in their own modules: ``_clip`` (near-plane clipping of polygons, used by the soft
+rasterizer), ``_coverage`` (edge functions, top-left rule, homogeneous coverage with the near
+and far planes), ``_bins`` (pair binning).
 """
 
 from ._bins import sweep as sweep

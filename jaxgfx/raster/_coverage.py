@@ -1,25 +1,27 @@
-"""The coverage test: edge functions with the top-left rule, and the depth plane.
+"""The coverage test: edge functions with the top-left rule, and the depth of a sample.
 
 Screen ("pixel") coordinates put pixel ``(i, j)``'s centre at ``(X, Y) = (j + 0.5, i + 0.5)``:
 ``X = (x/w + 1) W / 2`` and ``Y = (1 - y/w) H / 2``, so Y grows downwards with the row index and
-the NDC convention of SCENES.md holds. A sample ``p`` is covered when it is on the inner side of
-every edge of the near-clipped polygon (edge functions, Pineda 1988; lecture notes 2.1 tests the
-pixel centre).
+the NDC convention of the scene format holds. A sample is covered when it is on the inner side
+of every edge (edge functions, Pineda 1988; lecture notes 2.1 tests the pixel centre).
 
 **Top-left rule** (Direct3D 10 / OpenGL rasterization rules): a sample exactly on an edge belongs
 to the triangle only if the edge is a *left* edge (the interior lies to its right, +X) or a
 *top* edge (horizontal, interior below it, +Y). That is the same as testing ``p + (e, e^2)`` for
 an infinitesimal ``e``, so every sample of a mesh without overlaps lies in exactly one triangle,
-shared vertices included. Two details make it hold in floating point:
+shared vertices included. An edge function is computed from the edge's endpoints in a canonical
+(lexicographic) order and then negated as needed, so two triangles sharing an edge get exactly
+opposite values.
 
-- an edge function is computed from the edge's endpoints in a canonical (lexicographic) order
-  and then negated as needed, so two triangles sharing an edge get exactly opposite values;
-- the z-buffer compares clip-space ``z`` at the sample (:func:`depth_key`), the perspective-
-  correct interpolation of the corners' ``z_c``, written relative to corner 0 so that a triangle
-  of constant depth gives exactly that depth and exact ties can go to the lower index. (NDC
-  ``z/w`` orders fragments the same way but has no float32 precision left far from the near
-  plane; :func:`coverage_depth` still gives it, from the depth plane ``Z0 + dZ/dX (X - X0) +
-  dZ/dY (Y - Y0)``, affine in screen space.)
+Two forms live here:
+
+- :func:`homogeneous_coverage` and :func:`clip_boxes`, the hard rasterizer's: 2D homogeneous
+  rasterization (Olano and Greer 1997) with the near and far planes ``-w <= z <= w`` applied to
+  the point the sample sees, OpenGL's rules for any clip-space input; the z-buffer key is NDC
+  ``z/w`` or, for geometry from one projection, clip-space ``z`` (better conditioned).
+- :func:`bounding_boxes`, :func:`edge_setup` and :func:`coverage_depth` on the near-clipped
+  polygon of ``_clip.near_polygon``, in pixel space: the soft rasterizer's distances to edges
+  are measured on that polygon.
 
 Everything is recomputed per (triangle, pixel) pair from the triangle's clip coordinates: on a
 CPU that is cheaper than materialising a setup table per triangle, and it keeps the whole test

@@ -3,7 +3,7 @@
 A ``Fragments`` says, for each sample (a pixel of ``rasterize``, or a pixel-triangle pair of the
 soft rasterizer), which triangle it sees and where on it: the triangle id, the perspective-correct
 barycentric coordinates with respect to that triangle's three vertices, and the NDC depth. Shading
-reads nothing else, so it does not care which rasterizer ran (STYLE.md 5, nvdiffrast's design).
+reads nothing else, so it does not care which rasterizer ran (nvdiffrast's design).
 """
 
 from __future__ import annotations
