@@ -4,8 +4,10 @@ Every triangle j covers a pixel softly, with probability
 
     D_j = sigmoid(delta_j d_j^2 / sigma),   delta_j = +1 inside, -1 outside,
 
-where ``d_j`` is the distance, in NDC units, from the pixel's sample to the boundary of the
-triangle (clipped to the near plane, as in the hard rasterizer). The silhouette is
+where ``d_j`` is the distance from the pixel's sample to the boundary of the triangle (clipped
+to the near plane), measured with square pixels as PyTorch3D measures it: the shorter image
+side spans [-1, 1], so a pixel is ``2 / min(H, W)`` wide and tall on every image shape
+(:func:`square_scale`) and ``sigma`` means the same as PyTorch3D's on any image. The silhouette is
 ``1 - prod_j (1 - D_j)``; the colour is a softmax over normalised inverse depth,
 
     z_inv_j = (far - z_j) / (far - near),   w_j = D_j exp((z_inv_j - z_max) / gamma),
@@ -89,6 +91,7 @@ __all__ = [
     "render_soft",
     "triangle_table",
     "cutoff_distance",
+    "square_scale",
     "PROBABILITY_THRESHOLD",
     "BLEND_EPS",
 ]
@@ -101,7 +104,8 @@ MODES = ("reverse", "forward")
 
 
 def cutoff_distance(sigma: Float[Array, ""]) -> Float[Array, ""]:
-    """``d_cut = sqrt(sigma log(1/t - 1))``: beyond it (outside) ``D < t = 1e-4`` (NDC units)."""
+    """``d_cut = sqrt(sigma log(1/t - 1))``: beyond it (outside) ``D < t = 1e-4`` (square-pixel
+    units, :func:`square_scale`)."""
     return jnp.sqrt(sigma * np.log(1.0 / PROBABILITY_THRESHOLD - 1.0))
 
 
@@ -139,8 +143,8 @@ def soft_fragments(
 
     Returns ``(fragments, view_depth, inside)``: ``fragments.bary`` are the perspective-correct
     barycentrics clamped to the triangle (PyTorch3D's ``clip_barycentric_coords``),
-    ``fragments.depth`` the NDC depth and ``fragments.dist`` the signed squared NDC distance to
-    the clipped triangle's boundary (negative inside); ``view_depth`` is ``sum b_k w_k``, the
+    ``fragments.depth`` the NDC depth and ``fragments.dist`` the signed squared distance to the
+    clipped triangle's boundary in square-pixel units (:func:`square_scale`; negative inside); ``view_depth`` is ``sum b_k w_k``, the
     camera-space depth for a perspective projection. ``tri_id`` is left 0 (the caller knows it).
 
     This is the direct, per-pair form of what the renderers compute from :func:`triangle_table`
@@ -148,14 +152,18 @@ def soft_fragments(
     """
     poly = near_polygon(tri, height=height, width=width)
     edges, area2 = edge_setup(poly)
-    sx, sy = 2.0 / width, -2.0 / height  # pixel -> NDC scale; distances are measured in NDC
+    # Distances are measured in square-pixel units (square_scale), as PyTorch3D measures them.
+    m = min(height, width)
+    kx, ky = square_scale(height, width)
+    sx, sy = 2.0 / m, -2.0 / m  # pixel -> square-pixel units
     px, py = (x + 1) * (width / 2), (1 - y) * (height / 2)  # the sample in pixel coordinates
+    qx, qy = _square(x, y, height, width)
     inside = (poly.count > 0) & (area2 != 0)
     d2 = None
     for (ux, uy, dx, dy, sign, _, valid), (ax, ay, bx, by, _) in zip(edges, poly.edges, strict=True):
         ef = sign * (dx * (py - uy) - dy * (px - ux))
         inside = inside & ((ef > 0) | ~valid)
-        seg = _segment_dist2(x, y, ax * sx - 1, ay * sy + 1, bx * sx - 1, by * sy + 1)
+        seg = _segment_dist2(qx, qy, ax * sx - kx, ay * sy + ky, bx * sx - kx, by * sy + ky)
         seg = jnp.where(valid, seg, jnp.inf)
         d2 = seg if d2 is None else jnp.minimum(d2, seg)
     d2 = jnp.where(jnp.isfinite(d2), d2, 0.0)
@@ -180,19 +188,22 @@ _SHADE_COLS = _GEOM_COLS + 18  # + positions and normals
 
 
 def _edge_columns(tri: Float[Array, "F 3 4"], *, height: int, width: int) -> list:
-    """The near-clipped polygon's edges in NDC, oriented so that inside is to the left; an edge
+    """The near-clipped polygon's edges in square-pixel units (:func:`square_scale`), oriented so that inside is to the left; an edge
     that is not used (both ends behind the near plane, or the near edge of an uncut triangle)
     gets ``1/|d|^2 = -1`` as its mark."""
     poly = near_polygon(tri, height=height, width=width)
     _, area2 = edge_setup(poly)
-    sx, sy = 2.0 / width, -2.0 / height
+    # Pixel coordinates to square-pixel units (see square_scale): X = 0..W maps to -kx..kx.
+    m = min(height, width)
+    sx, sy = 2.0 / m, -2.0 / m
+    kx, ky = square_scale(height, width)
     # area2 > 0 in pixel coordinates (Y down) is clockwise in NDC (y up): reverse those edges so
     # that cross(b - a, p - a) > 0 means inside for every triangle. Reversing every edge keeps
     # each polygon vertex the start of exactly one used edge.
     flip = area2 > 0
     cols = []
     for ax, ay, bx, by, valid in poly.edges:
-        ax, ay, bx, by = ax * sx - 1, ay * sy + 1, bx * sx - 1, by * sy + 1
+        ax, ay, bx, by = ax * sx - kx, ay * sy + ky, bx * sx - kx, by * sy + ky
         ax, bx = jnp.where(flip, bx, ax), jnp.where(flip, ax, bx)
         ay, by = jnp.where(flip, by, ay), jnp.where(flip, ay, by)
         dx, dy = bx - ax, by - ay
@@ -289,6 +300,19 @@ def _pair_colour(row, glob, statics, mat_idx, bary):
     return phong(mat, p, n, v, g["lights"])
 
 
+def square_scale(height: int, width: int) -> tuple[float, float]:
+    """``(kx, ky)`` taking NDC ``(x, y)`` to square-pixel units ``(kx x, ky y)``: the shorter
+    image side spans [-1, 1] and a pixel is ``2 / min(height, width)`` wide *and* tall
+    (PyTorch3D's screen convention), so distances are isotropic on every image shape."""
+    m = min(height, width)
+    return width / m, height / m
+
+
+def _square(x, y, height, width):
+    kx, ky = square_scale(height, width)
+    return x * kx, y * ky
+
+
 def _sample_ndc(i, j, height, width, dtype):
     x = (j.astype(dtype) + 0.5) * (2.0 / width) - 1.0
     y = 1.0 - (i.astype(dtype) + 0.5) * (2.0 / height)
@@ -381,10 +405,10 @@ def _sums(mode, value_fn, config, boxes, ints, rows, glob, pixel):
 
 
 def _soft_boxes(tri, sigma, *, height, width, cull_backfaces=False):
-    cut = jax.lax.stop_gradient(cutoff_distance(sigma))
+    # The cut-off is in square-pixel units: min(H, W) / 2 pixels per unit in both directions.
+    cut = jax.lax.stop_gradient(cutoff_distance(sigma)) * (min(height, width) / 2)
     return bounding_boxes(jax.lax.stop_gradient(tri), height=height, width=width,
-                          cull_backfaces=cull_backfaces, margin_x=cut * (width / 2),
-                          margin_y=cut * (height / 2))
+                          cull_backfaces=cull_backfaces, margin_x=cut, margin_y=cut)
 
 
 # --- Silhouette ------------------------------------------------------------------------------
@@ -402,8 +426,9 @@ def soft_silhouette(
 
     Differentiable in ``clip`` (and ``sigma``): in reverse mode (``jax.grad``) with the default
     ``mode="reverse"``, in forward mode (``jax.jvp``, ``jax.jacfwd``) with ``mode="forward"``.
-    ``D_j = sigmoid(delta_j d_j^2 / sigma)`` with ``d_j`` the NDC distance from pixel
-    ``(i, j)``'s centre to triangle j (near-clipped), computed as a sum of ``log(1 - D_j)`` so
+    ``D_j = sigmoid(delta_j d_j^2 / sigma)`` with ``d_j`` the distance from pixel ``(i, j)``'s
+    centre to triangle j (near-clipped) in square-pixel units (a pixel is ``2 / min(H, W)``
+    wide and tall, PyTorch3D's convention), computed as a sum of ``log(1 - D_j)`` so
     that it is exact for sigma down to 1e-9.
     """
     clip, faces = check_mesh_args("soft_silhouette", clip, faces, height, width)
@@ -423,14 +448,14 @@ def _silhouette(clip, faces, sigma, *, height, width, mode):
     sigma = jnp.maximum(sigma, jnp.finfo(clip.dtype).tiny)
 
     def value_fn(ints, row, s, pixel, t, i, j, valid, pix):
-        x, y = _sample_ndc(i, j, height, width, row.dtype)
+        x, y = _square(*_sample_ndc(i, j, height, width, row.dtype), height, width)
         u, counts = _coverage(row, x, y, s)
         return jnp.where(valid & counts, -jax.nn.softplus(u), 0.0)[:, None]  # log(1 - D)
 
     def pullback(ints, row, s, pixel, t, i, j, valid, pix, cot):
         # d log(1 - D) / du = -sigmoid(u), then u = +-d^2 / sigma (hand-written, see
         # _blend_pullback for why).
-        x, y = _sample_ndc(i, j, height, width, row.dtype)
+        x, y = _square(*_sample_ndc(i, j, height, width, row.dtype), height, width)
         d2, nearest, inside, edges = _edge_distances(row, x, y)
         use = valid & (inside | (d2 < cutoff_distance(s) ** 2))
         sgn = jnp.where(inside, 1.0, -1.0)
@@ -458,7 +483,7 @@ def _winners(boxes, rows, sigma, near, far, *, height, width):
         pix = _pixel_of(i, j, valid, width, n_pix)
         x, y = _sample_ndc(i, j, height, width, rows.dtype)
         row = rows[t]
-        _, counts = _coverage(row, x, y, sigma)
+        _, counts = _coverage(row, *_square(x, y, height, width), sigma)
         _, view_depth = _clamped_barycentrics(row, x, y)
         z = jnp.where(valid & counts, (far - view_depth) / (far - near), -jnp.inf)
         # One copy of z for the maximum and the comparison with it (fusions may round copies
@@ -515,18 +540,19 @@ def _edge_pullback(edges, nearest, d2_bar) -> list:
     return cols
 
 
-def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, cot):
+def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, square, cot):
     """Hand-written reverse derivative of the colour pass's pair values ``[w, w (c - c_k)]``
     (see ``render_soft``): the geometry by hand, the Phong colour by ``jax.vjp``.
 
     Written out because XLA ran the autodiff version of the geometry ~7x slower than its
     forward (many small fusions); this one is a few elementwise loops. Checked against
     central differences and against forward mode in tests/test_soft.py. ``use`` is the pair
-    mask without the coverage test (added here).
+    mask without the coverage test (added here); ``x, y`` the sample in NDC (barycentrics),
+    ``square`` the same in square-pixel units (distances to edges).
     """
     gl = eqx.combine(glob, statics)
     sigma, gamma, near, far = gl["sigma"], gl["gamma"], gl["near"], gl["far"]
-    d2, nearest, inside, edges = _edge_distances(row, x, y)
+    d2, nearest, inside, edges = _edge_distances(row, *square)
     counts = inside | (d2 < cutoff_distance(sigma) ** 2)
     use = use & counts
     sgn = jnp.where(inside, 1.0, -1.0)
@@ -625,7 +651,7 @@ def render_soft(
     x, y = _sample_ndc(ii, jj, height, width, scene.dtype)
     k = jnp.where(has, win, 0)
     row_k = rows[k]
-    u_k, _ = _coverage(row_k, x, y, sigma)
+    u_k, _ = _coverage(row_k, *_square(x, y, height, width), sigma)
     bary_k, depth_k = _clamped_barycentrics(row_k, x, y)
     z_k = (far - depth_k) / (far - near)
     c_k = _pair_colour(row_k, glob, statics, face_material[k], bary_k)
@@ -638,7 +664,7 @@ def render_soft(
         win_, fmat = ints
         gl = eqx.combine(g, statics)
         xs, ys = _sample_ndc(i, j, height, width, row.dtype)
-        u, counts = _coverage(row, xs, ys, gl["sigma"])
+        u, counts = _coverage(row, *_square(xs, ys, height, width), gl["sigma"])
         bary, view_depth = _clamped_barycentrics(row, xs, ys)
         z = (gl["far"] - view_depth) / (gl["far"] - gl["near"])
         use = valid & counts & (t != win_[pix])
@@ -654,7 +680,8 @@ def render_soft(
         win_, fmat = ints
         xs, ys = _sample_ndc(i, j, height, width, row.dtype)
         use = valid & (t != win_[pix])
-        return _blend_pullback(row, g, statics, pixel, fmat[t], use, xs, ys, cot)
+        return _blend_pullback(row, g, statics, pixel, fmat[t], use, xs, ys,
+                               _square(xs, ys, height, width), cot)
 
     value_fn.pullback = pullback
     pixel = jnp.concatenate([z_max[:, None], c_k], -1)

@@ -7,6 +7,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxgfx import transforms as T
 from jaxgfx.geometry.mesh import icosphere
@@ -38,37 +39,58 @@ def _dist_point_segment(px, py, ax, ay, bx, by):
     return (px - ax - t * dx) ** 2 + (py - ay - t * dy) ** 2
 
 
-def reference_silhouette(clip, faces, sigma):
+def reference_silhouette(clip, faces, sigma, height=H, width=W, square=True):
     """``1 - prod(1 - D_j)`` over all triangles (all in front of the camera), and the largest
-    D of a triangle that is outside and beyond the cut-off (what the library may leave out)."""
-    px, py = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
-    x, y = 2 * px / W - 1, 1 - 2 * py / H
-    keep = np.ones((H, W))
-    omitted = np.zeros((H, W))
+    D of a triangle that is outside and beyond the cut-off (what the library may leave out).
+
+    Distances are PyTorch3D's: measured in pixels scaled to units where the shorter image side
+    is 2 long (a pixel is 2 / min(H, W) in both directions). ``square=False`` measures them in
+    NDC instead (x and y each spanning [-1, 1]: a pixel 2 / W wide and 2 / H tall)."""
+    m = min(height, width)
+    ux, uy = (2.0 / m, 2.0 / m) if square else (2.0 / width, 2.0 / height)
+    px, py = np.meshgrid((np.arange(width) + 0.5) * ux, (np.arange(height) + 0.5) * uy)
+    keep = np.ones((height, width))
+    omitted = np.zeros((height, width))
     cut2 = sigma * np.log(1 / PROBABILITY_THRESHOLD - 1)
     for face in faces:
         c = clip[face]
         assert np.all(c[:, 2] + c[:, 3] > 0)
-        nx, ny = c[:, 0] / c[:, 3], c[:, 1] / c[:, 3]
-        d2 = np.minimum.reduce([_dist_point_segment(x, y, nx[k], ny[k], nx[(k + 1) % 3], ny[(k + 1) % 3])
+        sx = (c[:, 0] / c[:, 3] + 1) * width / 2 * ux
+        sy = (1 - c[:, 1] / c[:, 3]) * height / 2 * uy
+        d2 = np.minimum.reduce([_dist_point_segment(px, py, sx[k], sy[k], sx[(k + 1) % 3], sy[(k + 1) % 3])
                                 for k in range(3)])
-        e = [(nx[(k + 1) % 3] - nx[k]) * (y - ny[k]) - (ny[(k + 1) % 3] - ny[k]) * (x - nx[k]) for k in range(3)]
+        e = [(sx[(k + 1) % 3] - sx[k]) * (py - sy[k]) - (sy[(k + 1) % 3] - sy[k]) * (px - sx[k]) for k in range(3)]
         inside = (np.sign(e[0]) == np.sign(e[1])) & (np.sign(e[1]) == np.sign(e[2]))
-        prob = 1 / (1 + np.exp(-np.where(inside, 1, -1) * d2 / sigma))  # sigmoid(delta d^2 / sigma)
+        prob = 0.5 + 0.5 * np.tanh(np.where(inside, 1, -1) * d2 / (2 * sigma))  # sigmoid(delta d^2 / sigma)
         keep *= 1 - prob
         omitted += np.where(~inside & (d2 >= cut2), prob, 0.0)
     return 1 - keep, omitted
 
 
-def test_silhouette_matches_reference():
-    clip, faces = sphere_clip((0.2, -0.1, 0.0))
+_sil_portrait = jax.jit(lambda c, f, s: soft_silhouette(c, f, height=W, width=H, sigma=s))
+
+
+@pytest.mark.parametrize("shape", [(H, W), (W, H)])
+def test_silhouette_matches_reference(shape):
+    # Non-square images, landscape and portrait: distances with square pixels, as PyTorch3D.
+    height, width = shape
+    proj = np.asarray(T.perspective_fov(50.0, width / height, 0.5, 20.0) @ T.look_at(
+        jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0])), np.float64)
+    v, faces = icosphere(1)
+    rng = np.random.default_rng(height)
+    p = 0.9 * v * rng.uniform(0.7, 1.3, (len(v), 1)) + [0.2, -0.1, 0.0]  # a lumpy sphere
+    clip = np.concatenate([p, np.ones((len(p), 1))], 1) @ proj.T
+    sil = _sil if shape == (H, W) else _sil_portrait
     for sigma in (1e-2, 1e-4):
-        ours = np.asarray(_sil(jnp.asarray(clip, jnp.float32), jnp.asarray(faces), jnp.float32(sigma)))
-        ref, omitted = reference_silhouette(clip, faces, sigma)
+        ours = np.asarray(sil(jnp.asarray(clip, jnp.float32), jnp.asarray(faces), jnp.float32(sigma)))
+        ref, omitted = reference_silhouette(clip, faces, sigma, height, width)
         # Leaving out triangles with D < 1e-4 changes 1 - prod(1 - D) by at most their sum;
         # float32 adds ~1e-6 (sums of ~80 log terms of size <= 10, each good to 1e-7 relative).
         assert np.all(np.abs(ours - ref) <= omitted + 2e-5), np.abs(ours - ref - omitted).max()
         assert ref.max() > 0.99 and ref.min() < 1e-3
+        # The test tells the conventions apart: NDC distances differ by far more than that.
+        ndc, _ = reference_silhouette(clip, faces, sigma, height, width, square=False)
+        assert np.abs(ours - ndc).max() > 0.05, np.abs(ours - ndc).max()
 
 
 def test_iou_with_hard_coverage_tends_to_one():

@@ -24,8 +24,9 @@ class Fragments(eqx.Module):
       bary: ``(*S, 3)`` perspective-correct barycentric coordinates with respect to the original
         face's vertices (they sum to 1; zeros where empty).
       depth: ``(*S,)`` NDC depth z/w in [-1, 1] (-1 at the near plane); +inf where empty.
-      dist: soft rasterizer only (``None`` otherwise): signed squared distance, in NDC units,
-        from the sample to the triangle's boundary, negative inside (PyTorch3D's ``dists``).
+      dist: soft rasterizer only (``None`` otherwise): signed squared distance from the sample
+        to the triangle's boundary, negative inside, with square pixels of size
+        ``2 / min(H, W)`` (PyTorch3D's ``dists``, in its units).
     """
 
     tri_id: Int[Array, "*S"]
