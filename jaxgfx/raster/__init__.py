@@ -4,6 +4,8 @@
   ``-w <= z <= w`` before the divide, the nearest NDC depth wins), top-left coverage, binned
   z-buffer, perspective-correct barycentrics; returns :class:`Fragments` (``_fragments``).
 - :func:`interpolate`: vertex attributes at the fragments.
+- :func:`antialias` (``_antialias``): analytic coverage at silhouette edges (Laine et al.
+  2020), the hard rasterizer's gradients with respect to where silhouettes lie.
 - :func:`render_raster` (``_pipeline``): ``method = "raster"`` for a scene.
 - :func:`outcodes`, :func:`face_survivors`: the trivial reject in clip space.
 
@@ -12,6 +14,9 @@ rasterizer), ``_coverage`` (edge functions, top-left rule, homogeneous coverage 
 and far planes), ``_bins`` (pair binning).
 """
 
+from ._antialias import antialias as antialias
+from ._antialias import edge_neighbours as edge_neighbours
+from ._antialias import edge_opposites as edge_opposites
 from ._bins import sweep as sweep
 from ._clip import clip_near as clip_near
 from ._clip import near_polygon as near_polygon
@@ -29,7 +34,10 @@ from ._rasterize import rasterize as rasterize
 
 __all__ = [
     "Fragments",
+    "antialias",
     "clip_near",
+    "edge_neighbours",
+    "edge_opposites",
     "face_survivors",
     "interpolate",
     "near_polygon",

@@ -6,7 +6,9 @@
    Phong model (``jaxgfx.shading.phong``, two-sided) with the winning triangle's material and,
    for lights that cast shadows, the shadow-map visibility of ``jaxgfx.shadows``;
 4. misses get ``render.background``; ``spp > 1`` averages supersamples taken at the sub-pixel
-   offsets of ``jaxgfx.camera.sample_offsets`` (box filter). The shadow maps are built once per
+   offsets of ``jaxgfx.camera.sample_offsets`` (box filter); ``render.antialias`` (with
+   ``spp = 1``) blends across silhouette edges instead (``antialias``, analytic coverage, which
+   gives the geometry its gradients at silhouettes). The shadow maps are built once per
    image (they do not depend on the offset), fitted to all samples' visible points.
 """
 
@@ -24,6 +26,7 @@ from ..scene._types import AmbientLight, Scene
 from ..shading import face_forward, phong
 from ..tessellate import scene_normals, scene_triangles
 from ..world import MaterialTable, material_table
+from ._antialias import antialias
 from ._fragments import Fragments, interpolate
 from ._rasterize import face_survivors, rasterize
 
@@ -98,9 +101,13 @@ def render_raster(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array,
     """Render ``scene`` with the hard z-buffer rasterizer (``method = "raster"``).
 
     Differentiable in colours, lights, materials and (through interior fragments' barycentrics)
-    geometry; visibility itself is discrete. Runs jitted (inside ``jaxgfx.render``) or not.
+    geometry; visibility itself is discrete, and with ``render.antialias`` the silhouettes'
+    positions get their gradient too. Runs jitted (inside ``jaxgfx.render``) or not.
     """
     r = scene.render
+    if r.antialias and r.spp != 1:
+        raise ValueError(f"render.antialias blends at pixel centres and needs render.spp = 1, got "
+                         f"spp = {r.spp}; set spp = 1 (or antialias = false to supersample)")
     if key is None:
         key = jax.random.key(r.seed)
     positions, _, faces, face_material = scene_triangles(scene, with_normals=False)
@@ -123,7 +130,10 @@ def render_raster(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array,
         return jnp.where(frags.mask[..., None], colour, background)
 
     if r.spp == 1:
-        img = shade(raster(None))
+        frags = raster(None)
+        img = shade(frags)
+        if r.antialias:
+            img = antialias(img, frags, clip, faces)
     elif not shadows or _shadow_pass(scene) is None:
         offsets = sample_offsets(key, r.spp, r.height, r.width, dtype=scene.dtype)
         img = jax.lax.map(lambda o: shade(raster(o)), offsets).mean(0)

@@ -57,7 +57,7 @@ _SECTIONS = {"render", "camera", "lights", "materials", "objects", "environment"
 _RENDER_KEYS = {
     "method", "width", "height", "spp", "max_depth", "seed", "background", "sigma", "gamma",
     "shadow_map_size", "shadow_bias", "pcf", "estimator", "sampler", "tessellation",
-    "cull_backfaces", "smooth_shadows",
+    "cull_backfaces", "smooth_shadows", "antialias",
 }
 _CAMERA_KEYS = {"position", "target", "direction", "up", "fov_y", "near", "far"}
 _LIGHT_KEYS = {
@@ -393,6 +393,7 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
         shadow_map_size=sm_size, pcf=pcf, estimator=estimator, sampler=sampler, tessellation=tess,
         cull_backfaces=_bool(r.get("cull_backfaces", False), "render.cull_backfaces"),
         smooth_shadows=_bool(r.get("smooth_shadows", False), "render.smooth_shadows"),
+        antialias=_bool(r.get("antialias", False), "render.antialias"),
     )
 
     # [camera]
@@ -589,6 +590,7 @@ def scene_to_dict(scene: Scene) -> dict:
             "shadow_bias": float(r.shadow_bias), "pcf": r.pcf, "estimator": r.estimator,
             "sampler": r.sampler, "tessellation": r.tessellation,
             "cull_backfaces": r.cull_backfaces, "smooth_shadows": r.smooth_shadows,
+            "antialias": r.antialias,
         },
         "camera": {
             "position": lst(scene.camera.position), "target": lst(scene.camera.target),

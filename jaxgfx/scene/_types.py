@@ -63,6 +63,7 @@ class RenderSettings(eqx.Module):
     tessellation: int = eqx.field(static=True, default=3)  # default icosphere level for raster
     cull_backfaces: bool = eqx.field(static=True, default=False)
     smooth_shadows: bool = eqx.field(static=True, default=False)  # differentiable shadow test
+    antialias: bool = eqx.field(static=True, default=False)  # raster: analytic edge coverage
 
     @property
     def aspect(self) -> float:

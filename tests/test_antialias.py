@@ -1,0 +1,181 @@
+"""``antialias``: exact coverage of straight edges, the silhouette test, gradients with respect
+to silhouette vertices against central differences (reverse and forward mode), and the
+``render.antialias`` flag of the raster method."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgfx
+from jaxgfx import transforms as T
+from jaxgfx.geometry.mesh import icosphere
+from jaxgfx.raster import antialias, edge_opposites, interpolate, rasterize
+from jaxgfx.scene import load_scene
+
+H, W = 24, 32
+
+
+def _aa_image(clip, faces, colours, background=0.0):
+    fr = rasterize(clip, faces, height=H, width=W)
+    col = jnp.where(fr.mask[..., None], interpolate(colours, faces, fr), background)
+    return antialias(col, fr, clip, faces), col
+
+
+def _half_plane(edge_x, edge_y):
+    """A white quad over black whose right edge is the vertical line at pixel X = edge_x and
+    whose bottom edge is the horizontal line at pixel Y = edge_y (NDC from pixels)."""
+    x = 2 * edge_x / W - 1
+    y = 1 - 2 * edge_y / H
+    clip = jnp.stack([jnp.stack([-3.0, y, 0.0, 1.0]), jnp.stack([x, y, 0.0, 1.0]),
+                      jnp.stack([x, 3.0, 0.0, 1.0]), jnp.stack([-3.0, 3.0, 0.0, 1.0])])
+    return clip, jnp.asarray([[0, 1, 2], [0, 2, 3]], jnp.int32)
+
+
+def test_straight_edges_get_their_exact_coverage_and_gradient():
+    with jax.enable_x64(True):
+        def image(ex, ey):
+            clip, faces = _half_plane(ex, ey)
+            return _aa_image(clip, faces, jnp.ones((4, 1)))[0][..., 0]
+
+        ex, ey = 20.3, 15.8  # the quad covers X < 20.3, Y < 15.8
+        out = np.asarray(image(ex, ey))
+        # Box-filter coverage of each pixel by the quad, from the geometry.
+        cx = np.clip(ex - np.arange(W), 0, 1)
+        cy = np.clip(ey - np.arange(H), 0, 1)
+        exact = cy[:, None] * cx[None, :]
+        inner = (np.arange(H)[:, None] != 15) | (np.arange(W)[None, :] != 20)
+        np.testing.assert_allclose(out[inner], exact[inner], atol=1e-12)
+        # The pixel at the corner is blended along one pair only (from its left neighbour):
+        # 0.3, where the exact area is 0.3 x 0.8 (the op is exact for edges, not corners).
+        assert abs(out[15, 20] - 0.3) < 1e-12
+        # d(sum of the image)/d(edge position): rate 1 for each row the vertical edge crosses
+        # (rows 0..15: 16) and each column the horizontal one crosses (0..19: 20); the area's
+        # own derivatives, 15.8 and 20.3, differ by the corner pixel's share.
+        gx, gy = jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1))(ex, ey)
+        np.testing.assert_allclose([float(gx), float(gy)], [16.0, 20.0], rtol=1e-12)
+        tx = jax.jvp(lambda a: image(a, ey).sum(), (ex,), (1.0,))[1]
+        np.testing.assert_allclose(float(tx), float(gx), rtol=1e-12)
+        # Without antialiasing the image is piecewise constant: no gradient at all.
+        g_hard = jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum())(ex)
+        assert abs(float(g_hard)) < 1e-12  # (rounding of barycentrics that sum to 1)
+
+
+def test_edge_opposites():
+    v, faces = icosphere(1)
+    opp = np.asarray(edge_opposites(jnp.asarray(faces)))
+    f = np.asarray(faces)
+    for t in range(len(f)):
+        for k in range(3):
+            a, b = f[t, (k + 1) % 3], f[t, (k + 2) % 3]
+            # The other face on edge (a, b) holds a, b and the opposite vertex.
+            others = [s for s in range(len(f)) if s != t and a in f[s] and b in f[s]]
+            assert len(others) == 1
+            assert opp[t, k] in f[others[0]] and opp[t, k] not in (a, b)
+    # An open strip of two faces sharing edge (1, 2): across it each sees the other's third
+    # vertex (3 and 0); boundary edges have no neighbour and give the face's own corner.
+    strip = jnp.asarray([[0, 1, 2], [2, 1, 3]], jnp.int32)
+    assert np.asarray(edge_opposites(strip)).tolist() == [[3, 1, 2], [2, 1, 0]]
+
+
+def _sphere_clip(centre, level=2):
+    proj = T.perspective_fov(50.0, W / H, 0.5, 20.0) @ T.look_at(
+        jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0]))
+    v, faces = icosphere(level)
+    p = 0.8 * jnp.asarray(v, centre.dtype) + centre
+    return jnp.concatenate([p, jnp.ones((len(p), 1), p.dtype)], 1) @ proj.T.astype(p.dtype), jnp.asarray(faces)
+
+
+def test_only_silhouette_edges_are_blended():
+    # A closed sphere in one colour: every blended pixel is on the silhouette, where the image
+    # goes from the sphere to the background; interior edges between faces change nothing.
+    clip, faces = _sphere_clip(jnp.asarray([0.1, 0.0, 0.0]))
+    out, hard = _aa_image(clip, faces, jnp.ones((clip.shape[0], 1)))
+    out, hard = np.asarray(out[..., 0]), np.asarray(hard[..., 0])
+    changed = np.abs(out - hard) > 0
+    mask = hard > 0
+    border = np.zeros_like(mask)
+    border[:, :-1] |= mask[:, :-1] != mask[:, 1:]
+    border[:, 1:] |= mask[:, :-1] != mask[:, 1:]
+    border[:-1] |= mask[:-1] != mask[1:]
+    border[1:] |= mask[:-1] != mask[1:]
+    assert changed.sum() > 20 and np.all(border[changed])
+    assert np.all((out >= 0) & (out <= 1 + 1e-6))
+
+
+def test_gradients_match_central_differences_float64():
+    # Smoothly coloured sphere over a grey background: interior gradients (barycentrics) and
+    # silhouette gradients (antialias) together, w.r.t. the sphere's centre and every vertex.
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(0)
+        v, faces = icosphere(2)
+        colours = jnp.asarray(rng.uniform(0.2, 1.0, (len(v), 3)))
+        weights = jnp.asarray(rng.uniform(size=(H, W, 3)))
+        proj = T.perspective_fov(50.0, W / H, 0.5, 20.0) @ T.look_at(
+            jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0]))
+        base = 0.8 * jnp.asarray(v, jnp.float64) * jnp.asarray(rng.uniform(0.9, 1.1, (len(v), 1)))
+        f = jnp.asarray(faces)
+
+        def loss(points):
+            clip = jnp.concatenate([points, jnp.ones((len(points), 1))], 1) @ proj.T
+            return jnp.sum(weights * _aa_image(clip, f, colours, background=0.3)[0])
+
+        x0 = base + jnp.asarray([0.13, -0.07, 0.0])
+        dirs = jnp.asarray(rng.normal(size=(3, len(v), 3)))
+        dirs = dirs.at[0].set(jnp.broadcast_to(jnp.asarray([1.0, 0.4, -0.2]), (len(v), 3)))  # a pose
+        h = 1e-6
+        grad = jax.jit(jax.grad(loss))(x0)
+        f_jit = jax.jit(loss)
+        jvp = jax.jit(lambda d: jax.jvp(loss, (x0,), (d,))[1])
+        for d in dirs:
+            fd = (float(f_jit(x0 + h * d)) - float(f_jit(x0 - h * d))) / (2 * h)
+            rev = float(jnp.sum(grad * d))
+            # h = 1e-6 moves no edge across a pixel centre here (checked: the discrete parts
+            # are the same at x0 +- h d); error O(h^2) ~ 1e-12 relative plus 1e-16 / h.
+            np.testing.assert_allclose(rev, fd, rtol=1e-6, atol=1e-8)
+            np.testing.assert_allclose(float(jvp(d)), rev, rtol=1e-10)
+        # The silhouette term is really there: without antialias the pose derivative differs.
+        def hard_loss(points):
+            clip = jnp.concatenate([points, jnp.ones((len(points), 1))], 1) @ proj.T
+            return jnp.sum(weights * _aa_image(clip, f, colours, background=0.3)[1])
+
+        hard = float(jnp.sum(jax.grad(hard_loss)(x0) * dirs[0]))
+        assert abs(hard - float(jnp.sum(grad * dirs[0]))) > 0.1 * abs(hard)
+
+
+@pytest.mark.parametrize("flag", [False, True])
+def test_render_antialias_flag(flag):
+    scene = {
+        "render": {"method": "raster", "width": W, "height": H, "antialias": flag},
+        "camera": {"position": [0, 0.0, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45},
+        "lights": [{"type": "ambient", "color": [1, 1, 1]}],
+        "materials": {"m": {"ambient": [1.0, 1.0, 1.0], "diffuse": [0, 0, 0], "specular": [0, 0, 0]}},
+        "objects": [{"type": "sphere", "center": [0.05, 0, 0], "radius": 0.7, "material": "m",
+                     "tessellation": 2}],
+    }
+    s = load_scene(scene)
+    assert s.render.antialias is flag
+    img = np.asarray(jaxgfx.render(s))
+    grey = np.unique(np.round(img[..., 0], 6))
+    if flag:
+        assert len(grey) > 5  # fractional coverage at the silhouette
+        # d(image sum)/d(sphere centre x) is 0 by symmetry only at the exact centre; here the
+        # silhouette moves with it: a non-zero derivative from the raster method.
+        ramp = jnp.linspace(0.0, 1.0, W)
+        g = jax.grad(lambda c: jnp.sum(jaxgfx.render(s.with_value("objects[0].center", c))[..., 0]
+                                       * ramp))(jnp.asarray([0.05, 0.0, 0.0]))
+        assert abs(float(g[0])) > 1.0
+    else:
+        assert set(grey.tolist()) <= {0.0, 1.0}
+    assert load_scene(scene).render.antialias is flag
+
+
+def test_bad_arguments():
+    clip, faces = _half_plane(10.0, 10.0)
+    fr = rasterize(clip, faces, height=H, width=W)
+    with pytest.raises(ValueError, match="color must be"):
+        antialias(jnp.zeros((H, W)), fr, clip, faces)
+    with pytest.raises(ValueError, match="faces must be"):
+        antialias(jnp.zeros((H, W, 3)), fr, clip, faces.astype(jnp.float32))
