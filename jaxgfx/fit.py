@@ -851,7 +851,14 @@ def _check_start_derivatives(problem, z0, labels, r0, norms, finite, what: str) 
         bad = [labels[i] for i in np.flatnonzero(~finite)]
         raise ValueError(f"params: the derivative of the image with respect to {', '.join(bad)} is NaN/inf "
                          "at the start; move the start away from the singular value")
-    zero = [labels[i] for i in np.flatnonzero(norms == 0)]
+    zero_mask = np.asarray(norms) == 0
+    for p in problem.params:
+        # A mesh's vertex positions: a vertex hidden from the camera has a zero column, which is
+        # normal (exactly so through the hard rasterizer); only a mesh none of whose vertices
+        # affects the image is refused. Those columns keep scale 1 and the vertices stay put.
+        if p.path.endswith(".vertices") and not zero_mask[p.offset:p.offset + p.size].all():
+            zero_mask[p.offset:p.offset + p.size] = False
+    zero = [labels[i] for i in np.flatnonzero(zero_mask)]
     if zero:
         raise ValueError(f"params: {', '.join(zero)} does not affect the image at the start (its {what} "
                          "is exactly zero), so it cannot be recovered from it; drop it from params, or "
@@ -952,7 +959,7 @@ def fit(
         # benchmark's solver table unscaled BFGS needed 30-80 steps more on the same cases).
         r0, norms, finite = _probe_checked(problem, z0, jac, solver)
         _check_start_derivatives(problem, z0, labels, r0, norms, finite, "Jacobian")
-        scale = np.exp2(np.round(np.log2(norms)))
+        scale = np.exp2(np.round(np.log2(np.where(norms > 0, norms, 1.0))))  # hidden vertices: 1
         problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
         history = [float(problem.mean_loss(jnp.asarray(r0)))]
     else:
