@@ -4,10 +4,14 @@
     jaxgfx bench raster --tessellation-table  # seed sphere error and time per icosphere level
     jaxgfx bench raster --memory              # peak memory of the compiled program, 100k @ 512^2
     jaxgfx bench raster --hidden              # + 100k triangles behind / off screen vs a 2k scene
+    jaxgfx bench raster --gradients           # fwd+bwd: raster, raster + antialias, soft (10k)
 
 Both renderers draw the same mesh (a bumpy latitude-longitude sphere) from the same camera with
 per-pixel Phong and read the colour back (``fbo.read`` for OpenGL). Times are medians of steady
-state runs; JAX's compile time is reported separately. moderngl is optional: without it (or
+state runs; JAX's compile time is reported separately. The frame table also times the frame
+with ``render.antialias = true`` (``aa_ms``) and its overhead over the plain frame; the
+gradient table times value and gradient of a weighted image sum with respect to all vertex
+positions through ``raster``, ``raster`` + antialias and ``soft`` on the same mesh. moderngl is optional: without it (or
 without EGL) the OpenGL column says "unavailable".
 """
 
@@ -132,12 +136,45 @@ def bench_speed(size: int, repeats: int) -> list[dict]:
         compile_s, jax_s, img = time_jax(scene, repeats)
         pos, nrm, faces, _ = scene_triangles(scene)
         gl_s, gl_img = time_llvmpipe(scene, np.asarray(pos), np.asarray(nrm), np.asarray(faces), size, repeats)
+        d = mesh_scene(v, f, size)
+        d["render"]["antialias"] = True
+        _, aa_s, _ = time_jax(load_scene(d), repeats)
         row = dict(mesh=name, faces=len(f), jax_ms=jax_s * 1e3, compile_s=compile_s,
-                   gl_ms=None if gl_s is None else gl_s * 1e3)
+                   gl_ms=None if gl_s is None else gl_s * 1e3, aa_ms=aa_s * 1e3,
+                   aa_overhead=aa_s / jax_s - 1)
         if gl_s is not None:
             row["ratio"] = jax_s / gl_s
             row["mean_abs_diff"] = float(np.abs(gl_img - img).mean())
         rows.append(row)
+    return rows
+
+
+def bench_gradients(size: int, repeats: int, mesh: str = "10k") -> list[dict]:
+    """Value and gradient of ``sum(image * weights)`` w.r.t. all vertex positions, per method."""
+    from ..render import render_fn
+    from ..scene import load_scene
+
+    v, f = bumpy_sphere(*SIZES[mesh])
+    weights = jax.random.uniform(jax.random.key(1), (size, size, 3))
+    rows = []
+    for label, method, aa in (("raster", "raster", False), ("raster + antialias", "raster", True),
+                              ("soft", "soft", False)):
+        d = mesh_scene(v, f, size)
+        d["render"].update(method=method, antialias=aa)
+        scene = load_scene(d)
+        render = render_fn(method)
+        verts = scene.objects[0].vertices
+        key = jax.random.key(0)
+        g = eqx.filter_jit(jax.value_and_grad(
+            lambda x, s=scene, r=render: (r(s.with_value("objects[0].vertices", x), key) * weights).sum()))
+        t0 = time.perf_counter()
+        jax.block_until_ready(g(verts))
+        compile_s = time.perf_counter() - t0
+        t = _median_time(lambda g=g: g(verts), repeats if method == "raster" else max(3, repeats // 2))
+        rows.append(dict(method=label, faces=len(f), fwd_bwd_ms=t * 1e3, compile_s=compile_s))
+    soft_ms = rows[-1]["fwd_bwd_ms"]
+    for r in rows:
+        r["soft_over_this"] = soft_ms / r["fwd_bwd_ms"]
     return rows
 
 
@@ -266,6 +303,8 @@ def main(argv=None) -> int:
     p.add_argument("--hidden", action="store_true",
                    help="2k-triangle scene alone and with 100k triangles behind the camera / off screen")
     p.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 256])
+    p.add_argument("--gradients", action="store_true",
+                   help="value and gradient w.r.t. vertices: raster, raster + antialias, soft (10k)")
     a = p.parse_args(argv)
     print(f"device: {jax.devices()[0].device_kind}, {jax.device_count()} device(s)")
     if a.tessellation_table:
@@ -274,6 +313,8 @@ def main(argv=None) -> int:
         print(_table([bench_memory()]))
     elif a.hidden:
         print(_table(bench_hidden(tuple(a.hidden_sizes))))
+    elif a.gradients:
+        print(_table(bench_gradients(a.size, a.repeats)))
     else:
         rows = bench_speed(a.size, a.repeats)
         if rows[0]["gl_ms"] is None:
