@@ -166,11 +166,11 @@ def bench_gradients(size: int, repeats: int, mesh: str = "10k") -> list[dict]:
         verts = scene.objects[0].vertices
         key = jax.random.key(0)
         g = eqx.filter_jit(jax.value_and_grad(
-            lambda x, s=scene, r=render: (r(s.with_value("objects[0].vertices", x), key) * weights).sum()))
+            lambda x, s=scene, r=render, k=key: (r(s.with_value("objects[0].vertices", x), k) * weights).sum()))
         t0 = time.perf_counter()
         jax.block_until_ready(g(verts))
         compile_s = time.perf_counter() - t0
-        t = _median_time(lambda g=g: g(verts), repeats if method == "raster" else max(3, repeats // 2))
+        t = _median_time(lambda g=g, x=verts: g(x), repeats if method == "raster" else max(3, repeats // 2))
         rows.append(dict(method=label, faces=len(f), fwd_bwd_ms=t * 1e3, compile_s=compile_s))
     soft_ms = rows[-1]["fwd_bwd_ms"]
     for r in rows:
