@@ -5,6 +5,7 @@
     jaxgfx bench raster --memory              # peak memory of the compiled program, 100k @ 512^2
     jaxgfx bench raster --hidden              # + 100k triangles behind / off screen vs a 2k scene
     jaxgfx bench raster --gradients           # fwd+bwd: raster, raster + antialias, soft (10k)
+    jaxgfx bench raster --fits                # pose and vertex fits: raster + antialias vs soft
 
 Both renderers draw the same mesh (a bumpy latitude-longitude sphere) from the same camera with
 per-pixel Phong and read the colour back (``fbo.read`` for OpenGL). Times are medians of steady
@@ -178,6 +179,88 @@ def bench_gradients(size: int, repeats: int, mesh: str = "10k") -> list[dict]:
     return rows
 
 
+def _box_pose_fit(method: str, size: int, max_steps: int) -> dict:
+    """A flat white box's pose (rotation vector, shift) from its image: ``raster`` with
+    ``antialias`` on the RGB image (flat colour: every derivative comes from the silhouette),
+    ``soft`` on its silhouette (``output="silhouette"``, its best form); LM, forward mode."""
+    import jax.numpy as jnp
+
+    from ..fit import fit, posed_vertices, rotation_matrix, silhouette
+    from ..scene import load_scene
+    from .fit import POSE_TRUTH, box_scene
+
+    d = box_scene(size=size, sigma=1e-3)
+    d["render"].update(method=method, antialias=method == "raster")
+    base = load_scene(d)
+    truth = base.with_value("objects[0].vertices", posed_vertices(base.objects[0].vertices,
+                                                                  jnp.asarray(POSE_TRUTH, base.dtype)))
+    from ..render import render
+
+    if method == "raster":
+        target, output = np.asarray(render(truth)), "rgb"
+    else:
+        target, output = np.asarray(silhouette(truth)), "silhouette"
+    res = fit(base, target, ["objects[0].pose"], solver="lm", output=output, max_steps=max_steps)
+    got = np.asarray(res.values["objects[0].pose"], np.float64)
+    R = np.asarray(rotation_matrix(jnp.asarray(got[:3]))).T @ np.asarray(rotation_matrix(jnp.asarray(POSE_TRUTH[:3])))
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    shift = float(np.linalg.norm(got[3:] - np.asarray(POSE_TRUTH[3:])))
+    steps = max(res.steps, 1)
+    return dict(problem="box pose (6)", method=method + (" + antialias" if method == "raster" else ""),
+                steps=res.steps, ms_per_step=(res.seconds - res.compile_seconds) / steps * 1e3,
+                compile_s=res.compile_seconds, final_loss=res.loss, error=f"{angle:.2g} deg, {shift:.2g}",
+                stopped=res.stopped)
+
+
+def _sphere_vertex_fit(method: str, size: int, max_steps: int) -> dict:
+    """A lumpy sphere's vertex positions (icosphere level 2, 162 vertices) from one lit image,
+    starting from the round sphere; BFGS, reverse mode. Error: RMS vertex distance to the truth
+    over the vertices facing the camera, relative to the radius."""
+    import jax.numpy as jnp
+
+    from ..fit import fit
+    from ..geometry.mesh import icosphere
+    from ..render import render
+    from ..scene import load_scene
+
+    v, f = icosphere(2)
+    rng = np.random.default_rng(0)
+    lumps = v * (1.0 + 0.12 * np.sin(3 * v[:, :1]) * np.cos(2 * v[:, 1:2]) + 0.04 * rng.normal(size=(len(v), 1)))
+
+    def scene(vertices):
+        return {"render": {"method": method, "width": size, "height": size, "sigma": 1e-4, "gamma": 1e-4,
+                           "antialias": method == "raster", "background": [0.1, 0.1, 0.1]},
+                "camera": {"position": [0, 0, 3.2], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 40.0},
+                "lights": [{"type": "point", "position": [1.5, 2.0, 3.0], "color": [1, 1, 1]},
+                           {"type": "ambient", "color": [0.2, 0.2, 0.2]}],
+                "materials": {"m": {"diffuse": [0.8, 0.6, 0.4], "ambient": [1, 1, 1]}},
+                "objects": [{"type": "mesh", "vertices": np.asarray(vertices).tolist(), "faces": f.tolist(),
+                             "material": "m"}]}
+
+    target = np.asarray(render(load_scene(scene(lumps))))
+    res = fit(load_scene(scene(v)), target, ["objects[0].vertices"], solver="bfgs", jac="bwd",
+              max_steps=max_steps)
+    got = np.asarray(res.values["objects[0].vertices"], np.float64)
+    front = lumps[:, 2] > 0.2
+    err = float(np.sqrt(np.mean(np.sum((got - lumps)[front] ** 2, -1))))
+    start = float(np.sqrt(np.mean(np.sum((v - lumps)[front] ** 2, -1))))
+    steps = max(res.steps, 1)
+    del jnp
+    return dict(problem="sphere vertices (486)", method=method + (" + antialias" if method == "raster" else ""),
+                steps=res.steps, ms_per_step=(res.seconds - res.compile_seconds) / steps * 1e3,
+                compile_s=res.compile_seconds, final_loss=res.loss,
+                error=f"{err:.3g} (start {start:.3g})", stopped=res.stopped)
+
+
+def bench_fits(size: int = 48, max_steps: int = 60) -> list[dict]:
+    rows = []
+    for method in ("raster", "soft"):
+        rows.append(_box_pose_fit(method, 32, max_steps))
+    for method in ("raster", "soft"):
+        rows.append(_sphere_vertex_fit(method, size, max_steps))
+    return rows
+
+
 def bench_tessellation(levels=range(0, 7)) -> list[dict]:
     """Seed sphere through ``raster``: centre pixel error against 1/sqrt(2) and the mean
     absolute error against the ray traced (exact sphere) image, per icosphere level."""
@@ -305,6 +388,8 @@ def main(argv=None) -> int:
     p.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 256])
     p.add_argument("--gradients", action="store_true",
                    help="value and gradient w.r.t. vertices: raster, raster + antialias, soft (10k)")
+    p.add_argument("--fits", action="store_true",
+                   help="a box's pose and a sphere's vertices: raster + antialias next to soft")
     a = p.parse_args(argv)
     print(f"device: {jax.devices()[0].device_kind}, {jax.device_count()} device(s)")
     if a.tessellation_table:
@@ -313,6 +398,8 @@ def main(argv=None) -> int:
         print(_table([bench_memory()]))
     elif a.hidden:
         print(_table(bench_hidden(tuple(a.hidden_sizes))))
+    elif a.fits:
+        print(_table(bench_fits()))
     elif a.gradients:
         print(_table(bench_gradients(a.size, a.repeats)))
     else:
