@@ -44,16 +44,20 @@ from ._rasterize import check_mesh_args
 
 __all__ = ["antialias", "edge_opposites", "edge_neighbours", "WALK_STEPS"]
 
-WALK_STEPS = 4  # triangles looked at along each pixel pair: the front one and 3 neighbours
+WALK_STEPS = 3  # triangles looked at along each pixel pair: the front one and 2 neighbours
 
 
-def edge_neighbours(faces: Int[Array, "F 3"]) -> tuple[Int[Array, "F 3"], Int[Array, "F 3"]]:
+def edge_neighbours(
+    faces: Int[Array, "F 3"], n_vertices: int | None = None,
+) -> tuple[Int[Array, "F 3"], Int[Array, "F 3"]]:
     """For edge ``k`` of each face (the edge opposite its corner ``k``, from corner ``k+1`` to
     ``k+2``): the face across it and that face's vertex off the edge; ``-1`` and the face's own
     corner ``k`` where the edge has no neighbour (a mesh boundary: always a silhouette).
 
     Undirected edges are sorted by their two vertex indices; an edge equal to its neighbour in
     that order has that neighbour's face across it (for a non-manifold edge, one of them).
+    With ``n_vertices`` (static) below 46341 the two indices form one int32 key (one sort of
+    one key, several times faster on a CPU than the two-key sort used otherwise).
     """
     faces = jnp.asarray(faces, jnp.int32)
     n = faces.shape[0]
@@ -62,7 +66,10 @@ def edge_neighbours(faces: Int[Array, "F 3"]) -> tuple[Int[Array, "F 3"], Int[Ar
     own = jnp.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])  # the corner opposite it
     face = jnp.tile(jnp.arange(n, dtype=jnp.int32), 3)
     lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
-    order = jnp.lexsort((hi, lo))
+    if n_vertices is not None and n_vertices * n_vertices < 2**31:
+        order = jnp.argsort(lo * n_vertices + hi)
+    else:
+        order = jnp.lexsort((hi, lo))
     slo, shi, sown, sface = lo[order], hi[order], own[order], face[order]
     same_next = jnp.append((slo[1:] == slo[:-1]) & (shi[1:] == shi[:-1]), False)
     same_prev = jnp.concatenate([jnp.zeros(1, bool), same_next[:-1]])
@@ -103,6 +110,7 @@ def _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, *, axis
     # Which pixel's triangle is in front: the covered one, or the nearer of two (lower depth).
     front_is_1 = (t0 < 0) | ((t1 >= 0) & (z1 < z0))
     front = jnp.maximum(jnp.where(front_is_1, t1, t0), 0)
+    other = jnp.where(front_is_1, t0, t1)
     alive = (t0 != t1) & ((t0 >= 0) | (t1 >= 0))
     # Pixel centre A (covered by the front triangle) and the direction from A towards B.
     ii, jj = jnp.meshgrid(jnp.arange(t0.shape[0]), jnp.arange(t0.shape[1]), indexing="ij")
@@ -165,8 +173,13 @@ def _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, *, axis
         hit_edge = jnp.where(hit, k, hit_edge)
         # An edge inside the surface that the segment leaves through before B: go on into the
         # face across it (a sliver at the rim may hold no pixel centre of its own).
-        alive = exits & ~silhouette & (best_t < 1 + eps)
+        # (Not when the face across is the other pixel's own: the surface goes on into B.)
+        alive = exits & ~silhouette & (best_t < 1 + eps) & (nbr != other)
         cur = jnp.where(alive, nbr, cur)
+        # Materialise the walk's state per step: otherwise XLA fuses each step's gathers into
+        # the next and recomputes them (measured: 4 steps took 20x one step, not 4x).
+        cur, alive, found, hit_face, hit_edge = jax.lax.optimization_barrier(
+            (cur, alive, found, hit_face, hit_edge))
     # The crossing again, differentiable in the silhouette edge's two vertices.
     u, v = along(clip[faces[hit_face]])
     (u1, u2), (v1, v2) = ends(u, hit_edge), ends(v, hit_edge)
@@ -209,7 +222,7 @@ def antialias(
         return color
     tri_id = jax.lax.stop_gradient(tri_id)
     depth = jax.lax.stop_gradient(fragments.depth)
-    neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces))
+    neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces), clip.shape[0])
     out = color
     if tri_id.shape[1] > 1:
         d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, axis=1)
