@@ -5,6 +5,12 @@
 * ``raster_topleft.png``: overdraw of a mesh whose vertices and edges lie on pixel centres: 1
   everywhere inside (top-left rule), next to a rule that counts centres on edges for both sides.
 * ``raster_clip.png``: a floor that passes under and behind the camera, clipped at the near plane.
+* ``raster_antialias.png``: a flat white box through ``raster``, ``raster`` + ``antialias``, and
+  each one's derivative of the image with respect to the box's x position (forward mode).
+* ``raster_clipspace.png``: random clip-space triangles (mixed signs of w, crossing the near and
+  far planes): what the rasterizer draws, and where a clip-z depth test would differ from it.
+
+``python -m jaxgfx.docs_figures.raster --only antialias clipspace`` makes just those two.
 """
 
 from __future__ import annotations
@@ -129,14 +135,84 @@ def clipping(out):
     _save(fig, os.path.join(out, "raster_clip.png"))
 
 
+def antialias(out):
+    import jax
+    import matplotlib.pyplot as plt
+
+    from ..bench.fit import box_scene
+    from ..raster import antialias as aa
+    from ..raster import rasterize, vertex_stage, view_projection
+    from ..scene import load_scene
+    from ..tessellate import scene_triangles
+
+    d = box_scene(size=40)
+    d["render"]["method"] = "raster"
+    scene = load_scene(d)
+    pos0, _, faces, _ = scene_triangles(scene, with_normals=False)
+    rot = jnp.asarray([[0.9, -0.3, 0.3], [0.4, 0.85, -0.3], [-0.15, 0.4, 0.9]], pos0.dtype)
+    rot = jnp.linalg.qr(rot)[0] * jnp.sign(jnp.diag(jnp.linalg.qr(rot)[1]))
+    m = view_projection(scene)
+
+    def image(dx, smooth):
+        clip = vertex_stage(pos0 @ rot.T + jnp.asarray([dx, 0.0, 0.0], pos0.dtype), m)
+        fr = rasterize(clip, faces, height=40, width=40)
+        col = jnp.where(fr.mask[..., None], 1.0, 0.0).astype(clip.dtype) + 0 * fr.bary[..., :1]
+        return aa(col, fr, clip, faces)[..., 0] if smooth else col[..., 0]
+
+    panels = []
+    for smooth in (False, True):
+        val, tan = jax.jvp(lambda x, s=smooth: image(x, s), (jnp.float32(0.0),), (jnp.float32(1.0),))
+        panels += [(val, f"{'antialias' if smooth else 'raster'}", "gray", 0, 1),
+                   (tan, "d image / d x" + ("" if smooth else " (all 0)"), "RdBu", -20, 20)]
+    fig, axes = plt.subplots(1, 4, figsize=(10, 2.7))
+    for ax, (img, title, cmap, lo, hi) in zip(axes, panels, strict=True):
+        ax.imshow(np.asarray(img), cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest")
+        ax.set_title(title, fontsize=8)
+        ax.axis("off")
+    _save(fig, os.path.join(out, "raster_antialias.png"))
+
+
+def clip_space(out):
+    import matplotlib.pyplot as plt
+
+    from ..raster import rasterize
+
+    rng = np.random.default_rng(11)
+    n, h, w_px = 36, 48, 64
+    w = rng.uniform(-1.5, 3.0, (n, 3))
+    xy = rng.uniform(-1.6, 1.6, (n, 3, 2)) * np.abs(w)[..., None] + rng.normal(0, 0.3, (n, 3, 2))
+    z = rng.uniform(-1.6, 1.6, (n, 3)) * np.abs(w) + rng.normal(0, 0.3, (n, 3))
+    clip = np.concatenate([xy, z[..., None], w[..., None]], -1).reshape(-1, 4).astype(np.float32)
+    faces = np.arange(3 * n, dtype=np.int32).reshape(n, 3)
+    ours = rasterize(jnp.asarray(clip), jnp.asarray(faces), height=h, width=w_px)
+    # The same coverage with clip-space z compared instead of NDC z/w: right only for geometry
+    # from one projection matrix, wrong here where z and w are unrelated.
+    zkey = rasterize(jnp.asarray(clip), jnp.asarray(faces), height=h, width=w_px, depth_key="clip_z")
+    tid, tz = np.asarray(ours.tri_id), np.asarray(zkey.tri_id)
+    cmap = plt.get_cmap("tab20")
+    fig, axes = plt.subplots(1, 3, figsize=(10, 2.8))
+    for ax, img, title in ((axes[0], tid, "rasterize (OpenGL's rules)"),
+                           (axes[1], tz, "clip-z depth test"),
+                           (axes[2], (tid != tz).astype(float), f"differ: {int((tid != tz).sum())} px")):
+        rgb = cmap((img % 20) / 20.0)[..., :3] * (img >= 0)[..., None] if img.dtype != float else img
+        ax.imshow(rgb, interpolation="nearest", cmap=None if img.dtype != float else "gray")
+        ax.set_title(title, fontsize=8)
+        ax.axis("off")
+    _save(fig, os.path.join(out, "raster_clipspace.png"))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--out", default="docs/img")
+    p.add_argument("--only", nargs="+", choices=sorted(_FIGURES), help="make only these figures")
     a = p.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
-    for fn in (top_left, sigma_sweep, clipping, hard_soft):
-        fn(a.out)
+    for name in a.only or list(_FIGURES):
+        _FIGURES[name](a.out)
 
+
+_FIGURES = {"topleft": top_left, "sigma": sigma_sweep, "clip": clipping, "hard_soft": hard_soft,
+            "antialias": antialias, "clipspace": clip_space}
 
 if __name__ == "__main__":
     main()
