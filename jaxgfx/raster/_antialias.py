@@ -95,7 +95,32 @@ def _screen(p: Float[Array, "*S 4"], height: int, width: int):
     return (p[..., 0] / w + 1) * (width / 2), (1 - p[..., 1] / w) * (height / 2)
 
 
-def _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, *, axis: int):
+def face_table(clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], neighbours, opposite, *,
+               height: int, width: int) -> Float[Array, "F 12"]:
+    """Per face, what the walk along a pixel pair reads (no gradient): the corners' pixel
+    coordinates ``X (3), Y (3)``, whether each corner has ``w > 0`` (1 or 0) and whether each
+    edge is a silhouette (1 or 0). Computed once per face, gathered once per pair and step.
+
+    Silhouette: the face across the edge (its vertex off the edge) lies on the same side of the
+    edge as this face, i.e. it folds behind; a boundary edge (no face across), or one whose
+    opposite vertex is behind the camera, always is.
+    """
+    fixed = jax.lax.stop_gradient(clip)
+    corners = fixed[faces]  # (F, 3, 4)
+    X, Y = _screen(corners, height, width)
+    o = fixed[opposite]  # (F, 3, 4): edge k's opposite vertex
+    ox, oy = _screen(o, height, width)
+    area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
+    sil = []
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3
+        wing = (X[:, i] - ox[:, k]) * (Y[:, j] - oy[:, k]) - (X[:, j] - ox[:, k]) * (Y[:, i] - oy[:, k])
+        sil.append((wing * area > 0) | (o[:, k, 3] <= 0) | (neighbours[:, k] < 0))
+    w_ok = corners[..., 3] > 0
+    return jnp.concatenate([X, Y, w_ok.astype(X.dtype), jnp.stack(sil, -1).astype(X.dtype)], -1)
+
+
+def _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, *, axis: int):
     """The colour changes along one axis (1: pixel ``(i, j)`` and ``(i, j+1)``; 0: ``(i, j)``
     and ``(i+1, j)``): ``(delta_0, delta_1)``, what is added to the first and to the second
     pixel of each pair."""
@@ -130,18 +155,19 @@ def _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, *, axis
         return (jnp.where(k == 0, a[..., 1], jnp.where(k == 1, a[..., 2], a[..., 0])),
                 jnp.where(k == 0, a[..., 2], jnp.where(k == 1, a[..., 0], a[..., 1])))
 
-    fixed = jax.lax.stop_gradient(clip)
     eps = 1.0 / 16.0  # tolerate 1/16 pixel of rounding at the pair's ends, as nvdiffrast
     found = jnp.zeros(t0.shape, bool)
     hit_face = front
     hit_edge = jnp.zeros(t0.shape, jnp.int32)
     cur = front
     for _ in range(WALK_STEPS):
-        corners = fixed[faces[cur]]  # (..., 3, 4)
-        u, v = along(corners)
-        w_ok = corners[..., 3] > 0
-        X, Y = _screen(corners, height, width)
-        area = (X[..., 1] - X[..., 0]) * (Y[..., 2] - Y[..., 0]) - (X[..., 2] - X[..., 0]) * (Y[..., 1] - Y[..., 0])
+        row = table[cur]  # (..., 12): X (3), Y (3), w > 0 (3), silhouette (3)
+        X, Y = row[..., 0:3], row[..., 3:6]
+        w_ok, sil = row[..., 6:9] > 0, row[..., 9:12] > 0
+        if axis == 1:
+            u, v = (X - ax) * step, Y - ay
+        else:
+            u, v = (Y - ay) * step, X - ax
         # The edge through which the segment A -> B leaves the triangle: of the edges whose
         # ends are on opposite sides of the line through A and B (both in front of the camera,
         # w > 0), the one crossing it farthest along.
@@ -156,14 +182,8 @@ def _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, *, axis
             best_t = jnp.where(take, t, best_t)
             best_k = jnp.where(take, k, best_k)
         k = jnp.maximum(best_k, 0)
-        (x1, x2), (y1, y2) = ends(X, k), ends(Y, k)
-        o = fixed[jnp.take_along_axis(opposite[cur], k[..., None], -1)[..., 0]]
+        silhouette = jnp.take_along_axis(sil, k[..., None], -1)[..., 0]
         nbr = jnp.take_along_axis(neighbours[cur], k[..., None], -1)[..., 0]
-        ox, oy = _screen(o, height, width)
-        # Silhouette: the face across the edge (its vertex off the edge) lies on the same side
-        # as this one, i.e. it folds behind; a boundary edge (no face across) always is.
-        wing = (x1 - ox) * (y2 - oy) - (x2 - ox) * (y1 - oy)
-        silhouette = (wing * area > 0) | (o[..., 3] <= 0) | (nbr < 0)
         (u1, u2), (v1, v2) = ends(u, k), ends(v, k)
         steep = jnp.abs(v2 - v1) >= jnp.abs(u2 - u1)
         exits = alive & (best_k >= 0)
@@ -223,11 +243,12 @@ def antialias(
     tri_id = jax.lax.stop_gradient(tri_id)
     depth = jax.lax.stop_gradient(fragments.depth)
     neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces), clip.shape[0])
+    table = face_table(clip, faces, neighbours, opposite, height=tri_id.shape[0], width=tri_id.shape[1])
     out = color
     if tri_id.shape[1] > 1:
-        d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, axis=1)
+        d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, axis=1)
         out = out.at[:, :-1].add(d0).at[:, 1:].add(d1)
     if tri_id.shape[0] > 1:
-        d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, opposite, axis=0)
+        d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, axis=0)
         out = out.at[:-1].add(d0).at[1:].add(d1)
     return out
