@@ -179,3 +179,28 @@ def test_bad_arguments():
         antialias(jnp.zeros((H, W)), fr, clip, faces)
     with pytest.raises(ValueError, match="faces must be"):
         antialias(jnp.zeros((H, W, 3)), fr, clip, faces.astype(jnp.float32))
+
+
+def test_fit_through_raster_antialias_accepts_hidden_vertices():
+    # A mesh's vertices through the hard rasterizer: the back half of the sphere is hidden, its
+    # Jacobian columns are exactly zero, and the fit goes on with them (only a mesh none of
+    # whose vertices shows is refused).
+    v, f = icosphere(1)
+    d = {
+        "render": {"method": "raster", "width": W, "height": H, "antialias": True},
+        "camera": {"position": [0, 0.0, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45},
+        "lights": [{"type": "ambient", "color": [1, 1, 1]}],
+        "materials": {"m": {"ambient": [1.0, 1.0, 1.0], "diffuse": [0, 0, 0], "specular": [0, 0, 0]}},
+        "objects": [{"type": "mesh", "vertices": (0.7 * v).tolist(), "faces": f.tolist(), "material": "m"}],
+    }
+    truth = load_scene({**d, "objects": [{**d["objects"][0], "vertices": (0.75 * v).tolist()}]})
+    target = np.asarray(jaxgfx.render(truth))
+    res = jaxgfx.fit(load_scene(d), target, ["objects[0].vertices"], solver="adam", jac="bwd", max_steps=5,
+                     learning_rate=0.01)
+    assert res.history[-1] < res.history[0]
+    got = np.asarray(res.values["objects[0].vertices"])
+    back = v[:, 2] < -0.5  # hidden from the camera at +z: left where they were
+    np.testing.assert_array_equal(got[back], np.float32(0.7 * v[back]))
+    d["objects"][0]["vertices"] = (0.7 * v + [0, 0, 10.0]).tolist()  # behind the camera: no effect
+    with pytest.raises(ValueError, match="does not affect the image"):
+        jaxgfx.fit(load_scene(d), target, ["objects[0].vertices"], solver="adam", jac="bwd", max_steps=1)
