@@ -348,8 +348,10 @@ def main(argv=None) -> int:
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))
     if a.md and not a.profile:
-        command = "jaxgfx bench compile " + " ".join(x for x in argv if not x.startswith("--md")
-                                                     and x != a.md)
+        # The recorded command is the one that regenerates the section: with --md, without the
+        # JSON side file (its path is the caller's own).
+        kept = [x for x in argv if not x.startswith(("--md", "--json")) and x not in (a.md, a.json)]
+        command = "jaxgfx bench compile " + " ".join(kept + ["--md", a.md])
         replace_section(a.md, markdown(result, command.strip()))
         print(f"wrote the '## Compile time' section of {a.md}")
     return 0
