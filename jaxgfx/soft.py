@@ -380,8 +380,8 @@ def _pair_sums_bwd(value_fn, config, residuals, cotangent):
     nonzero = jnp.any(cotangent[:n_pix] != 0, axis=-1).reshape(n_pix // width, width)
     active = active & _box_any(nonzero, boxes)
     boxes = jnp.where(active[:, None], boxes, boxes * jnp.asarray([1, 1, 0, 0], boxes.dtype))
-    # A constant leaf (e.g. a Python-float sigma) made XLA compile the backward loop ~30x slower
-    # (measured in session 1); the barrier keeps every leaf a runtime value.
+    # A constant leaf (e.g. a Python-float sigma) makes XLA compile the backward loop many times
+    # slower (XLA specialises the loop on it); the barrier keeps every leaf a runtime value.
     glob = jax.lax.optimization_barrier(glob)
     # A hand-written derivative of the pair values, where the caller attached one (same
     # signature plus the cotangent; returns the cotangents of row, glob and pixel data).

@@ -1,7 +1,7 @@
 """Hard rasterizer against an independent float64 numpy rasterizer, watertightness of the
 top-left rule, near-plane clipping, the seed sphere, gradients and the shadow hook.
 
-The reference below is written from SCENES.md and the Direct3D/OpenGL rasterization rules, not
+The reference below is written from docs/conventions.md and the Direct3D/OpenGL rasterization rules, not
 from jaxgfx's code: it clips each triangle to the near and far planes as a *polygon*
 (Sutherland-Hodgman in homogeneous coordinates, ``-w <= z <= w``), tests every pixel centre
 against the polygon's edges by the top-left rule, checks that against a per-pixel test (the
