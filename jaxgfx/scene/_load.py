@@ -343,58 +343,45 @@ def _read_mesh_source(d: Mapping, path: str, base_dir: Path | None):
     return v, f, None, None
 
 
-def _mesh_normals(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file: np.ndarray | None):
-    """Per-corner normals ``(F, 3, 3)`` of a mesh, or ``None``: the ``normals`` key (one per
-    vertex, or three per face) or else the file's own (OBJ ``vn``)."""
-    if "normals" not in d:
+def _corner_values(d: Mapping, key: str, path: str, v: np.ndarray, f: np.ndarray,
+                   from_file: np.ndarray | None, *, n: int, what: str, file_key: str, nonzero: bool):
+    """Per-corner values ``(F, 3, n)`` of a mesh's ``key``, or ``None``: the key's list (one
+    ``what`` per vertex, or three per face) or else the file's own (``file_key``)."""
+    if key not in d:
         return from_file
     if "path" in d:
-        raise SceneError(f"{path}.normals", "a mesh read from a file takes its normals from the file "
-                         "(OBJ vn); give normals only with vertices and faces")
-    raw = d["normals"]
+        raise SceneError(f"{path}.{key}", f"a mesh read from a file takes its {key} from the file "
+                         f"({file_key}); give {key} only with vertices and faces")
+    raw = d[key]
     if isinstance(raw, (str, bytes)) or not isinstance(raw, (Sequence, np.ndarray)):
-        raise SceneError(f"{path}.normals", f"expected a list of [x, y, z] normals, got {_describe(raw)}")
+        raise SceneError(f"{path}.{key}", f"expected a list of {what} {key}, got {_describe(raw)}")
     per_corner = len(raw) > 0 and isinstance(raw[0], (Sequence, np.ndarray)) and len(raw[0]) == 3 \
         and isinstance(raw[0][0], (Sequence, np.ndarray))
     if per_corner:
         if len(raw) != len(f):
-            raise SceneError(f"{path}.normals", f"three normals per face expected for {len(f)} faces, "
-                             f"got {len(raw)} entries; or give one normal per vertex")
-        n = np.stack([np.stack([_vector(c, f"{path}.normals[{i}][{k}]", nonzero=True)
-                                for k, c in enumerate(_face3(x, f"{path}.normals[{i}]"))])
-                      for i, x in enumerate(raw)])
-        return n
+            raise SceneError(f"{path}.{key}", f"three {what} per face expected for {len(f)} faces, "
+                             f"got {len(raw)} entries; or give one {what} per vertex")
+        return np.stack([np.stack([_vector(c, f"{path}.{key}[{i}][{k}]", n, nonzero=nonzero)
+                                   for k, c in enumerate(_face3(x, f"{path}.{key}[{i}]"))])
+                         for i, x in enumerate(raw)])
     if len(raw) != len(v):
-        raise SceneError(f"{path}.normals", f"one normal per vertex expected ({len(v)} vertices), "
-                         f"got {len(raw)}; or give three per face, [[n0, n1, n2], ...]")
-    n = np.stack([_vector(x, f"{path}.normals[{i}]", nonzero=True) for i, x in enumerate(raw)])
-    return n[f]
+        raise SceneError(f"{path}.{key}", f"one {what} per vertex expected ({len(v)} vertices), "
+                         f"got {len(raw)}; or give three per face, [[a, b, c], ...]")
+    return np.stack([_vector(x, f"{path}.{key}[{i}]", n, nonzero=nonzero) for i, x in enumerate(raw)])[f]
+
+
+def _mesh_normals(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file: np.ndarray | None):
+    """Per-corner normals ``(F, 3, 3)`` of a mesh, or ``None``: the ``normals`` key (one per
+    vertex, or three per face) or else the file's own (OBJ ``vn``)."""
+    return _corner_values(d, "normals", path, v, f, from_file, n=3, what="[x, y, z]", file_key="OBJ vn",
+                          nonzero=True)
 
 
 def _mesh_uvs(d: Mapping, path: str, v: np.ndarray, f: np.ndarray, from_file: np.ndarray | None):
     """Texture coordinates per corner ``(F, 3, 2)`` of a mesh, or ``None``: the ``uvs`` key (one
     ``[u, v]`` per vertex, or three per face) or else the file's own (OBJ ``vt``)."""
-    if "uvs" not in d:
-        return from_file
-    if "path" in d:
-        raise SceneError(f"{path}.uvs", "a mesh read from a file takes its uvs from the file "
-                         "(OBJ vt); give uvs only with vertices and faces")
-    raw = d["uvs"]
-    if isinstance(raw, (str, bytes)) or not isinstance(raw, (Sequence, np.ndarray)):
-        raise SceneError(f"{path}.uvs", f"expected a list of [u, v] pairs, got {_describe(raw)}")
-    per_corner = len(raw) > 0 and isinstance(raw[0], (Sequence, np.ndarray)) and len(raw[0]) == 3 \
-        and isinstance(raw[0][0], (Sequence, np.ndarray))
-    if per_corner:
-        if len(raw) != len(f):
-            raise SceneError(f"{path}.uvs", f"three [u, v] per face expected for {len(f)} faces, "
-                             f"got {len(raw)} entries; or give one [u, v] per vertex")
-        return np.stack([np.stack([_vector(c, f"{path}.uvs[{i}][{k}]", 2)
-                                   for k, c in enumerate(_face3(x, f"{path}.uvs[{i}]"))])
-                         for i, x in enumerate(raw)])
-    if len(raw) != len(v):
-        raise SceneError(f"{path}.uvs", f"one [u, v] per vertex expected ({len(v)} vertices), "
-                         f"got {len(raw)}; or give three per face, [[uv0, uv1, uv2], ...]")
-    return np.stack([_vector(x, f"{path}.uvs[{i}]", 2) for i, x in enumerate(raw)])[f]
+    return _corner_values(d, "uvs", path, v, f, from_file, n=2, what="[u, v]", file_key="OBJ vt",
+                          nonzero=False)
 
 
 def _texture(value: Any, path: str, base_dir: Path | None) -> np.ndarray:
