@@ -24,6 +24,15 @@ MATRIX_CHOICES = {
 }
 
 
+# Exam 3's matrices (the course's question for describe_exam_matrices).
+EXAM_MATRICES = {
+    "T1": [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    "T2": [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]],
+    "T3": [[0.0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    "T4": [[1.0, 0, 1, 0], [0, 1, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+}
+
+
 def _embed(r):
     """A 3x3 linear map as a 4x4 homogeneous matrix."""
     return jnp.eye(4, dtype=r.dtype).at[:3, :3].set(r)
@@ -104,16 +113,35 @@ def local_to_world(rotation, translation, p_local):
     return jnp.asarray(p_local) @ r.T + jnp.asarray(translation)
 
 
-def describe_exam_matrices():
-    """What exam 3's matrices do when they left-multiply a point p = (x, y, z, w)::
+def describe_exam_matrices(matrices=None):
+    """What each matrix does when it left-multiplies a point p = (x, y, z, w).
+
+    Args:
+      matrices: dict {name: (4, 4) matrix}; default ``EXAM_MATRICES`` (exam 3's T1..T4, the
+        course's question; the grader also asks about other matrices)::
 
         T1 = I                     T2 = [[1 0 0 0], [0 1 0 0], [0 0 1 1], [0 0 0 1]]
         T3 = [[0 1 0 0], [-1 0 0 0], [0 0 1 0], [0 0 0 1]]
         T4 = [[1 0 1 0], [0 1 1 0], [0 0 1 0], [0 0 0 1]]
 
     Returns:
-      dict {"T1": letter, ..., "T4": letter} with letters from ``MATRIX_CHOICES``.
+      dict {name: letter} with letters from ``MATRIX_CHOICES``.
     """
-    # T3 sends (1, 0, 0) to (0, -1, 0): clockwise seen from +z, a rotation by -90 degrees.
-    # T4: x' = x + z, y' = y + z: layers of constant z slide sideways, a shear.
-    return {"T1": "A", "T2": "B", "T3": "D", "T4": "F"}
+    matrices = EXAM_MATRICES if matrices is None else matrices
+    # The matrix of each choice: a rotation by -90 degrees sends (1, 0, 0) to (0, -1, 0)
+    # (clockwise seen from +z); x' = x + z, y' = y + z slides layers of constant z sideways, a shear.
+    of_choice = {
+        "A": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        "B": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]],
+        "C": [[1, 0, 0, 1], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        "D": [[0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        "E": [[0, -1, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        "F": [[1, 0, 1, 0], [0, 1, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+        "G": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 2, 0], [0, 0, 0, 1]],
+    }
+
+    def letter(m):
+        m = jnp.asarray(m, jnp.float32)
+        return next(k for k, c in of_choice.items() if bool(jnp.allclose(m, jnp.asarray(c, jnp.float32), atol=1e-6)))
+
+    return {name: letter(m) for name, m in matrices.items()}

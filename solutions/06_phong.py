@@ -73,10 +73,17 @@ def seed_sphere_k():
     return c[0]
 
 
-def phong_components():
-    """Match each symbol of the model to its meaning in ``COMPONENT_CHOICES``.
+def phong_components(choices=None):
+    """Match each symbol of the model to its meaning among ``choices``.
+
+    Args:
+      choices: dict {letter: meaning}; default ``COMPONENT_CHOICES`` (the course's question; the
+        grader also asks the same meanings under other letters).
 
     Returns:
       dict {"Ce": letter, "Ca": letter, "Cd": letter, "Cs": letter, "f": letter}.
     """
-    return {"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}
+    choices = COMPONENT_CHOICES if choices is None else choices
+    meaning = {"Ce": "gives off by itself", "Ca": "constant base colour", "Cd": "matte reflection",
+               "Cs": "the highlight", "f": "how tight the highlight is"}
+    return {sym: next(k for k, text in choices.items() if part in text) for sym, part in meaning.items()}

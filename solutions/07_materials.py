@@ -46,6 +46,10 @@ def highlight_half_angle(shininess):
     return jnp.arccos(2.0 ** (-1.0 / f))
 
 
-def material_statements():
-    """The set of letters of the TRUE statements in ``STATEMENTS``."""
-    return {"A", "C", "E"}
+def material_statements(statements=None):
+    """The set of letters of the TRUE statements among ``statements`` (dict {letter: statement};
+    default ``STATEMENTS``, the course's question)."""
+    statements = STATEMENTS if statements is None else statements
+    true = ("black rubber has no specular highlight", "a larger specular exponent f gives a smaller",
+            "neither material emits light")
+    return {k for k, text in statements.items() if any(text.startswith(t) for t in true)}

@@ -99,20 +99,28 @@ def pcf(shadow_map, uv, depth, *, bias, kernel):
     return jnp.where(inside, lit, 1.0)
 
 
-def shadow_mapping_steps():
-    """The steps of ``STEP_CHOICES`` in the order the basic algorithm runs them, as a string
-    of five letters (e.g. "ABCDE")."""
-    return "CEADB"
+def shadow_mapping_steps(steps=None):
+    """The steps among ``steps`` (dict {letter: step}; default ``STEP_CHOICES``, the course's
+    question) in the order the basic algorithm runs them, as a string of letters (e.g. "ABCDE")."""
+    steps = STEP_CHOICES if steps is None else steps
+    order = ("render the scene from the light", "save the depth buffer", "render the scene from the camera",
+             "transform each visible pixel", "for each pixel, compare")
+    return "".join(next(k for k, text in steps.items() if text.startswith(o)) for o in order)
 
 
-def shadow_advantages():
-    """For each statement in ``ADVANTAGE_STATEMENTS``: "map" if it is an advantage of shadow
-    maps over shadow volumes, "volume" if of shadow volumes over maps. Returns a dict."""
-    return {"A": "map", "B": "map", "C": "map", "D": "map", "E": "volume", "F": "volume",
-            "G": "volume", "H": "map"}
+def shadow_advantages(statements=None):
+    """For each statement among ``statements`` (dict {letter: statement}; default
+    ``ADVANTAGE_STATEMENTS``, the course's question): "map" if it is an advantage of shadow maps
+    over shadow volumes, "volume" if of shadow volumes over maps. Returns a dict."""
+    statements = ADVANTAGE_STATEMENTS if statements is None else statements
+    volume = ("has no depth-bias problems", "has no aliasing", "handles omnidirectional point lights")
+    return {k: "volume" if text.startswith(volume) else "map" for k, text in statements.items()}
 
 
-def shadow_fixes():
-    """Which fix from ``FIX_CHOICES`` addresses each problem: dict {"acne": letter,
-    "aliasing": letter} (acne = z-fighting of a surface with its own stored depth)."""
-    return {"acne": "A", "aliasing": "B"}
+def shadow_fixes(choices=None):
+    """Which fix among ``choices`` (dict {letter: fix}; default ``FIX_CHOICES``, the course's
+    question) addresses each problem: dict {"acne": letter, "aliasing": letter} (acne =
+    z-fighting of a surface with its own stored depth)."""
+    choices = FIX_CHOICES if choices is None else choices
+    return {"acne": next(k for k, text in choices.items() if "depth bias" in text),
+            "aliasing": next(k for k, text in choices.items() if "percentage-closer" in text)}

@@ -98,17 +98,26 @@ def furnace(key, *, albedo, emission, max_depth):
     return jnp.asarray(radiance)
 
 
-def rendering_equation_terms():
+def rendering_equation_terms(choices=None):
     """What the terms A-D of exam 2's equation L = A + integral B C D dwi mean, where
     A = L^e(P, wo), B = L(P, -wi), C = f_s(P, wi, wo), D = (wi . n_P).
 
+    Args:
+      choices: dict {letter: meaning}; default ``TERM_CHOICES`` (the course's question).
+
     Returns:
-      dict {"A": letter, "B": letter, "C": letter, "D": letter} with letters from ``TERM_CHOICES``.
+      dict {"A": letter, "B": letter, "C": letter, "D": letter} with letters from ``choices``.
     """
-    return {"A": "a", "B": "b", "C": "c", "D": "d"}
+    choices = TERM_CHOICES if choices is None else choices
+    meaning = {"A": "light emitted by P", "B": "light arriving at P", "C": "(the BRDF)", "D": "the cosine"}
+    return {term: next(k for k, text in choices.items() if part in text) for term, part in meaning.items()}
 
 
-def why_hard():
-    """The set of letters of ``DIFFICULTY_STATEMENTS`` that are reasons why the rendering
+def why_hard(statements=None):
+    """The set of letters of ``statements`` (dict {letter: statement}; default
+    ``DIFFICULTY_STATEMENTS``, the course's question) that are reasons why the rendering
     equation is hard to solve in general."""
-    return {"A", "B", "C", "E"}
+    statements = DIFFICULTY_STATEMENTS if statements is None else statements
+    reasons = ("the unknown L appears on both sides", "the integral has no closed form", "shadowing by other",
+               "choosing samples")
+    return {k for k, text in statements.items() if text.startswith(reasons)}

@@ -111,9 +111,19 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
                 "jaxgfx.transforms.transform_points"),
         description="p_world = R p_local + t for a batch of points",
     ))
+    # Public: exam 3's question (no argument). Hidden: other matrices, none with its public letter.
+    if hidden:
+        mats = [T.rotate_z(np.pi / 2), T.translate(np.array([1.0, 0, 0])), T.scale(np.array([1.0, 1, 2])),
+                np.eye(4)]
+        order = rng.permutation(4)
+        while any(_letter(f64(mats[o])) == _letter(m) for o, m in zip(order, EXAM_MATRICES.values(), strict=True)):
+            order = rng.permutation(4)
+        question = {k: f32(mats[o]) for k, o in zip(EXAM_MATRICES, order, strict=True)}
+        quiz_calls, key = [call(matrices=question)], {k: _letter(f64(m)) for k, m in question.items()}
+    else:
+        quiz_calls, key = [call()], {k: _letter(m) for k, m in EXAM_MATRICES.items()}
     cases.append(Case(
-        "describe_exam_matrices.quiz", "describe_exam_matrices", 2.0, [call()],
-        [{k: _letter(m) for k, m in EXAM_MATRICES.items()}],
+        "describe_exam_matrices.quiz", "describe_exam_matrices", 2.0, quiz_calls, [key],
         {"kind": "choice", "partial": True}, forbid=("jaxgfx.transforms.describe_matrix",),
         tags=("concept",), description="exam 3: what T1..T4 do (key from jaxgfx.transforms.describe_matrix)",
     ))

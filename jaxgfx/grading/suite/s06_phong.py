@@ -10,6 +10,7 @@ from ... import shading as S
 from ...scene import load_scene
 from ...scene._types import Material, PointLight
 from .. import _refs
+from . import _quiz
 from ._case import Case, arr, call, f32, f64, unit
 
 MODULE = "06_phong"
@@ -124,9 +125,13 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     ))
     # Answer key: exam answers 1 and lecture notes 2.2 (ambient = base colour, diffuse = rough,
     # brighter head-on, specular = highlight into the eye; f the specular exponent).
+    key = {"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}
+    quiz_calls = [call()]
+    if hidden:  # the same meanings under other letters
+        choices, key = _quiz.relettered(rng, _quiz.COMPONENT_CHOICES, key)
+        quiz_calls = [call(choices=choices)]
     cases.append(Case(
-        "phong_components.quiz", "phong_components", 1.5, [call()],
-        [{"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}], {"kind": "choice", "partial": True},
+        "phong_components.quiz", "phong_components", 1.5, quiz_calls, [key], {"kind": "choice", "partial": True},
         tags=("concept",), description="what each symbol of the Phong model stands for",
     ))
     return cases

@@ -6,6 +6,7 @@ import numpy as np
 
 from ... import shading as S
 from .. import _refs
+from . import _quiz
 from ._case import Case, call, f32
 
 MODULE = "07_materials"
@@ -68,8 +69,12 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     # Answer key from exam answers 1 (A: rubber Cs = 0; C: exponent sets the highlight size;
     # E: neither emits). B, D, F contradict it (plastic Cs is white, rubber f < 10, plastic Cd
     # is its colour).
+    key, quiz_calls = frozenset({"A", "C", "E"}), [call()]
+    if hidden:  # the same statements under other letters
+        statements, key = _quiz.relettered(rng, _quiz.STATEMENTS, key)
+        quiz_calls = [call(statements=statements)]
     cases.append(Case(
-        "material_statements.quiz", "material_statements", 2.0, [call()], [frozenset({"A", "C", "E"})],
+        "material_statements.quiz", "material_statements", 2.0, quiz_calls, [key],
         {"kind": "choice"}, tags=("concept",), description="true statements about the two materials",
     ))
     return cases

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _refs
+from . import _quiz
 from ._case import Case, call, f32
 
 MODULE = "09_shadow_maps"
@@ -87,18 +88,30 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     ))
     # Answer keys: exam answers 4 (steps 1-5; advantages listed under shadow maps and shadow
     # volumes; depth bias against z-fighting, filtering against aliasing).
+    # Hidden: the same steps, statements and fixes under other letters (the steps shuffled; of the
+    # advantages, those whose letter then has the other answer).
+    steps, advantages = "CEADB", {"A": "map", "B": "map", "C": "map", "D": "map", "E": "volume",
+                                  "F": "volume", "G": "volume", "H": "map"}
+    fixes = {"acne": "A", "aliasing": "B"}
+    step_calls, advantage_calls, fix_calls = [call()], [call()], [call()]
+    if hidden:
+        question, steps = _quiz.relettered(rng, _quiz.STEP_CHOICES, steps)
+        step_calls = [call(steps=question)]
+        question, advantages = _quiz.relettered(rng, _quiz.ADVANTAGE_STATEMENTS, advantages, keyed_by_letter=True)
+        advantage_calls = [call(statements=question)]
+        question, fixes = _quiz.relettered(rng, _quiz.FIX_CHOICES, fixes)
+        fix_calls = [call(choices=question)]
     cases.append(Case(
-        "shadow_mapping_steps.quiz", "shadow_mapping_steps", 1.0, [call()], ["CEADB"], {"kind": "choice"},
+        "shadow_mapping_steps.quiz", "shadow_mapping_steps", 1.0, step_calls, [steps], {"kind": "choice"},
         tags=("concept",), description="the order of the basic algorithm's steps",
     ))
     cases.append(Case(
-        "shadow_advantages.quiz", "shadow_advantages", 1.5, [call()],
-        [{"A": "map", "B": "map", "C": "map", "D": "map", "E": "volume", "F": "volume", "G": "volume",
-          "H": "map"}], {"kind": "choice", "partial": True}, tags=("concept",),
+        "shadow_advantages.quiz", "shadow_advantages", 1.5, advantage_calls, [advantages],
+        {"kind": "choice", "partial": True}, tags=("concept",),
         description="shadow maps versus shadow volumes",
     ))
     cases.append(Case(
-        "shadow_fixes.quiz", "shadow_fixes", 0.5, [call()], [{"acne": "A", "aliasing": "B"}],
+        "shadow_fixes.quiz", "shadow_fixes", 0.5, fix_calls, [fixes],
         {"kind": "choice", "partial": True}, tags=("concept",), description="fixes for acne and aliasing",
     ))
     return cases

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _refs
+from . import _quiz
 from ._case import Case, call, f32, unit
 
 MODULE = "10_rendering_equation"
@@ -82,13 +83,19 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     ))
     # Answer keys: exam answers 2 (A emitted, B incoming, C scattered fraction, D cosine; the
     # reasons it is hard: L on both sides, no closed form, shadowing, choosing samples).
+    terms, reasons = {"A": "a", "B": "b", "C": "c", "D": "d"}, frozenset({"A", "B", "C", "E"})
+    term_calls, reason_calls = [call()], [call()]
+    if hidden:  # the same meanings and statements under other letters
+        question, terms = _quiz.relettered(rng, _quiz.TERM_CHOICES, terms)
+        term_calls = [call(choices=question)]
+        question, reasons = _quiz.relettered(rng, _quiz.DIFFICULTY_STATEMENTS, reasons)
+        reason_calls = [call(statements=question)]
     cases.append(Case(
-        "rendering_equation_terms.quiz", "rendering_equation_terms", 1.5, [call()],
-        [{"A": "a", "B": "b", "C": "c", "D": "d"}], {"kind": "choice", "partial": True},
-        tags=("concept",), description="terms A-D of the rendering equation",
+        "rendering_equation_terms.quiz", "rendering_equation_terms", 1.5, term_calls, [terms],
+        {"kind": "choice", "partial": True}, tags=("concept",), description="terms A-D of the rendering equation",
     ))
     cases.append(Case(
-        "why_hard.quiz", "why_hard", 1.0, [call()], [frozenset({"A", "B", "C", "E"})], {"kind": "choice"},
+        "why_hard.quiz", "why_hard", 1.0, reason_calls, [reasons], {"kind": "choice"},
         tags=("concept",), description="why the rendering equation is hard to solve",
     ))
     return cases
