@@ -33,6 +33,13 @@ MATRIX_CHOICES = {
     "G": "scales z by 2",
 }
 
+EXAM_MATRICES = {
+    "T1": [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    "T2": [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]],
+    "T3": [[0.0, 1, 0, 0], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+    "T4": [[1.0, 0, 1, 0], [0, 1, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+}
+
 
 def rotate_x(theta):
     """4x4 rotation by ``theta`` radians about +x: rows (1 0 0), (0 c -s), (0 s c).
@@ -95,14 +102,18 @@ def local_to_world(rotation, translation, p_local):
     raise NotImplementedError('local_to_world: not implemented yet (see the docstring above)')
 
 
-def describe_exam_matrices():
-    """What exam 3's matrices do when they left-multiply a point p = (x, y, z, w)::
+def describe_exam_matrices(matrices=None):
+    """What each matrix does when it left-multiplies a point p = (x, y, z, w).
+
+    Args:
+      matrices: dict {name: (4, 4) matrix}; default ``EXAM_MATRICES`` (exam 3's T1..T4, the
+        course's question; the grader also asks about other matrices)::
 
         T1 = I                     T2 = [[1 0 0 0], [0 1 0 0], [0 0 1 1], [0 0 0 1]]
         T3 = [[0 1 0 0], [-1 0 0 0], [0 0 1 0], [0 0 0 1]]
         T4 = [[1 0 1 0], [0 1 1 0], [0 0 1 0], [0 0 0 1]]
 
     Returns:
-      dict {"T1": letter, ..., "T4": letter} with letters from ``MATRIX_CHOICES``.
+      dict {name: letter} with letters from ``MATRIX_CHOICES``.
     """
     raise NotImplementedError('describe_exam_matrices: not implemented yet (see the docstring above)')

@@ -56,8 +56,12 @@ def seed_sphere_k():
     raise NotImplementedError('seed_sphere_k: not implemented yet (see the docstring above)')
 
 
-def phong_components():
-    """Match each symbol of the model to its meaning in ``COMPONENT_CHOICES``.
+def phong_components(choices=None):
+    """Match each symbol of the model to its meaning among ``choices``.
+
+    Args:
+      choices: dict {letter: meaning}; default ``COMPONENT_CHOICES`` (the course's question; the
+        grader also asks the same meanings under other letters).
 
     Returns:
       dict {"Ce": letter, "Ca": letter, "Cd": letter, "Cs": letter, "f": letter}.

@@ -48,6 +48,7 @@ def highlight_half_angle(shininess):
     raise NotImplementedError('highlight_half_angle: not implemented yet (see the docstring above)')
 
 
-def material_statements():
-    """The set of letters of the TRUE statements in ``STATEMENTS``."""
+def material_statements(statements=None):
+    """The set of letters of the TRUE statements among ``statements`` (dict {letter: statement};
+    default ``STATEMENTS``, the course's question)."""
     raise NotImplementedError('material_statements: not implemented yet (see the docstring above)')

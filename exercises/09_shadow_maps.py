@@ -79,19 +79,21 @@ def pcf(shadow_map, uv, depth, *, bias, kernel):
     raise NotImplementedError('pcf: not implemented yet (see the docstring above)')
 
 
-def shadow_mapping_steps():
-    """The steps of ``STEP_CHOICES`` in the order the basic algorithm runs them, as a string
-    of five letters (e.g. "ABCDE")."""
+def shadow_mapping_steps(steps=None):
+    """The steps among ``steps`` (dict {letter: step}; default ``STEP_CHOICES``, the course's
+    question) in the order the basic algorithm runs them, as a string of letters (e.g. "ABCDE")."""
     raise NotImplementedError('shadow_mapping_steps: not implemented yet (see the docstring above)')
 
 
-def shadow_advantages():
-    """For each statement in ``ADVANTAGE_STATEMENTS``: "map" if it is an advantage of shadow
-    maps over shadow volumes, "volume" if of shadow volumes over maps. Returns a dict."""
+def shadow_advantages(statements=None):
+    """For each statement among ``statements`` (dict {letter: statement}; default
+    ``ADVANTAGE_STATEMENTS``, the course's question): "map" if it is an advantage of shadow maps
+    over shadow volumes, "volume" if of shadow volumes over maps. Returns a dict."""
     raise NotImplementedError('shadow_advantages: not implemented yet (see the docstring above)')
 
 
-def shadow_fixes():
-    """Which fix from ``FIX_CHOICES`` addresses each problem: dict {"acne": letter,
-    "aliasing": letter} (acne = z-fighting of a surface with its own stored depth)."""
+def shadow_fixes(choices=None):
+    """Which fix among ``choices`` (dict {letter: fix}; default ``FIX_CHOICES``, the course's
+    question) addresses each problem: dict {"acne": letter, "aliasing": letter} (acne =
+    z-fighting of a surface with its own stored depth)."""
     raise NotImplementedError('shadow_fixes: not implemented yet (see the docstring above)')

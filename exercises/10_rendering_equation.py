@@ -78,17 +78,21 @@ def furnace(key, *, albedo, emission, max_depth):
     raise NotImplementedError('furnace: not implemented yet (see the docstring above)')
 
 
-def rendering_equation_terms():
+def rendering_equation_terms(choices=None):
     """What the terms A-D of exam 2's equation L = A + integral B C D dwi mean, where
     A = L^e(P, wo), B = L(P, -wi), C = f_s(P, wi, wo), D = (wi . n_P).
 
+    Args:
+      choices: dict {letter: meaning}; default ``TERM_CHOICES`` (the course's question).
+
     Returns:
-      dict {"A": letter, "B": letter, "C": letter, "D": letter} with letters from ``TERM_CHOICES``.
+      dict {"A": letter, "B": letter, "C": letter, "D": letter} with letters from ``choices``.
     """
     raise NotImplementedError('rendering_equation_terms: not implemented yet (see the docstring above)')
 
 
-def why_hard():
-    """The set of letters of ``DIFFICULTY_STATEMENTS`` that are reasons why the rendering
+def why_hard(statements=None):
+    """The set of letters of ``statements`` (dict {letter: statement}; default
+    ``DIFFICULTY_STATEMENTS``, the course's question) that are reasons why the rendering
     equation is hard to solve in general."""
     raise NotImplementedError('why_hard: not implemented yet (see the docstring above)')
