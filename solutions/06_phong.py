@@ -84,6 +84,6 @@ def phong_components(choices=None):
       dict {"Ce": letter, "Ca": letter, "Cd": letter, "Cs": letter, "f": letter}.
     """
     choices = COMPONENT_CHOICES if choices is None else choices
-    meaning = {"Ce": "gives off by itself", "Ca": "constant base colour", "Cd": "matte reflection",
-               "Cs": "the highlight", "f": "how tight the highlight is"}
-    return {sym: next(k for k, text in choices.items() if part in text) for sym, part in meaning.items()}
+    meaning = {"Ce": "light the surface gives off by itself", "Ca": "a constant base colour",
+               "Cd": "matte reflection", "Cs": "the highlight, bright where", "f": "how tight the highlight is"}
+    return {sym: next(k for k, text in choices.items() if text.startswith(part)) for sym, part in meaning.items()}

@@ -109,8 +109,9 @@ def rendering_equation_terms(choices=None):
       dict {"A": letter, "B": letter, "C": letter, "D": letter} with letters from ``choices``.
     """
     choices = TERM_CHOICES if choices is None else choices
-    meaning = {"A": "light emitted by P", "B": "light arriving at P", "C": "(the BRDF)", "D": "the cosine"}
-    return {term: next(k for k, text in choices.items() if part in text) for term, part in meaning.items()}
+    meaning = {"A": "light emitted by P", "B": "light arriving at P", "C": "how much of the light arriving",
+               "D": "the cosine between"}
+    return {term: next(k for k, text in choices.items() if text.startswith(part)) for term, part in meaning.items()}
 
 
 def why_hard(statements=None):

@@ -8,6 +8,7 @@ needs; the solutions and the stubs are graded in full exactly once each (module 
 
 from __future__ import annotations
 
+import ast
 import csv
 import json
 import os
@@ -254,6 +255,51 @@ def test_hidden_set_has_other_inputs(hidden_dir):
     modules = set(manifest["modules"])
     public_functions = {t.function for t in load_tests(public_dir()) if t.module in modules}
     assert {t.function for t in load_tests(hidden_dir)} == public_functions
+
+
+QUIZ_MODULES = ["01_transforms", "06_phong", "07_materials", "09_shadow_maps", "10_rendering_equation"]
+
+
+def test_quiz_questions_match_the_exercises():
+    """The questions the hidden variants reletter are the ones the exercise modules print."""
+    from jaxgfx.grading.suite import _quiz
+
+    names = [n for n in vars(_quiz) if n.isupper()]
+    found = set()
+    for m in QUIZ_MODULES:
+        for folder in (SOLUTIONS, EXERCISES):
+            for node in ast.parse((folder / f"{m}.py").read_text()).body:
+                name = getattr(node.targets[0], "id", None) if isinstance(node, ast.Assign) else None
+                if name in names:
+                    assert ast.literal_eval(node.value) == getattr(_quiz, name), f"{folder.name}/{m}.py: {name}"
+                    found.add(name)
+    assert found == set(names)
+
+
+def test_copied_public_quiz_answers_fail_the_hidden_set(tmp_path):
+    """A quiz that returns the public expected answer, whatever it is asked, passes the public
+    test and scores 0 on the hidden one; the solutions, which read the question, pass both."""
+    hidden = tmp_path / "hidden"
+    build_references(hidden, seed=5, set_name="hidden", modules=QUIZ_MODULES)
+    quizzes = [t for t in load_tests(public_dir()) if t.name.endswith(".quiz")]
+    assert {t.module for t in quizzes} == set(QUIZ_MODULES) and len(quizzes) == 8
+    hidden_quizzes = {t.id: t for t in load_tests(hidden) if t.name.endswith(".quiz")}
+    assert {f"hidden/{t.id}" for t in quizzes} == set(hidden_quizzes)
+    sub = _copy(QUIZ_MODULES, tmp_path / "copied")
+    for t in quizzes:
+        answer = t.expected[0]
+        answer = set(answer) if isinstance(answer, frozenset) else answer
+        assert hidden_quizzes[f"hidden/{t.id}"].calls[0]["kwargs"], f"{t.id}: the hidden test asks the public question"
+        with open(sub / f"{t.module}.py", "a") as fh:
+            fh.write(f"\n\ndef {t.function}(*args, **kwargs):\n    return {answer!r}\n")
+    ids = [t.id for t in quizzes] + list(hidden_quizzes)
+    copied = grade(sub, hidden=hidden, only=ids)
+    honest = grade(SOLUTIONS, hidden=hidden, only=ids)
+    for t in quizzes:
+        assert copied.get(t.id).status == "passed", copied.get(t.id).message
+        assert copied.get(f"hidden/{t.id}").score == 0, f"{t.id}: the public answer earns points on the hidden set"
+        assert honest.get(t.id).status == "passed" and honest.get(f"hidden/{t.id}").status == "passed", (
+            honest.get(f"hidden/{t.id}").message)
 
 
 # ---------------------------------------------------------------- deployment
