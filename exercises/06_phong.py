@@ -46,12 +46,13 @@ def phong(p, n, eye, light_pos, light_color, *, emission, ambient, diffuse, spec
     raise NotImplementedError('phong: not implemented yet (see the docstring above)')
 
 
-def seed_sphere_k():
+def seed_sphere_k(light=None):
     """The centre pixel of exam answers 1's sphere is (k, k, k): compute k with :func:`phong`.
 
     Sphere: radius 1 at the origin; camera at (3, 0, 0) looking along -x (the centre pixel's ray
-    hits the sphere at h = (1, 0, 0), normal n = h); white point light at (2, 0, 1);
-    Ce = Ca = 0, Cd = Cs = (0.5, 0.5, 0.5), f = 1. Returns k as a scalar.
+    hits the sphere at h = (1, 0, 0), normal n = h); a white point light at ``light`` ((3,);
+    default (2, 0, 1), the exam's; the grader also moves it); Ce = Ca = 0,
+    Cd = Cs = (0.5, 0.5, 0.5), f = 1. Returns k as a scalar.
     """
     raise NotImplementedError('seed_sphere_k: not implemented yet (see the docstring above)')
 

@@ -54,13 +54,15 @@ def phong(p, n, eye, light_pos, light_color, *, emission, ambient, diffuse, spec
     return jnp.asarray(emission) + jnp.asarray(ambient) + jnp.asarray(light_color) * direct
 
 
-def seed_sphere_k():
+def seed_sphere_k(light=None):
     """The centre pixel of exam answers 1's sphere is (k, k, k): compute k with :func:`phong`.
 
     Sphere: radius 1 at the origin; camera at (3, 0, 0) looking along -x (the centre pixel's ray
-    hits the sphere at h = (1, 0, 0), normal n = h); white point light at (2, 0, 1);
-    Ce = Ca = 0, Cd = Cs = (0.5, 0.5, 0.5), f = 1. Returns k as a scalar.
+    hits the sphere at h = (1, 0, 0), normal n = h); a white point light at ``light`` ((3,);
+    default (2, 0, 1), the exam's; the grader also moves it); Ce = Ca = 0,
+    Cd = Cs = (0.5, 0.5, 0.5), f = 1. Returns k as a scalar.
     """
+    light = jnp.array([2.0, 0.0, 1.0]) if light is None else jnp.asarray(light)
     eye = jnp.array([3.0, 0.0, 0.0])
     d = jnp.array([-1.0, 0.0, 0.0])
     # Ray-sphere: |eye + t d|^2 = 1 -> t = 2, the nearer root.
@@ -68,7 +70,7 @@ def seed_sphere_k():
     t = -b - jnp.sqrt(b * b - (jnp.dot(eye, eye) - 1.0))
     h = eye + t * d
     half = jnp.full(3, 0.5)
-    c = phong(h, h, eye, jnp.array([2.0, 0.0, 1.0]), jnp.ones(3), emission=jnp.zeros(3),
+    c = phong(h, h, eye, light, jnp.ones(3), emission=jnp.zeros(3),
               ambient=jnp.zeros(3), diffuse=half, specular=half, shininess=1.0)
     return c[0]
 

@@ -277,18 +277,20 @@ def test_quiz_questions_match_the_exercises():
 
 
 def test_copied_public_quiz_answers_fail_the_hidden_set(tmp_path):
-    """A quiz that returns the public expected answer, whatever it is asked, passes the public
-    test and scores 0 on the hidden one; the solutions, which read the question, pass both."""
+    """A quiz (or the fixed seed-sphere item) that returns the public expected answer, whatever it
+    is asked, passes the public test and scores 0 on the hidden one; the solutions, which read the
+    question, pass both."""
     hidden = tmp_path / "hidden"
     build_references(hidden, seed=5, set_name="hidden", modules=QUIZ_MODULES)
-    quizzes = [t for t in load_tests(public_dir()) if t.name.endswith(".quiz")]
-    assert {t.module for t in quizzes} == set(QUIZ_MODULES) and len(quizzes) == 8
-    hidden_quizzes = {t.id: t for t in load_tests(hidden) if t.name.endswith(".quiz")}
+    fixed = ("06_phong/seed_sphere_k.value",)
+    quizzes = [t for t in load_tests(public_dir()) if t.name.endswith(".quiz") or t.id in fixed]
+    assert {t.module for t in quizzes} == set(QUIZ_MODULES) and len(quizzes) == 9
+    hidden_quizzes = {t.id: t for t in load_tests(hidden) if t.name.endswith(".quiz") or t.id[7:] in fixed}
     assert {f"hidden/{t.id}" for t in quizzes} == set(hidden_quizzes)
     sub = _copy(QUIZ_MODULES, tmp_path / "copied")
     for t in quizzes:
         answer = t.expected[0]
-        answer = set(answer) if isinstance(answer, frozenset) else answer
+        answer = set(answer) if isinstance(answer, frozenset) else float(answer) if t.id in fixed else answer
         assert hidden_quizzes[f"hidden/{t.id}"].calls[0]["kwargs"], f"{t.id}: the hidden test asks the public question"
         with open(sub / f"{t.module}.py", "a") as fh:
             fh.write(f"\n\ndef {t.function}(*args, **kwargs):\n    return {answer!r}\n")

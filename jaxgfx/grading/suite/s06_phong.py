@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -116,10 +118,15 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     hit = o + t * d
     n = (hit - f64(sph.center)) / float(sph.radius)
     mat = scene.materials[sph.material]
-    k = arr(S.phong(mat, jnp.asarray(hit), jnp.asarray(n), jnp.asarray(-d), scene.lights))[0]
-    # k = 1/sqrt(2) in float32: a handful of roundings of values <= 1.
+    lights, k_calls = scene.lights, [call()]
+    if hidden:  # the light moved to another place in front of the hit point (n . wi > 0)
+        pos = f32(np.concatenate([rng.uniform(1.5, 3.0, 1), rng.uniform(-1.5, 1.5, 2)]))
+        lights = [dataclasses.replace(scene.lights[0], position=jnp.asarray(f64(pos)))]
+        k_calls = [call(light=pos)]
+    k = arr(S.phong(mat, jnp.asarray(hit), jnp.asarray(n), jnp.asarray(-d), lights))[0]
+    # k = 1/sqrt(2) in float32 (the exam's light): a handful of roundings of values <= 1.
     cases.append(Case(
-        "seed_sphere_k.value", "seed_sphere_k", 1.5, [call()], [np.float64(k)],
+        "seed_sphere_k.value", "seed_sphere_k", 1.5, k_calls, [np.float64(k)],
         {"kind": "allclose", "atol": 2e-6}, forbid=forbid + ("jaxgfx.render",),
         description="exam answers 1's centre pixel (from the library's seed-sphere scene)",
     ))
