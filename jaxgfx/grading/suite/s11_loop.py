@@ -27,7 +27,10 @@ def _fan(rng, n):
 
 def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     cases = []
-    ns = f32(np.arange(3, 13))
+    ns = np.arange(3, 13)
+    if hidden:  # other valences too, in another order
+        ns = rng.permutation(np.concatenate([ns, rng.integers(13, 64, 6)]))
+    ns = f32(ns)
     cases.append(Case(
         "loop_beta.values", "loop_beta", 1.5, [call(ns)], [np.asarray(loop_beta(f64(ns)))],
         {"kind": "allclose", "atol": 1e-7, "rtol": 1e-5}, forbid=FORBID,
