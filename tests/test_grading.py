@@ -36,6 +36,7 @@ from jaxgfx.grading import (
     write_csv,
     write_results_json,
 )
+from jaxgfx.grading.references import _same_call
 
 ROOT = Path(__file__).resolve().parent.parent
 SOLUTIONS = ROOT / "solutions"
@@ -281,7 +282,16 @@ def test_copied_public_quiz_answers_fail_the_hidden_set(tmp_path):
     is asked, passes the public test and scores 0 on the hidden one; the solutions, which read the
     question, pass both."""
     hidden = tmp_path / "hidden"
-    build_references(hidden, seed=5, set_name="hidden", modules=QUIZ_MODULES)
+    build_references(hidden, seed=5, set_name="hidden", modules=QUIZ_MODULES + ["11_loop"])
+    # Every graded function of these modules is asked something new in the hidden set (black
+    # rubber aside: it takes no question, and is judged by the exam's constraints).
+    public_calls: dict = {}
+    for t in load_tests(public_dir()):
+        if t.module in QUIZ_MODULES + ["11_loop"]:
+            public_calls.setdefault(t.function, []).extend(t.calls)
+    asked_anew = {t.function for t in load_tests(hidden) for c in t.calls
+                  if not any(_same_call(c, p) for p in public_calls[t.function])}
+    assert set(public_calls) - asked_anew == {"black_rubber"}
     fixed = ("06_phong/seed_sphere_k.value",)
     quizzes = [t for t in load_tests(public_dir()) if t.name.endswith(".quiz") or t.id in fixed]
     assert {t.module for t in quizzes} == set(QUIZ_MODULES) and len(quizzes) == 9
