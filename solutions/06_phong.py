@@ -54,13 +54,15 @@ def phong(p, n, eye, light_pos, light_color, *, emission, ambient, diffuse, spec
     return jnp.asarray(emission) + jnp.asarray(ambient) + jnp.asarray(light_color) * direct
 
 
-def seed_sphere_k():
+def seed_sphere_k(light=None):
     """The centre pixel of exam answers 1's sphere is (k, k, k): compute k with :func:`phong`.
 
     Sphere: radius 1 at the origin; camera at (3, 0, 0) looking along -x (the centre pixel's ray
-    hits the sphere at h = (1, 0, 0), normal n = h); white point light at (2, 0, 1);
-    Ce = Ca = 0, Cd = Cs = (0.5, 0.5, 0.5), f = 1. Returns k as a scalar.
+    hits the sphere at h = (1, 0, 0), normal n = h); a white point light at ``light`` ((3,);
+    default (2, 0, 1), the exam's; the grader also moves it); Ce = Ca = 0,
+    Cd = Cs = (0.5, 0.5, 0.5), f = 1. Returns k as a scalar.
     """
+    light = jnp.array([2.0, 0.0, 1.0]) if light is None else jnp.asarray(light)
     eye = jnp.array([3.0, 0.0, 0.0])
     d = jnp.array([-1.0, 0.0, 0.0])
     # Ray-sphere: |eye + t d|^2 = 1 -> t = 2, the nearer root.
@@ -68,15 +70,22 @@ def seed_sphere_k():
     t = -b - jnp.sqrt(b * b - (jnp.dot(eye, eye) - 1.0))
     h = eye + t * d
     half = jnp.full(3, 0.5)
-    c = phong(h, h, eye, jnp.array([2.0, 0.0, 1.0]), jnp.ones(3), emission=jnp.zeros(3),
+    c = phong(h, h, eye, light, jnp.ones(3), emission=jnp.zeros(3),
               ambient=jnp.zeros(3), diffuse=half, specular=half, shininess=1.0)
     return c[0]
 
 
-def phong_components():
-    """Match each symbol of the model to its meaning in ``COMPONENT_CHOICES``.
+def phong_components(choices=None):
+    """Match each symbol of the model to its meaning among ``choices``.
+
+    Args:
+      choices: dict {letter: meaning}; default ``COMPONENT_CHOICES`` (the course's question; the
+        grader also asks the same meanings under other letters).
 
     Returns:
       dict {"Ce": letter, "Ca": letter, "Cd": letter, "Cs": letter, "f": letter}.
     """
-    return {"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}
+    choices = COMPONENT_CHOICES if choices is None else choices
+    meaning = {"Ce": "light the surface gives off by itself", "Ca": "a constant base colour",
+               "Cd": "matte reflection", "Cs": "the highlight, bright where", "f": "how tight the highlight is"}
+    return {sym: next(k for k, text in choices.items() if text.startswith(part)) for sym, part in meaning.items()}

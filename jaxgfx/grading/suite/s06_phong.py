@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -10,6 +12,7 @@ from ... import shading as S
 from ...scene import load_scene
 from ...scene._types import Material, PointLight
 from .. import _refs
+from . import _quiz
 from ._case import Case, arr, call, f32, f64, unit
 
 MODULE = "06_phong"
@@ -115,18 +118,27 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     hit = o + t * d
     n = (hit - f64(sph.center)) / float(sph.radius)
     mat = scene.materials[sph.material]
-    k = arr(S.phong(mat, jnp.asarray(hit), jnp.asarray(n), jnp.asarray(-d), scene.lights))[0]
-    # k = 1/sqrt(2) in float32: a handful of roundings of values <= 1.
+    lights, k_calls = scene.lights, [call()]
+    if hidden:  # the light moved to another place in front of the hit point (n . wi > 0)
+        pos = f32(np.concatenate([rng.uniform(1.5, 3.0, 1), rng.uniform(-1.5, 1.5, 2)]))
+        lights = [dataclasses.replace(scene.lights[0], position=jnp.asarray(f64(pos)))]
+        k_calls = [call(light=pos)]
+    k = arr(S.phong(mat, jnp.asarray(hit), jnp.asarray(n), jnp.asarray(-d), lights))[0]
+    # k = 1/sqrt(2) in float32 (the exam's light): a handful of roundings of values <= 1.
     cases.append(Case(
-        "seed_sphere_k.value", "seed_sphere_k", 1.5, [call()], [np.float64(k)],
+        "seed_sphere_k.value", "seed_sphere_k", 1.5, k_calls, [np.float64(k)],
         {"kind": "allclose", "atol": 2e-6}, forbid=forbid + ("jaxgfx.render",),
         description="exam answers 1's centre pixel (from the library's seed-sphere scene)",
     ))
     # Answer key: exam answers 1 and lecture notes 2.2 (ambient = base colour, diffuse = rough,
     # brighter head-on, specular = highlight into the eye; f the specular exponent).
+    key = {"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}
+    quiz_calls = [call()]
+    if hidden:  # the same meanings under other letters
+        choices, key = _quiz.relettered(rng, _quiz.COMPONENT_CHOICES, key)
+        quiz_calls = [call(choices=choices)]
     cases.append(Case(
-        "phong_components.quiz", "phong_components", 1.5, [call()],
-        [{"Ce": "A", "Ca": "B", "Cd": "C", "Cs": "D", "f": "E"}], {"kind": "choice", "partial": True},
+        "phong_components.quiz", "phong_components", 1.5, quiz_calls, [key], {"kind": "choice", "partial": True},
         tags=("concept",), description="what each symbol of the Phong model stands for",
     ))
     return cases
