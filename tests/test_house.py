@@ -3,15 +3,15 @@
 Every tracked text file (code, docs, tests, exercises, configuration) is searched for two kinds of
 line:
 
-- notes of the work's history: numbered work periods and who measured what when ("session 3",
-  "in this session", "as measured"), commit hashes and issue numbers cited as the reason for a
-  number or a change, tables labelled by them. A measured figure belongs in a docs table that
+- notes of the work's history: numbered work periods, who measured what and when, commit hashes
+  and issue numbers cited as the reason for a number or a change, tables labelled by them (the
+  patterns below, each with the lines it must and must not flag). A measured figure belongs in a docs table that
   says the command that made it, the date, the machine and its load; a comment says why, not
   when or by whom;
 - names of files that are not in the repository (the documents the project was written from):
   the repository carries its own scene format and conventions in ``docs/``.
 
-The patterns are precise on purpose (``session`` alone is a pytest or a grading session;
+The patterns are precise on purpose (a bare period word alone may be a pytest fixture scope;
 ``helper`` is a helper function), and each is tested below on lines it must flag and lines it
 must leave alone.
 """
@@ -45,7 +45,7 @@ OUTSIDE = {
 }
 
 PATTERNS = {name: re.compile(p, re.IGNORECASE) for name, p in {**HISTORY, **OUTSIDE}.items()}
-# The file names must match as written (``scenes.md`` in lower case is no such file).
+# The two file names match in their own letter case only (a lower-case name is another file).
 for name in ("the scene contract's source", "the style guide's source"):
     PATTERNS[name] = re.compile(OUTSIDE[name])
 

@@ -242,7 +242,7 @@ class _Worker:
     started: float = 0.0
 
 
-class _Session:
+class _GradeRun:
     def __init__(self, tests: list[TestSpec], *, timeout: float, memory_mb: int | None, output_cap: int,
                  feedback_dir: Path | None, detail_hidden: bool, runtime: Path, iso: _sandbox.Isolation,
                  on_result: Callable[[TestResult], None] | None, path_map: dict[str, str]):
@@ -737,16 +737,16 @@ def run_submission(
         iso = _sandbox.plan(runtime, drop_user=drop_user,
                             hide=[str(sub if sub.is_dir() else sub.parent), *(str(h) for h in hide)])
         path_map: dict[str, str] = {}
-        session = _Session(tests, timeout=timeout, memory_mb=memory_mb, output_cap=output_cap,
+        grade_run = _GradeRun(tests, timeout=timeout, memory_mb=memory_mb, output_cap=output_cap,
                            feedback_dir=fb, detail_hidden=detail_hidden, runtime=runtime, iso=iso,
                            on_result=on_result, path_map=path_map)
-        session.submission_copy = {}
+        grade_run.submission_copy = {}
         by_module: dict[str, list[tuple[int, TestSpec]]] = {}
         sources: dict[str, str | None] = {}
         for i, spec in enumerate(tests):
             path = files.get(spec.module)
             if path is None:
-                session.record(i, "missing", f"{spec.module}.py not found in {sub}")
+                grade_run.record(i, "missing", f"{spec.module}.py not found in {sub}")
                 continue
             if spec.module not in sources:
                 why = refused(path)
@@ -757,35 +757,35 @@ def run_submission(
                         why = f"could not read {path.name}: {e.strerror}"
                 if why is not None:
                     sources[spec.module] = None
-                    session.notes.append(why)
+                    grade_run.notes.append(why)
                 else:
                     q = runtime / "submission" / f"{spec.module}.py"
                     q.write_text(sources[spec.module], encoding="utf-8")
                     os.chmod(q, 0o644)
-                    session.submission_copy[spec.module] = q
+                    grade_run.submission_copy[spec.module] = q
                     path_map[str(q)] = str(path)
             if sources[spec.module] is None:
-                session.record(i, "error", refused(path) or f"could not read {path.name}")
+                grade_run.record(i, "error", refused(path) or f"could not read {path.name}")
                 continue
             used = _integrity.forbidden_uses(sources[spec.module], spec.forbid, function=spec.function)
             if used:
-                session.record(i, "forbidden", f"uses {', '.join(used)}, the library's own version of what this "
+                grade_run.record(i, "forbidden", f"uses {', '.join(used)}, the library's own version of what this "
                                "exercise asks you to write: 0 points. Write it yourself (the static check found it "
                                "in the source).")
                 continue
             by_module.setdefault(spec.module, []).append((i, spec))
         n_jobs = max(1, int(jobs or os.cpu_count() or 1))
         workers = _group(by_module, files, n_jobs if group_modules else len(by_module))
-        session.run(workers, n_jobs)
+        grade_run.run(workers, n_jobs)
     finally:
         killed = adopter.finish()
         shutil.rmtree(runtime, ignore_errors=True)
     if killed:
-        session.notes.append(f"{killed} processes of the submission outlived their supervisor and were killed")
+        grade_run.notes.append(f"{killed} processes of the submission outlived their supervisor and were killed")
     for i in range(len(tests)):
-        if i not in session.results:  # defensive: every test gets a row
-            session.record(i, "error", "internal: the grader lost this test's result")
-    results = [session.results[i] for i in range(len(tests))]
+        if i not in grade_run.results:  # defensive: every test gets a row
+            grade_run.record(i, "error", "internal: the grader lost this test's result")
+    results = [grade_run.results[i] for i in range(len(tests))]
     return GradeResult(submission=str(sub), results=results, seconds=time.perf_counter() - t0,
-                       module_seconds={k: round(v, 3) for k, v in session.module_seconds.items()},
-                       worker_cpu_seconds=round(session.cpu_seconds, 3), notes=session.notes)
+                       module_seconds={k: round(v, 3) for k, v in grade_run.module_seconds.items()},
+                       worker_cpu_seconds=round(grade_run.cpu_seconds, 3), notes=grade_run.notes)

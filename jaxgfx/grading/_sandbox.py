@@ -45,7 +45,7 @@ _RUNTIME_FILES = ("_worker.py", "_wire.py", "_supervisor.py")
 # a pids cgroup of the worker's own; otherwise RLIMIT_NPROC counts them per user. Files: outputs are returned through the pipe, so a
 # worker has no business writing more than a few MB. Descriptors: the runtime needs a few dozen.
 # A worker running as the grader's own user (no root) shares that user's count, which a desktop
-# session may have filled past 512 already: there the allowance is added to what the user runs.
+# login may have filled past 512 already: there the allowance is added to what the user runs.
 LIMITS = {"nproc": 512, "fsize": 64 * 1024 * 1024, "nofile": 256}
 
 
