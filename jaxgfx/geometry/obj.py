@@ -56,6 +56,14 @@ def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
         yield start, pending
 
 
+def _records(text: str, name: str) -> Iterator[tuple[str, list[str], str]]:
+    """``(keyword, arguments, "file:line")`` of every non-empty logical line of an OBJ or MTL file."""
+    for lineno, line in _logical_lines(text):
+        parts = line.split()
+        if parts:
+            yield parts[0], parts[1:], f"{name}:{lineno}"
+
+
 def _numbers(args: list[str], where: str, key: str) -> list[float]:
     try:
         out = [float(a) for a in args]
@@ -99,12 +107,7 @@ def read_mtl(path: str | os.PathLike) -> dict[str, dict]:
         text = fh.read()
     materials: dict[str, dict] = {}
     current: dict | None = None
-    for lineno, line in _logical_lines(text):
-        parts = line.split()
-        if not parts:
-            continue
-        key, args = parts[0], parts[1:]
-        where = f"{name}:{lineno}"
+    for key, args, where in _records(text, name):
         if key == "newmtl":
             if not args:
                 raise ValueError(f"{where}: 'newmtl' needs a material name")
@@ -170,12 +173,7 @@ def _parse_obj(path: str | os.PathLike, *, attributes: bool):
     material_names: list[str] = []  # in order of first use by usemtl
     libraries: list[tuple[str, str]] = []  # (path, "file:line") of each mtllib
     current_material = -1
-    for lineno, line in _logical_lines(text):
-        parts = line.split()
-        if not parts:
-            continue
-        key, args = parts[0], parts[1:]
-        where = f"{name}:{lineno}"
+    for key, args, where in _records(text, name):
         if key == "v":
             if len(args) not in (3, 4, 6):  # 6: "v x y z r g b", the common vertex-colour form
                 raise ValueError(f"{where}: 'v' needs 3 coordinates (x y z [w]), got {len(args)}")
