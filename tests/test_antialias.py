@@ -204,3 +204,30 @@ def test_fit_through_raster_antialias_accepts_hidden_vertices():
     d["objects"][0]["vertices"] = (0.7 * v + [0, 0, 10.0]).tolist()  # behind the camera: no effect
     with pytest.raises(ValueError, match="does not affect the image"):
         jaxgfx.fit(load_scene(d), target, ["objects[0].vertices"], solver="adam", jac="bwd", max_steps=1)
+
+
+def test_extreme_clip_space_input_stays_finite():
+    # The general case a user of rasterize(clip, faces) feeds: random clip-space triangles with
+    # mixed signs of w (vertices behind the camera), crossing near and far, plus a zero-area
+    # triangle (two equal corners) and a sliver (three nearly collinear corners). Values and
+    # gradients with respect to every clip coordinate stay finite.
+    rng = np.random.default_rng(7)
+    n = 24
+    clip = rng.uniform(-1.5, 1.5, (3 * n, 4))
+    clip[:, 3] = rng.uniform(-0.5, 2.0, 3 * n)
+    clip[3 * 5 + 1] = clip[3 * 5]  # zero area
+    clip[3 * 6 + 2] = clip[3 * 6] + 1e-7 * (clip[3 * 6 + 1] - clip[3 * 6])  # sliver
+    clip = jnp.asarray(clip, jnp.float32)
+    faces = jnp.arange(3 * n, dtype=jnp.int32).reshape(n, 3)
+    colours = jnp.asarray(rng.uniform(size=(3 * n, 3)), jnp.float32)
+    weights = jnp.asarray(rng.uniform(size=(H, W, 3)), jnp.float32)
+
+    def loss(c):
+        return jnp.sum(weights * _aa_image(c, faces, colours)[0])
+
+    value, grad = jax.jit(jax.value_and_grad(loss))(clip)
+    image = jax.jit(lambda c: _aa_image(c, faces, colours)[0])(clip)
+    assert bool(jnp.all(jnp.isfinite(image)))
+    assert bool(jnp.isfinite(value)) and bool(jnp.all(jnp.isfinite(grad)))
+    # Some silhouette is blended, so the check is not vacuous.
+    assert bool(jnp.any(image != _aa_image(clip, faces, colours)[1]))
