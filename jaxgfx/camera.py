@@ -27,13 +27,25 @@ def pixel_centers_ndc(height: int, width: int, dtype=jnp.float32) -> Float[Array
 
 
 def film_points(
-    camera: Camera, ndc: Float[Array, "... 2"], aspect: float
+    camera: Camera, ndc: Float[Array, "... 2"], aspect: float, *, width: int | None = None,
+    height: int | None = None,
 ) -> Float[Array, "... 3"]:
-    """World-space points P on the film plane (camera space z = -1) for NDC positions."""
-    rx, ry = camera.half_extents(aspect)
+    """World-space points P on the film plane for NDC positions: camera space z = -1 for a
+    perspective camera, z = 0 (the plane of its rays' origins) for an orthographic one.
+
+    ``width`` and ``height`` (pixels) are needed by a camera with intrinsics; otherwise
+    ``aspect = width / height`` is enough."""
+    if camera.has_intrinsics:
+        if width is None or height is None:
+            raise ValueError("film_points: a camera with intrinsics (fx, fy, cx, cy) needs the image "
+                             "size; pass width= and height= in pixels")
+        ax, bx, ay, by = camera.film_window(width, height)
+    else:
+        ax, bx, ay, by = camera.film_window(aspect, 1)
     world_to_cam = camera.world_to_camera()
     rot = world_to_cam[:3, :3]  # rows: right, up, back
-    local = jnp.stack([ndc[..., 0] * rx, ndc[..., 1] * ry, -jnp.ones_like(ndc[..., 0])], axis=-1)
+    z = jnp.zeros_like(ndc[..., 0]) if camera.orthographic else -jnp.ones_like(ndc[..., 0])
+    local = jnp.stack([ndc[..., 0] * ax + bx, ndc[..., 1] * ay + by, z], axis=-1)
     return camera.position + local @ rot
 
 
@@ -41,6 +53,9 @@ def camera_rays(
     camera: Camera, height: int, width: int, *, jitter: Float[Array, "... H W 2"] | None = None
 ) -> tuple[Float[Array, "... H W 3"], Float[Array, "... H W 3"]]:
     """``(origins, unit directions)`` of the rays through pixel centres (or jittered points).
+
+    Perspective rays start at the camera position; orthographic ones on the film plane through
+    it, all along the view axis.
 
     Args:
       jitter: offsets in pixel units in [-0.5, 0.5) added to each centre, with any leading
@@ -50,8 +65,10 @@ def camera_rays(
     ndc = pixel_centers_ndc(height, width, dtype)
     if jitter is not None:
         ndc = ndc + jitter * jnp.asarray([2.0 / width, -2.0 / height], dtype)
-    _, d = camera_ray(camera_basis(camera, width, height), ndc[..., 0], ndc[..., 1])
+    o, d = camera_ray(camera_basis(camera, width, height), ndc[..., 0], ndc[..., 1])
     d = d.stack()
+    if camera.orthographic:
+        return o.stack(), d
     return jnp.broadcast_to(camera.position, d.shape), d
 
 

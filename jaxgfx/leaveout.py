@@ -422,13 +422,16 @@ def hidden_triangles(scene: Scene, count: int, *, where: str = "behind", seed: i
     cam = scene.camera
     m = np.asarray(cam.world_to_camera(), np.float64)
     rot, t = m[:3, :3], m[:3, 3]
-    rx, ry = (float(v) for v in cam.half_extents(scene.render.width / scene.render.height))
+    ax, bx, ay, by = (float(v) for v in cam.film_window(scene.render.width, scene.render.height))
+    rx, ry = abs(bx) + ax, abs(by) + ay  # half-extents of a centred window holding the film
     if where == "behind":
         centres = np.stack([rng.uniform(-5, 5, count), rng.uniform(-5, 5, count), rng.uniform(0.5, 5, count)], -1)
     else:  # in front, at depth d, beyond x = +-2 d rx (twice the half-width of the view)
         d = rng.uniform(1, 20, count)
         side = np.where(rng.uniform(size=count) < 0.5, -1.0, 1.0)
-        centres = np.stack([side * d * rx * rng.uniform(2, 4, count), rng.uniform(-1, 1, count) * d * ry, -d], -1)
+        scale = np.ones_like(d) if cam.orthographic else d  # a parallel view does not widen
+        centres = np.stack([side * scale * rx * rng.uniform(2, 4, count), rng.uniform(-1, 1, count) * scale * ry,
+                            -d], -1)
     corners = centres[:, None, :] + rng.uniform(-0.05, 0.05, (count, 3, 3))
     if where == "behind":
         corners[..., 2] = np.maximum(corners[..., 2], 0.1)

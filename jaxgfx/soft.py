@@ -646,6 +646,12 @@ def render_soft(
     boxes = _soft_boxes(clip[faces], sigma, height=height, width=width,
                         cull_backfaces=r.cull_backfaces)
     rows = triangle_table(clip, faces, height=height, width=width, positions=positions, normals=normals)
+    if scene.camera.orthographic:
+        # Clip w is 1: the depth columns (``sum b_k w_k``) take the camera-space depth instead,
+        # which is linear across the screen under a parallel projection.
+        depth = -vertex_stage(positions, scene.camera.world_to_camera())[:, 2]
+        c = _EDGE_COLS + 9
+        rows = jnp.concatenate([rows[:, :c], depth[faces].astype(rows.dtype), rows[:, c + 3:]], -1)
     if has_textures(scene):  # the faces' corner uvs after the shading columns
         rows = jnp.concatenate([rows, scene_face_uvs(scene).reshape(-1, 6).astype(rows.dtype)], -1)
     glob, statics = eqx.partition(

@@ -426,10 +426,11 @@ def screen_uv_derivatives(
 
 
 def pixel_spread(camera, height: int) -> Float[Array, ""]:
-    """The angle one pixel subtends at the image centre, ``2 tan(fov_y / 2) / height`` (the
-    spread of a ray cone, Akenine-Moller et al. 2019, "Texture level of detail strategies for
-    real-time ray tracing")."""
-    return 2.0 * jnp.tan(jnp.deg2rad(camera.fov_y) / 2) / height
+    """The angle one pixel subtends at the image centre, ``2 tan(fov_y / 2) / height`` or
+    ``1 / fy`` with intrinsics (the spread of a ray cone, Akenine-Moller et al. 2019, "Texture
+    level of detail strategies for real-time ray tracing"); for an orthographic camera, the
+    width of one pixel in world units (a beam of constant width)."""
+    return camera.pixel_pitch(height)
 
 
 def _uv_density(lay, world, h, p):
@@ -472,12 +473,16 @@ def hit_lod(lay, world, h, p, cos_view, eye, spread):
     """A function ``size -> level of detail`` for the tracers' hit ``h`` at ``p``: the ray cone
     of width ``spread * |p - eye|`` (the distance from the camera, a lower bound of the path's
     length after mirrors, so reflections are never blurred more than the cone would), stretched
-    by ``1 / |cos|`` of the view angle on the surface, in texels of a ``size`` texture."""
+    by ``1 / |cos|`` of the view angle on the surface, in texels of a ``size`` texture.
+    ``eye = None`` (an orthographic camera) gives the constant width ``spread``."""
     from ._core.vec import V3
 
-    to_eye = p - V3.of(eye)
-    dist = jnp.sqrt(jnp.maximum(to_eye.dot(to_eye), 0.0))
-    width = spread * dist / jnp.maximum(jnp.abs(cos_view), 1e-3)
+    if eye is None:  # orthographic: the beam keeps its width
+        width = spread / jnp.maximum(jnp.abs(cos_view), 1e-3)
+    else:
+        to_eye = p - V3.of(eye)
+        dist = jnp.sqrt(jnp.maximum(to_eye.dot(to_eye), 0.0))
+        width = spread * dist / jnp.maximum(jnp.abs(cos_view), 1e-3)
     du, dv = _uv_density(lay, world, h, p)
     width, du, dv = (jax.lax.stop_gradient(x) for x in (width, du, dv))
     tiny = jnp.finfo(p.x.dtype).tiny
@@ -500,5 +505,6 @@ def hit_factors(scene, lay, world, h, p, *, cos_view=None, spread=None):
     mat_idx = material_index(lay, h.obj)
     lod = None
     if spread is not None:
-        lod = hit_lod(lay, world, h, p, cos_view, scene.camera.position, spread)
+        eye = None if scene.camera.orthographic else scene.camera.position
+        lod = hit_lod(lay, world, h, p, cos_view, eye, spread)
     return texture_factors(scene, mat_idx, uv, lod)

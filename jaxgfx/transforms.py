@@ -29,6 +29,7 @@ __all__ = [
     "look_at",
     "perspective",
     "perspective_fov",
+    "frustum",
     "orthographic",
     "pinhole",
     "viewport",
@@ -190,6 +191,27 @@ def perspective_fov(
     """``perspective`` from a vertical field of view in degrees and ``aspect = width / height``."""
     ry = jnp.tan(jnp.deg2rad(jnp.asarray(fov_y_deg, jnp.result_type(float))) / 2)
     return perspective(ry * aspect, ry, near, far)
+
+
+def frustum(
+    ax: Float[ArrayLike, ""], bx: Float[ArrayLike, ""], ay: Float[ArrayLike, ""],
+    by: Float[ArrayLike, ""], d0: Float[ArrayLike, ""], d1: Float[ArrayLike, ""],
+) -> Mat4:
+    """Off-centre perspective projection, camera space to clip space.
+
+    The film point ``(ax x + bx, ay y + by)`` at unit distance maps to NDC ``(x, y)``: the film
+    window ``[bx - ax, bx + ax] x [by - ay, by + ay]`` (OpenGL's glFrustum at near = 1). With
+    ``bx = by = 0`` it is :func:`perspective` ``(ax, ay, d0, d1)``; rows 2 and 3 are that
+    matrix's, so depth behaves the same.
+    """
+    ax, bx, ay, by, d0, d1 = (jnp.asarray(v, jnp.result_type(float)) for v in (ax, bx, ay, by, d0, d1))
+    zero = jnp.zeros_like(d0)
+    return jnp.stack([
+        jnp.stack([1 / ax, zero, bx / ax, zero]),
+        jnp.stack([zero, 1 / ay, by / ay, zero]),
+        jnp.stack([zero, zero, (d0 + d1) / (d0 - d1), 2 * d0 * d1 / (d0 - d1)]),
+        jnp.stack([zero, zero, -jnp.ones_like(d0), zero]),
+    ])
 
 
 def orthographic(

@@ -3,29 +3,44 @@
 
 The direction is built in camera space and rotated (``x right + y up - back``): forming P and
 subtracting A would cancel the low bits of P - A when the camera is far from the origin (at
-|A| = 4.5e4, ulp = 4e-3 in float32).
+|A| = 4.5e4, ulp = 4e-3 in float32). An orthographic camera's rays start on its film plane
+(through the camera position, normal to the view axis) and all run along the view axis.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import equinox as eqx
+import jax.numpy as jnp
 
 from .vec import V3, safe_unit
 
 __all__ = ["CameraBasis", "camera_basis", "camera_ray", "film_ndc"]
 
 
-class CameraBasis(NamedTuple):
+class CameraBasis(eqx.Module):
+    """A camera's film in world space, for :func:`camera_ray`.
+
+    ``right`` and ``up`` are the camera axes times the film half-extents ``ax, ay`` of
+    :meth:`jaxgfx.Camera.film_window`; ``offset`` is the film's centre off the view axis
+    (``bx right + by up`` in world units, ``None`` for a centred film, which adds nothing). An
+    orthographic camera (static) moves the ray's origin over the film instead of its direction.
+    """
+
     eye: V3
-    right: V3  # times the film half-width rx
-    up: V3  # times the film half-height ry
+    right: V3  # times the film half-width ax
+    up: V3  # times the film half-height ay
     back: V3
+    offset: V3 | None = None
+    orthographic: bool = eqx.field(static=True, default=False)
 
 
 def camera_basis(camera, width: int, height: int) -> CameraBasis:
-    rx, ry = camera.half_extents(width / height)
+    ax, bx, ay, by = camera.film_window(width, height)
     rot = camera.world_to_camera()[:3, :3]  # rows: right, up, back
-    return CameraBasis(V3.of(camera.position), V3.of(rot[0]).scale(rx), V3.of(rot[1]).scale(ry), V3.of(rot[2]))
+    right, up = V3.of(rot[0]), V3.of(rot[1])
+    offset = None if camera.centred else right.scale(bx) + up.scale(by)
+    return CameraBasis(V3.of(camera.position), right.scale(ax), up.scale(ay), V3.of(rot[2]),
+                       offset, camera.orthographic)
 
 
 def film_ndc(row, col, u0, u1, width: int, height: int):
@@ -35,5 +50,14 @@ def film_ndc(row, col, u0, u1, width: int, height: int):
 
 
 def camera_ray(basis: CameraBasis, x, y) -> tuple[V3, V3]:
-    """``(origin, unit direction)`` of the ray through NDC ``(x, y)`` (any same-shaped arrays)."""
-    return basis.eye, safe_unit(basis.right.scale(x) + basis.up.scale(y) - basis.back)
+    """``(origin, unit direction)`` of the ray through NDC ``(x, y)`` (any same-shaped arrays).
+
+    Perspective: from the eye through the film point at unit distance. Orthographic: from the
+    film point in the camera's plane, along the view axis (every ray parallel)."""
+    film = basis.right.scale(x) + basis.up.scale(y)
+    if basis.offset is not None:
+        film = film + basis.offset
+    if basis.orthographic:
+        one = jnp.ones_like(film.x)
+        return basis.eye + film, (-basis.back).scale(one)
+    return basis.eye, safe_unit(film - basis.back)

@@ -29,10 +29,11 @@ material ``ambient, diffuse, specular, mirror,``       ``(0, 1)`` per channel   
 material ``shininess``, ``ior``; light ``color``;      ``(0, inf)``                 exp
 ``emission``; ``environment.radiance``;
 ``render.background``, ``sigma``, ``gamma``;
-sphere ``radius``, plane ``size``; camera ``near/far``
+sphere ``radius``, plane ``size``; camera ``near/far``,
+``fx, fy``, ``ortho_height``
 ``camera.fov_y``                                       ``(0, 180)`` degrees         scaled sigmoid
 directional light ``direction``, plane ``normal``      unit vectors                 tangent offsets
-positions, ``camera.target/up``, mesh ``vertices``     free                         identity
+positions, ``camera.target/up/cx/cy``, ``vertices``   free                         identity
 ``objects[i].pose`` (virtual: a mesh's rigid motion)   rotation vector, translation identity
 ``bounds={path: (lo, hi)}``                            ``(lo, hi)``, ``(lo, inf)``  sigmoid / exp
 =====================================================  ===========================  ===========

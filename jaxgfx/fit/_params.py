@@ -124,7 +124,7 @@ def _default_kind(scene: Scene, tokens: list) -> str:
     if head == "camera":
         if field == "fov_y":
             return "fov"
-        if field in ("near", "far"):
+        if field in ("near", "far", "fx", "fy", "ortho_height"):
             return "positive"
         return "free"
     if head == "environment":

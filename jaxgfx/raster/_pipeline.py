@@ -37,7 +37,8 @@ __all__ = ["render_raster", "vertex_stage", "view_projection", "shade_fragments"
 def view_projection(scene: Scene) -> Float[Array, "4 4"]:
     """World to clip space: ``projection(aspect) @ world_to_camera()``."""
     r = scene.render
-    return scene.camera.projection(r.width / r.height) @ scene.camera.world_to_camera()
+    return (scene.camera.projection(r.width / r.height, width=r.width, height=r.height)
+            @ scene.camera.world_to_camera())
 
 
 def vertex_stage(positions: Float[Array, "V 3"], matrix: Float[Array, "4 4"]) -> Float[Array, "V 4"]:

@@ -59,7 +59,12 @@ _RENDER_KEYS = {
     "shadow_map_size", "shadow_bias", "pcf", "estimator", "sampler", "tessellation",
     "cull_backfaces", "smooth_shadows", "antialias",
 }
-_CAMERA_KEYS = {"position", "target", "direction", "up", "fov_y", "near", "far"}
+_CAMERA_KEYS = {"position", "target", "direction", "up", "fov_y", "near", "far", "fx", "fy", "cx", "cy",
+                "world_to_camera", "camera_to_world", "axes", "projection", "ortho_height"}
+_INTRINSICS = ("fx", "fy", "cx", "cy")
+PROJECTIONS = ("perspective", "orthographic")
+CAMERA_AXES = ("opengl", "opencv")
+RIGID_TOLERANCE = 1e-4  # |R^T R - I| and |last row - (0, 0, 0, 1)|: six printed digits pass
 _MATERIAL_DEFAULTS = {
     "emission": [0.0, 0.0, 0.0],
     "ambient": [0.0, 0.0, 0.0],
@@ -218,6 +223,125 @@ def _unit(v: np.ndarray) -> np.ndarray:
     """Normalise without overflow: divide by the largest component first."""
     v = v / np.max(np.abs(v))
     return v / np.linalg.norm(v)
+
+
+def _rigid(v: Any, path: str) -> np.ndarray:
+    """A 4x4 row-major rigid transform (rotation with det +1, translation, last row 0 0 0 1)."""
+    if isinstance(v, (str, bytes)) or not isinstance(v, (Sequence, np.ndarray)) or len(v) != 4:
+        raise SceneError(path, f"expected a 4x4 matrix as 4 rows of 4 numbers, got {_describe(v)}")
+    m = np.stack([_vector(row, f"{path}[{i}]", 4) for i, row in enumerate(v)])
+    if np.max(np.abs(m[3] - [0, 0, 0, 1])) > RIGID_TOLERANCE:
+        raise SceneError(path, f"the last row must be [0, 0, 0, 1], got {m[3].tolist()}: a camera "
+                         "pose is rigid (no projection part)")
+    rot = m[:3, :3]
+    err = np.max(np.abs(rot.T @ rot - np.eye(3)))
+    if err > RIGID_TOLERANCE:
+        raise SceneError(path, f"the upper-left 3x3 block is not a rotation (|R^T R - I| = {err:.2g} > "
+                         f"{RIGID_TOLERANCE:g}): a camera pose has no scale or shear")
+    if np.linalg.det(rot) < 0:
+        raise SceneError(path, "the rotation has determinant -1 (a mirror): flip one camera axis, "
+                         "or choose the other axes convention (axes = 'opengl' or 'opencv')")
+    return m
+
+
+def pose_to_look_at(matrix: np.ndarray, *, kind: str, axes: str):
+    """``(position, target, up)`` of a rigid camera pose (float64 numpy).
+
+    ``kind`` is ``"camera_to_world"`` or ``"world_to_camera"``; ``axes`` says which camera
+    axes the matrix uses: ``"opengl"`` (x right, y up, looking down -z) or ``"opencv"`` (x right,
+    y down, z forward: OpenCV and COLMAP extrinsics). :func:`jaxgfx.transforms.look_at` of the
+    result gives the same world-to-camera rotation (OpenGL axes) up to rounding."""
+    m = np.asarray(matrix, np.float64)
+    if kind == "world_to_camera":
+        rot = m[:3, :3].T
+        position = -rot @ m[:3, 3]
+    else:
+        rot, position = m[:3, :3], m[:3, 3]
+    right, up, back = rot[:, 0], rot[:, 1], rot[:, 2]
+    if axes == "opencv":  # OpenCV's y and z are OpenGL's -y and -z
+        up, back = -up, -back
+    return position, position - back, up
+
+
+def _camera(c: Mapping, arr) -> Camera:
+    """The ``[camera]`` table (docs/scene-format.md)."""
+    _check_keys(c, "camera", _CAMERA_KEYS)
+    pose = [k for k in ("world_to_camera", "camera_to_world") if k in c]
+    if len(pose) == 2:
+        raise SceneError("camera.camera_to_world", "give either world_to_camera or camera_to_world, not both")
+    if pose:
+        key = pose[0]
+        for k in ("position", "target", "direction", "up"):
+            if k in c:
+                raise SceneError(f"camera.{k}", f"camera.{key} gives the pose: leave out position, "
+                                 "target, direction and up (or drop the matrix)")
+        axes = _choice(c.get("axes", "opengl"), "camera.axes", CAMERA_AXES)
+        position, target, up = pose_to_look_at(_rigid(c[key], f"camera.{key}"), kind=key, axes=axes)
+    else:
+        if "axes" in c:
+            raise SceneError("camera.axes", "axes describes a pose matrix: give camera.world_to_camera "
+                             "or camera.camera_to_world with it, or leave it out")
+        if "position" not in c:
+            raise SceneError("camera.position", "missing required key (or give a pose matrix: "
+                             "camera.world_to_camera or camera.camera_to_world)")
+        position = _vector(c["position"], "camera.position")
+        if "target" in c and "direction" in c:
+            raise SceneError("camera.direction", "give either target or direction, not both")
+        if "target" in c:
+            target = _vector(c["target"], "camera.target")
+            if np.allclose(target, position):
+                raise SceneError("camera.target", "target equals position: the view direction is undefined")
+        elif "direction" in c:
+            target = position + _vector(c["direction"], "camera.direction", nonzero=True)
+        else:
+            raise SceneError("camera.target", "missing required key (give target or direction)")
+        up = _vector(c.get("up", [0, 1, 0]), "camera.up", nonzero=True)
+        view = target - position
+        if np.linalg.norm(np.cross(_unit(view), _unit(up))) < 1e-6:
+            raise SceneError("camera.up", f"up {up.tolist()} is parallel to the view direction "
+                             f"{view.tolist()}: choose an up vector not along the view")
+    projection = _choice(c.get("projection", "perspective"), "camera.projection", PROJECTIONS)
+    orthographic = projection == "orthographic"
+    given = [k for k in _INTRINSICS if k in c]
+    if given and len(given) < 4:
+        missing = [k for k in _INTRINSICS if k not in c]
+        raise SceneError(f"camera.{missing[0]}", f"intrinsics come as all four of fx, fy, cx, cy; "
+                         f"got {', '.join(given)}, missing {', '.join(missing)}")
+    intrinsics = None
+    if given:
+        if "fov_y" in c:
+            raise SceneError("camera.fov_y", "camera.fov_y and camera.fx, fy, cx, cy both give the "
+                             "film: keep one of them")
+        if "ortho_height" in c:
+            raise SceneError("camera.ortho_height", "camera.ortho_height and camera.fx, fy, cx, cy both "
+                             "give the film: keep one of them")
+        intrinsics = [_number(c["fx"], "camera.fx", lo=0, lo_open=True),
+                      _number(c["fy"], "camera.fy", lo=0, lo_open=True),
+                      _number(c["cx"], "camera.cx"), _number(c["cy"], "camera.cy")]
+    fov_y = ortho_height = None
+    if orthographic:
+        if "fov_y" in c:
+            raise SceneError("camera.fov_y", "an orthographic camera has no field of view: give "
+                             "camera.ortho_height (film height in world units) or fx, fy, cx, cy")
+        if intrinsics is None:
+            if "ortho_height" not in c:
+                raise SceneError("camera.ortho_height", "an orthographic camera needs its film: "
+                                 "ortho_height (full height in world units) or fx, fy, cx, cy")
+            ortho_height = _number(c["ortho_height"], "camera.ortho_height", lo=0, lo_open=True)
+    else:
+        if "ortho_height" in c:
+            raise SceneError("camera.ortho_height", "ortho_height is for projection = 'orthographic'; "
+                             "a perspective camera takes fov_y or fx, fy, cx, cy")
+        if intrinsics is None:
+            fov_y = _number(c.get("fov_y", 45.0), "camera.fov_y", lo=0, lo_open=True, hi=180, hi_open=True)
+    near = _number(c.get("near", 0.1), "camera.near", lo=0, lo_open=True)
+    far = _number(c.get("far", 100.0), "camera.far")
+    if far <= near:
+        raise SceneError("camera.far", f"expected far > near ({near:g}), got {far:g}")
+    opt = (lambda x: None if x is None else arr(x))  # noqa: E731
+    fx, fy, cx, cy = (None,) * 4 if intrinsics is None else (arr(v) for v in intrinsics)
+    return Camera(arr(position), arr(target), arr(up), opt(fov_y), arr(near), arr(far),
+                  fx=fx, fy=fy, cx=cx, cy=cy, ortho_height=opt(ortho_height), orthographic=orthographic)
 
 
 # --------------------------------------------------------------------------------------------
@@ -517,30 +641,7 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
     )
 
     # [camera]
-    c = _table(data["camera"], "camera")
-    _check_keys(c, "camera", _CAMERA_KEYS, required=("position",))
-    position = _vector(c["position"], "camera.position")
-    if "target" in c and "direction" in c:
-        raise SceneError("camera.direction", "give either target or direction, not both")
-    if "target" in c:
-        target = _vector(c["target"], "camera.target")
-        if np.allclose(target, position):
-            raise SceneError("camera.target", "target equals position: the view direction is undefined")
-    elif "direction" in c:
-        target = position + _vector(c["direction"], "camera.direction", nonzero=True)
-    else:
-        raise SceneError("camera.target", "missing required key (give target or direction)")
-    up = _vector(c.get("up", [0, 1, 0]), "camera.up", nonzero=True)
-    view = target - position
-    if np.linalg.norm(np.cross(_unit(view), _unit(up))) < 1e-6:
-        raise SceneError("camera.up", f"up {up.tolist()} is parallel to the view direction "
-                         f"{view.tolist()}: choose an up vector not along the view")
-    fov_y = _number(c.get("fov_y", 45.0), "camera.fov_y", lo=0, lo_open=True, hi=180, hi_open=True)
-    near = _number(c.get("near", 0.1), "camera.near", lo=0, lo_open=True)
-    far = _number(c.get("far", 100.0), "camera.far")
-    if far <= near:
-        raise SceneError("camera.far", f"expected far > near ({near:g}), got {far:g}")
-    camera = Camera(arr(position), arr(target), arr(up), arr(fov_y), arr(near), arr(far))
+    camera = _camera(_table(data["camera"], "camera"), arr)
 
     # [[lights]]
     lights_raw = data.get("lights", [])
@@ -702,14 +803,19 @@ def scene_to_dict(scene: Scene) -> dict:
         },
         "camera": {
             "position": lst(scene.camera.position), "target": lst(scene.camera.target),
-            "up": lst(scene.camera.up), "fov_y": float(scene.camera.fov_y),
-            "near": float(scene.camera.near), "far": float(scene.camera.far),
+            "up": lst(scene.camera.up), "near": float(scene.camera.near), "far": float(scene.camera.far),
         },
         "lights": [_light_to_dict(lt) for lt in scene.lights],
         "materials": {},
         "objects": [],
         "environment": {"radiance": lst(scene.environment.radiance)},
     }
+    cam, cam_out = scene.camera, out["camera"]
+    for k in ("fov_y", "ortho_height", *_INTRINSICS):
+        if getattr(cam, k) is not None:
+            cam_out[k] = float(getattr(cam, k))
+    if cam.orthographic:
+        cam_out["projection"] = "orthographic"
     for name, m in scene.materials.items():
         out["materials"][name] = {
             k: (float(getattr(m, k)) if k in ("shininess", "ior") else lst(getattr(m, k)))

@@ -72,26 +72,109 @@ class RenderSettings(eqx.Module):
 
 
 class Camera(eqx.Module):
-    """A pinhole camera. Camera space looks down -z with +y up (OpenGL)."""
+    """A pinhole or orthographic camera. Camera space looks down -z with +y up (OpenGL).
+
+    The pose is ``position``, ``target`` and ``up`` (an explicit matrix is converted to these at
+    load, :func:`jaxgfx.camera.camera_from_matrix`). The film is given by exactly one of:
+
+    - ``fov_y`` (degrees): a centred perspective film, the default;
+    - ``fx, fy, cx, cy`` (pixels, the OpenCV convention of docs/conventions.md): camera x right,
+      y down, z forward and the centre of pixel (row i, column j) at ``(u, v) = (j, i)``, with
+      ``u = fx x / z + cx``, ``v = fy y / z + cy``; for an orthographic camera ``fx, fy`` are
+      pixels per world unit and ``u = fx x + cx``;
+    - ``ortho_height`` (world units): the full film height of an orthographic camera, centred.
+
+    The film parameters not in use are ``None`` (so they are no leaves and cost nothing);
+    ``orthographic`` is static. :meth:`film_window` is the one rule every method reads.
+    """
 
     position: Float[Array, "3"]
     target: Float[Array, "3"]
     up: Float[Array, "3"]
-    fov_y: Float[Array, ""]  # vertical field of view, degrees
+    fov_y: Float[Array, ""] | None  # vertical field of view, degrees
     near: Float[Array, ""]
     far: Float[Array, ""]
+    fx: Float[Array, ""] | None = None
+    fy: Float[Array, ""] | None = None
+    cx: Float[Array, ""] | None = None
+    cy: Float[Array, ""] | None = None
+    ortho_height: Float[Array, ""] | None = None
+    orthographic: bool = eqx.field(static=True, default=False)
+
+    @property
+    def has_intrinsics(self) -> bool:
+        return self.fx is not None
+
+    @property
+    def centred(self) -> bool:
+        """Whether the film is centred on the view axis (static: no offset is computed)."""
+        return self.fx is None
 
     def world_to_camera(self) -> Float[Array, "4 4"]:
         return T.look_at(self.position, self.target, self.up)
 
-    def projection(self, aspect: float) -> Float[Array, "4 4"]:
-        """Camera space to clip space (lecture notes 3.1.2)."""
-        return T.perspective_fov(self.fov_y, aspect, self.near, self.far)
+    def film_window(self, width: int, height: int) -> tuple[Array, Array, Array, Array]:
+        """``(ax, bx, ay, by)``: the camera-space film point of NDC ``(x, y)`` is
+        ``(ax x + bx, ay y + by, -1)`` for a perspective camera (at unit distance) and
+        ``(ax x + bx, ay y + by, .)`` in world units for an orthographic one.
+
+        NDC puts pixel centres at ``x = 2 (j + 0.5) / W - 1``, ``y = 1 - 2 (i + 0.5) / H``. With
+        intrinsics, the pixel u = j of the OpenCV image is the film point ``(u - cx) / fx`` and
+        OpenCV's y is OpenGL's -y, which gives ``ax = W / (2 fx)``,
+        ``bx = (W / 2 - 0.5 - cx) / fx``, ``ay = H / (2 fy)``, ``by = -(H / 2 - 0.5 - cy) / fy``
+        (docs/cameras.md derives it). A centred film has ``bx = by = 0``.
+        """
+        if self.fx is not None:
+            ax = width / (2 * self.fx)
+            bx = (width / 2 - 0.5 - self.cx) / self.fx
+            ay = height / (2 * self.fy)
+            by = -(height / 2 - 0.5 - self.cy) / self.fy
+            return ax, bx, ay, by
+        rx, ry = self.half_extents(width / height)
+        zero = jnp.zeros_like(ry)
+        return rx, zero, ry, zero
+
+    def projection(self, aspect: float, *, width: int | None = None,
+                   height: int | None = None) -> Float[Array, "4 4"]:
+        """Camera space to clip space (lecture notes 3.1.2; glOrtho when orthographic).
+
+        ``width`` and ``height`` (pixels) are needed by a camera with intrinsics, whose film
+        depends on the image size; a camera with ``fov_y`` or ``ortho_height`` needs only
+        ``aspect = width / height``.
+        """
+        if self.fx is None and not self.orthographic:
+            return T.perspective_fov(self.fov_y, aspect, self.near, self.far)
+        if self.fx is not None and (width is None or height is None):
+            raise ValueError("projection: a camera with intrinsics (fx, fy, cx, cy) needs the image "
+                             "size; pass width= and height= in pixels")
+        if self.fx is None:
+            ax, bx, ay, by = self.film_window(aspect, 1)
+        else:
+            ax, bx, ay, by = self.film_window(width, height)
+        if self.orthographic:
+            return T.orthographic(bx - ax, bx + ax, by - ay, by + ay, self.near, self.far)
+        return T.frustum(ax, bx, ay, by, self.near, self.far)
 
     def half_extents(self, aspect: float) -> tuple[Array, Array]:
-        """``(rx, ry)``: film half-width and half-height at unit distance."""
+        """``(rx, ry)``: film half-width and half-height at unit distance (in world units for an
+        orthographic camera). A camera with intrinsics has an image-size dependent, possibly
+        off-centre film: use :meth:`film_window`."""
+        if self.fx is not None:
+            raise ValueError("half_extents: a camera with intrinsics (fx, fy, cx, cy) has an "
+                             "off-centre film that depends on the image size; use "
+                             "camera.film_window(width, height)")
+        if self.orthographic:
+            ry = self.ortho_height / 2
+            return ry * aspect, ry
         ry = jnp.tan(jnp.deg2rad(self.fov_y) / 2)
         return ry * aspect, ry
+
+    def pixel_pitch(self, height: int) -> Array:
+        """The film height of one pixel at the image centre: at unit distance (an angle, for a
+        ray cone) for a perspective camera, in world units for an orthographic one."""
+        if self.fx is not None:
+            return 1.0 / self.fy
+        return 2.0 * self.half_extents(1.0)[1] / height
 
 
 Light = Union[PointLight, DirectionalLight, AmbientLight]
