@@ -15,6 +15,7 @@ from ._safe import safe_sqrt as safe_sqrt
 from .camera import camera_rays as camera_rays
 from .camera import pixel_centers_ndc as pixel_centers_ndc
 from .render import render as render
+from .render import render_views as render_views
 from .scene import AmbientLight as AmbientLight
 from .scene import Camera as Camera
 from .scene import DirectionalLight as DirectionalLight

@@ -2,19 +2,23 @@
 position) and P a point on the film, one unit in front of the camera.
 
 Pixel ``(i, j)`` (row, column) has its centre at NDC ``x = 2(j + 0.5)/W - 1``,
-``y = 1 - 2(i + 0.5)/H``; row 0 is the top of the image.
+``y = 1 - 2(i + 0.5)/H``; row 0 is the top of the image. Cameras from a pose matrix and
+intrinsics (OpenCV, COLMAP): :func:`camera_from_matrix`; docs/cameras.md has the conventions.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._core.rays import camera_basis, camera_ray
+from .scene._load import _camera
 from .scene._types import Camera
 
-__all__ = ["pixel_centers_ndc", "film_points", "camera_rays", "sample_offsets", "ray_at"]
+__all__ = ["pixel_centers_ndc", "film_points", "camera_rays", "sample_offsets", "ray_at",
+           "camera_from_matrix", "camera_from_table"]
 
 
 def pixel_centers_ndc(height: int, width: int, dtype=jnp.float32) -> Float[Array, "H W 2"]:
@@ -95,3 +99,35 @@ def sample_offsets(
 def ray_at(origin: Float[Array, "... 3"], direction: Float[Array, "... 3"], t: Float[Array, "..."]):
     """The point ``A + d t`` on a ray."""
     return origin + direction * t[..., None]
+
+
+def camera_from_table(table: dict, *, dtype=jnp.float32) -> Camera:
+    """A :class:`~jaxgfx.Camera` from a ``[camera]`` table of the scene format (the same keys and
+    checks as :func:`jaxgfx.load_scene`; errors name the key path ``camera.KEY``)."""
+    if not isinstance(table, dict):
+        raise ValueError(f"table: expected a dict of [camera] keys, got {type(table).__name__}")
+    return _camera(table, lambda x: jnp.asarray(np.asarray(x, np.float64), dtype))
+
+
+def camera_from_matrix(
+    matrix, *, kind: str = "camera_to_world", axes: str = "opengl", dtype=jnp.float32, **film,
+) -> Camera:
+    """A :class:`~jaxgfx.Camera` posed by a rigid 4x4 matrix (row-major, any array-like).
+
+    Args:
+      matrix: the camera's pose, ``kind = "camera_to_world"`` (columns: the camera axes and
+        position in world space) or ``"world_to_camera"`` (its inverse: OpenCV and COLMAP
+        extrinsics ``[R | t]``).
+      axes: ``"opengl"`` (the camera looks down -z, y up) or ``"opencv"`` (z forward, y down).
+      film: the other ``[camera]`` keys: ``fov_y``, or ``fx, fy, cx, cy`` (pixels, pixel centre
+        ``(j, i)``), ``projection``, ``ortho_height``, ``near``, ``far``.
+
+    The pose is stored as position, target (one unit ahead) and up, which reproduce its rotation
+    up to rounding. Raises ``SceneError`` (a ``ValueError``) when the matrix is not rigid.
+    """
+    if kind not in ("camera_to_world", "world_to_camera"):
+        raise ValueError(f"kind: expected 'camera_to_world' or 'world_to_camera', got {kind!r}")
+    matrix = np.asarray(matrix, np.float64)
+    if matrix.shape != (4, 4):
+        raise ValueError(f"matrix: expected shape (4, 4), got {matrix.shape}")
+    return camera_from_table({kind: matrix.tolist(), "axes": axes, **film}, dtype=dtype)

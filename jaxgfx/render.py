@@ -10,14 +10,17 @@ second process rendering the same scene loads the compiled program instead of co
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from . import _cache
-from .scene._types import METHODS, Scene
+from .scene._types import METHODS, Camera, Scene
 
-__all__ = ["render", "render_fn"]
+__all__ = ["render", "render_fn", "render_views", "stack_cameras"]
 
 
 def render_fn(method: str):
@@ -63,3 +66,69 @@ def render(scene: Scene, *, key: PRNGKeyArray | None = None) -> Float[Array, "H 
     elif isinstance(key, int):
         key = jax.random.key(key)
     return _render_jit(scene, key)
+
+
+def stack_cameras(cameras: Sequence[Camera], *, dtype=None) -> Camera:
+    """One :class:`~jaxgfx.Camera` whose every leaf has a leading axis of ``len(cameras)``.
+
+    The cameras must have the same kind of film (all ``fov_y``, all intrinsics or all
+    ``ortho_height``) and projection: those decide the compiled program.
+    """
+    cameras = list(cameras)
+    if not cameras:
+        raise ValueError("cameras: expected at least one jaxgfx.Camera, got none")
+    for i, cam in enumerate(cameras):
+        if not isinstance(cam, Camera):
+            raise ValueError(f"cameras[{i}]: expected a jaxgfx.Camera, got {type(cam).__name__}; "
+                             "load one with jaxgfx.load_scene(...).camera or "
+                             "jaxgfx.camera.camera_from_matrix")
+    first = jax.tree.structure(cameras[0])
+    for i, cam in enumerate(cameras[1:], 1):
+        if jax.tree.structure(cam) != first:
+            raise ValueError(f"cameras[{i}]: its film or projection differs from cameras[0] (fov_y, "
+                             "fx/fy/cx/cy, ortho_height, perspective or orthographic); cameras "
+                             "rendered together must share them")
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *cameras)
+    if dtype is not None:
+        stacked = jax.tree.map(lambda x: x.astype(dtype), stacked)
+    return stacked
+
+
+@eqx.filter_jit
+def _render_views_jit(scene: Scene, cameras: Camera, key) -> Array:
+    render_one = render_fn(scene.render.method)
+
+    def view(camera):
+        return render_one(eqx.tree_at(lambda s: s.camera, scene, camera), key)
+
+    return jax.vmap(view)(cameras)
+
+
+def render_views(
+    scene: Scene, cameras: Sequence[Camera] | Camera, *, key: PRNGKeyArray | None = None,
+) -> Float[Array, "N H W 3"]:
+    """``scene`` seen from each of ``cameras``: one image per camera, ``(N, height, width, 3)``.
+
+    The cameras are stacked (:func:`stack_cameras`) and the scene's renderer is ``jax.vmap``-ed
+    over them inside one ``jit``: one compiled program renders all views, and rendering other
+    cameras of the same kind and number reuses it. ``cameras`` is a list of cameras, or one
+    camera whose leaves already have a leading axis. Every view uses the same ``key``.
+    Differentiable with respect to the scene and the cameras, as :func:`render`.
+    """
+    if not isinstance(scene, Scene):
+        raise TypeError(f"render_views: expected a Scene from jaxgfx.load_scene, got {type(scene).__name__}")
+    render_fn(scene.render.method)
+    if isinstance(cameras, Camera):
+        if jnp.ndim(cameras.position) != 2:
+            raise ValueError("cameras: one Camera must hold a stack of views (position of shape "
+                             f"(N, 3)), got position of shape {jnp.shape(cameras.position)}; pass a "
+                             "list of cameras instead")
+        stacked = jax.tree.map(lambda x: x.astype(scene.dtype), cameras)
+    else:
+        stacked = stack_cameras(cameras, dtype=scene.dtype)
+    _cache.enable()
+    if key is None:
+        key = jax.random.key(scene.render.seed)
+    elif isinstance(key, int):
+        key = jax.random.key(key)
+    return _render_views_jit(scene, stacked, key)
