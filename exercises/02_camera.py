@@ -1,4 +1,16 @@
-"""Exercise 02: the camera and the viewing frustum (lecture notes 3, 3.1.2).
+"""Exercise 02: the camera and the viewing frustum (lecture notes 3, 3.1.1 and 3.1.2).
+
+The pinhole camera of the notes (3.1.1): a point (x, y, z) seen through a pinhole at the origin
+lands on the film at distance h as P = (h x / z + a, h y / z + b, h), (a, b) the film's offset.
+As a matrix on homogeneous points, followed by the divide by the fourth coordinate (= z)::
+
+    [ h  0  a  0 ]
+    [ 0  h  b  0 ]
+    [ 0  0  h  0 ]
+    [ 0  0  1  0 ]
+
+a and b sit in the THIRD column (they multiply z, so the divide leaves them as they are); the
+notes print them in the fourth, which would divide the offset by z as well (docs/errata.md).
 
 Camera space: the camera sits at the origin looking down -z, +y is up, +x to the right
 (OpenGL). ``look_at`` takes world space to camera space. The perspective matrix of the notes
@@ -14,13 +26,15 @@ with rx = tan(fov_x / 2), ry = tan(fov_y / 2) the film's half-extents at distanc
 z_ndc = -(d0 + d1)/(d0 - d1) - 2 d0 d1 / ((d0 - d1) z), so z = -d0 gives -1 and z = -d1 gives +1.
 Clip space keeps a point when -w <= x, y, z <= w (and w > 0).
 
-Graded tests (8.5 points; run ``jaxgfx grade`` to check your work):
+Graded tests (11.5 points; run ``jaxgfx grade`` to check your work):
 
 - ``half_extents``: half_extents.values (1)
 - ``perspective``: perspective.values (2), perspective.jit (0.5)
 - ``look_at``: look_at.values (2)
 - ``ndc_depth``: ndc_depth.values (1), ndc_depth.near_far (1)
 - ``in_frustum``: in_frustum.values (1)
+- ``pinhole``: pinhole.values (1)
+- ``pinhole_project``: pinhole_project.values (1.5), pinhole_project.jit (0.5)
 """
 
 import jax.numpy as jnp  # noqa: F401 (for your solution)
@@ -66,3 +80,15 @@ def in_frustum(p_clip):
     """Whether clip-space points (N, 4) lie inside the view volume: w > 0 and
     -w <= x, y, z <= w. Returns a (N,) boolean array."""
     raise NotImplementedError('in_frustum: not implemented yet (see the docstring above)')
+
+
+def pinhole(h, a, b):
+    """The notes' pinhole matrix (4, 4) with film distance ``h`` and film offset ``(a, b)``
+    (see above): (x, y, z, 1) maps to (h x + a z, h y + b z, h z, z)."""
+    raise NotImplementedError('pinhole: not implemented yet (see the docstring above)')
+
+
+def pinhole_project(points, h, a, b):
+    """Film points (N, 3) of points (N, 3) through the pinhole camera (z != 0):
+    P = (h x / z + a, h y / z + b, h)."""
+    raise NotImplementedError('pinhole_project: not implemented yet (see the docstring above)')

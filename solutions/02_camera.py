@@ -1,4 +1,16 @@
-"""Exercise 02: the camera and the viewing frustum (lecture notes 3, 3.1.2).
+"""Exercise 02: the camera and the viewing frustum (lecture notes 3, 3.1.1 and 3.1.2).
+
+The pinhole camera of the notes (3.1.1): a point (x, y, z) seen through a pinhole at the origin
+lands on the film at distance h as P = (h x / z + a, h y / z + b, h), (a, b) the film's offset.
+As a matrix on homogeneous points, followed by the divide by the fourth coordinate (= z)::
+
+    [ h  0  a  0 ]
+    [ 0  h  b  0 ]
+    [ 0  0  h  0 ]
+    [ 0  0  1  0 ]
+
+a and b sit in the THIRD column (they multiply z, so the divide leaves them as they are); the
+notes print them in the fourth, which would divide the offset by z as well (docs/errata.md).
 
 Camera space: the camera sits at the origin looking down -z, +y is up, +x to the right
 (OpenGL). ``look_at`` takes world space to camera space. The perspective matrix of the notes
@@ -80,3 +92,24 @@ def in_frustum(p_clip):
     w = p[:, 3:4]
     inside = jnp.all((p[:, :3] >= -w) & (p[:, :3] <= w), axis=1)
     return inside & (p[:, 3] > 0)
+
+
+def pinhole(h, a, b):
+    """The notes' pinhole matrix (4, 4) with film distance ``h`` and film offset ``(a, b)``
+    (see above): (x, y, z, 1) maps to (h x + a z, h y + b z, h z, z)."""
+    h, a, b = (jnp.asarray(v, jnp.result_type(float)) for v in (h, a, b))
+    z, one = jnp.zeros_like(h), jnp.ones_like(h)
+    return jnp.stack([
+        jnp.stack([h, z, a, z]),
+        jnp.stack([z, h, b, z]),
+        jnp.stack([z, z, h, z]),
+        jnp.stack([z, z, one, z]),
+    ])
+
+
+def pinhole_project(points, h, a, b):
+    """Film points (N, 3) of points (N, 3) through the pinhole camera (z != 0):
+    P = (h x / z + a, h y / z + b, h)."""
+    p = jnp.asarray(points, jnp.result_type(float))
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    return jnp.stack([h * x / z + a, h * y / z + b, jnp.full_like(z, h)], axis=1)

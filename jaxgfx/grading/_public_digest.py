@@ -2,4 +2,4 @@
 an edited array together with an edited manifest is refused. Written by
 ``jaxgfx grade --build-references``."""
 
-PUBLIC_DIGEST = "ec1e14482e31dbb6835215ab706164226bb406c214cd990ddfe07a35008fee15"
+PUBLIC_DIGEST = "c706fc6fff847cecc6db93276d0799837d1ef2ccf69aba92cc18be4b3d0c5603"

@@ -9,7 +9,8 @@ from .. import _refs
 from ._case import Case, arr, call, f32, f64, unit
 
 MODULE = "02_camera"
-REFERENCE = "jaxgfx.transforms (perspective_fov, perspective, look_at, transform_points); in_frustum: jaxgfx.grading._refs"
+REFERENCE = ("jaxgfx.transforms (perspective_fov, perspective, look_at, pinhole, transform_points); "
+             "in_frustum: jaxgfx.grading._refs")
 
 
 def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
@@ -93,5 +94,36 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     cases.append(Case(
         "in_frustum.values", "in_frustum", 1.0, [call(pts)], [_refs.in_frustum(pts)],
         {"kind": "allclose", "dtype": "bool"}, description="clip-space view-volume test",
+    ))
+    # The pinhole camera of lecture notes 3.1.1. Public: the notes' plain camera (h = 1, no
+    # offset) first; hidden: drawn parameters only.
+    films = [] if hidden else [(1.0, 0.0, 0.0)]
+    films += [tuple(float(v) for v in f32([rng.uniform(0.5, 3), rng.uniform(-1, 1), rng.uniform(-1, 1)]))
+              for _ in range(3)]
+    # The entries are the inputs themselves (and 0, 1): exact in float32.
+    cases.append(Case(
+        "pinhole.values", "pinhole", 1.0, [call(*f) for f in films], [arr(T.pinhole(*f)) for f in films],
+        {"kind": "allclose", "atol": 0.0, "rtol": 0.0, "partial": True},
+        forbid=("jaxgfx.transforms.pinhole",),
+        description="the pinhole matrix, with the film offset in the third column",
+    ))
+    calls, exp = [], []
+    for f in films:
+        pts = f32(np.stack([rng.uniform(-2, 2, 6), rng.uniform(-2, 2, 6), rng.uniform(0.5, 5, 6)], 1))
+        calls.append(call(pts, *f))
+        exp.append(arr(T.transform_points(T.pinhole(*f), f64(pts))))
+    # h x / z + a in float32: two roundings of |h x / z| <= 12 and one of the sum (<= 13):
+    # about 3 eps 13 = 5e-6 absolute; 1e-5. An offset divided by z (the notes' misprint) is off by
+    # |a| |1 - 1/z| ~ 0.1 or more for these z.
+    cases.append(Case(
+        "pinhole_project.values", "pinhole_project", 1.5, calls, exp,
+        {"kind": "allclose", "atol": 1e-5, "partial": True},
+        forbid=("jaxgfx.transforms.pinhole",),
+        description="film points P = (h x / z + a, h y / z + b, h)",
+    ))
+    cases.append(Case(
+        "pinhole_project.jit", "pinhole_project", 0.5, [calls[-1]], None,
+        {"kind": "consistent", "atol": 1e-6, "rtol": 1e-6}, mode="jit", tags=("contract",),
+        forbid=("jaxgfx.transforms.pinhole",), description="traceable under jax.jit",
     ))
     return cases
