@@ -15,6 +15,7 @@ import pytest
 
 import jaxgfx
 from jaxgfx.camera import camera_from_matrix, camera_from_table, camera_rays
+from jaxgfx.distribution import render_distribution
 from jaxgfx.scene import SceneError, load_scene, scene_to_dict
 
 W, H = 32, 24  # non-square on purpose
@@ -70,7 +71,7 @@ def dot_scene(method, orthographic):
     # its neighbours (at least 0.9 px away, less 0.1 px for the perspective stretch of a sphere
     # this far off axis) are not. The path tracer integrates the pixel's box (one random point
     # per sample): 0.3 px keeps the dot inside its pixel (0.1 + 0.3 * 1.15 < 0.5).
-    radius_px = 0.3 if method == "pathtrace" else 0.6
+    radius_px = 0.3 if method in BOX_SAMPLED else 0.6
     radius = radius_px / FX if orthographic else radius_px * DEPTH / FX
     objects = [{"type": "sphere", "center": p.tolist(), "radius": float(r), "material": "green"}
                for p, r in zip(points, np.broadcast_to(radius, len(points)), strict=True)]
@@ -82,7 +83,8 @@ def dot_scene(method, orthographic):
         objects.append({"type": "sphere", "center": back.tolist(), "radius": 3.0, "material": "red"})
         materials["red"] = {"emission": [1, 0, 0], "diffuse": [0, 0, 0]}
     # sigma and gamma small: the soft rasterizer's coverage and depth blend are near-hard.
-    render = {"method": method, "width": W, "height": H, "spp": SPP if method == "pathtrace" else 1,
+    render = {"method": "pathtrace" if method == "distribution" else method, "width": W, "height": H,
+              "spp": SPP if method in BOX_SAMPLED else 1,
               "max_depth": 1, "sigma": 1e-7,
               "gamma": 1e-5, "tessellation": 1}  # level 1: every face at least 0.93 r from the centre
     return load_scene({"render": render, "camera": camera, "materials": materials, "objects": objects}), points
@@ -92,9 +94,10 @@ SPP = 64  # path tracer samples per pixel: a dot of area p = pi 0.3^2 = 0.28 px 
 # 64 with probability (1 - p)^64 < 1e-9
 
 # Every method through a perspective camera with intrinsics; the orthographic camera through
-# each method's own depth rule (raster, soft) and the tracers' shared camera rays (raytrace; the
-# path tracer calls the same camera_ray, and test_film_of_every_kind checks its rays).
-DOT_CASES = [(m, False) for m in METHODS] + [(m, True) for m in ("raster", "soft", "raytrace")]
+# each rasterizer's own depth rule, the Whitted tracer's rays and the path tracer's kernel
+# (run by the distribution tracer, which samples the pixel box the same way).
+DOT_CASES = [(m, False) for m in METHODS] + [(m, True) for m in ("raster", "soft", "raytrace", "distribution")]
+BOX_SAMPLED = ("pathtrace", "distribution")
 
 
 @pytest.mark.parametrize("method, orthographic", DOT_CASES)
@@ -103,8 +106,11 @@ def test_dots_land_where_the_formula_says(method, orthographic):
     u, v = opencv_project(points, W2C, orthographic=orthographic)
     expected = sorted(zip(np.rint(v).astype(int).tolist(), np.rint(u).astype(int).tolist(), strict=True))
     assert expected == sorted(map(tuple, TARGETS.tolist()))  # the points aim where intended
-    img = np.asarray(jaxgfx.render(scene))
-    if method == "pathtrace":
+    if method == "distribution":
+        img = np.asarray(render_distribution(scene, branching=1, depth=1)[0])
+    else:
+        img = np.asarray(jaxgfx.render(scene))
+    if method in BOX_SAMPLED:
         # The pixel value is the fraction of its samples that hit the dot: a binomial mean with
         # p = pi (0.3 px)^2 (up to 15 % more for the perspective stretch), std sqrt(p (1-p) / 64).
         lit = sorted(map(tuple, np.argwhere(img[..., 1] > 0).tolist()))
@@ -118,7 +124,7 @@ def test_dots_land_where_the_formula_says(method, orthographic):
         lit = sorted(map(tuple, np.argwhere(img[..., 1] > 0.5).tolist()))
         assert lit == expected
     if orthographic:  # elsewhere on the screen the red backdrop shows: depth ordering works
-        if method != "pathtrace":
+        if method not in BOX_SAMPLED:
             assert np.all(img[..., 0][img[..., 1] > 0.5] < 0.5)
         assert np.mean(img[..., 0] > 0.5) > 0.5
 

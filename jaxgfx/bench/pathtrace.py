@@ -131,8 +131,11 @@ def mitsuba_scene(scene, variant: str, folder: str | None = None):
 
     from ..scene._types import Mesh, Plane, Sphere
 
-    mi.set_variant(variant)
     r, cam = scene.render, scene.camera
+    if cam.fov_y is None or cam.orthographic:
+        raise ValueError("scene.camera: the Mitsuba scene is written for a perspective camera with "
+                         "fov_y; give the camera fov_y instead of fx, fy, cx, cy or ortho_height")
+    mi.set_variant(variant)
     T = mi.ScalarTransform4f
     d = {
         "type": "scene",

@@ -257,7 +257,7 @@ def pose_to_look_at(matrix: np.ndarray, *, kind: str, axes: str):
         position = -rot @ m[:3, 3]
     else:
         rot, position = m[:3, :3], m[:3, 3]
-    right, up, back = rot[:, 0], rot[:, 1], rot[:, 2]
+    up, back = rot[:, 1], rot[:, 2]  # the columns: the camera axes in world space
     if axes == "opencv":  # OpenCV's y and z are OpenGL's -y and -z
         up, back = -up, -back
     return position, position - back, up
