@@ -10,11 +10,13 @@ camera-space point to ``u = fx x / z + cx``, ``v = fy y / z + cy``, an orthograp
 import importlib
 
 import equinox as eqx
+import jax
 import numpy as np
 import pytest
 
 import jaxgfx
-from jaxgfx.camera import camera_from_matrix, camera_from_table, camera_rays
+from jaxgfx.camera import camera_from_matrix, camera_from_table
+from jaxgfx.camera import camera_rays as _camera_rays
 from jaxgfx.distribution import render_distribution
 from jaxgfx.scene import SceneError, load_scene, scene_to_dict
 
@@ -25,6 +27,8 @@ METHODS = ("raster", "soft", "raytrace", "pathtrace")
 TARGETS = np.array([(3, 5), (17, 26), (10, 14), (21, 2)])
 RNG = np.random.default_rng(18)
 render_module = importlib.import_module("jaxgfx.render")  # the attribute jaxgfx.render is the function
+# One compiled program per kind of camera, rather than one per operation run eagerly.
+camera_rays = jax.jit(_camera_rays, static_argnums=(1, 2))
 
 
 def random_rotation(rng):
