@@ -1,4 +1,5 @@
-"""``render(scene, *, key=None)``: one entry point, dispatching on ``scene.render.method``.
+"""``render(scene, *, key=None)``: one entry point, dispatching on ``scene.render.method``;
+``render_views(scene, cameras)``: the same renderer ``vmap``-ed over many cameras.
 
 Each method lives in its own module (``raster``, ``soft``, ``raytrace``, ``pathtrace``) and is
 imported on first use. The dispatch is wrapped in ``eqx.filter_jit``: the scene's static fields

@@ -11,8 +11,10 @@ import importlib
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.test_util import check_grads
 
 import jaxgfx
 from jaxgfx.camera import camera_from_matrix, camera_from_table
@@ -241,6 +243,19 @@ def test_camera_keys_round_trip_and_are_fit_leaves():
     paths = jaxgfx.scene.float_paths(scene)
     assert {"camera.fx", "camera.fy", "camera.cx", "camera.cy"} <= set(paths) and "camera.fov_y" not in paths
     assert float(scene.with_value("camera.fx", 40.0).get("camera.fx")) == 40.0
+
+
+def test_intrinsics_are_differentiable_leaves():
+    # Rays through pixel centres are smooth in fx, fy, cx, cy: reverse-mode derivatives against
+    # float64 central differences (check_grads' own tolerance for float64).
+    with jax.enable_x64(True):
+        cam = camera_from_table({**LOOK, "fx": FX, "fy": FY, "cx": CX, "cy": CY}, dtype=jnp.float64)
+
+        def directions(k):
+            c = eqx.tree_at(lambda c: (c.fx, c.fy, c.cx, c.cy), cam, tuple(k))
+            return camera_rays(c, 6, 8)[1]
+
+        check_grads(directions, (jnp.array([FX, FY, CX, CY]),), order=1, modes=["rev"])
 
 
 def edit(change, camera=None):

@@ -147,7 +147,7 @@ class Camera(eqx.Module):
         if self.fx is not None and (width is None or height is None):
             raise ValueError("projection: a camera with intrinsics (fx, fy, cx, cy) needs the image "
                              "size; pass width= and height= in pixels")
-        if self.fx is None:
+        if self.fx is None:  # a centred film depends on the aspect only
             ax, bx, ay, by = self.film_window(aspect, 1)
         else:
             ax, bx, ay, by = self.film_window(width, height)
