@@ -10,6 +10,7 @@ neighbour slowing the shared machine slows both. Prints one JSON object per meth
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -57,8 +58,11 @@ def main() -> None:
     for method in args.methods.split(","):
         scene, cams = scene_and_cameras(method, args.views, args.size)
         scenes = [eqx.tree_at(lambda s: s.camera, scene, c) for c in cams]
-        together = lambda: jaxgfx.render_views(scene, cams)  # noqa: E731
-        one_by_one = lambda: [jaxgfx.render(s) for s in scenes]  # noqa: E731
+        together = functools.partial(jaxgfx.render_views, scene, cams)
+
+        def one_by_one(scenes=scenes):
+            return [jaxgfx.render(s) for s in scenes]
+
         first = {"render_views": timed(together), "render loop": timed(one_by_one)}
         runs = {"render_views": [], "render loop": []}
         for _ in range(args.repeat):
