@@ -67,6 +67,11 @@ def world_points(orthographic):
     return (cam - W2C[:3, 3]) @ W2C[:3, :3]  # camera -> world, R orthonormal
 
 
+BOX_SAMPLED = ("pathtrace", "distribution")  # one random point of the pixel per sample
+SPP = 64  # path tracer samples per pixel: a dot of area p = pi 0.3^2 = 0.28 px is missed by all
+# 64 with probability (1 - p)^64 < 1e-9
+
+
 def dot_scene(method, orthographic):
     """Small green emitters at the points and, for the orthographic camera, a large red emitter
     behind them (the nearer surface must win in every method). Emission only: the colour a
@@ -89,21 +94,17 @@ def dot_scene(method, orthographic):
         objects.append({"type": "sphere", "center": back.tolist(), "radius": 3.0, "material": "red"})
         materials["red"] = {"emission": [1, 0, 0], "diffuse": [0, 0, 0]}
     # sigma and gamma small: the soft rasterizer's coverage and depth blend are near-hard.
+    # Icosphere level 1: every face at least 0.93 r from the centre, so the dots stay covered.
     render = {"method": "pathtrace" if method == "distribution" else method, "width": W, "height": H,
-              "spp": SPP if method in BOX_SAMPLED else 1,
-              "max_depth": 1, "sigma": 1e-7,
-              "gamma": 1e-5, "tessellation": 1}  # level 1: every face at least 0.93 r from the centre
+              "spp": SPP if method in BOX_SAMPLED else 1, "max_depth": 1, "sigma": 1e-7, "gamma": 1e-5,
+              "tessellation": 1}
     return load_scene({"render": render, "camera": camera, "materials": materials, "objects": objects}), points
 
-
-SPP = 64  # path tracer samples per pixel: a dot of area p = pi 0.3^2 = 0.28 px is missed by all
-# 64 with probability (1 - p)^64 < 1e-9
 
 # Every method through a perspective camera with intrinsics; the orthographic camera through
 # each rasterizer's own depth rule, the Whitted tracer's rays and the path tracer's kernel
 # (run by the distribution tracer, which samples the pixel box the same way).
 DOT_CASES = [(m, False) for m in METHODS] + [(m, True) for m in ("raster", "soft", "raytrace", "distribution")]
-BOX_SAMPLED = ("pathtrace", "distribution")
 
 
 @pytest.mark.parametrize("method, orthographic", DOT_CASES)
