@@ -338,10 +338,12 @@ def _camera(c: Mapping, arr) -> Camera:
     far = _number(c.get("far", 100.0), "camera.far")
     if far <= near:
         raise SceneError("camera.far", f"expected far > near ({near:g}), got {far:g}")
-    opt = (lambda x: None if x is None else arr(x))  # noqa: E731
-    fx, fy, cx, cy = (None,) * 4 if intrinsics is None else (arr(v) for v in intrinsics)
-    return Camera(arr(position), arr(target), arr(up), opt(fov_y), arr(near), arr(far),
-                  fx=fx, fy=fy, cx=cx, cy=cy, ortho_height=opt(ortho_height), orthographic=orthographic)
+    def leaf(x):  # the film keys not in use are no leaves
+        return None if x is None else arr(x)
+
+    fx, fy, cx, cy = (leaf(v) for v in (intrinsics or (None,) * 4))
+    return Camera(arr(position), arr(target), arr(up), leaf(fov_y), arr(near), arr(far),
+                  fx=fx, fy=fy, cx=cx, cy=cy, ortho_height=leaf(ortho_height), orthographic=orthographic)
 
 
 # --------------------------------------------------------------------------------------------
