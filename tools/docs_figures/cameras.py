@@ -1,4 +1,5 @@
-"""Many cameras at once, for docs/cameras.md: ``python -m tools.docs_figures.cameras [--views N]``.
+"""Many cameras at once, for docs/cameras.md: ``python -m tools.docs_figures.cameras [--views N]``;
+``--fit`` instead recovers ``camera.fx`` and ``camera.cx`` from an image with ``jaxgfx.fit``.
 
 Renders one scene from ``views`` cameras on a circle, with intrinsics (an off-centre principal
 point), two ways in the same run: ``jaxgfx.render_views`` (one vmapped program) and a loop of
@@ -48,13 +49,33 @@ def timed(fn):
     return time.perf_counter() - t0
 
 
+def fit_intrinsics() -> dict:
+    """Render a lit sphere through a camera with intrinsics, then fit ``fx`` and ``cx`` back
+    from a start 10 % and 1 px off (Levenberg-Marquardt through the ray tracer)."""
+    truth = jaxgfx.load_scene({
+        "render": {"method": "raytrace", "width": 32, "height": 24},
+        "camera": {"position": [0, 0, 3.5], "target": [0, 0, 0], "fx": 30.0, "fy": 28.0, "cx": 14.0, "cy": 12.5},
+        "lights": [{"type": "point", "position": [2, 3, 3]}],
+        "materials": {"m": {"diffuse": [0.7, 0.4, 0.2], "specular": [0.3, 0.3, 0.3], "shininess": 10}},
+        "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "m"}],
+    })
+    res = jaxgfx.fit(truth, jaxgfx.render(truth), {"camera.fx": 33.0, "camera.cx": 15.0})
+    return {"converged": bool(res.converged), "fx": float(res.values["camera.fx"]),
+            "cx": float(res.values["camera.cx"]), "truth": {"fx": 30.0, "cx": 14.0}, "steps": res.steps,
+            "seconds": round(res.seconds, 1), "nproc": os.cpu_count(), "load": os.getloadavg()[0]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--size", type=int, default=48)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--methods", default="raytrace,raster")
+    ap.add_argument("--fit", action="store_true", help="fit fx and cx instead of timing views")
     args = ap.parse_args()
+    if args.fit:
+        print(json.dumps(fit_intrinsics()))
+        return
     for method in args.methods.split(","):
         scene, cams = scene_and_cameras(method, args.views, args.size)
         scenes = [eqx.tree_at(lambda s: s.camera, scene, c) for c in cams]
