@@ -6,7 +6,7 @@ statue or too fine (and too big) for the floor; a BVH adapts to the geometry and
 per ray by roughly log2(triangles) box tests plus a few leaves.
 
 Build: in numpy at scene-load time (topology is static; JAX would recompile for every mesh).
-Top-down with a binned surface-area heuristic (SAH, 12 bins along the longest centroid axis),
+Top-down with a binned surface-area heuristic (SAH, 16 bins along each axis),
 leaves of at most ``LEAF_SIZE`` triangles.
 
 Traversal is stackless (a "threaded" BVH, Smits 1998): every node stores where a ray goes
@@ -32,75 +32,89 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._core.vec import exclusive_prefix_sum, opaque_one, share
+from ._core.triangle import edges_row, triangle_t
+from ._core.vec import V3, exclusive_prefix_sum, opaque_one, share
 
-__all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
+__all__ = ["BVH", "build_bvh", "bvh_closest", "threads", "LEAF_SIZE", "MAX_DEPTH", "NODE_WIDTH", "WALK_LANES"]
 
 LEAF_SIZE = 2
+NODE_WIDTH = 16
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
-_BINS = 12
+_BINS = 16
 
 
 class BVH(eqx.Module):
-    """Flattened BVH. Node ``k`` is a leaf when ``left[k] < 0``; its triangles are
-    ``order[first[k] : first[k] + count[k]]``. ``leaf_tris`` holds the triangles in that order,
-    padded with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size range never runs off the
-    end. What one step of the walk reads is one row of each table (a box, a leaf's range, the
-    two links, a leaf's triangles): batched over rays, a step is four gathers of contiguous
-    rows and one fused elementwise loop over the rays (XLA on the CPU fuses no gather, so one
-    gather per scalar read would cost more than the arithmetic).
+    """Flattened BVH, one row of :data:`NODE_WIDTH` numbers per node, so that what a step of
+    the walk reads of a node is one gather of one contiguous row (64 bytes in float32):
 
-    ``links[8 * k + octant]``: the nodes visited after node ``k`` by a ray of that direction
-    octant (bit ``a`` set when the direction's component ``a`` is negative) whose box test
-    passes or fails; -1 ends the traversal."""
+    - columns 0-5: the box, lower x, y, z, then upper x, y, z;
+    - columns 6-13: ``miss_next`` for the 8 direction octants (bit ``a`` of the octant set
+      when the direction's component ``a`` is negative): the node visited after this one when
+      its box test fails, or after its subtree; -1 ends the walk;
+    - column 14: for a leaf, its first triangle in BVH order; -1 for an inner node;
+    - column 15: for a leaf, its triangle count; for an inner node ``4 * right + axis``, the
+      right child and the split axis (the left child is always the next node, ``k + 1``).
 
-    boxes: Float[Array, "N 6"]  # per node: lower x, y, z, then upper x, y, z
-    left: Int[Array, "N"]
-    right: Int[Array, "N"]
-    first: Int[Array, "N"]
-    count: Int[Array, "N"]
+    Indices are stored as floats, exact below 2^24 (16M nodes). ``leaf_tris`` holds the
+    triangles in BVH order, padded with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size
+    range never runs off the end. A passed box test leads to the near child (the left one
+    unless the ray runs towards the lower side of the split) or, at a leaf, to ``miss_next``."""
+
+    nodes: Float[Array, "N 16"]
     order: Int[Array, "T"]  # BVH position -> original triangle index
     leaf_tris: Float[Array, "T+L 9"]  # per triangle, in BVH order: v0, v1 - v0, v2 - v0
-    leaf_range: Int[Array, "N 2"]  # (first, count) for leaves, (0, 0) for inner nodes
-    links: Int[Array, "8*N 2"]  # (hit_next, miss_next)
     depth: int = eqx.field(static=True, default=0)
 
 
+def threads(bvh: BVH) -> np.ndarray:
+    """The links ``(hit_next, miss_next)`` of every node and octant, shape (N, 8, 2) (numpy):
+    what the walk follows, spelled out."""
+    nodes = np.asarray(bvh.nodes, np.float64)
+    n = len(nodes)
+    miss = nodes[:, 6:14].astype(np.int64)
+    leaf = nodes[:, 14] >= 0
+    info = nodes[:, 15].astype(np.int64)
+    octants = np.arange(8)
+    negative = (octants[None] >> (info[:, None] & 3)) & 1 == 1
+    near = np.where(negative, (info >> 2)[:, None], np.arange(n)[:, None] + 1)
+    return np.stack([np.where(leaf[:, None], miss, near), miss], -1)
+
+
 def _sah_split(cent: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """Best (axis, threshold) by binned SAH, or None when a leaf is cheaper."""
+    """Best (axis, mask of the lower side) by binned SAH over all three axes, or None when no
+    split separates the centroids."""
     n = len(cent)
     cmin, cmax = cent.min(0), cent.max(0)
     extent = cmax - cmin
-    axis = int(np.argmax(extent))
-    if extent[axis] <= 0:
-        return None
-    b = np.minimum(((cent[:, axis] - cmin[axis]) / extent[axis] * _BINS).astype(np.int64), _BINS - 1)
-    counts = np.bincount(b, minlength=_BINS)
-    bmin = np.full((_BINS, 3), np.inf)
-    bmax = np.full((_BINS, 3), -np.inf)
-    np.minimum.at(bmin, b, lo)
-    np.maximum.at(bmax, b, hi)
 
     def area(mn, mx):
         d = np.maximum(mx - mn, 0)
         return 2 * (d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0])
 
-    lmin = np.minimum.accumulate(bmin, 0)
-    lmax = np.maximum.accumulate(bmax, 0)
-    rmin = np.minimum.accumulate(bmin[::-1], 0)[::-1]
-    rmax = np.maximum.accumulate(bmax[::-1], 0)[::-1]
-    lcnt = np.cumsum(counts)
-    rcnt = n - lcnt
-    cost = np.full(_BINS - 1, np.inf)
-    for s in range(_BINS - 1):
-        if lcnt[s] and rcnt[s]:
-            cost[s] = area(lmin[s], lmax[s]) * lcnt[s] + area(rmin[s + 1], rmax[s + 1]) * rcnt[s]
-    s = int(np.argmin(cost))
-    if not np.isfinite(cost[s]):
-        return None
-    return axis, b <= s
+    best_cost, best = np.inf, None
+    for axis in range(3):
+        if extent[axis] <= 0:
+            continue
+        b = np.minimum(((cent[:, axis] - cmin[axis]) / extent[axis] * _BINS).astype(np.int64), _BINS - 1)
+        counts = np.bincount(b, minlength=_BINS)
+        bmin = np.full((_BINS, 3), np.inf)
+        bmax = np.full((_BINS, 3), -np.inf)
+        np.minimum.at(bmin, b, lo)
+        np.maximum.at(bmax, b, hi)
+        lmin, lmax = np.minimum.accumulate(bmin, 0), np.maximum.accumulate(bmax, 0)
+        rmin = np.minimum.accumulate(bmin[::-1], 0)[::-1]
+        rmax = np.maximum.accumulate(bmax[::-1], 0)[::-1]
+        lcnt = np.cumsum(counts)[:-1]
+        rcnt = n - lcnt
+        with np.errstate(invalid="ignore"):  # empty sides have infinite boxes: never chosen
+            cost = np.where((lcnt > 0) & (rcnt > 0),
+                            area(lmin[:-1], lmax[:-1]) * lcnt + area(rmin[1:], rmax[1:]) * rcnt, np.inf)
+        s = int(np.argmin(cost))
+        if cost[s] < best_cost:
+            best_cost, best = cost[s], (axis, b <= s)
+    return best
 
 
 def _threads(left: np.ndarray, right: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -167,40 +181,21 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
     if max_depth > MAX_DEPTH:
         raise ValueError(f"build_bvh: tree depth {max_depth} exceeds {MAX_DEPTH}")
     order_arr = np.concatenate(order)
-    hit_next, miss_next = _threads(np.asarray(left), np.asarray(right), np.asarray(axes))
+    _, miss_next = _threads(np.asarray(left), np.asarray(right), np.asarray(axes))
     np_dtype = np.dtype(jnp.dtype(dtype).name)
     # Edges from the vertices rounded to the working precision, as the traversal would compute them.
     padded = np.concatenate([tris[order_arr], np.zeros((LEAF_SIZE, 3, 3))], 0).astype(np_dtype)
     v0 = padded[:, 0]
     leaf_tris = np.concatenate([v0, padded[:, 1] - v0, padded[:, 2] - v0], 1)
-    is_leaf = np.asarray(left) < 0
-    leaf_range = np.stack([np.where(is_leaf, first, 0), np.where(is_leaf, count, 0)], 1)
-    return BVH(
-        boxes=jnp.asarray(np.concatenate([np.array(nodes_min), np.array(nodes_max)], 1), dtype),
-        left=jnp.asarray(left, jnp.int32), right=jnp.asarray(right, jnp.int32),
-        first=jnp.asarray(first, jnp.int32), count=jnp.asarray(count, jnp.int32),
-        order=jnp.asarray(order_arr, jnp.int32), leaf_tris=jnp.asarray(leaf_tris, dtype),
-        leaf_range=jnp.asarray(leaf_range, jnp.int32),
-        links=jnp.asarray(np.stack([hit_next.reshape(-1), miss_next.reshape(-1)], 1), jnp.int32),
-        depth=max_depth,
-    )
-
-
-def moller_trumbore(o, d, tri, eps):
-    """Ray/triangle intersection (Möller and Trumbore 1997): ``(t, u, v)``, t = inf on a miss."""
-    v0, v1, v2 = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
-    e1, e2 = v1 - v0, v2 - v0
-    pvec = jnp.cross(d, e2)
-    det = jnp.sum(e1 * pvec, -1)
-    ok = jnp.abs(det) > eps
-    inv = 1.0 / jnp.where(ok, det, 1.0)  # double-where: degenerate triangles never divide by 0
-    s = o - v0
-    u = jnp.sum(s * pvec, -1) * inv
-    q = jnp.cross(s, e1)
-    v = jnp.sum(d * q, -1) * inv
-    t = jnp.sum(e2 * q, -1) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
-    return jnp.where(hit, t, jnp.inf), u, v
+    left, right, axes = np.asarray(left), np.asarray(right), np.asarray(axes)
+    is_leaf = left < 0
+    nodes = np.concatenate([np.array(nodes_min), np.array(nodes_max), miss_next,
+                            np.where(is_leaf, first, -1)[:, None],
+                            np.where(is_leaf, count, 4 * right + axes)[:, None]], 1)
+    if len(nodes) >= 1 << 22:
+        raise ValueError(f"build_bvh: {len(nodes)} nodes exceed the {1 << 22} that float indices hold exactly")
+    return BVH(nodes=jnp.asarray(nodes, dtype), order=jnp.asarray(order_arr, jnp.int32),
+               leaf_tris=jnp.asarray(leaf_tris, dtype), depth=max_depth)
 
 
 def _ray(o, d, t_min):
@@ -213,56 +208,47 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
     node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1."""
     ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = (ray[c] for c in range(10))
-    eps = jnp.asarray(1e-12 if ray.dtype == jnp.float64 else 1e-9, ray.dtype)
     octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
     here = jnp.maximum(node, 0)
-    box = bvh.boxes[here]
+    row = bvh.nodes[here]
     # Slab test (Kay and Kajiya 1986); fmin/fmax ignore the NaN of 0 * inf that appears when
     # the origin lies on a slab plane and the direction is parallel to it.
     near, far = [], []
     for a, (oa, ia) in enumerate(((ox, ix), (oy, iy), (oz, iz))):
-        t0 = (box[a] - oa) * ia
-        t1 = (box[3 + a] - oa) * ia
+        t0 = (row[a] - oa) * ia
+        t1 = (row[3 + a] - oa) * ia
         near.append(jnp.fmin(t0, t1))
         far.append(jnp.fmax(t0, t1))
     t_enter = jnp.maximum(jnp.maximum(near[0], near[1]), near[2])
     t_exit = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
     hit = (node >= 0) & (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
-    rng = bvh.leaf_range[here]
-    start, count = rng[0], rng[1]
+    leaf_first, info = row[14].astype(jnp.int32), row[15].astype(jnp.int32)
+    is_leaf = leaf_first >= 0
+    start = jnp.maximum(leaf_first, 0)
+    count = jnp.where(is_leaf, info, 0)
     cand = jax.lax.dynamic_slice(bvh.leaf_tris, (start, 0), (LEAF_SIZE, 9))
-    # The leaf's triangles are tested independently of each other (no chain through the
-    # closest t so far), then the nearest taken: one fused loop instead of one per triangle.
-    ts = []
-    for j in range(LEAF_SIZE):
-        # Moller and Trumbore (1997), on the triangle's stored v0 and edges.
-        v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y, e2z = (cand[j, c] for c in range(9))
-        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-        det = e1x * px + e1y * py + e1z * pz
-        ok = jnp.abs(det) > eps
-        inv = 1.0 / jnp.where(ok, det, 1.0)  # double where: degenerate triangles never divide by 0
-        sx, sy, sz = ox - v0x, oy - v0y, oz - v0z
-        u = (sx * px + sy * py + sz * pz) * inv
-        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
-        v = (dx * qx + dy * qy + dz * qz) * inv
-        t = (e2x * qx + e2y * qy + e2z * qz) * inv
-        good = (j < count) & ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > t_min)
-        ts.append(jnp.where(good, t, jnp.inf))
-    t_leaf, j_leaf = ts[0], jnp.zeros((), ray.dtype)
+    # The box test and each of the leaf's triangle tests are computed once and stored: XLA
+    # would copy a test into every fused loop that reads it (the three outputs, and the nearest
+    # triangle's t and index each), so they are divided by an opaque 1 (exact; see share). The
+    # triangles are tested independently of each other, then the nearest taken.
+    o, d = V3(ox, oy, oz), V3(dx, dy, dz)
+    one = opaque_one(here.astype(jnp.uint32), ray.dtype)
+    ts = share(one, *(jnp.where(j < count, triangle_t(o, d, *edges_row(cand[j]), t_min), jnp.inf)
+                      for j in range(LEAF_SIZE)))
+    (hit_f,) = share(one, jnp.where(hit, 1.0, 0.0).astype(ray.dtype))
+    hit = hit_f > 0
+    t_leaf, j_leaf = ts[0], jnp.int32(0)
     for j in range(1, LEAF_SIZE):
         take = ts[j] < t_leaf
-        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, float(j), j_leaf)
-    # The box and leaf tests feed three outputs; XLA would copy each test into every output's
-    # loop. Divided by an opaque 1 (exact), they are computed once and stored (see share).
-    one = opaque_one(here.astype(jnp.uint32), ray.dtype)
-    t_leaf, j_leaf, hit_f = share(one, t_leaf, j_leaf, jnp.where(hit, 1.0, 0.0).astype(ray.dtype))
-    hit = hit_f > 0
-    j_leaf = j_leaf.astype(jnp.int32)
+        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, j, j_leaf)
     found = hit & (t_leaf < t_best)
     t_best = jnp.where(found, t_leaf, t_best)
     best = jnp.where(found, start + j_leaf, best)
-    link = bvh.links[8 * here + octant]
-    nxt = jnp.where(node >= 0, jnp.where(hit, link[0], link[1]), -1)
+    miss = bvh.nodes[here, 6 + octant].astype(jnp.int32)
+    negative = (octant >> (info & 3)) & 1 == 1
+    near_child = jnp.where(negative, info >> 2, here + 1)
+    nxt = jnp.where(hit & ~is_leaf, near_child, miss)
+    nxt = jnp.where(node >= 0, nxt, -1)
     if any_hit:
         nxt = jnp.where(found, -1, nxt)
     return nxt, t_best, best

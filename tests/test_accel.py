@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgfx.accel import LEAF_SIZE, build_bvh, bvh_closest
+from jaxgfx.accel import LEAF_SIZE, build_bvh, bvh_closest, threads
 
 
 def _soup(rng, n):
@@ -104,7 +104,7 @@ def test_links_visit_every_node_once_per_octant():
     every octant: the threads are a traversal of the whole tree."""
     rng = np.random.default_rng(5)
     bvh = build_bvh(_soup(rng, 150))
-    links = np.asarray(bvh.links).reshape(-1, 8, 2)
+    links = threads(bvh)
     n_nodes = links.shape[0]
     for octant in range(8):
         seen, node = [], 0
@@ -112,7 +112,8 @@ def test_links_visit_every_node_once_per_octant():
             seen.append(node)
             node = links[node, octant, 0]
         assert sorted(seen) == list(range(n_nodes))
-    leaf_counts = np.asarray(bvh.leaf_range)[:, 1]
+    nodes = np.asarray(bvh.nodes)
+    leaf_counts = nodes[nodes[:, 14] >= 0, 15]
     assert leaf_counts.sum() == 150 and leaf_counts.max() <= LEAF_SIZE
 
 

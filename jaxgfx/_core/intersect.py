@@ -22,9 +22,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ..accel import bvh_closest, moller_trumbore
+from ..accel import bvh_closest
 from ..world import World
 from .layout import Layout
+from .triangle import triangle_t, triangle_tuv
 from .vec import V3, lanes, safe_unit, sel
 
 __all__ = ["Hit", "ray_epsilon", "sphere_t", "closest_hit", "occluded", "offset", "geometric_normal",
@@ -63,20 +64,9 @@ def sphere_t(c: V3, r, o: V3, d: V3, t_min):
 
 
 def _triangle_tuv(tri, o: V3, d: V3):
-    """Moller and Trumbore (1997) on the triangle ``tri`` (``(..., 3, 3)``) without the
-    inside tests: ``(t, u, v)``, differentiable in the vertices and the ray."""
+    """:func:`~jaxgfx._core.triangle.triangle_tuv` on the vertices ``tri`` (``(..., 3, 3)``)."""
     v0, v1, v2 = V3.of(tri[..., 0, :]), V3.of(tri[..., 1, :]), V3.of(tri[..., 2, :])
-    e1, e2 = v1 - v0, v2 - v0
-    pvec = d.cross(e2)
-    det = e1.dot(pvec)
-    ok = det != 0
-    inv = 1.0 / jnp.where(ok, det, 1.0)  # double where: a degenerate triangle never divides by 0
-    s = o - v0
-    u = s.dot(pvec) * inv
-    q = s.cross(e1)
-    v = d.dot(q) * inv
-    t = jnp.where(ok, e2.dot(q) * inv, jnp.inf)
-    return t, u, v
+    return triangle_tuv(o, d, v0, v1 - v0, v2 - v0)
 
 
 def _closest_triangle(world: World, accel, o: V3, d: V3, t_min, t_max, any_hit: bool = False):
@@ -86,9 +76,10 @@ def _closest_triangle(world: World, accel, o: V3, d: V3, t_min, t_max, any_hit: 
     if accel is not None:
         k, _ = bvh_closest(accel, o3, d3, t_min, t_max, any_hit=any_hit)
         return k
-    eps = 1e-12 if o3.dtype == jnp.float64 else 1e-9
-    ts, _, _ = moller_trumbore(o3, d3, world.triangles, eps)
-    ts = jnp.where((ts > t_min) & (ts < t_max), ts, jnp.inf)
+    tris = world.triangles
+    v0, v1, v2 = V3.of(tris[:, 0]), V3.of(tris[:, 1]), V3.of(tris[:, 2])
+    ts = triangle_t(o, d, v0, v1 - v0, v2 - v0, t_min)
+    ts = jnp.where(ts < t_max, ts, jnp.inf)
     k = jnp.argmin(ts).astype(jnp.int32)
     return jnp.where(jnp.isfinite(ts[k]), k, -1)
 
