@@ -199,15 +199,16 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
 
 
 def _ray(o, d, t_min):
-    """What a step of the walk reads of its ray, as one row: origin, direction, its reciprocal
-    (+-inf for axis-parallel rays, which is what the slab test wants), t_min."""
-    return jnp.concatenate([o, d, 1.0 / d, jnp.asarray(t_min, o.dtype)[None]])
+    """What a step of the walk reads of its ray: origin, direction, its reciprocal (+-inf for
+    axis-parallel rays, which is what the slab test wants), t_min; ten scalars."""
+    inv = 1.0 / d
+    return (o[0], o[1], o[2], d[0], d[1], d[2], inv[0], inv[1], inv[2], jnp.asarray(t_min, o.dtype))
 
 
 def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
     node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1."""
-    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = (ray[c] for c in range(10))
+    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = ray
     octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
     here = jnp.maximum(node, 0)
     row = bvh.nodes[here]
@@ -232,10 +233,10 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     # triangle's t and index each), so they are divided by an opaque 1 (exact; see share). The
     # triangles are tested independently of each other, then the nearest taken.
     o, d = V3(ox, oy, oz), V3(dx, dy, dz)
-    one = opaque_one(here.astype(jnp.uint32), ray.dtype)
+    one = opaque_one(here.astype(jnp.uint32), ox.dtype)
     ts = share(one, *(jnp.where(j < count, triangle_t(o, d, *edges_row(cand[j]), t_min), jnp.inf)
                       for j in range(LEAF_SIZE)))
-    (hit_f,) = share(one, jnp.where(hit, 1.0, 0.0).astype(ray.dtype))
+    (hit_f,) = share(one, jnp.where(hit, 1.0, 0.0).astype(ox.dtype))
     hit = hit_f > 0
     t_leaf, j_leaf = ts[0], jnp.int32(0)
     for j in range(1, LEAF_SIZE):
@@ -269,16 +270,16 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
     steps`` times over all ``n`` rays (batched walks run as long as their longest)."""
     n = o.shape[0]
     n_lanes = min(n, n_lanes)
-    # A lane reads its ray's row by index in every step (one gather, fused into the step)
-    # rather than carrying the ray's ten numbers, which would be ten more loops per step.
+    # Each lane carries its ray's ten numbers, one array per number: the steps read them
+    # as contiguous vectors (a row gathered by ray index would be read with a stride, one
+    # number at a time), and they change only when a lane takes a new ray.
     rays = jax.vmap(_ray)(o, d, t_min)
     step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
 
     def body(q):
-        ray_id, node, t_best, best, next_ray, out_best, out_t = q
-        row = rays[jnp.minimum(ray_id, n - 1)]
+        ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t = q
         for _ in range(WALK_STEPS):
-            node, t_best, best = step(row, node, t_best, best)
+            node, t_best, best = step(lane_ray, node, t_best, best)
         free = node < 0
         done = free & (ray_id < n)
         slot = jnp.where(done, ray_id, n)
@@ -289,17 +290,19 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
         take = free & (new_id < n)
         src = jnp.minimum(new_id, n - 1)
         ray_id = jnp.where(free, jnp.where(take, new_id, n), ray_id)
+        lane_ray = tuple(jnp.where(take, r[src], x) for r, x in zip(rays, lane_ray, strict=True))
         node = jnp.where(take, 0, node)
         t_best = jnp.where(take, t_max[src], t_best)
         best = jnp.where(take, -1, best)
         next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), n)
-        return ray_id, node, t_best, best, next_ray, out_best, out_t
+        return ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t
 
-    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), jnp.zeros(n_lanes, jnp.int32), t_max[:n_lanes],
+    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), tuple(r[:n_lanes] for r in rays), jnp.zeros(n_lanes, jnp.int32),
+          t_max[:n_lanes],
           jnp.full(n_lanes, -1, jnp.int32), jnp.int32(n_lanes), jnp.full(n, -1, jnp.int32),
           jnp.full(n, jnp.inf, o.dtype))
-    q = jax.lax.while_loop(lambda q: jnp.any(q[1] >= 0), body, q0)
-    return q[5], q[6]
+    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+    return q[6], q[7]
 
 
 def _batched_walk(any_hit: bool):
