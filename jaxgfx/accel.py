@@ -35,10 +35,9 @@ from jaxtyping import Array, Float, Int
 from ._core.triangle import edges_row, triangle_t
 from ._core.vec import V3, exclusive_prefix_sum, opaque_one, share
 
-__all__ = ["BVH", "build_bvh", "bvh_closest", "threads", "LEAF_SIZE", "MAX_DEPTH", "NODE_WIDTH", "WALK_LANES"]
+__all__ = ["BVH", "build_bvh", "bvh_closest", "threads", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
 
 LEAF_SIZE = 2
-NODE_WIDTH = 16
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
@@ -46,23 +45,24 @@ _BINS = 16
 
 
 class BVH(eqx.Module):
-    """Flattened BVH, one row of :data:`NODE_WIDTH` numbers per node, so that what a step of
-    the walk reads of a node is one gather of one contiguous row (64 bytes in float32):
+    """Flattened BVH. What a step of the walk reads of a node is one gathered row of
+    ``nodes`` and one entry of ``miss``. On the CPU a gathered row is copied one number at a
+    time, so the row holds only what every step needs (8 numbers):
 
     - columns 0-5: the box, lower x, y, z, then upper x, y, z;
-    - columns 6-13: ``miss_next`` for the 8 direction octants (bit ``a`` of the octant set
-      when the direction's component ``a`` is negative): the node visited after this one when
-      its box test fails, or after its subtree; -1 ends the walk;
-    - column 14: for a leaf, its first triangle in BVH order; -1 for an inner node;
-    - column 15: for a leaf, its triangle count; for an inner node ``4 * right + axis``, the
+    - column 6: for a leaf, its first triangle in BVH order; -1 for an inner node;
+    - column 7: for a leaf, its triangle count; for an inner node ``4 * right + axis``, the
       right child and the split axis (the left child is always the next node, ``k + 1``).
 
-    Indices are stored as floats, exact below 2^24 (16M nodes). ``leaf_tris`` holds the
-    triangles in BVH order, padded with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size
-    range never runs off the end. A passed box test leads to the near child (the left one
-    unless the ray runs towards the lower side of the split) or, at a leaf, to ``miss_next``."""
+    Indices are stored as floats, exact below 2^24. ``miss[k, octant]`` (bit ``a`` of the
+    octant set when the direction's component ``a`` is negative) is the node visited after
+    ``k`` when its box test fails, or after its subtree; -1 ends the walk. A passed box test
+    leads to the near child (the left one unless the ray runs towards the lower side of the
+    split) or, at a leaf, to ``miss``. ``leaf_tris`` holds the triangles in BVH order, padded
+    with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size range never runs off the end."""
 
-    nodes: Float[Array, "N 16"]
+    nodes: Float[Array, "N 8"]
+    miss: Int[Array, "N 8"]
     order: Int[Array, "T"]  # BVH position -> original triangle index
     leaf_tris: Float[Array, "T+L 9"]  # per triangle, in BVH order: v0, v1 - v0, v2 - v0
     depth: int = eqx.field(static=True, default=0)
@@ -73,9 +73,10 @@ def threads(bvh: BVH) -> np.ndarray:
     what the walk follows, spelled out."""
     nodes = np.asarray(bvh.nodes, np.float64)
     n = len(nodes)
-    miss = nodes[:, 6:14].astype(np.int64)
-    leaf = nodes[:, 14] >= 0
-    info = nodes[:, 15].astype(np.int64)
+    # The same rule as the walk's step: a passed test goes to the near child, at a leaf on.
+    miss = np.asarray(bvh.miss, np.int64)
+    leaf = nodes[:, 6] >= 0
+    info = nodes[:, 7].astype(np.int64)
     octants = np.arange(8)
     negative = (octants[None] >> (info[:, None] & 3)) & 1 == 1
     near = np.where(negative, (info >> 2)[:, None], np.arange(n)[:, None] + 1)
@@ -189,12 +190,12 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
     leaf_tris = np.concatenate([v0, padded[:, 1] - v0, padded[:, 2] - v0], 1)
     left, right, axes = np.asarray(left), np.asarray(right), np.asarray(axes)
     is_leaf = left < 0
-    nodes = np.concatenate([np.array(nodes_min), np.array(nodes_max), miss_next,
+    nodes = np.concatenate([np.array(nodes_min), np.array(nodes_max),
                             np.where(is_leaf, first, -1)[:, None],
                             np.where(is_leaf, count, 4 * right + axes)[:, None]], 1)
     if len(nodes) >= 1 << 22:
         raise ValueError(f"build_bvh: {len(nodes)} nodes exceed the {1 << 22} that float indices hold exactly")
-    return BVH(nodes=jnp.asarray(nodes, dtype), order=jnp.asarray(order_arr, jnp.int32),
+    return BVH(nodes=jnp.asarray(nodes, dtype), miss=jnp.asarray(miss_next, jnp.int32), order=jnp.asarray(order_arr, jnp.int32),
                leaf_tris=jnp.asarray(leaf_tris, dtype), depth=max_depth)
 
 
@@ -223,7 +224,7 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     t_enter = jnp.maximum(jnp.maximum(near[0], near[1]), near[2])
     t_exit = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
     hit = (node >= 0) & (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
-    leaf_first, info = row[14].astype(jnp.int32), row[15].astype(jnp.int32)
+    leaf_first, info = row[6].astype(jnp.int32), row[7].astype(jnp.int32)
     is_leaf = leaf_first >= 0
     start = jnp.maximum(leaf_first, 0)
     count = jnp.where(is_leaf, info, 0)
@@ -245,7 +246,7 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     found = hit & (t_leaf < t_best)
     t_best = jnp.where(found, t_leaf, t_best)
     best = jnp.where(found, start + j_leaf, best)
-    miss = bvh.nodes[here, 6 + octant].astype(jnp.int32)
+    miss = bvh.miss[here, octant]
     negative = (octant >> (info & 3)) & 1 == 1
     near_child = jnp.where(negative, info >> 2, here + 1)
     nxt = jnp.where(hit & ~is_leaf, near_child, miss)
