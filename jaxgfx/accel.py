@@ -9,13 +9,13 @@ Build: in numpy at scene-load time (topology is static; JAX would recompile for 
 Top-down with a binned surface-area heuristic (SAH, 16 bins along each axis),
 leaves of at most ``LEAF_SIZE`` triangles.
 
-Traversal is stackless (a "threaded" BVH, Smits 1998): every node stores where a ray goes
-next when it hits the node's box (its first child, or for a leaf the same as a miss) and when
-it misses it (the next subtree in visiting order). The state of one ray is then three scalars
+Traversal is stackless (a "threaded" BVH, Smits 1998): a ray whose box test passes goes to
+the node's near child (a leaf: on as on a miss), and one that misses goes to the node's miss
+link (the next subtree in visiting order). The state of one ray is then three scalars
 (node, closest t, closest triangle), with no per-ray stack: batched by ``vmap``, a stack becomes
 an array of (rays x depth) rewritten by a scatter and a select at every step, which cost more
-than the traversal itself. The visiting order is near child first: there is one set of links
-per octant of ray directions (the sign of the direction along the split axis decides which
+than the traversal itself. The visiting order is near child first: there is one set of miss
+links per octant of ray directions (the sign of the direction along the split axis decides which
 child comes first), so boxes beyond the closest hit found so far are pruned as early as with a
 sorted stack. ``any_hit`` (shadow rays) stops at the first hit.
 
