@@ -10,8 +10,8 @@ Top-down with a binned surface-area heuristic (SAH, 16 bins along each axis),
 leaves of at most ``LEAF_SIZE`` triangles.
 
 Traversal is stackless (a "threaded" BVH, Smits 1998): a ray whose box test passes goes to
-the node's near child (a leaf: on as on a miss), and one that misses goes to the node's miss
-link (the next subtree in visiting order). The state of one ray is then three scalars
+the node's near child (from a leaf, along its miss link too), and one that misses goes along
+the node's miss link (to the next subtree in visiting order). The state of one ray is then three scalars
 (node, closest t, closest triangle), with no per-ray stack: batched by ``vmap``, a stack becomes
 an array of (rays x depth) rewritten by a scatter and a select at every step, which cost more
 than the traversal itself. The visiting order is near child first: there is one set of miss
@@ -63,7 +63,7 @@ class BVH(eqx.Module):
 
     nodes: Float[Array, "N 8"]
     miss: Int[Array, "N 8"]
-    order: Int[Array, "T"]  # BVH position -> original triangle index
+    order: Int[Array, " T"]  # BVH position -> original triangle index
     leaf_tris: Float[Array, "T+L 9"]  # per triangle, in BVH order: v0, v1 - v0, v2 - v0
     depth: int = eqx.field(static=True, default=0)
 
