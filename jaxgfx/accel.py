@@ -9,9 +9,10 @@ Build: in numpy at scene-load time (topology is static; JAX would recompile for 
 Top-down with a binned surface-area heuristic (SAH, 16 bins along each axis),
 leaves of at most ``LEAF_SIZE`` triangles.
 
-Traversal is stackless (a "threaded" BVH, Smits 1998): a ray whose box test passes goes to
-the node's near child (from a leaf, along its miss link too), and one that misses goes along
-the node's miss link (to the next subtree in visiting order). The state of one ray is then three scalars
+Traversal is stackless (a "threaded" BVH, Smits 1998): at an inner node a ray tests both
+children's boxes and goes to the near child if it hits its box, else to the far one, else
+along the node's miss link (to the next subtree in visiting order); from a leaf, after its
+triangles, along its miss link. The state of one ray is then three scalars
 (node, closest t, closest triangle), with no per-ray stack: batched by ``vmap``, a stack becomes
 an array of (rays x depth) rewritten by a scatter and a select at every step, which cost more
 than the traversal itself. The visiting order is near child first: there is one set of miss
@@ -42,29 +43,28 @@ MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stac
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
 _BINS = 16
+_ROW = max(12, 9 * LEAF_SIZE) + 2  # numbers per node row
 
 
 class BVH(eqx.Module):
     """Flattened BVH. What a step of the walk reads of a node is one gathered row of
     ``nodes`` and one entry of ``miss``. On the CPU a gathered row is copied one number at a
-    time, so the row holds only what every step needs (8 numbers):
+    time, so a row holds only what a step at that node needs, :data:`_ROW` numbers:
 
-    - columns 0-5: the box, lower x, y, z, then upper x, y, z;
-    - column 6: for a leaf, its first triangle in BVH order; -1 for an inner node;
-    - column 7: for a leaf, its triangle count; for an inner node ``4 * right + axis``, the
-      right child and the split axis (the left child is always the next node, ``k + 1``).
+    - an inner node: its two children's boxes (left, then right; each lower x, y, z, then
+      upper x, y, z); a leaf: its triangles as ``v0, v1 - v0, v2 - v0`` (9 numbers each,
+      zeros past its count);
+    - the second-to-last column: for a leaf, its first triangle in BVH order; -1 otherwise;
+    - the last column: for a leaf, its triangle count; for an inner node ``4 * right + axis``,
+      the right child and the split axis (the left child is always the next node, ``k + 1``).
 
     Indices are stored as floats, exact below 2^24. ``miss[k, octant]`` (bit ``a`` of the
     octant set when the direction's component ``a`` is negative) is the node visited after
-    ``k`` when its box test fails, or after its subtree; -1 ends the walk. A passed box test
-    leads to the near child (the left one unless the ray runs towards the lower side of the
-    split) or, at a leaf, to ``miss``. ``leaf_tris`` holds the triangles in BVH order, padded
-    with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size range never runs off the end."""
+    ``k``'s subtree, or instead of it; -1 ends the walk."""
 
-    nodes: Float[Array, "N 8"]
+    nodes: Float[Array, "N R"]
     miss: Int[Array, "N 8"]
     order: Int[Array, " T"]  # BVH position -> original triangle index
-    leaf_tris: Float[Array, "T+L 9"]  # per triangle, in BVH order: v0, v1 - v0, v2 - v0
     depth: int = eqx.field(static=True, default=0)
 
 
@@ -73,10 +73,10 @@ def threads(bvh: BVH) -> np.ndarray:
     what the walk follows, spelled out."""
     nodes = np.asarray(bvh.nodes, np.float64)
     n = len(nodes)
-    # The same rule as the walk's step: a passed test goes to the near child, at a leaf on.
+    # With every box hit the walk goes to the near child, and from a leaf along its miss link.
     miss = np.asarray(bvh.miss, np.int64)
-    leaf = nodes[:, 6] >= 0
-    info = nodes[:, 7].astype(np.int64)
+    leaf = nodes[:, -2] >= 0
+    info = nodes[:, -1].astype(np.int64)
     octants = np.arange(8)
     negative = (octants[None] >> (info[:, None] & 3)) & 1 == 1
     near = np.where(negative, (info >> 2)[:, None], np.arange(n)[:, None] + 1)
@@ -185,18 +185,25 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
     _, miss_next = _threads(np.asarray(left), np.asarray(right), np.asarray(axes))
     np_dtype = np.dtype(jnp.dtype(dtype).name)
     # Edges from the vertices rounded to the working precision, as the traversal would compute them.
-    padded = np.concatenate([tris[order_arr], np.zeros((LEAF_SIZE, 3, 3))], 0).astype(np_dtype)
-    v0 = padded[:, 0]
-    leaf_tris = np.concatenate([v0, padded[:, 1] - v0, padded[:, 2] - v0], 1)
+    ordered = tris[order_arr].astype(np_dtype)
+    v0 = ordered[:, 0]
+    leaf_tris = np.concatenate([v0, ordered[:, 1] - v0, ordered[:, 2] - v0], 1)
     left, right, axes = np.asarray(left), np.asarray(right), np.asarray(axes)
     is_leaf = left < 0
-    nodes = np.concatenate([np.array(nodes_min), np.array(nodes_max),
-                            np.where(is_leaf, first, -1)[:, None],
+    boxes = np.concatenate([np.array(nodes_min), np.array(nodes_max)], 1)
+    inner = ~is_leaf
+    # An inner node's row holds its children's boxes, a leaf's row its triangles: one gather.
+    body = np.zeros((len(boxes), _ROW - 2))
+    body[inner, :6] = boxes[np.flatnonzero(inner) + 1]
+    body[inner, 6:12] = boxes[right[inner]]
+    for k in np.flatnonzero(is_leaf):
+        body[k, :9 * count[k]] = leaf_tris[first[k]:first[k] + count[k]].reshape(-1)
+    nodes = np.concatenate([body, np.where(is_leaf, first, -1)[:, None],
                             np.where(is_leaf, count, 4 * right + axes)[:, None]], 1)
     if len(nodes) >= 1 << 22:
         raise ValueError(f"build_bvh: {len(nodes)} nodes exceed the {1 << 22} that float indices hold exactly")
-    return BVH(nodes=jnp.asarray(nodes, dtype), miss=jnp.asarray(miss_next, jnp.int32), order=jnp.asarray(order_arr, jnp.int32),
-               leaf_tris=jnp.asarray(leaf_tris, dtype), depth=max_depth)
+    return BVH(nodes=jnp.asarray(nodes, dtype), miss=jnp.asarray(miss_next, jnp.int32),
+               order=jnp.asarray(order_arr, jnp.int32), depth=max_depth)
 
 
 def _ray(o, d, t_min):
@@ -206,50 +213,60 @@ def _ray(o, d, t_min):
     return (o[0], o[1], o[2], d[0], d[1], d[2], inv[0], inv[1], inv[2], jnp.asarray(t_min, o.dtype))
 
 
-def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
-    """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
-    node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1."""
-    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = ray
-    octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
-    here = jnp.maximum(node, 0)
-    row = bvh.nodes[here]
-    # Slab test (Kay and Kajiya 1986); fmin/fmax ignore the NaN of 0 * inf that appears when
-    # the origin lies on a slab plane and the direction is parallel to it.
+def _box_hit(box, o, inv, t_best):
+    """Slab test (Kay and Kajiya 1986) of ``box`` (lower x, y, z, upper x, y, z) within
+    (0, t_best); fmin/fmax ignore the NaN of 0 * inf that appears when the origin lies on a
+    slab plane and the direction is parallel to it."""
     near, far = [], []
-    for a, (oa, ia) in enumerate(((ox, ix), (oy, iy), (oz, iz))):
-        t0 = (row[a] - oa) * ia
-        t1 = (row[3 + a] - oa) * ia
+    for a in range(3):
+        t0 = (box[a] - o[a]) * inv[a]
+        t1 = (box[3 + a] - o[a]) * inv[a]
         near.append(jnp.fmin(t0, t1))
         far.append(jnp.fmax(t0, t1))
     t_enter = jnp.maximum(jnp.maximum(near[0], near[1]), near[2])
     t_exit = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
-    hit = (node >= 0) & (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
-    leaf_first, info = row[6].astype(jnp.int32), row[7].astype(jnp.int32)
+    return (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
+
+
+def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
+    """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
+    node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1. At an inner
+    node both children's boxes are tested and the walk goes to the near one that is hit, else
+    the far one, else along the miss link: a child whose box misses costs no step. A node
+    reached along a miss link is entered untested, which is safe: its children's boxes lie in
+    its own, and a leaf's triangle tests are exact."""
+    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = ray
+    o, d, inv = V3(ox, oy, oz), V3(dx, dy, dz), (ix, iy, iz)
+    octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
+    here = jnp.maximum(node, 0)
+    row = bvh.nodes[here]
+    leaf_first, info = row[_ROW - 2].astype(jnp.int32), row[_ROW - 1].astype(jnp.int32)
     is_leaf = leaf_first >= 0
     start = jnp.maximum(leaf_first, 0)
     count = jnp.where(is_leaf, info, 0)
-    cand = jax.lax.dynamic_slice(bvh.leaf_tris, (start, 0), (LEAF_SIZE, 9))
-    # The box test and each of the leaf's triangle tests are computed once and stored: XLA
+    # The two box tests and each triangle test are computed once and stored: XLA
     # would copy a test into every fused loop that reads it (the three outputs, and the nearest
     # triangle's t and index each), so they are divided by an opaque 1 (exact; see share). The
     # triangles are tested independently of each other, then the nearest taken.
-    o, d = V3(ox, oy, oz), V3(dx, dy, dz)
     one = opaque_one(here.astype(jnp.uint32), ox.dtype)
-    ts = share(one, *(jnp.where(j < count, triangle_t(o, d, *edges_row(cand[j]), t_min), jnp.inf)
+    ts = share(one, *(jnp.where(j < count, triangle_t(o, d, *edges_row(row[9 * j: 9 * j + 9]), t_min), jnp.inf)
                       for j in range(LEAF_SIZE)))
-    (hit_f,) = share(one, jnp.where(hit, 1.0, 0.0).astype(ox.dtype))
-    hit = hit_f > 0
+    hits = share(one, *(jnp.where(_box_hit(row[6 * c: 6 * c + 6], o, inv, t_best), 1.0, 0.0).astype(ox.dtype)
+                        for c in range(2)))
     t_leaf, j_leaf = ts[0], jnp.int32(0)
     for j in range(1, LEAF_SIZE):
         take = ts[j] < t_leaf
         t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, j, j_leaf)
-    found = hit & (t_leaf < t_best)
+    found = (node >= 0) & (t_leaf < t_best)
     t_best = jnp.where(found, t_leaf, t_best)
     best = jnp.where(found, start + j_leaf, best)
-    miss = bvh.miss[here, octant]
     negative = (octant >> (info & 3)) & 1 == 1
-    near_child = jnp.where(negative, info >> 2, here + 1)
-    nxt = jnp.where(hit & ~is_leaf, near_child, miss)
+    right = info >> 2
+    near_child, far_child = jnp.where(negative, right, here + 1), jnp.where(negative, here + 1, right)
+    near_hit = jnp.where(negative, hits[1], hits[0]) > 0
+    far_hit = jnp.where(negative, hits[0], hits[1]) > 0
+    miss = bvh.miss[here, octant]
+    nxt = jnp.where(is_leaf, miss, jnp.where(near_hit, near_child, jnp.where(far_hit, far_child, miss)))
     nxt = jnp.where(node >= 0, nxt, -1)
     if any_hit:
         nxt = jnp.where(found, -1, nxt)

@@ -113,7 +113,7 @@ def test_links_visit_every_node_once_per_octant():
             node = links[node, octant, 0]
         assert sorted(seen) == list(range(n_nodes))
     nodes = np.asarray(bvh.nodes)
-    leaf_counts = nodes[nodes[:, 6] >= 0, 7]
+    leaf_counts = nodes[nodes[:, -2] >= 0, -1]
     assert leaf_counts.sum() == 150 and leaf_counts.max() <= LEAF_SIZE
 
 
