@@ -196,8 +196,10 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
     body = np.zeros((len(boxes), _ROW - 2))
     body[inner, :6] = boxes[np.flatnonzero(inner) + 1]
     body[inner, 6:12] = boxes[right[inner]]
-    for k in np.flatnonzero(is_leaf):
-        body[k, :9 * count[k]] = leaf_tris[first[k]:first[k] + count[k]].reshape(-1)
+    first, count = np.asarray(first), np.asarray(count)
+    for j in range(LEAF_SIZE):
+        has = is_leaf & (count > j)
+        body[has, 9 * j: 9 * j + 9] = leaf_tris[first[has] + j]
     nodes = np.concatenate([body, np.where(is_leaf, first, -1)[:, None],
                             np.where(is_leaf, count, 4 * right + axes)[:, None]], 1)
     if len(nodes) >= 1 << 22:
