@@ -6,16 +6,17 @@ statue or too fine (and too big) for the floor; a BVH adapts to the geometry and
 per ray by roughly log2(triangles) box tests plus a few leaves.
 
 Build: in numpy at scene-load time (topology is static; JAX would recompile for every mesh).
-Top-down with a binned surface-area heuristic (SAH, 12 bins along the longest centroid axis),
+Top-down with a binned surface-area heuristic (SAH, 16 bins along each axis),
 leaves of at most ``LEAF_SIZE`` triangles.
 
-Traversal is stackless (a "threaded" BVH, Smits 1998): every node stores where a ray goes
-next when it hits the node's box (its first child, or for a leaf the same as a miss) and when
-it misses it (the next subtree in visiting order). The state of one ray is then three scalars
+Traversal is stackless (a "threaded" BVH, Smits 1998): at an inner node a ray tests both
+children's boxes and goes to the near child if it hits its box, else to the far one, else
+along the node's miss link (to the next subtree in visiting order); from a leaf, after its
+triangles, along its miss link. The state of one ray is then three scalars
 (node, closest t, closest triangle), with no per-ray stack: batched by ``vmap``, a stack becomes
 an array of (rays x depth) rewritten by a scatter and a select at every step, which cost more
-than the traversal itself. The visiting order is near child first: there is one set of links
-per octant of ray directions (the sign of the direction along the split axis decides which
+than the traversal itself. The visiting order is near child first: there is one set of miss
+links per octant of ray directions (the sign of the direction along the split axis decides which
 child comes first), so boxes beyond the closest hit found so far are pruned as early as with a
 sorted stack. ``any_hit`` (shadow rays) stops at the first hit.
 
@@ -32,75 +33,89 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._core.vec import exclusive_prefix_sum, opaque_one, share
+from ._core.triangle import edges_row, triangle_t
+from ._core.vec import V3, exclusive_prefix_sum, opaque_one, share
 
-__all__ = ["BVH", "build_bvh", "bvh_closest", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
+__all__ = ["BVH", "build_bvh", "bvh_closest", "threads", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
 
 LEAF_SIZE = 2
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
-_BINS = 12
+_BINS = 16
+_ROW = max(12, 9 * LEAF_SIZE) + 2  # numbers per node row
 
 
 class BVH(eqx.Module):
-    """Flattened BVH. Node ``k`` is a leaf when ``left[k] < 0``; its triangles are
-    ``order[first[k] : first[k] + count[k]]``. ``leaf_tris`` holds the triangles in that order,
-    padded with ``LEAF_SIZE`` degenerate ones so a leaf's fixed-size range never runs off the
-    end. What one step of the walk reads is one row of each table (a box, a leaf's range, the
-    two links, a leaf's triangles): batched over rays, a step is four gathers of contiguous
-    rows and one fused elementwise loop over the rays (XLA on the CPU fuses no gather, so one
-    gather per scalar read would cost more than the arithmetic).
+    """Flattened BVH. What a step of the walk reads of a node is one gathered row of
+    ``nodes`` and one entry of ``miss``. On the CPU a gathered row is copied one number at a
+    time, so a row holds only what a step at that node needs, :data:`_ROW` numbers:
 
-    ``links[8 * k + octant]``: the nodes visited after node ``k`` by a ray of that direction
-    octant (bit ``a`` set when the direction's component ``a`` is negative) whose box test
-    passes or fails; -1 ends the traversal."""
+    - an inner node: its two children's boxes (left, then right; each lower x, y, z, then
+      upper x, y, z); a leaf: its triangles as ``v0, v1 - v0, v2 - v0`` (9 numbers each,
+      zeros past its count);
+    - the second-to-last column: for a leaf, its first triangle in BVH order; -1 otherwise;
+    - the last column: for a leaf, its triangle count; for an inner node ``4 * right + axis``,
+      the right child and the split axis (the left child is always the next node, ``k + 1``).
 
-    boxes: Float[Array, "N 6"]  # per node: lower x, y, z, then upper x, y, z
-    left: Int[Array, "N"]
-    right: Int[Array, "N"]
-    first: Int[Array, "N"]
-    count: Int[Array, "N"]
-    order: Int[Array, "T"]  # BVH position -> original triangle index
-    leaf_tris: Float[Array, "T+L 9"]  # per triangle, in BVH order: v0, v1 - v0, v2 - v0
-    leaf_range: Int[Array, "N 2"]  # (first, count) for leaves, (0, 0) for inner nodes
-    links: Int[Array, "8*N 2"]  # (hit_next, miss_next)
+    Indices are stored as floats, exact below 2^24. ``miss[k, octant]`` (bit ``a`` of the
+    octant set when the direction's component ``a`` is negative) is the node visited after
+    ``k``'s subtree, or instead of it; -1 ends the walk."""
+
+    nodes: Float[Array, "N R"]
+    miss: Int[Array, "N 8"]
+    order: Int[Array, " T"]  # BVH position -> original triangle index
     depth: int = eqx.field(static=True, default=0)
 
 
+def threads(bvh: BVH) -> np.ndarray:
+    """The links ``(hit_next, miss_next)`` of every node and octant, shape (N, 8, 2) (numpy):
+    what the walk follows, spelled out."""
+    nodes = np.asarray(bvh.nodes, np.float64)
+    n = len(nodes)
+    # With every box hit the walk goes to the near child, and from a leaf along its miss link.
+    miss = np.asarray(bvh.miss, np.int64)
+    leaf = nodes[:, -2] >= 0
+    info = nodes[:, -1].astype(np.int64)
+    octants = np.arange(8)
+    negative = (octants[None] >> (info[:, None] & 3)) & 1 == 1
+    near = np.where(negative, (info >> 2)[:, None], np.arange(n)[:, None] + 1)
+    return np.stack([np.where(leaf[:, None], miss, near), miss], -1)
+
+
 def _sah_split(cent: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """Best (axis, threshold) by binned SAH, or None when a leaf is cheaper."""
+    """Best (axis, mask of the lower side) by binned SAH over all three axes, or None when no
+    split separates the centroids."""
     n = len(cent)
     cmin, cmax = cent.min(0), cent.max(0)
     extent = cmax - cmin
-    axis = int(np.argmax(extent))
-    if extent[axis] <= 0:
-        return None
-    b = np.minimum(((cent[:, axis] - cmin[axis]) / extent[axis] * _BINS).astype(np.int64), _BINS - 1)
-    counts = np.bincount(b, minlength=_BINS)
-    bmin = np.full((_BINS, 3), np.inf)
-    bmax = np.full((_BINS, 3), -np.inf)
-    np.minimum.at(bmin, b, lo)
-    np.maximum.at(bmax, b, hi)
 
     def area(mn, mx):
         d = np.maximum(mx - mn, 0)
         return 2 * (d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0])
 
-    lmin = np.minimum.accumulate(bmin, 0)
-    lmax = np.maximum.accumulate(bmax, 0)
-    rmin = np.minimum.accumulate(bmin[::-1], 0)[::-1]
-    rmax = np.maximum.accumulate(bmax[::-1], 0)[::-1]
-    lcnt = np.cumsum(counts)
-    rcnt = n - lcnt
-    cost = np.full(_BINS - 1, np.inf)
-    for s in range(_BINS - 1):
-        if lcnt[s] and rcnt[s]:
-            cost[s] = area(lmin[s], lmax[s]) * lcnt[s] + area(rmin[s + 1], rmax[s + 1]) * rcnt[s]
-    s = int(np.argmin(cost))
-    if not np.isfinite(cost[s]):
-        return None
-    return axis, b <= s
+    best_cost, best = np.inf, None
+    for axis in range(3):
+        if extent[axis] <= 0:
+            continue
+        b = np.minimum(((cent[:, axis] - cmin[axis]) / extent[axis] * _BINS).astype(np.int64), _BINS - 1)
+        counts = np.bincount(b, minlength=_BINS)
+        bmin = np.full((_BINS, 3), np.inf)
+        bmax = np.full((_BINS, 3), -np.inf)
+        np.minimum.at(bmin, b, lo)
+        np.maximum.at(bmax, b, hi)
+        lmin, lmax = np.minimum.accumulate(bmin, 0), np.maximum.accumulate(bmax, 0)
+        rmin = np.minimum.accumulate(bmin[::-1], 0)[::-1]
+        rmax = np.maximum.accumulate(bmax[::-1], 0)[::-1]
+        lcnt = np.cumsum(counts)[:-1]
+        rcnt = n - lcnt
+        with np.errstate(invalid="ignore"):  # empty sides have infinite boxes: never chosen
+            cost = np.where((lcnt > 0) & (rcnt > 0),
+                            area(lmin[:-1], lmax[:-1]) * lcnt + area(rmin[1:], rmax[1:]) * rcnt, np.inf)
+        s = int(np.argmin(cost))
+        if cost[s] < best_cost:
+            best_cost, best = cost[s], (axis, b <= s)
+    return best
 
 
 def _threads(left: np.ndarray, right: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -167,102 +182,94 @@ def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:
     if max_depth > MAX_DEPTH:
         raise ValueError(f"build_bvh: tree depth {max_depth} exceeds {MAX_DEPTH}")
     order_arr = np.concatenate(order)
-    hit_next, miss_next = _threads(np.asarray(left), np.asarray(right), np.asarray(axes))
+    _, miss_next = _threads(np.asarray(left), np.asarray(right), np.asarray(axes))
     np_dtype = np.dtype(jnp.dtype(dtype).name)
     # Edges from the vertices rounded to the working precision, as the traversal would compute them.
-    padded = np.concatenate([tris[order_arr], np.zeros((LEAF_SIZE, 3, 3))], 0).astype(np_dtype)
-    v0 = padded[:, 0]
-    leaf_tris = np.concatenate([v0, padded[:, 1] - v0, padded[:, 2] - v0], 1)
-    is_leaf = np.asarray(left) < 0
-    leaf_range = np.stack([np.where(is_leaf, first, 0), np.where(is_leaf, count, 0)], 1)
-    return BVH(
-        boxes=jnp.asarray(np.concatenate([np.array(nodes_min), np.array(nodes_max)], 1), dtype),
-        left=jnp.asarray(left, jnp.int32), right=jnp.asarray(right, jnp.int32),
-        first=jnp.asarray(first, jnp.int32), count=jnp.asarray(count, jnp.int32),
-        order=jnp.asarray(order_arr, jnp.int32), leaf_tris=jnp.asarray(leaf_tris, dtype),
-        leaf_range=jnp.asarray(leaf_range, jnp.int32),
-        links=jnp.asarray(np.stack([hit_next.reshape(-1), miss_next.reshape(-1)], 1), jnp.int32),
-        depth=max_depth,
-    )
-
-
-def moller_trumbore(o, d, tri, eps):
-    """Ray/triangle intersection (Möller and Trumbore 1997): ``(t, u, v)``, t = inf on a miss."""
-    v0, v1, v2 = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
-    e1, e2 = v1 - v0, v2 - v0
-    pvec = jnp.cross(d, e2)
-    det = jnp.sum(e1 * pvec, -1)
-    ok = jnp.abs(det) > eps
-    inv = 1.0 / jnp.where(ok, det, 1.0)  # double-where: degenerate triangles never divide by 0
-    s = o - v0
-    u = jnp.sum(s * pvec, -1) * inv
-    q = jnp.cross(s, e1)
-    v = jnp.sum(d * q, -1) * inv
-    t = jnp.sum(e2 * q, -1) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
-    return jnp.where(hit, t, jnp.inf), u, v
+    ordered = tris[order_arr].astype(np_dtype)
+    v0 = ordered[:, 0]
+    leaf_tris = np.concatenate([v0, ordered[:, 1] - v0, ordered[:, 2] - v0], 1)
+    left, right, axes = np.asarray(left), np.asarray(right), np.asarray(axes)
+    is_leaf = left < 0
+    boxes = np.concatenate([np.array(nodes_min), np.array(nodes_max)], 1)
+    inner = ~is_leaf
+    # An inner node's row holds its children's boxes, a leaf's row its triangles: one gather.
+    body = np.zeros((len(boxes), _ROW - 2))
+    body[inner, :6] = boxes[np.flatnonzero(inner) + 1]
+    body[inner, 6:12] = boxes[right[inner]]
+    first, count = np.asarray(first), np.asarray(count)
+    for j in range(LEAF_SIZE):
+        has = is_leaf & (count > j)
+        body[has, 9 * j: 9 * j + 9] = leaf_tris[first[has] + j]
+    nodes = np.concatenate([body, np.where(is_leaf, first, -1)[:, None],
+                            np.where(is_leaf, count, 4 * right + axes)[:, None]], 1)
+    if len(nodes) >= 1 << 22:
+        raise ValueError(f"build_bvh: {len(nodes)} nodes exceed the {1 << 22} that float indices hold exactly")
+    return BVH(nodes=jnp.asarray(nodes, dtype), miss=jnp.asarray(miss_next, jnp.int32),
+               order=jnp.asarray(order_arr, jnp.int32), depth=max_depth)
 
 
 def _ray(o, d, t_min):
-    """What a step of the walk reads of its ray, as one row: origin, direction, its reciprocal
-    (+-inf for axis-parallel rays, which is what the slab test wants), t_min."""
-    return jnp.concatenate([o, d, 1.0 / d, jnp.asarray(t_min, o.dtype)[None]])
+    """What a step of the walk reads of its ray: origin, direction, its reciprocal (+-inf for
+    axis-parallel rays, which is what the slab test wants), t_min; ten scalars."""
+    inv = 1.0 / d
+    return (o[0], o[1], o[2], d[0], d[1], d[2], inv[0], inv[1], inv[2], jnp.asarray(t_min, o.dtype))
 
 
-def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
-    """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
-    node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1."""
-    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = (ray[c] for c in range(10))
-    eps = jnp.asarray(1e-12 if ray.dtype == jnp.float64 else 1e-9, ray.dtype)
-    octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
-    here = jnp.maximum(node, 0)
-    box = bvh.boxes[here]
-    # Slab test (Kay and Kajiya 1986); fmin/fmax ignore the NaN of 0 * inf that appears when
-    # the origin lies on a slab plane and the direction is parallel to it.
+def _box_hit(box, o, inv, t_best):
+    """Slab test (Kay and Kajiya 1986) of ``box`` (lower x, y, z, upper x, y, z) within
+    (0, t_best); fmin/fmax ignore the NaN of 0 * inf that appears when the origin lies on a
+    slab plane and the direction is parallel to it."""
     near, far = [], []
-    for a, (oa, ia) in enumerate(((ox, ix), (oy, iy), (oz, iz))):
-        t0 = (box[a] - oa) * ia
-        t1 = (box[3 + a] - oa) * ia
+    for a in range(3):
+        t0 = (box[a] - o[a]) * inv[a]
+        t1 = (box[3 + a] - o[a]) * inv[a]
         near.append(jnp.fmin(t0, t1))
         far.append(jnp.fmax(t0, t1))
     t_enter = jnp.maximum(jnp.maximum(near[0], near[1]), near[2])
     t_exit = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
-    hit = (node >= 0) & (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
-    rng = bvh.leaf_range[here]
-    start, count = rng[0], rng[1]
-    cand = jax.lax.dynamic_slice(bvh.leaf_tris, (start, 0), (LEAF_SIZE, 9))
-    # The leaf's triangles are tested independently of each other (no chain through the
-    # closest t so far), then the nearest taken: one fused loop instead of one per triangle.
-    ts = []
-    for j in range(LEAF_SIZE):
-        # Moller and Trumbore (1997), on the triangle's stored v0 and edges.
-        v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y, e2z = (cand[j, c] for c in range(9))
-        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-        det = e1x * px + e1y * py + e1z * pz
-        ok = jnp.abs(det) > eps
-        inv = 1.0 / jnp.where(ok, det, 1.0)  # double where: degenerate triangles never divide by 0
-        sx, sy, sz = ox - v0x, oy - v0y, oz - v0z
-        u = (sx * px + sy * py + sz * pz) * inv
-        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
-        v = (dx * qx + dy * qy + dz * qz) * inv
-        t = (e2x * qx + e2y * qy + e2z * qz) * inv
-        good = (j < count) & ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > t_min)
-        ts.append(jnp.where(good, t, jnp.inf))
-    t_leaf, j_leaf = ts[0], jnp.zeros((), ray.dtype)
+    return (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
+
+
+def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
+    """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
+    node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1. At an inner
+    node both children's boxes are tested and the walk goes to the near one that is hit, else
+    the far one, else along the miss link: a child whose box misses costs no step. A node
+    reached along a miss link is entered untested, which is safe: its children's boxes lie in
+    its own, and a leaf's triangle tests are exact."""
+    ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = ray
+    o, d, inv = V3(ox, oy, oz), V3(dx, dy, dz), (ix, iy, iz)
+    octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
+    here = jnp.maximum(node, 0)
+    row = bvh.nodes[here]
+    leaf_first, info = row[_ROW - 2].astype(jnp.int32), row[_ROW - 1].astype(jnp.int32)
+    is_leaf = leaf_first >= 0
+    start = jnp.maximum(leaf_first, 0)
+    count = jnp.where(is_leaf, info, 0)
+    # The two box tests and each triangle test are computed once and stored: XLA
+    # would copy a test into every fused loop that reads it (the three outputs, and the nearest
+    # triangle's t and index each), so they are divided by an opaque 1 (exact; see share). The
+    # triangles are tested independently of each other, then the nearest taken.
+    one = opaque_one(here.astype(jnp.uint32), ox.dtype)
+    ts = share(one, *(jnp.where(j < count, triangle_t(o, d, *edges_row(row[9 * j: 9 * j + 9]), t_min), jnp.inf)
+                      for j in range(LEAF_SIZE)))
+    hits = share(one, *(jnp.where(_box_hit(row[6 * c: 6 * c + 6], o, inv, t_best), 1.0, 0.0).astype(ox.dtype)
+                        for c in range(2)))
+    t_leaf, j_leaf = ts[0], jnp.int32(0)
     for j in range(1, LEAF_SIZE):
         take = ts[j] < t_leaf
-        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, float(j), j_leaf)
-    # The box and leaf tests feed three outputs; XLA would copy each test into every output's
-    # loop. Divided by an opaque 1 (exact), they are computed once and stored (see share).
-    one = opaque_one(here.astype(jnp.uint32), ray.dtype)
-    t_leaf, j_leaf, hit_f = share(one, t_leaf, j_leaf, jnp.where(hit, 1.0, 0.0).astype(ray.dtype))
-    hit = hit_f > 0
-    j_leaf = j_leaf.astype(jnp.int32)
-    found = hit & (t_leaf < t_best)
+        t_leaf, j_leaf = jnp.where(take, ts[j], t_leaf), jnp.where(take, j, j_leaf)
+    found = (node >= 0) & (t_leaf < t_best)
     t_best = jnp.where(found, t_leaf, t_best)
     best = jnp.where(found, start + j_leaf, best)
-    link = bvh.links[8 * here + octant]
-    nxt = jnp.where(node >= 0, jnp.where(hit, link[0], link[1]), -1)
+    negative = (octant >> (info & 3)) & 1 == 1
+    right = info >> 2
+    near_child, far_child = jnp.where(negative, right, here + 1), jnp.where(negative, here + 1, right)
+    near_hit = jnp.where(negative, hits[1], hits[0]) > 0
+    far_hit = jnp.where(negative, hits[0], hits[1]) > 0
+    miss = bvh.miss[here, octant]
+    nxt = jnp.where(is_leaf, miss, jnp.where(near_hit, near_child, jnp.where(far_hit, far_child, miss)))
+    nxt = jnp.where(node >= 0, nxt, -1)
     if any_hit:
         nxt = jnp.where(found, -1, nxt)
     return nxt, t_best, best
@@ -283,16 +290,16 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
     steps`` times over all ``n`` rays (batched walks run as long as their longest)."""
     n = o.shape[0]
     n_lanes = min(n, n_lanes)
-    # A lane reads its ray's row by index in every step (one gather, fused into the step)
-    # rather than carrying the ray's ten numbers, which would be ten more loops per step.
+    # Each lane carries its ray's ten numbers, one array per number: the steps read them
+    # as contiguous vectors (a row gathered by ray index would be read with a stride, one
+    # number at a time), and they change only when a lane takes a new ray.
     rays = jax.vmap(_ray)(o, d, t_min)
     step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
 
     def body(q):
-        ray_id, node, t_best, best, next_ray, out_best, out_t = q
-        row = rays[jnp.minimum(ray_id, n - 1)]
+        ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t = q
         for _ in range(WALK_STEPS):
-            node, t_best, best = step(row, node, t_best, best)
+            node, t_best, best = step(lane_ray, node, t_best, best)
         free = node < 0
         done = free & (ray_id < n)
         slot = jnp.where(done, ray_id, n)
@@ -303,17 +310,19 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
         take = free & (new_id < n)
         src = jnp.minimum(new_id, n - 1)
         ray_id = jnp.where(free, jnp.where(take, new_id, n), ray_id)
+        lane_ray = tuple(jnp.where(take, r[src], x) for r, x in zip(rays, lane_ray, strict=True))
         node = jnp.where(take, 0, node)
         t_best = jnp.where(take, t_max[src], t_best)
         best = jnp.where(take, -1, best)
         next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), n)
-        return ray_id, node, t_best, best, next_ray, out_best, out_t
+        return ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t
 
-    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), jnp.zeros(n_lanes, jnp.int32), t_max[:n_lanes],
+    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), tuple(r[:n_lanes] for r in rays), jnp.zeros(n_lanes, jnp.int32),
+          t_max[:n_lanes],
           jnp.full(n_lanes, -1, jnp.int32), jnp.int32(n_lanes), jnp.full(n, -1, jnp.int32),
           jnp.full(n, jnp.inf, o.dtype))
-    q = jax.lax.while_loop(lambda q: jnp.any(q[1] >= 0), body, q0)
-    return q[5], q[6]
+    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+    return q[6], q[7]
 
 
 def _batched_walk(any_hit: bool):
