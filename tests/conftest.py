@@ -7,6 +7,13 @@ program's fingerprint, so the suite gets one: a fresh temporary folder per test 
 created by the first process (the xdist controller, before it starts its workers, which inherit
 the environment) and removed at the end. Every session starts with an empty cache; nothing
 depends on an earlier run. A ``JAX_COMPILATION_CACHE_DIR`` set by the user is left as it is.
+
+With ``pytest -n 2 --dist loadgroup`` (README), the tests that use a fixture of their own module
+with module scope (a graded submission, a rendered image, a built wheel) go to one worker
+together, so that the fixture is made once per run instead of once per worker that draws one of
+its tests; every other test is handed out one at a time, which keeps the two workers busy to the
+end. A module that shares state some other way (``functools.cache``) marks itself with
+``pytest.mark.xdist_group``.
 """
 
 import os
@@ -27,6 +34,25 @@ jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE
 if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
     jax.config.update("jax_persistent_cache_min_compile_time_secs",
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+_SHARED_SCOPES = ("module", "package", "session")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Give each test that uses a module-scoped fixture of its own module that module's
+    ``xdist_group`` (a no-op unless pytest-xdist runs with ``--dist loadgroup``)."""
+    import pytest
+
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None or item.get_closest_marker("xdist_group") is not None:
+            continue
+        module = item.nodeid.split("::", 1)[0]
+        for defs in info.name2fixturedefs.values():
+            if any(d.scope in _SHARED_SCOPES and d.baseid == module for d in defs):
+                item.add_marker(pytest.mark.xdist_group(module))
+                break
 
 
 def pytest_sessionfinish(session, exitstatus):
