@@ -14,6 +14,9 @@ together, so that the fixture is made once per run instead of once per worker th
 its tests; every other test is handed out one at a time, which keeps the two workers busy to the
 end. A module that shares state some other way (``functools.cache``) marks itself with
 ``pytest.mark.xdist_group``.
+
+A module whose time is mostly XLA's optimisation of programs it runs only a few times, on small
+images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``.
 """
 
 import os
@@ -29,6 +32,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402  (after JAX_PLATFORMS; a plugin may have imported it before the variables)
+import pytest  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
@@ -37,6 +41,19 @@ if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
 
 
 _SHARED_SCOPES = ("module", "package", "session")
+
+
+@pytest.fixture(scope="module")
+def unoptimised_programs():
+    """Compile the module's programs without XLA's backend optimisation (LLVM at -O0, no
+    expensive passes: ``jax_disable_most_optimizations``). They compute the same operations,
+    more slowly, and compile faster, which is what such a module mostly waits for
+    (docs/benchmarks.md, "Test suite"). Compiled programs are keyed on these options, so the
+    programs of other modules (in the same worker, or in the persistent cache) are not affected."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -110,15 +110,10 @@ def mesh_scene(obj_path, *, method="raytrace", shadows=False, emissive=True, sha
     }
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _unoptimised_programs():
-    """Compiling is most of this module's time (some 30 programs, each run on a 32x32 image a
-    few times), and XLA's optimisation passes are most of compiling: without them the module
-    takes about 40% less CPU time. The programs compute the same operations, unfused."""
-    before = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", before)
+# Compiling is most of this module's time (some 30 programs, each run on a 32x32 image a few
+# times): its programs are compiled unoptimised (tests/conftest.py). The renders are cached per
+# process (functools.cache) for the tests that compare them, so the module runs on one worker.
+pytestmark = [pytest.mark.usefixtures("unoptimised_programs"), pytest.mark.xdist_group("test_cross_method")]
 
 
 @pytest.fixture(scope="module")
