@@ -8,12 +8,11 @@ created by the first process (the xdist controller, before it starts its workers
 the environment) and removed at the end. Every session starts with an empty cache; nothing
 depends on an earlier run. A ``JAX_COMPILATION_CACHE_DIR`` set by the user is left as it is.
 
-With ``pytest -n 2 --dist loadgroup`` (README), the tests that use a fixture of their own module
-with module scope (a graded submission, a rendered image, a built wheel) go to one worker
-together, so that the fixture is made once per run instead of once per worker that draws one of
-its tests; every other test is handed out one at a time, which keeps the two workers busy to the
-end. A module that shares state some other way (``functools.cache``) marks itself with
-``pytest.mark.xdist_group``.
+With ``pytest -n 2 --dist loadfile --no-loadscope-reorder`` (README), each module runs on one
+worker: its module-scoped fixtures (a graded submission, a rendered image, a built wheel), its
+cached renders and the programs its tests share are made once per run, not once per worker
+that draws one of its tests. Modules are handed out in collection order, which puts the longest
+first (``_LONGEST_FIRST``), so that the two workers finish together.
 
 A module whose time is mostly XLA's optimisation of programs it runs only a few times, on small
 images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``.
@@ -40,7 +39,11 @@ if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
-_SHARED_SCOPES = ("module", "package", "session")
+# The modules that take the most CPU time (docs/benchmarks.md, "Test suite"), longest first.
+_LONGEST_FIRST = ("test_antialias.py", "test_cross_method.py", "test_raster.py", "test_grading.py",
+                  "test_fit.py", "test_pathtrace.py", "test_grading_attacks.py",
+                  "test_texture_render.py", "test_soft.py", "test_shadows.py", "test_raytrace.py",
+                  "test_report.py")
 
 
 @pytest.fixture(scope="module")
@@ -57,19 +60,14 @@ def unoptimised_programs():
 
 
 def pytest_collection_modifyitems(config, items):
-    """Give each test that uses a module-scoped fixture of its own module that module's
-    ``xdist_group`` (a no-op unless pytest-xdist runs with ``--dist loadgroup``)."""
-    import pytest
+    """The modules of ``_LONGEST_FIRST`` first, in its order; the others keep theirs."""
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
 
-    for item in items:
-        info = getattr(item, "_fixtureinfo", None)
-        if info is None or item.get_closest_marker("xdist_group") is not None:
-            continue
-        module = item.nodeid.split("::", 1)[0]
-        for defs in info.name2fixturedefs.values():
-            if any(d.scope in _SHARED_SCOPES and d.baseid == module for d in defs):
-                item.add_marker(pytest.mark.xdist_group(module))
-                break
+    def key(item):
+        name = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+        return rank.get(name, len(rank))
+
+    items.sort(key=key)  # stable: a module's tests stay together and in their order
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -111,9 +111,8 @@ def mesh_scene(obj_path, *, method="raytrace", shadows=False, emissive=True, sha
 
 
 # Compiling is most of this module's time (some 30 programs, each run on a 32x32 image a few
-# times): its programs are compiled unoptimised (tests/conftest.py). The renders are cached per
-# process (functools.cache) for the tests that compare them, so the module runs on one worker.
-pytestmark = [pytest.mark.usefixtures("unoptimised_programs"), pytest.mark.xdist_group("test_cross_method")]
+# times): its programs are compiled unoptimised (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
 
 
 @pytest.fixture(scope="module")
