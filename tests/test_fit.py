@@ -17,6 +17,10 @@ from jaxgfx.fit import fit, fit_problem, linear_to_srgb, srgb_to_linear
 from jaxgfx.render import render
 from jaxgfx.scene import load_scene
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 PARAMS = ["materials.ball.diffuse", "materials.ball.specular", "materials.ball.shininess",
           "lights[0].position"]
 TRUTH = {"materials.ball.diffuse": [0.6, 0.3, 0.2], "materials.ball.specular": [0.5, 0.5, 0.5],

@@ -14,6 +14,10 @@ import pytest
 
 from jaxgfx import leaveout as L
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 
 def test_count_equations_recurses_into_sub_jaxprs():
     # Hand count: top level 2 (scan, cond) plus the scan body 2 (mul, add), the cond branches

@@ -17,6 +17,10 @@ from jaxgfx.geometry.loop import (
 )
 from jaxgfx.geometry.mesh import cube, validate_mesh
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 # ---------------------------------------------------------------------------------------------
 # Reference: one Loop step written the slow, obvious way (dicts and Python loops, float64).
 # ---------------------------------------------------------------------------------------------

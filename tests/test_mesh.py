@@ -21,6 +21,10 @@ from jaxgfx.geometry.mesh import (
 )
 from jaxgfx.geometry.obj import read_obj, write_obj
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 
 def edge_face_counts(faces: np.ndarray) -> Counter:
     """Independent edge count: how many faces hold each undirected edge."""

@@ -15,6 +15,10 @@ import pytest
 from jaxgfx import sampling as S
 from jaxgfx.montecarlo import estimate_irradiance, mc_integrate
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 N = 4096
 
 

@@ -3,10 +3,15 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgfx
 from jaxgfx.scene import AmbientLight, DirectionalLight, PointLight
 from jaxgfx.shading import phong, reflect, refract
+
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
 
 
 def mat(**kw):

@@ -16,6 +16,10 @@ from jaxgfx import load_scene
 from jaxgfx import shadows as S
 from jaxgfx.geometry import cube, icosphere, plane_mesh
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 # ---------------------------------------------------------------------------------------------
 # Helpers
 

@@ -15,6 +15,10 @@ from jaxgfx.raster import rasterize, render_raster
 from jaxgfx.scene import load_scene
 from jaxgfx.soft import PROBABILITY_THRESHOLD, render_soft, soft_silhouette
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 H, W = 24, 32
 PROJ = np.asarray(T.perspective_fov(50.0, W / H, 0.5, 20.0) @ T.look_at(
     jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0])), np.float64)

@@ -10,6 +10,10 @@ from jax.test_util import check_grads
 
 from jaxgfx import texture as T
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 
 def np_bilinear(tex, uv, wrap):
     """Reference: texel (i, j) has its centre at u = (j + 0.5) / W, v = 1 - (i + 0.5) / H."""
