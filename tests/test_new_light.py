@@ -24,6 +24,10 @@ from jaxgfx._core.lights import AbstractLight, LightSample
 from jaxgfx._core.vec import V3, safe_unit
 from jaxgfx.scene import _load
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 SIZE = 24
 
 
