@@ -10,6 +10,10 @@ import pytest
 import jaxgfx
 from jaxgfx.scene import load_scene
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 SIZE = 32
 RNG = np.random.default_rng(7)
 TEX = RNG.random((4, 6, 3))
