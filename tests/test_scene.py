@@ -12,6 +12,10 @@ from hypothesis import strategies as st
 import jaxgfx
 from jaxgfx.scene import SceneError, float_paths, load_scene, scene_to_dict
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 BASE = {
     "render": {"method": "raytrace", "width": 8, "height": 8},
     "camera": {"position": [3, 0, 0], "target": [0, 0, 0], "up": [0, 0, 1]},
