@@ -7,6 +7,15 @@ program's fingerprint, so the suite gets one: a fresh temporary folder per test 
 created by the first process (the xdist controller, before it starts its workers, which inherit
 the environment) and removed at the end. Every session starts with an empty cache; nothing
 depends on an earlier run. A ``JAX_COMPILATION_CACHE_DIR`` set by the user is left as it is.
+
+With ``pytest -n 2 --dist loadfile --no-loadscope-reorder`` (README), each module runs on one
+worker: its module-scoped fixtures (a graded submission, a rendered image, a built wheel), its
+cached renders and the programs its tests share are made once per run, not once per worker
+that draws one of its tests. Modules are handed out in collection order, which puts the longest
+first (``_LONGEST_FIRST``), so that the two workers finish together.
+
+A module whose time is mostly XLA's optimisation of programs it runs only a few times, on small
+images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``.
 """
 
 import os
@@ -22,11 +31,43 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402  (after JAX_PLATFORMS; a plugin may have imported it before the variables)
+import pytest  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
     jax.config.update("jax_persistent_cache_min_compile_time_secs",
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+# The modules that take the most CPU time (docs/benchmarks.md, "Test suite"), longest first.
+_LONGEST_FIRST = ("test_antialias.py", "test_cross_method.py", "test_stability.py", "test_raster.py",
+                  "test_texture_render.py", "test_grading.py", "test_fit.py", "test_pathtrace.py",
+                  "test_grading_attacks.py", "test_soft.py", "test_shadows.py", "test_raytrace.py",
+                  "test_report.py")
+
+
+@pytest.fixture(scope="module")
+def unoptimised_programs():
+    """Compile the module's programs without XLA's backend optimisation (LLVM at -O0, no
+    expensive passes: ``jax_disable_most_optimizations``). They compute the same operations,
+    more slowly, and compile faster, which is what such a module mostly waits for
+    (docs/benchmarks.md, "Test suite"). Compiled programs are keyed on these options, so the
+    programs of other modules (in the same worker, or in the persistent cache) are not affected."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The modules of ``_LONGEST_FIRST`` first, in its order; the others keep theirs."""
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+
+    def key(item):
+        name = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+        return rank.get(name, len(rank))
+
+    items.sort(key=key)  # stable: a module's tests stay together and in their order
 
 
 def pytest_sessionfinish(session, exitstatus):
