@@ -12,6 +12,12 @@ import pytest
 
 from jaxgfx import stability
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs). That also keeps XLA's algebraic simplifier from
+# removing an inf * 0 that a NaN guard missed, so the guards themselves are what is tested
+# (the wheel test runs the same cases optimised).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 
 def _param(case: stability.Case):
     marks = [pytest.mark.xfail(strict=True, raises=AssertionError, reason=case.known_defect)] if case.known_defect else []

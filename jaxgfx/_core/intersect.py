@@ -22,6 +22,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array
 
+from .._safe import safe_sqrt
 from ..accel import bvh_closest
 from ..world import World
 from .layout import Layout
@@ -55,7 +56,9 @@ def sphere_t(c: V3, r, o: V3, d: V3, t_min):
     h = oc - d.scale(b)
     disc = r * r - h.dot(h)
     ok = disc >= 0
-    sq = jnp.sqrt(jnp.where(ok, disc, 0.0))
+    # safe_sqrt: sqrt'(0) is inf, and a tangent ray or a radius-0 sphere seen through its centre
+    # has disc = 0 exactly; inf times the zero cotangent of the unused branch would be NaN.
+    sq = safe_sqrt(disc)
     q = -b - jnp.where(b >= 0, sq, -sq)
     t1 = jnp.where(q == 0, 0.0, cc / jnp.where(q == 0, 1.0, q))
     lo, hi = jnp.minimum(t1, q), jnp.maximum(t1, q)
