@@ -182,10 +182,13 @@ def test_pose_matrices_give_the_look_at_camera():
         np.testing.assert_allclose(np.asarray(jaxgfx.render(scene)), img_ref, atol=1e-4)
 
 
-def test_render_views_is_one_program_equal_to_separate_renders(monkeypatch):
-    scene = load_scene(VIEW_SCENE)
+# raster: the host-side culling of leaveout sees traced cameras under vmap and must step aside.
+@pytest.mark.parametrize("method", ["raytrace", "raster"])
+def test_render_views_is_one_program_equal_to_separate_renders(monkeypatch, method):
+    table = {**VIEW_SCENE, "render": {**VIEW_SCENE["render"], "method": method}}
+    scene = load_scene(table)
     positions = ([1.0, 1.5, 3.0], [-2.0, 0.5, 2.5], [0.5, 3.0, 1.0])
-    cams = [load_scene({**VIEW_SCENE, "camera": {**LOOK, "position": p, "fov_y": 50.0}}).camera for p in positions]
+    cams = [load_scene({**table, "camera": {**LOOK, "position": p, "fov_y": 50.0}}).camera for p in positions]
     traces = []
     inner = render_module.render_fn
     monkeypatch.setattr(render_module, "render_fn", lambda m: traces.append(m) or inner(m))
