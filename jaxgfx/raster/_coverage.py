@@ -36,7 +36,7 @@ from jaxtyping import Array, Float, Int
 from ._clip import NearPolygon, near_polygon
 
 __all__ = ["coverage_depth", "coverage_key", "depth_key", "bounding_boxes", "edge_setup", "polygon_drawn",
-           "homogeneous_coverage", "clip_boxes", "DEPTH_KEYS"]
+           "homogeneous_coverage", "clip_boxes", "corner_boxes", "inside_volume", "DEPTH_KEYS"]
 
 
 def _cross(dx, dy, qx, qy):
@@ -352,6 +352,14 @@ def clip_boxes(
     nonzero = (cz[0] != 0) | (cz[1] != 0) | (cz[2] != 0)
     some_behind = (Wc[0] <= 0) | (Wc[1] <= 0) | (Wc[2] <= 0)
     unbounded = unbounded | ((pos | neg) & (nonzero | some_behind))
+    ok = drawn & any_edge & (unbounded | jnp.isfinite(lo_x + hi_x + lo_y + hi_y))
+    return _pixel_spans(lo_x, hi_x, lo_y, hi_y, unbounded, ok, height=height, width=width,
+                        jitter=jitter)
+
+
+def _pixel_spans(lo_x, hi_x, lo_y, hi_y, unbounded, ok, *, height: int, width: int, jitter: bool):
+    """``(i0, j0, rows, cols)`` of the pixel samples in ``[lo_x, hi_x] x [lo_y, hi_y]`` (pixel
+    coordinates), the whole screen where ``unbounded``, nothing where not ``ok``."""
     lo_off, hi_off = (-0.5, 0.5) if jitter else (0.0, 0.0)
     # Corner positions are good to a few ulps of their size; 2^-16 relative covers that.
     slack_x = (jnp.abs(lo_x) + jnp.abs(hi_x) + 1.0) * 2.0**-16
@@ -366,5 +374,42 @@ def clip_boxes(
 
     j0, cols = span(lo_x, hi_x, width, jnp.where(jnp.isfinite(slack_x), slack_x, 0.0))
     i0, rows = span(lo_y, hi_y, height, jnp.where(jnp.isfinite(slack_y), slack_y, 0.0))
-    ok = drawn & any_edge & (unbounded | jnp.isfinite(lo_x + hi_x + lo_y + hi_y))
     return jnp.stack([i0, j0, jnp.where(ok, rows, 0), jnp.where(ok, cols, 0)], axis=-1)
+
+
+def inside_volume(clip: Float[Array, "*B 4"]) -> Array:
+    """Whether a clip-space point lies inside the near and far planes with ``w > 0``
+    (``-w <= z <= w``): a triangle whose three corners are needs no clipping."""
+    z, w = clip[..., 2], clip[..., 3]
+    return (w > 0) & (z >= -w) & (z <= w)
+
+
+def corner_boxes(
+    tri: Float[Array, "N 3 4"], *, height: int, width: int, cull_backfaces: bool = False,
+    jitter: bool = False,
+) -> Int[Array, "N 4"]:
+    """:func:`clip_boxes` for triangles whose three corners are :func:`inside_volume`.
+
+    Nothing of such a triangle is clipped away and every point of it has ``w > 0``, so the
+    clipped polygon is the triangle and its box is the box of the three projected corners, the
+    same numbers :func:`clip_boxes` gets for them (each edge's part inside both planes is the
+    whole edge, ``t = 0`` and ``1``) at a fraction of its work. For other triangles the result
+    means nothing: the caller picks :func:`clip_boxes` there.
+    """
+    v = [[tri[..., k, c] for c in range(4)] for k in range(3)]
+    det = _homogeneous_det(v)
+    drawn = det != 0
+    if cull_backfaces:
+        drawn = drawn & (det > 0)
+    sx, sy = [], []
+    for vk in v:
+        w = jnp.where(vk[3] > 0, vk[3], 1.0)
+        sx.append((vk[0] / w + 1) * (width / 2))
+        sy.append((1 - vk[1] / w) * (height / 2))
+    lo_x = jnp.minimum(jnp.minimum(sx[0], sx[1]), sx[2])
+    hi_x = jnp.maximum(jnp.maximum(sx[0], sx[1]), sx[2])
+    lo_y = jnp.minimum(jnp.minimum(sy[0], sy[1]), sy[2])
+    hi_y = jnp.maximum(jnp.maximum(sy[0], sy[1]), sy[2])
+    ok = drawn & jnp.isfinite(lo_x + hi_x + lo_y + hi_y)
+    return _pixel_spans(lo_x, hi_x, lo_y, hi_y, jnp.zeros(det.shape, bool), ok, height=height,
+                        width=width, jitter=jitter)

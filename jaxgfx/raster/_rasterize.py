@@ -35,11 +35,11 @@ from jaxtyping import Array, Float, Int
 
 from .._safe import axis_sum, safe_div
 from ._bins import DEFAULT_BUDGET, sweep
-from ._coverage import DEPTH_KEYS, clip_boxes, homogeneous_coverage
+from ._coverage import DEPTH_KEYS, clip_boxes, corner_boxes, homogeneous_coverage, inside_volume
 from ._fragments import Fragments
 
 __all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions",
-           "check_mesh_args", "bounding_boxes"]
+           "check_mesh_args", "bounding_boxes", "face_boxes"]
 
 bounding_boxes = clip_boxes  # the boxes rasterize bins with (triangles clipped to -w <= z <= w)
 
@@ -120,62 +120,57 @@ def face_survivors(clip: Float[Array, "V 4"], faces: Int[Array, "F 3"]) -> Array
     return (cf[:, 0] & cf[:, 1] & cf[:, 2]) == 0
 
 
-CULL_CHUNK = 4096  # faces per chunk of the trivial-reject pass
+CULL_CHUNK = 4096  # faces per chunk of the clipping pass (faces that cross the near or far plane)
 
 
-def _compact_boxes(
+def face_boxes(
     clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], *, height: int, width: int,
     cull_backfaces: bool, jitter: bool, chunk: int = CULL_CHUNK,
-):
-    """Trivial reject, then bounding boxes of the survivors only, compacted for :func:`sweep`.
+) -> tuple[Float[Array, "F 3 4"], Int[Array, "F 4"]]:
+    """Trivial reject, then each face's pixel box for :func:`sweep`: ``(tri, boxes)`` with
+    ``tri`` the clip-space corners and ``boxes`` as :func:`bounding_boxes` (zero rows for faces
+    that are rejected or touch no sample).
 
     A face whose three corners share an outcode bit lies wholly outside that plane of the view
     volume (every point of it is a convex combination of its corners, and the planes are linear
     in clip space), so no sample can see it: behind the camera or the near plane, beyond the far
-    plane, or off screen to one side. It costs an integer gather and an AND per face. Faces are
-    then taken in chunks of ``chunk``: a chunk without a survivor is never visited; a chunk with
-    some gets its clipping and box set-up and appends its faces with pixels to the output.
-
-    Returns ``(ids, tri, boxes)`` with ``ids`` the original face index, ``tri`` its clip-space
-    corners and ``boxes`` as :func:`bounding_boxes`, live rows first and zero boxes after.
+    plane, or off screen to one side. A face whose three corners lie inside the near and far
+    planes (``_coverage.inside_volume``, the usual case) gets the box of its projected corners
+    (``_coverage.corner_boxes``). Only the rest, survivors that cross the near or far plane, need
+    the clipped polygon's box (``_coverage.clip_boxes``); they are taken in chunks of ``chunk``
+    faces, and a chunk without one is never visited.
     """
     n = faces.shape[0]
+    tri = clip[faces]
+    live = face_survivors(clip, faces)
+    inner = inside_volume(clip)[faces]
+    simple = inner[:, 0] & inner[:, 1] & inner[:, 2]
+    boxes = corner_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
+                         jitter=jitter)
+    boxes = jnp.where((live & simple)[:, None], boxes, 0)
+    need = live & ~simple
     chunk = int(min(chunk, n))
     n_chunks = -(-n // chunk)
-    live = face_survivors(clip, faces)
-    # Only chunks with a survivor are visited (a while loop over their list): hidden chunks cost
-    # nothing past the outcode test. The last chunk is the last ``chunk`` faces (it overlaps the
-    # one before; faces already seen are masked), so nothing is padded or copied.
+    # The last chunk is the last ``chunk`` faces (it overlaps the one before: faces clipped twice
+    # give the same box), so nothing is padded or copied.
     tail = n_chunks * chunk - n
-    chunk_live = jnp.any(jnp.pad(live, (0, tail)).reshape(n_chunks, chunk), axis=1)
-    n_live_chunks = jnp.sum(chunk_live).astype(jnp.int32)
-    live_chunks = jnp.nonzero(chunk_live, size=n_chunks, fill_value=0)[0].astype(jnp.int32)
-    size = n_chunks * chunk + chunk  # room for a whole chunk past the last survivor
-    lane = jnp.arange(chunk, dtype=jnp.int32)
+    chunk_need = jnp.any(jnp.pad(need, (0, tail)).reshape(n_chunks, chunk), axis=1)
+    n_need = jnp.sum(chunk_need).astype(jnp.int32)
+    need_chunks = jnp.nonzero(chunk_need, size=n_chunks, fill_value=0)[0].astype(jnp.int32)
 
     def step(state):
-        k, ids, tris, boxes, n_out = state
-        c = live_chunks[k]
-        first = jnp.minimum(c * chunk, n - chunk).astype(jnp.int32)
+        k, boxes = state
+        first = jnp.minimum(need_chunks[k] * chunk, n - chunk).astype(jnp.int32)
         zero = jnp.int32(0)
-        f = jax.lax.dynamic_slice(faces, (first, zero), (chunk, 3))
-        idx = first + lane
-        tri = clip[f]
-        box = clip_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces,
-                         jitter=jitter)
-        ok = (jax.lax.dynamic_slice(live, (first,), (chunk,)) & (idx >= c * chunk)
-              & (box[:, 2] * box[:, 3] > 0))
-        pos = jnp.nonzero(ok, size=chunk, fill_value=0)[0]
-        ids = jax.lax.dynamic_update_slice(ids, idx[pos], (n_out,))
-        tris = jax.lax.dynamic_update_slice(tris, tri[pos], (n_out, zero, zero))
-        boxes = jax.lax.dynamic_update_slice(boxes, box[pos], (n_out, zero))
-        return k + 1, ids, tris, boxes, n_out + jnp.sum(ok).astype(jnp.int32)
+        clipped = clip_boxes(jax.lax.dynamic_slice(tri, (first, zero, zero), (chunk, 3, 4)),
+                             height=height, width=width, cull_backfaces=cull_backfaces,
+                             jitter=jitter)
+        mine = jax.lax.dynamic_slice(need, (first,), (chunk,))[:, None]
+        old = jax.lax.dynamic_slice(boxes, (first, zero), (chunk, 4))
+        return k + 1, jax.lax.dynamic_update_slice(boxes, jnp.where(mine, clipped, old), (first, zero))
 
-    init = (jnp.int32(0), jnp.zeros(size, jnp.int32), jnp.zeros((size, 3, 4), clip.dtype),
-            jnp.zeros((size, 4), jnp.int32), jnp.int32(0))
-    _, ids, tris, boxes, n_out = jax.lax.while_loop(lambda st: st[0] < n_live_chunks, step, init)
-    boxes = jnp.where((jnp.arange(size) < n_out)[:, None], boxes, 0)
-    return ids, tris, boxes
+    _, boxes = jax.lax.while_loop(lambda st: st[0] < n_need, step, (jnp.int32(0), boxes))
+    return tri, boxes
 
 
 def _visible_triangles(
@@ -183,8 +178,8 @@ def _visible_triangles(
     cull_backfaces: bool, offsets: Float[Array, "H W 2"] | None, budget: int, depth_key: str,
 ) -> Int[Array, "H W"]:
     """The z-buffer pass: index of the nearest triangle per pixel sample, -1 where none."""
-    ids, tri, boxes = _compact_boxes(clip, faces, height=height, width=width,
-                                     cull_backfaces=cull_backfaces, jitter=offsets is not None)
+    tri, boxes = face_boxes(clip, faces, height=height, width=width,
+                            cull_backfaces=cull_backfaces, jitter=offsets is not None)
     n_pix = height * width
     if offsets is not None:
         off_x = jnp.append(offsets[..., 0].reshape(-1), 0.0).astype(tri.dtype)
@@ -192,7 +187,7 @@ def _visible_triangles(
 
     def body(carry, row, i, j, valid):
         zbuf, best = carry
-        t = ids[row]
+        t = row
         pix = jnp.where(valid, i * width + j, n_pix)  # the extra last slot swallows rejects
         px = j.astype(tri.dtype) + 0.5
         py = i.astype(tri.dtype) + 0.5
@@ -213,7 +208,7 @@ def _visible_triangles(
         return new, best
 
     init = (jnp.full(n_pix + 1, jnp.inf, tri.dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
-    _, best = sweep(boxes, body, init, budget=budget, compacted=True)
+    _, best = sweep(boxes, body, init, budget=budget)
     best = best[:n_pix].reshape(height, width)
     return jnp.where(best == _NO_TRIANGLE, -1, best)
 
