@@ -12,7 +12,7 @@ import pytest
 import jaxgfx
 from jaxgfx import transforms as T
 from jaxgfx.geometry.mesh import icosphere
-from jaxgfx.raster import antialias, edge_opposites, interpolate, rasterize
+from jaxgfx.raster import antialias, edge_neighbours, edge_opposites, interpolate, rasterize
 from jaxgfx.scene import load_scene
 
 H, W = 24, 32
@@ -231,3 +231,39 @@ def test_extreme_clip_space_input_stays_finite():
     assert bool(jnp.isfinite(value)) and bool(jnp.all(jnp.isfinite(grad)))
     # Some silhouette is blended, so the check is not vacuous.
     assert bool(jnp.any(image != _aa_image(clip, faces, colours)[1]))
+
+
+def test_edge_neighbours_hashed_in_jit_match_the_sort():
+    # Under jit the edges are matched by hashing; on a concrete mesh by a sort on the host. Both
+    # must agree on a closed mesh, an open one (boundary edges), and a mesh with an edge shared
+    # by three faces (non-manifold: the hash cannot match it, so the traced path sorts too).
+    _, ico = icosphere(2)
+    strip = np.asarray([[0, 1, 2], [2, 1, 3], [2, 3, 4]], np.int32)
+    fan = np.asarray([[0, 1, 2], [1, 0, 3], [0, 1, 4], [2, 1, 5]], np.int32)
+    traced = jax.jit(edge_neighbours)
+    for faces in (np.asarray(ico, np.int32), strip, fan):
+        host = edge_neighbours(faces)
+        for got, want in zip(traced(jnp.asarray(faces)), host, strict=True):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    # The fan's edge (0, 1) has three faces: each gets one of the others across it.
+    nbr = np.asarray(edge_neighbours(fan)[0])
+    assert nbr[0, 2] in (1, 2) and nbr[1, 2] in (0, 2) and nbr[2, 2] in (0, 1)
+
+
+def test_pair_capacity_bounds_the_walk_and_not_the_result():
+    # The default buffer holds every qualifying pair here, so it gives what walking every pixel
+    # pair of the image gives (the same sums; 1e-6 leaves room for the order of float32
+    # additions). With capacity 0 nothing is blended; with a few dozen (not every qualifying
+    # pair is a hit), at most two pixels per walked pair change, and fewer than with all.
+    clip, faces = _sphere_clip(jnp.asarray([0.05, -0.1, 0.0]))
+    colours = jnp.asarray(np.random.default_rng(3).uniform(size=(clip.shape[0], 3)), jnp.float32)
+    fr = rasterize(clip, faces, height=H, width=W)
+    col = jnp.where(fr.mask[..., None], interpolate(colours, faces, fr), 0.2)
+    every = H * (W - 1) + (H - 1) * W
+    full = np.asarray(antialias(col, fr, clip, faces, capacity=every))
+    np.testing.assert_allclose(np.asarray(antialias(col, fr, clip, faces)), full, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(antialias(col, fr, clip, faces, capacity=0)), np.asarray(col))
+    few = np.asarray(antialias(col, fr, clip, faces, capacity=40))
+    changed = np.any(np.abs(few - np.asarray(col)) > 0, axis=-1)
+    assert 0 < changed.sum() <= 80
+    assert np.any(np.abs(full - np.asarray(col)) > 0, axis=-1).sum() > changed.sum()

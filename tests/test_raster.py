@@ -580,3 +580,22 @@ def test_fill_rule_and_depth_match_opengl(source):
     # from the clipped polygon's corners, in float32 (with its snapped positions): 1e-4.
     both = sure & (tid >= 0)
     np.testing.assert_allclose(gl_depth[both], (np.asarray(fr.depth)[both] + 1) / 2, atol=1e-4)
+
+
+def test_corner_boxes_equal_clip_boxes_inside_the_volume():
+    # The fast box (projected corners) must be the general clipped-polygon box for triangles
+    # whose corners all lie inside -w <= z <= w with w > 0: random such triangles of every
+    # size, on and off screen, jittered samples or not; integers, so exact.
+    from jaxgfx.raster._coverage import clip_boxes, corner_boxes, inside_volume
+
+    rng = np.random.default_rng(11)
+    w = rng.uniform(0.2, 3.0, (400, 3))
+    tri = np.stack([rng.uniform(-1.6, 1.6, (400, 3)) * w, rng.uniform(-1.6, 1.6, (400, 3)) * w,
+                    rng.uniform(-0.99, 0.99, (400, 3)) * w, w], -1).astype(np.float32)
+    tri[::7, 1:] = tri[::7, :1] + 0.01 * (tri[::7, 1:] - tri[::7, :1])  # small ones
+    tri = jnp.asarray(tri)
+    assert bool(jnp.all(inside_volume(tri)))
+    for jitter in (False, True):
+        for cull in (False, True):
+            kw = dict(height=24, width=32, cull_backfaces=cull, jitter=jitter)
+            np.testing.assert_array_equal(np.asarray(corner_boxes(tri, **kw)), np.asarray(clip_boxes(tri, **kw)))

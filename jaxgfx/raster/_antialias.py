@@ -26,50 +26,38 @@ next to the silhouette are slivers that often hold no pixel centre. ``t`` is a s
 so its derivative moves the silhouette: ``d out / d clip`` is ``(c_B - c_A) dt/d clip`` at the
 blended pixel, as in nvdiffrast's gradient kernel; where ``t`` is clamped to [0, 1] it is 0.
 
-Everything is dense per-pixel array work with the discrete decisions (which pairs, which
-triangle, which edge) taken under ``stop_gradient``: no loop, no custom derivative, so both
-``jax.grad`` and ``jax.jvp`` / ``jax.jacfwd`` go through it. The silhouette test needs each
-edge's neighbour and opposite vertex: :func:`edge_neighbours` finds them by sorting the
-undirected edges (``O(F log F)``, once per call).
+Only few pairs need the walk: a pair can be blended only when its two pixels see different
+triangles and the front one lies within ``WALK_STEPS - 1`` faces of a silhouette edge
+(:func:`near_silhouette`, per face). Those pairs are gathered into a buffer of
+:func:`pair_capacity` pairs (``8 (H + W)`` by default; the rest of the image is never read
+again) and walked there; the per-face data the walk reads (corners on screen, which edges are
+silhouettes) is a table built once per call (:func:`face_table`). The discrete decisions (which
+pairs, which triangle, which edge) are taken under ``stop_gradient``; no loop, no custom
+derivative, so both ``jax.grad`` and ``jax.jvp`` / ``jax.jacfwd`` go through it. The silhouette
+test needs each edge's neighbour and opposite vertex: :func:`edge_neighbours` matches the
+undirected edges by hashing (a few scatters, ``O(F)``), on the host for a concrete mesh.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._fragments import Fragments
 from ._rasterize import check_mesh_args
 
-__all__ = ["antialias", "edge_opposites", "edge_neighbours", "WALK_STEPS"]
+__all__ = ["antialias", "edge_opposites", "edge_neighbours", "near_silhouette", "pair_capacity",
+           "WALK_STEPS"]
 
 WALK_STEPS = 3  # triangles looked at along each pixel pair: the front one and 2 neighbours
 
 
-def edge_neighbours(
-    faces: Int[Array, "F 3"], n_vertices: int | None = None,
-) -> tuple[Int[Array, "F 3"], Int[Array, "F 3"]]:
-    """For edge ``k`` of each face (the edge opposite its corner ``k``, from corner ``k+1`` to
-    ``k+2``): the face across it and that face's vertex off the edge; ``-1`` and the face's own
-    corner ``k`` where the edge has no neighbour (a mesh boundary: always a silhouette).
-
-    Undirected edges are sorted by their two vertex indices; an edge equal to its neighbour in
-    that order has that neighbour's face across it (for a non-manifold edge, one of them).
-    With ``n_vertices`` (static) below 46341 the two indices form one int32 key (one sort of
-    one key, several times faster on a CPU than the two-key sort used otherwise).
-    """
-    faces = jnp.asarray(faces, jnp.int32)
-    n = faces.shape[0]
-    a = jnp.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])  # edge k: corners k+1, k+2
-    b = jnp.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
-    own = jnp.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])  # the corner opposite it
-    face = jnp.tile(jnp.arange(n, dtype=jnp.int32), 3)
-    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
-    if n_vertices is not None and n_vertices * n_vertices < 2**31:
-        order = jnp.argsort(lo * n_vertices + hi)
-    else:
-        order = jnp.lexsort((hi, lo))
+def _sorted_neighbours(lo, hi, own, face):
+    """Across each half-edge by sorting the undirected edges ``(lo, hi)``: an edge equal to its
+    neighbour in that order has that neighbour's face (and corner) across it."""
+    order = jnp.lexsort((hi, lo))
     slo, shi, sown, sface = lo[order], hi[order], own[order], face[order]
     same_next = jnp.append((slo[1:] == slo[:-1]) & (shi[1:] == shi[:-1]), False)
     same_prev = jnp.concatenate([jnp.zeros(1, bool), same_next[:-1]])
@@ -81,6 +69,109 @@ def edge_neighbours(
 
     opp = jnp.zeros_like(own).at[order].set(across(sown, sown))
     nbr = jnp.zeros_like(own).at[order].set(across(sface, jnp.full_like(sface, -1)))
+    return nbr, opp
+
+
+def _host_neighbours(faces: np.ndarray) -> tuple[Array, Array]:
+    """:func:`edge_neighbours` of a concrete mesh in numpy (the same sort as ``_sorted_neighbours``)."""
+    n = faces.shape[0]
+    a = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    b = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
+    own = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    face = np.tile(np.arange(n, dtype=np.int32), 3)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    order = np.lexsort((hi, lo))
+    slo, shi, sown, sface = lo[order], hi[order], own[order], face[order]
+    same_next = np.append((slo[1:] == slo[:-1]) & (shi[1:] == shi[:-1]), False)
+    same_prev = np.concatenate([[False], same_next[:-1]])
+
+    def across(v, none):
+        nxt = np.append(v[1:], 0)
+        prv = np.concatenate([[0], v[:-1]]).astype(v.dtype)
+        return np.where(same_next, nxt, np.where(same_prev, prv, none))
+
+    opp = np.zeros_like(own)
+    opp[order] = across(sown, sown)
+    nbr = np.zeros_like(own)
+    nbr[order] = across(sface, np.full_like(sface, -1))
+    return jnp.asarray(nbr.reshape(3, n).T), jnp.asarray(opp.reshape(3, n).T)
+
+
+HASH_ROUNDS = 4  # rounds of the edge hash before the sort is used (see edge_neighbours)
+_HASH_MULTIPLIERS = ((0x9E3779B1, 0x85EBCA77), (0xC2B2AE3D, 0x27D4EB2F), (0x165667B1, 0xD3A2646C),
+                     (0xFD7046C5, 0xB55A4F09))
+
+
+def _hashed_neighbours(lo, hi, own, face):
+    """Across each half-edge by hashing the undirected edges ``(lo, hi)``; also returns whether
+    every half-edge was resolved.
+
+    Each round puts the half-edges not yet resolved into a table of ``2^k >= 4 E`` slots by a
+    multiplicative hash of ``(lo, hi)`` and keeps, per slot, how many half-edges arrived and
+    the least and the largest index among them (three scatters). A half-edge alone in its slot
+    is on a mesh boundary (any half-edge of the same edge lands in the same slot); two in one
+    slot that share ``(lo, hi)`` are each other's neighbours. Anything else (two edges sharing a
+    slot, or an edge of three or more faces) waits for the next round's hash. With the table an
+    eighth full (in edges) about one edge in eight meets another in the first round, and far
+    fewer in later rounds, so after ``HASH_ROUNDS`` rounds an unresolved half-edge is rare: a
+    non-manifold edge or bad luck, and then the caller sorts.
+    """
+    n_half = lo.shape[0]
+    bits = min(max(int(np.ceil(np.log2(max(4 * n_half, 2)))), 1), 31)
+    size = 1 << bits
+    index = jnp.arange(n_half, dtype=jnp.int32)
+    ulo, uhi = lo.astype(jnp.uint32), hi.astype(jnp.uint32)
+    done = jnp.zeros(n_half, bool)
+    partner = jnp.full(n_half, -1, jnp.int32)
+    for m_lo, m_hi in _HASH_MULTIPLIERS[:HASH_ROUNDS]:
+        h = ulo * jnp.uint32(m_lo) + uhi * jnp.uint32(m_hi)
+        slot = (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
+        slot = jnp.where(done, size, slot)  # resolved half-edges go to a slot nobody reads
+        count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
+        least = jnp.full(size + 1, n_half, jnp.int32).at[slot].min(index)[slot]
+        most = jnp.full(size + 1, -1, jnp.int32).at[slot].max(index)[slot]
+        other = jnp.where(least == index, most, least)
+        alone = count == 1
+        pair = (count == 2) & (lo[other] == lo) & (hi[other] == hi)
+        new = ~done & (alone | pair)
+        partner = jnp.where(new & pair, other, partner)
+        done = done | new
+    has = partner >= 0
+    p = jnp.maximum(partner, 0)
+    nbr = jnp.where(has, face[p], -1)
+    opp = jnp.where(has, own[p], own)
+    return nbr, opp, jnp.all(done)
+
+
+def edge_neighbours(
+    faces: Int[Array, "F 3"], n_vertices: int | None = None,
+) -> tuple[Int[Array, "F 3"], Int[Array, "F 3"]]:
+    """For edge ``k`` of each face (the edge opposite its corner ``k``, from corner ``k+1`` to
+    ``k+2``): the face across it and that face's vertex off the edge; ``-1`` and the face's own
+    corner ``k`` where the edge has no neighbour (a mesh boundary: always a silhouette).
+
+    The undirected edges are matched by hashing (``_hashed_neighbours``: a few scatters over
+    the ``3 F`` half-edges, ``O(F)``); where that leaves one unmatched (an edge of three or more
+    faces, or a rare run of hash collisions) the result comes from sorting them by their two
+    vertex indices instead (``O(F log F)``), in which an edge equal to its neighbour has that
+    neighbour's face across it (for a non-manifold edge, one of them). Both give the same answer
+    on a mesh whose every edge has one or two faces. ``n_vertices`` is accepted for callers that
+    know it; neither form needs it.
+    """
+    del n_vertices
+    if not isinstance(faces, jax.core.Tracer):
+        # A concrete mesh (the usual case outside jit, or a mesh closed over by a jitted
+        # function): the sort on the host, once, instead of a sort XLA would fold at compile time.
+        return _host_neighbours(np.asarray(faces, np.int32))
+    faces = jnp.asarray(faces, jnp.int32)
+    n = faces.shape[0]
+    a = jnp.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])  # edge k: corners k+1, k+2
+    b = jnp.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
+    own = jnp.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])  # the corner opposite it
+    face = jnp.tile(jnp.arange(n, dtype=jnp.int32), 3)
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    nbr, opp, ok = _hashed_neighbours(lo, hi, own, face)
+    nbr, opp = jax.lax.cond(ok, lambda: (nbr, opp), lambda: _sorted_neighbours(lo, hi, own, face))
     return nbr.reshape(3, n).T, opp.reshape(3, n).T
 
 
@@ -120,59 +211,75 @@ def face_table(clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], neighbours, 
     return jnp.concatenate([X, Y, w_ok.astype(X.dtype), jnp.stack(sil, -1).astype(X.dtype)], -1)
 
 
-def _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, *, axis: int):
-    """The colour changes along one axis (1: pixel ``(i, j)`` and ``(i, j+1)``; 0: ``(i, j)``
-    and ``(i+1, j)``): ``(delta_0, delta_1)``, what is added to the first and to the second
-    pixel of each pair."""
+def near_silhouette(table: Float[Array, "F 12"], neighbours: Int[Array, "F 3"]) -> Array:
+    """Per face: whether a walk of ``WALK_STEPS`` faces that starts there can meet a silhouette
+    edge, i.e. a face with one lies within ``WALK_STEPS - 1`` steps across edges. A pixel pair
+    whose front face is not near a silhouette is never blended, so it is not walked."""
+    near = jnp.any(table[:, 9:12] > 0, axis=1)
+    across = jnp.maximum(neighbours, 0)
+    for _ in range(WALK_STEPS - 1):
+        near = near | jnp.any(near[across] & (neighbours >= 0), axis=1)
+    return near
+
+
+def _pairs(tri_id, depth, near):
+    """Every pair of adjacent pixels, flattened: first the horizontal pairs ``(i, j), (i, j+1)``,
+    then the vertical ones ``(i, j), (i+1, j)``. Per pair: the two pixels' flat indices, whether
+    it is horizontal, which pixel is in front, its face and the other's, the first pixel's row
+    and column, and whether the pair can be blended at all."""
     height, width = tri_id.shape
-    n = tri_id.shape[axis] - 1
-    first = [slice(None), slice(None)]
-    second = [slice(None), slice(None)]
-    first[axis], second[axis] = slice(0, n), slice(1, n + 1)
-    t0, t1 = tri_id[tuple(first)], tri_id[tuple(second)]
-    z0, z1 = depth[tuple(first)], depth[tuple(second)]
-    c0, c1 = color[tuple(first)], color[tuple(second)]
+    p0s, p1s, hs, iis, jjs = [], [], [], [], []
+    for rows, cols, offset, horiz in ((height, width - 1, 1, True), (height - 1, width, width, False)):
+        ii, jj = jnp.meshgrid(jnp.arange(rows, dtype=jnp.int32), jnp.arange(cols, dtype=jnp.int32),
+                              indexing="ij")
+        p0 = (ii * width + jj).reshape(-1)
+        p0s.append(p0)
+        p1s.append(p0 + offset)
+        hs.append(jnp.full(p0.shape, horiz))
+        iis.append(ii.reshape(-1))
+        jjs.append(jj.reshape(-1))
+    p0, p1, horiz, ii, jj = (jnp.concatenate(x) for x in (p0s, p1s, hs, iis, jjs))
+    t_flat, z_flat = tri_id.reshape(-1), depth.reshape(-1)
+    t0, t1, z0, z1 = t_flat[p0], t_flat[p1], z_flat[p0], z_flat[p1]
     # Which pixel's triangle is in front: the covered one, or the nearer of two (lower depth).
     front_is_1 = (t0 < 0) | ((t1 >= 0) & (z1 < z0))
     front = jnp.maximum(jnp.where(front_is_1, t1, t0), 0)
     other = jnp.where(front_is_1, t0, t1)
-    alive = (t0 != t1) & ((t0 >= 0) | (t1 >= 0))
-    # Pixel centre A (covered by the front triangle) and the direction from A towards B.
-    ii, jj = jnp.meshgrid(jnp.arange(t0.shape[0]), jnp.arange(t0.shape[1]), indexing="ij")
-    shift = jnp.where(front_is_1, 1.0, 0.0)
-    ax = (jj + 0.5 + (shift if axis == 1 else 0.0)).astype(clip.dtype)[..., None]
-    ay = (ii + 0.5 + (shift if axis == 0 else 0.0)).astype(clip.dtype)[..., None]
-    step = jnp.where(front_is_1, -1.0, 1.0).astype(clip.dtype)[..., None]
+    alive = (t0 != t1) & ((t0 >= 0) | (t1 >= 0)) & near[front]
+    return p0, p1, horiz, front_is_1, front, other, ii, jj, alive
 
-    def along(p):
-        """``(u, v)``: along the pair (from A towards B, pixels) and across it, relative to A."""
-        X, Y = _screen(p, height, width)
-        if axis == 1:
-            return (X - ax) * step, Y - ay
-        return (Y - ay) * step, X - ax
 
-    def ends(a, k):
-        return (jnp.where(k == 0, a[..., 1], jnp.where(k == 1, a[..., 2], a[..., 0])),
-                jnp.where(k == 0, a[..., 2], jnp.where(k == 1, a[..., 0], a[..., 1])))
+def _along(X, Y, ax, ay, step, horiz):
+    """``(u, v)``: pixel coordinates along the pair (from A towards B) and across it, from A."""
+    return (jnp.where(horiz, (X - ax) * step, (Y - ay) * step),
+            jnp.where(horiz, Y - ay, X - ax))
 
+
+def _ends(a, k):
+    """The two ends of edge ``k`` (corners ``k+1`` and ``k+2``) of per-corner values ``a``."""
+    return (jnp.where(k == 0, a[..., 1], jnp.where(k == 1, a[..., 2], a[..., 0])),
+            jnp.where(k == 0, a[..., 2], jnp.where(k == 1, a[..., 0], a[..., 1])))
+
+
+def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
+    """The discrete part (no gradient) for a set of pairs: whether a silhouette edge crosses
+    the segment from A, and which face and edge it is (see the module docstring). ``ax, ay,
+    step, horiz``: ``(n, 1)``, pixel centre A, the direction towards B and the pair's axis."""
     eps = 1.0 / 16.0  # tolerate 1/16 pixel of rounding at the pair's ends, as nvdiffrast
-    found = jnp.zeros(t0.shape, bool)
+    found = jnp.zeros(front.shape, bool)
     hit_face = front
-    hit_edge = jnp.zeros(t0.shape, jnp.int32)
+    hit_edge = jnp.zeros(front.shape, jnp.int32)
     cur = front
     for _ in range(WALK_STEPS):
         row = table[cur]  # (..., 12): X (3), Y (3), w > 0 (3), silhouette (3)
         X, Y = row[..., 0:3], row[..., 3:6]
         w_ok, sil = row[..., 6:9] > 0, row[..., 9:12] > 0
-        if axis == 1:
-            u, v = (X - ax) * step, Y - ay
-        else:
-            u, v = (Y - ay) * step, X - ax
+        u, v = _along(X, Y, ax, ay, step, horiz)
         # The edge through which the segment A -> B leaves the triangle: of the edges whose
         # ends are on opposite sides of the line through A and B (both in front of the camera,
         # w > 0), the one crossing it farthest along.
-        best_t = jnp.full(t0.shape, -jnp.inf, clip.dtype)
-        best_k = jnp.full(t0.shape, -1, jnp.int32)
+        best_t = jnp.full(front.shape, -jnp.inf, ax.dtype)
+        best_k = jnp.full(front.shape, -1, jnp.int32)
         for k in range(3):
             i, j = (k + 1) % 3, (k + 2) % 3
             crosses = ((v[..., i] > 0) != (v[..., j] > 0)) & w_ok[..., i] & w_ok[..., j]
@@ -184,7 +291,7 @@ def _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, *, axis: i
         k = jnp.maximum(best_k, 0)
         silhouette = jnp.take_along_axis(sil, k[..., None], -1)[..., 0]
         nbr = jnp.take_along_axis(neighbours[cur], k[..., None], -1)[..., 0]
-        (u1, u2), (v1, v2) = ends(u, k), ends(v, k)
+        (u1, u2), (v1, v2) = _ends(u, k), _ends(v, k)
         steep = jnp.abs(v2 - v1) >= jnp.abs(u2 - u1)
         exits = alive & (best_k >= 0)
         hit = exits & silhouette & steep & (best_t > -eps) & (best_t < 1 + eps)
@@ -197,22 +304,46 @@ def _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, *, axis: i
         alive = exits & ~silhouette & (best_t < 1 + eps) & (nbr != other)
         cur = jnp.where(alive, nbr, cur)
         # Materialise the walk's state per step: otherwise XLA fuses each step's gathers into
-        # the next and recomputes them (measured: 4 steps took 20x one step, not 4x).
+        # the next and recomputes them.
         cur, alive, found, hit_face, hit_edge = jax.lax.optimization_barrier(
             (cur, alive, found, hit_face, hit_edge))
-    # The crossing again, differentiable in the silhouette edge's two vertices.
-    u, v = along(clip[faces[hit_face]])
-    (u1, u2), (v1, v2) = ends(u, hit_edge), ends(v, hit_edge)
+    return found, hit_face, hit_edge
+
+
+def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, valid, *,
+                 height: int, width: int):
+    """Blend the pairs ``q`` (indices into ``pairs``; entries with ``valid`` false do nothing)
+    into ``out``, flat ``(H W, C)``: walk them, then the crossing ``t`` again, differentiable
+    in the silhouette edge's two clip-space vertices, and the colour moved across."""
+    p0, p1, horiz, front_is_1, front, other, ii, jj, _ = (x[q] for x in pairs)
+    shift = jnp.where(front_is_1, 1.0, 0.0)
+    ax = jj.astype(clip.dtype) + 0.5 + jnp.where(horiz, shift, 0.0)
+    ay = ii.astype(clip.dtype) + 0.5 + jnp.where(horiz, 0.0, shift)
+    step = jnp.where(front_is_1, -1.0, 1.0).astype(clip.dtype)
+    ax, ay, step, h = ax[:, None], ay[:, None], step[:, None], horiz[:, None]
+    found, hit_face, hit_edge = _walk(front, other, ax, ay, step, h, valid, neighbours, table)
+    X, Y = _screen(clip[faces[hit_face]], height, width)  # (n, 3)
+    u, v = _along(X, Y, ax, ay, step, h)
+    (u1, u2), (v1, v2) = _ends(u, hit_edge), _ends(v, hit_edge)
     dv = jnp.where(found, v2 - v1, 1.0)
     t = jnp.clip(u1 - (u2 - u1) * v1 / dv, 0.0, 1.0)
     alpha = jnp.where(found, 0.5 - t, 0.0)  # > 0: blend A towards B; < 0: B towards A
-    c_a = jnp.where(front_is_1[..., None], c1, c0)
-    c_b = jnp.where(front_is_1[..., None], c0, c1)
-    to_a = jnp.maximum(alpha, 0.0)[..., None] * (c_b - c_a)
-    to_b = jnp.maximum(-alpha, 0.0)[..., None] * (c_a - c_b)
-    delta0 = jnp.where(front_is_1[..., None], to_b, to_a)
-    delta1 = jnp.where(front_is_1[..., None], to_a, to_b)
-    return delta0, delta1
+    c0, c1 = color_flat[p0], color_flat[p1]
+    c_a = jnp.where(front_is_1[:, None], c1, c0)
+    c_b = jnp.where(front_is_1[:, None], c0, c1)
+    to_a = jnp.maximum(alpha, 0.0)[:, None] * (c_b - c_a)
+    to_b = jnp.maximum(-alpha, 0.0)[:, None] * (c_a - c_b)
+    delta0 = jnp.where(front_is_1[:, None], to_b, to_a)
+    delta1 = jnp.where(front_is_1[:, None], to_a, to_b)
+    return out.at[p0].add(delta0).at[p1].add(delta1)
+
+
+def pair_capacity(height: int, width: int) -> int:
+    """How many pixel pairs :func:`antialias` walks by default: the pairs that qualify (front
+    face near a silhouette, :func:`near_silhouette`) lie along silhouettes, a few per pixel of
+    outline, and 8 per pixel of the image's perimeter leaves room for outlines several times
+    longer than the image's border."""
+    return 8 * (height + width)
 
 
 def antialias(
@@ -220,6 +351,8 @@ def antialias(
     fragments: Fragments,
     clip: Float[Array, "V 4"],
     faces: Int[Array, "F 3"],
+    *,
+    capacity: int | None = None,
 ) -> Float[Array, "H W C"]:
     """``color`` blended across silhouette edges by their analytic coverage (see the module).
 
@@ -228,9 +361,17 @@ def antialias(
       fragments: what :func:`rasterize` returned for ``clip`` and ``faces`` (one sample per
         pixel, at the centre: no ``offsets``).
       clip, faces: the same clip-space vertices and faces.
+      capacity: the most pixel pairs walked (static); default :func:`pair_capacity`.
 
     Differentiable in ``color`` and in ``clip`` (the silhouette vertices' positions), in reverse
     and in forward mode. Edges with a vertex behind the camera (``w <= 0``) are left alone.
+
+    Only pairs of adjacent pixels with different triangles whose front face is near a
+    silhouette can be blended; they are gathered into a buffer of ``capacity`` pairs and walked
+    there. Where more qualify, the first ``capacity`` of them in scan order (horizontal pairs
+    row by row, then vertical ones) are blended and the rest keep their hard colour and get no
+    silhouette gradient: raise ``capacity`` (up to ``H (W-1) + (H-1) W``, every pair) for
+    images whose outlines are longer than about four times their perimeter.
     """
     clip, faces = check_mesh_args("antialias", clip, faces, 1, 1)
     color = jnp.asarray(color)
@@ -240,15 +381,31 @@ def antialias(
                          f"{tri_id.shape}, got {color.shape}; add a trailing axis for one channel")
     if faces.shape[0] == 0 or min(tri_id.shape) < 1:
         return color
+    height, width = tri_id.shape
     tri_id = jax.lax.stop_gradient(tri_id)
     depth = jax.lax.stop_gradient(fragments.depth)
-    neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces), clip.shape[0])
-    table = face_table(clip, faces, neighbours, opposite, height=tri_id.shape[0], width=tri_id.shape[1])
-    out = color
-    if tri_id.shape[1] > 1:
-        d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, axis=1)
-        out = out.at[:, :-1].add(d0).at[:, 1:].add(d1)
-    if tri_id.shape[0] > 1:
-        d0, d1 = _pair_blend(color, tri_id, depth, clip, faces, neighbours, table, axis=0)
-        out = out.at[:-1].add(d0).at[1:].add(d1)
-    return out
+    # Materialise the inputs: inside a larger program XLA would otherwise fuse the producers of
+    # ``clip`` and ``color`` into the per-pair gathers below and recompute them per pair.
+    color, clip, tri_id, depth = jax.lax.optimization_barrier((color, clip, tri_id, depth))
+    neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces))
+    table = face_table(clip, faces, neighbours, opposite, height=height, width=width)
+    near = near_silhouette(table, neighbours)
+    # Materialise the per-face tables: fused into the per-pair gathers below, XLA recomputes
+    # them for every pair that reads them.
+    neighbours, table, near = jax.lax.optimization_barrier((neighbours, table, near))
+    color_flat = color.reshape(height * width, -1)
+    pairs = jax.lax.optimization_barrier(_pairs(tri_id, depth, near))
+    alive = pairs[-1]
+    n_pairs = alive.shape[0]
+    size = min(n_pairs, pair_capacity(height, width) if capacity is None else capacity)
+    if n_pairs == 0 or size == 0:
+        return color
+    if size == n_pairs:
+        q, valid = jnp.arange(n_pairs), alive
+    else:
+        # The first ``size`` qualifying pairs in scan order (horizontal pairs first).
+        q = jnp.nonzero(alive, size=size, fill_value=-1)[0]
+        q, valid = jnp.maximum(q, 0), q >= 0
+    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, pairs, q, valid,
+                       height=height, width=width)
+    return out.reshape(color.shape)
