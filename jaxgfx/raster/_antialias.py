@@ -160,8 +160,8 @@ def edge_neighbours(
     """
     del n_vertices
     if not isinstance(faces, jax.core.Tracer):
-        # A concrete mesh (the usual case outside jit, or a mesh closed over by a jitted
-        # function): the sort on the host, once, instead of a sort XLA would fold at compile time.
+        # A concrete mesh (outside jit): the sort on the host, in numpy. (Under jit even a mesh
+        # closed over is staged as a constant, and XLA folds the traced form at compile time.)
         return _host_neighbours(np.asarray(faces, np.int32))
     faces = jnp.asarray(faces, jnp.int32)
     n = faces.shape[0]
