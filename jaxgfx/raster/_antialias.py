@@ -107,11 +107,12 @@ def _hashed_neighbours(lo, hi, own, face):
     every half-edge was resolved.
 
     Each round puts the half-edges not yet resolved into a table of ``2^k >= 4 E`` slots by a
-    multiplicative hash of ``(lo, hi)`` and keeps, per slot, how many half-edges arrived and
-    the least and the largest index among them (three scatters). A half-edge alone in its slot
-    is on a mesh boundary (any half-edge of the same edge lands in the same slot); two in one
-    slot that share ``(lo, hi)`` are each other's neighbours. Anything else (two edges sharing a
-    slot, or an edge of three or more faces) waits for the next round's hash. With the table an
+    multiplicative hash of ``(lo, hi)`` and keeps, per slot, how many half-edges arrived and the
+    sum of their indices (one scatter-add; with two, the sum less one index is the other). A
+    half-edge alone in its slot is on a mesh boundary (any half-edge of the same edge lands in
+    the same slot); two in one slot that share ``(lo, hi)`` are each other's neighbours.
+    Anything else (two edges sharing a slot, or an edge of three or more faces) waits for the
+    next round's hash. With the table an
     eighth full (in edges) about one edge in eight meets another in the first round, and far
     fewer in later rounds, so after ``HASH_ROUNDS`` rounds an unresolved half-edge is rare: a
     non-manifold edge or bad luck, and then the caller sorts.
@@ -127,10 +128,16 @@ def _hashed_neighbours(lo, hi, own, face):
         h = ulo * jnp.uint32(m_lo) + uhi * jnp.uint32(m_hi)
         slot = (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
         slot = jnp.where(done, size, slot)  # resolved half-edges go to a slot nobody reads
-        count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
-        least = jnp.full(size + 1, n_half, jnp.int32).at[slot].min(index)[slot]
-        most = jnp.full(size + 1, -1, jnp.int32).at[slot].max(index)[slot]
-        other = jnp.where(least == index, most, least)
+        if n_half < 1 << 20:
+            # One scatter: count << 21 plus the sum of the indices. For one or two half-edges
+            # the sum is below 2^21 and both parts are exact; for three or more the count
+            # part reads 3 or more (the sum only adds), which is all that is asked of it.
+            packed = jnp.zeros(size + 1, jnp.int32).at[slot].add((1 << 21) + index)[slot]
+            count, total = packed >> 21, packed & ((1 << 21) - 1)
+        else:
+            count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
+            total = jnp.zeros(size + 1, jnp.int32).at[slot].add(index)[slot]
+        other = jnp.clip(total - index, 0, n_half - 1)  # the other one, where count == 2
         alone = count == 1
         pair = (count == 2) & (lo[other] == lo) & (hi[other] == hi)
         new = ~done & (alone | pair)
