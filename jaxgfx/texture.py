@@ -218,10 +218,12 @@ def plane_uv(
 
 
 def material_textures(scene) -> dict:
-    """``{material index: (diffuse_texture, emission_texture)}`` for the textured materials in
-    use (indices into ``scene.material_names``; ``None`` for a kind a material lacks)."""
+    """``{material index: (diffuse_texture, emission_texture, wrap)}`` for the textured materials
+    in use (indices into ``scene.material_names``; ``None`` for a kind a material lacks; ``wrap``
+    the material's ``texture_wrap``, a string, so ``eqx.partition`` keeps it static)."""
     names = scene.material_names
-    return {names.index(n): (scene.materials[n].diffuse_texture, scene.materials[n].emission_texture)
+    mats = scene.materials
+    return {names.index(n): (mats[n].diffuse_texture, mats[n].emission_texture, mats[n].texture_wrap)
             for n in textured_materials(scene)}
 
 
@@ -247,7 +249,9 @@ def texture_factors(
             if tex is None:
                 continue
             tex = jnp.asarray(tex, uv.dtype)
-            value = bilinear(tex, uv) if lod is None else trilinear(mipmaps(tex), uv, lod(tex.shape[:2]))
+            wrap = pair[2]
+            value = (bilinear(tex, uv, wrap=wrap) if lod is None
+                     else trilinear(mipmaps(tex), uv, lod(tex.shape[:2]), wrap=wrap))
             if factor is None:
                 factor = jnp.ones(uv.shape[:-1] + (3,), uv.dtype)
             factor = jnp.where((mat_idx == index)[..., None], value, factor)

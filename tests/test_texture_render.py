@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxgfx
-from jaxgfx.scene import load_scene
+from jaxgfx.scene import SceneError, load_scene, scene_to_dict
 
 # Compiling is most of this module's time: its programs are compiled unoptimised
 # (tests/conftest.py, unoptimised_programs).
@@ -58,6 +58,38 @@ def test_textured_quad_equals_numpy_bilinear(method):
     # The footprint is 1/5 of a texel (level of detail < 0): level 0 only, so bilinear exactly.
     # float32: uv carries ~1e-7 relative rounding; texel steps are < 1 per 1/6 of u, so 1e-5.
     np.testing.assert_allclose(img, quad_reference(), atol=1e-5)
+
+
+def np_clamped(tex, u, v):
+    """Clamp-wrapped bilinear lookup: the edge texels continue outside [0, 1]."""
+    h, w, _ = tex.shape
+    x, y = u * w - 0.5, (1 - v) * h - 0.5
+    j0, i0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    a, b = (x - j0)[..., None], (y - i0)[..., None]
+    t = lambda i, j: tex[np.clip(i, 0, h - 1), np.clip(j, 0, w - 1)]  # noqa: E731
+    return ((1 - b) * ((1 - a) * t(i0, j0) + a * t(i0, j0 + 1))
+            + b * ((1 - a) * t(i0 + 1, j0) + a * t(i0 + 1, j0 + 1)))
+
+
+@pytest.mark.parametrize("method", ["raster", "raytrace"])
+def test_clamp_wrap_continues_the_edge_texels(method):
+    # The quad's uvs span [-0.5, 1.5]: uv = x + 0.5 at z = 0, so about a third of the view lies
+    # outside [0, 1]^2 on each side, where repeat and clamp differ.
+    table = {**QUAD, "materials": {"t": {**QUAD["materials"]["t"], "texture_wrap": "clamp"}},
+             "objects": [{**QUAD["objects"][0], "uvs": [[-0.5, -0.5], [1.5, -0.5], [1.5, 1.5], [-0.5, 1.5]]}]}
+    scene = load_scene(table, overrides={"render": {"method": method}})
+    assert scene.materials["t"].texture_wrap == "clamp"
+    assert load_scene(scene_to_dict(scene)).materials["t"].texture_wrap == "clamp"  # written back
+    bad = {**table, "materials": {"t": {**table["materials"]["t"], "texture_wrap": "mirror"}}}
+    with pytest.raises(SceneError, match=r"materials\.t\.texture_wrap.*'repeat', 'clamp'"):
+        load_scene(bad)
+    img = np.asarray(jaxgfx.render(scene))
+    c = (np.arange(SIZE) + 0.5) / SIZE * 2 - 1
+    x, y = np.meshgrid(c * HALF, -c * HALF)
+    ref = np_clamped(TEX, x + 0.5, y + 0.5)
+    assert np.max(np.abs(ref - np_bilinear(TEX, x + 0.5, y + 0.5))) > 0.1  # the wraps differ here
+    # Footprint 2/5 of a texel (level of detail < 0): level 0, bilinear; float32 as above.
+    np.testing.assert_allclose(img, ref, atol=1e-5)
 
 
 OBLIQUE = {

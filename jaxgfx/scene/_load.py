@@ -660,8 +660,10 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
     for name, m in mats_raw.items():
         p = f"materials.{name}"
         m = _table(m, p)
-        _check_keys(m, p, set(_MATERIAL_DEFAULTS) | set(_TEXTURE_KEYS))
+        _check_keys(m, p, set(_MATERIAL_DEFAULTS) | set(_TEXTURE_KEYS) | {"texture_wrap"})
         textures = {k: arr(_texture(m[k], f"{p}.{k}", base_dir)) for k in _TEXTURE_KEYS if k in m}
+        if "texture_wrap" in m:
+            textures["texture_wrap"] = _choice(m["texture_wrap"], f"{p}.texture_wrap", ("repeat", "clamp"))
         vals = {}
         for k, default in _MATERIAL_DEFAULTS.items():
             if k in ("shininess", "ior"):
@@ -826,6 +828,8 @@ def scene_to_dict(scene: Scene) -> dict:
         for k in _TEXTURE_KEYS:
             if getattr(m, k) is not None:
                 out["materials"][name][k] = lst(getattr(m, k))
+        if m.texture_wrap != "repeat":
+            out["materials"][name]["texture_wrap"] = m.texture_wrap
     for o in scene.objects:
         if isinstance(o, Sphere):
             d = {"type": "sphere", "center": lst(o.center), "radius": float(o.radius), "material": o.material}

@@ -189,7 +189,8 @@ class Material(eqx.Module):
 
     ``diffuse_texture`` and ``emission_texture`` (linear ``(H, W, 3)``, or ``None`` when the
     material has none, so that an untextured scene compiles no texture code) multiply
-    ``diffuse`` and ``emission`` at each point by the texture's value there (:mod:`jaxgfx.texture`).
+    ``diffuse`` and ``emission`` at each point by the texture's value there (:mod:`jaxgfx.texture`);
+    ``texture_wrap`` says what lies outside ``[0, 1]^2`` (``"repeat"`` or ``"clamp"``).
     """
 
     emission: Float[Array, "3"]
@@ -203,6 +204,7 @@ class Material(eqx.Module):
     terms: frozenset = eqx.field(static=True, default=frozenset({"diffuse"}))
     diffuse_texture: Float[Array, "TH TW 3"] | None = None
     emission_texture: Float[Array, "TH TW 3"] | None = None
+    texture_wrap: str = eqx.field(static=True, default="repeat")  # "repeat" | "clamp"
 
 
 class Sphere(eqx.Module):
