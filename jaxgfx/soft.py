@@ -65,6 +65,7 @@ their Jacobian that way); ``mode="reverse"`` (default) is the one ``jax.grad`` n
 from __future__ import annotations
 
 import functools
+import math
 from typing import Literal
 
 import equinox as eqx
@@ -247,6 +248,32 @@ def triangle_table(
     return table
 
 
+def _face_half_log2_ratio(
+    tri: Float[Array, "F 3 4"], uvs: Float[Array, "F 3 2"], *, height: int, width: int
+) -> Float[Array, " F"]:
+    """Each face's ``0.5 log2(uv area / screen area in pixels)``: adding ``0.5 log2(TH TW)`` gives
+    the mipmap level at which one texel of a ``(TH, TW)`` texture covers about one pixel.
+
+    Soft pixels blend many faces, so there are no neighbouring fragments to difference; a face's
+    texel-to-pixel area ratio is the constant footprint of an affine mapping (exact for an
+    orthographic view, the face's mean for a perspective one). A face with a corner at ``w <= 0``
+    or no screen area gets level 0 (it is clipped or edge-on; its level is a filter choice, not
+    geometry, so no gradient flows through it).
+    """
+    tri, uvs = jax.lax.stop_gradient((tri, uvs))
+    w = tri[..., 3]
+    front = jnp.all(w > 0, axis=-1)
+    w_safe = jnp.where(w > 0, w, 1.0)
+    px = (tri[..., 0] / w_safe + 1) * (0.5 * width)
+    py = (tri[..., 1] / w_safe + 1) * (0.5 * height)
+    cross2 = lambda a, b: jnp.abs((a[:, 1] - a[:, 0]) * (b[:, 2] - b[:, 0])  # noqa: E731
+                                  - (a[:, 2] - a[:, 0]) * (b[:, 1] - b[:, 0]))
+    screen = cross2(px, py)
+    texels = cross2(uvs[..., 0], uvs[..., 1])
+    ok = front & (screen > 0) & (texels > 0)
+    return jnp.where(ok, 0.5 * jnp.log2(jnp.where(ok, texels, 1.0) / jnp.where(ok, screen, 1.0)), 0.0)
+
+
 def _coverage(row, x, y, sigma):
     """``(u, counts)`` of pairs: ``u = delta d^2 / sigma`` and whether the pair counts (inside,
     or within the cut-off).
@@ -304,9 +331,11 @@ def _pair_colour(row, glob, statics, mat_idx, bary):
         mat = table.at(jnp.zeros((), jnp.int32))
     else:
         mat = table.at(mat_idx)
-    if row.shape[1] > _SHADE_COLS:  # textured: uv of the pair's point, bilinear in level 0
+    if row.shape[1] > _SHADE_COLS:  # textured: uv of the pair's point, trilinear at its face's level
         uv = jnp.einsum("bk,bkc->bc", bary, row[:, _SHADE_COLS:_SHADE_COLS + 6].reshape(-1, 3, 2))
-        mat = apply_textures(mat, *texture_factors(g["textures"], mat_idx, uv))
+        half_log2_ratio = row[:, _SHADE_COLS + 6]
+        lod = lambda shape: half_log2_ratio + 0.5 * math.log2(shape[0] * shape[1])  # noqa: E731
+        mat = apply_textures(mat, *texture_factors(g["textures"], mat_idx, uv, lod))
     return phong(mat, p, n, v, g["lights"])
 
 
@@ -652,8 +681,11 @@ def render_soft(
         depth = -vertex_stage(positions, scene.camera.world_to_camera())[:, 2]
         c = _EDGE_COLS + 9
         rows = jnp.concatenate([rows[:, :c], depth[faces].astype(rows.dtype), rows[:, c + 3:]], -1)
-    if has_textures(scene):  # the faces' corner uvs after the shading columns
-        rows = jnp.concatenate([rows, scene_face_uvs(scene).reshape(-1, 6).astype(rows.dtype)], -1)
+    if has_textures(scene):  # the faces' corner uvs and level of detail after the shading columns
+        face_uvs = scene_face_uvs(scene)
+        lod = _face_half_log2_ratio(clip[faces], face_uvs, height=height, width=width)
+        rows = jnp.concatenate([rows, face_uvs.reshape(-1, 6).astype(rows.dtype),
+                                lod[:, None].astype(rows.dtype)], -1)
     glob, statics = eqx.partition(
         dict(table=table, lights=scene.lights, camera_position=scene.camera.position,
              near=near, far=far, sigma=sigma, gamma=gamma, textures=material_textures(scene)),

@@ -207,7 +207,7 @@ def test_texture_fit_recovers_the_texture_from_four_views():
     assert out["texel_max_error"] < 1e-4
 
 
-@pytest.mark.parametrize("method", ["raster", "raytrace"])
+@pytest.mark.parametrize("method", ["raster", "raytrace", "soft"])
 def test_minified_texture_is_filtered_by_its_mipmaps(method):
     # A one-texel checkerboard of 64x64 texels on the quad, seen 8 pixels across: about 8 texels
     # per pixel (level of detail ~3). Every level >= 1 of its box pyramid is exactly 0.5, so a
@@ -221,6 +221,15 @@ def test_minified_texture_is_filtered_by_its_mipmaps(method):
                       "fov_y": float(np.degrees(2 * np.arctan(2.0 / DIST)))}}
     scene = load_scene(far, overrides={"render": {"method": method, "width": 16, "height": 16}})
     img = np.asarray(jaxgfx.render(scene))
+    if method == "soft":
+        # Soft pixels blend the quad's faces with the background: compare with the same view of
+        # a uniform texture of the pyramid's mean 0.5 (same program), which blends the same way.
+        grey = scene.with_value("materials.t.diffuse_texture", jnp.full((64, 64, 3), 0.5, jnp.float32))
+        ref = np.asarray(jaxgfx.render(grey))
+        assert np.mean(ref.max(-1) > 0.25) > 0.15  # the quad is in view
+        # float32 rounding of the level weights and texel sums, times blend weights <= 1.
+        np.testing.assert_allclose(img, ref, atol=1e-5)
+        return
     on_quad = img.max(-1) > 0
     assert on_quad.sum() >= 7 * 7
     # float32 rounding of the level weights and texel sums only.
