@@ -1,6 +1,7 @@
 """The scene contract: loading, key paths, and errors that name the key path (docs/scene-format.md)."""
 
 import copy
+import dataclasses
 import json
 
 import jax
@@ -58,8 +59,17 @@ def test_builtin_scenes_load_and_toml_equals_json(tmp_path):
     d = scene_to_dict(load_scene("seed-sphere"))
     p = tmp_path / "seed.json"
     p.write_text(json.dumps(d))
-    a, b = jaxgfx.render(load_scene("seed-sphere")), jaxgfx.render(load_scene(p))
-    assert np.array_equal(np.asarray(a), np.asarray(b))
+    toml, back = load_scene("seed-sphere"), load_scene(p)
+    # The same scene: equal leaves, and equal static fields but the file it came from.
+    back_as_toml = dataclasses.replace(back, source=toml.source)
+    assert jax.tree_util.tree_structure(back_as_toml) == jax.tree_util.tree_structure(toml)
+    for x, y in zip(jax.tree_util.tree_leaves(toml), jax.tree_util.tree_leaves(back), strict=True):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+    # The file name is static, so the two scenes are two programs, and one of them may come
+    # from a compile with other XLA options (an earlier module's, through the shared caches):
+    # float32 rounding of reordered sums of terms <= 1, a few ulp.
+    a, b = jaxgfx.render(toml), jaxgfx.render(back)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-6)
 
 
 BAD = [
