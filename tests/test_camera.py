@@ -101,10 +101,9 @@ def dot_scene(method, orthographic):
     return load_scene({"render": render, "camera": camera, "materials": materials, "objects": objects}), points
 
 
-# Every method through a perspective camera with intrinsics; the orthographic camera through
-# each rasterizer's own depth rule, the Whitted tracer's rays and the path tracer's kernel
-# (run by the distribution tracer, which samples the pixel box the same way).
-DOT_CASES = [(m, False) for m in METHODS] + [(m, True) for m in ("raster", "soft", "raytrace", "distribution")]
+# Every method through a perspective camera with intrinsics and through an orthographic one, and
+# the distribution tracer (which runs the path tracer's kernel breadth first) through the latter.
+DOT_CASES = [(m, False) for m in METHODS] + [(m, True) for m in (*METHODS, "distribution")]
 
 
 @pytest.mark.parametrize("method, orthographic", DOT_CASES)
