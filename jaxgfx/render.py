@@ -7,6 +7,8 @@ imported on first use. The dispatch is wrapped in ``eqx.filter_jit``: the scene'
 arrays are arguments, so re-rendering with new colours or positions does not recompile.
 The first call also turns on jaxgfx's persistent compilation cache (``jaxgfx._cache``), so a
 second process rendering the same scene loads the compiled program instead of compiling it.
+Called outside any JAX transformation, ``render`` also keeps the traced program
+(``jaxgfx._exported``), so that second process does not trace the renderer either.
 """
 
 from __future__ import annotations
@@ -18,10 +20,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from . import _cache
+from . import _cache, _exported
 from .scene._types import METHODS, Camera, Scene
 
-__all__ = ["render", "render_fn", "render_views", "stack_cameras"]
+__all__ = ["render", "render_fn", "render_views", "stack_cameras", "lower_render"]
 
 
 def render_fn(method: str):
@@ -60,13 +62,42 @@ def render(scene: Scene, *, key: PRNGKeyArray | None = None) -> Float[Array, "H 
     if not isinstance(scene, Scene):
         raise TypeError(f"render: expected a Scene from jaxgfx.load_scene, got {type(scene).__name__}; "
                         "load a file or dict first: jaxgfx.render(jaxgfx.load_scene(path))")
-    render_fn(scene.render.method)  # fail early, outside tracing, on an unknown method
-    _cache.enable()  # once per process, before the first compile; JAXGFX_CACHE=0 opts out
+    render_one = render_fn(scene.render.method)  # fail early, outside tracing, on an unknown method
+    state = _cache.enable()  # once per process, before the first compile; JAXGFX_CACHE=0 opts out
     if key is None:
         key = jax.random.key(scene.render.seed)
     elif isinstance(key, int):
         key = jax.random.key(key)
+    prog = _exported.prepare(scene, key, _export_folder(state), render_one)
+    if prog is not None:
+        try:
+            return prog.call(*prog.args)
+        except Exception:  # noqa: BLE001 - a stored program that does not run: trace instead
+            if prog.how == "exported":
+                raise  # made by this process: the renderer's own error, raised as it is
+            _exported.forget(prog.digest)
     return _render_jit(scene, key)
+
+
+def _export_folder(state: _cache.CacheState):
+    """The folder of exported programs: jaxgfx's cache folder when jaxgfx's cache is on."""
+    return state.directory if state.enabled and state.owner == "jaxgfx" else None
+
+
+def lower_render(scene: Scene, key):
+    """``(lowered, args, how)``: ``render(scene, key=key)``'s program lowered, not yet compiled.
+
+    ``lowered.compile()(*args)`` is the image ``render`` gives. ``how`` says where the program
+    came from: ``"read"`` (an exported program kept by an earlier process), ``"exported"``
+    (traced and kept now), ``"memo"`` (kept earlier in this process) or ``"traced"`` (the
+    ordinary trace, with the cache off or a scene that cannot be exported). The command line and
+    ``jaxgfx bench compile`` use it to time the stages apart.
+    """
+    render_one = render_fn(scene.render.method)
+    prog = _exported.prepare(scene, key, _export_folder(_cache.enable()), render_one)
+    if prog is None:
+        return _render_jit.lower(scene, key), (scene, key), "traced"
+    return prog.call.lower(*prog.args), prog.args, prog.how
 
 
 def stack_cameras(cameras: Sequence[Camera], *, dtype=None) -> Camera:

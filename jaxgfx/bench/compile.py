@@ -101,7 +101,7 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
     jax.monitoring.register_event_duration_secs_listener(listener)
 
     from .. import _cache
-    from ..render import _render_jit
+    from ..render import lower_render
     from ..scene import load_scene
 
     state = _cache.enable()  # as jaxgfx.render does on its first call
@@ -113,16 +113,16 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
     key = jax.random.key(scene.render.seed)
     t_load = time.perf_counter()
     before = {k: events.get(k, 0.0) for k in events}
-    lowered = _render_jit.lower(scene, key)
+    lowered, args, how = lower_render(scene, key)  # as jaxgfx.render and jaxgfx render do
     t_lower = time.perf_counter()
     compiled = lowered.compile()
     t_compile = time.perf_counter()
-    jax.block_until_ready(compiled(scene, key))
+    jax.block_until_ready(compiled(*args))
     t_render = time.perf_counter()
     out = {
         "scene": scene_name, "method": method, "width": scene.render.width,
         "height": scene.render.height, "spp": scene.render.spp,
-        "startup_s": startup, "import_s": t_import - t_start, "load_s": t_load - t_import, "lower_s": t_lower - t_load,
+        "program": how, "startup_s": startup, "import_s": t_import - t_start, "load_s": t_load - t_import, "lower_s": t_lower - t_load,
         "compile_s": t_compile - t_lower, "render_s": t_render - t_compile,
         "cache": str(state.directory) if state.enabled else f"off: {state.reason}",
         "entries": _cache.folder_stats(state.directory)[0] if state.enabled else 0,
