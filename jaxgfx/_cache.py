@@ -13,6 +13,8 @@ and at the start of the command line, never at import time:
   1024), which also takes a file lock around every read and write, so processes sharing the folder
   never read a half-written entry; folders of other versions unused for 30 days are removed;
 - opt-out: ``JAXGFX_CACHE=0`` in the environment before the first render;
+- beside the compiled programs, in ``exported/``, the traced render programs of
+  :mod:`jaxgfx._exported` (bounded on their own), so a second process need not trace either;
 - never over the user's choice: a cache folder already configured for JAX
   (``JAX_COMPILATION_CACHE_DIR`` or ``jax.config.update("jax_compilation_cache_dir", ...)``), the
   cache switched off (``jax_enable_compilation_cache``) or thresholds the user set are left alone.
@@ -34,7 +36,8 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["CacheState", "base_dir", "clear", "enable", "folder_stats", "plan", "version_folder_name"]
+__all__ = ["CacheState", "base_dir", "clear", "enable", "exported_count", "folder_stats", "plan",
+           "version_folder_name"]
 
 ENV_SWITCH = "JAXGFX_CACHE"
 ENV_DIR = "JAXGFX_CACHE_DIR"
@@ -268,6 +271,14 @@ def folder_stats(directory: Path) -> tuple[int, int]:
     return entries, total
 
 
+def exported_count(directory: Path) -> int:
+    """Exported render programs (``jaxgfx._exported``) kept in a version folder."""
+    from . import _exported
+
+    sub = directory / _exported.FOLDER
+    return sum(1 for _ in sub.glob(f"*{_exported.SUFFIX}")) if sub.is_dir() else 0
+
+
 def version_folders(environ=None) -> list[Path]:
     """jaxgfx's version folders under ``base_dir`` (this install's and older ones)."""
     base = base_dir(environ)
@@ -333,6 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     folder = state.directory if state.directory is not None else base_dir() / version_folder_name()
     entries, size = folder_stats(folder)
+    exported = exported_count(folder)
     others = [f for f in version_folders() if f != folder]
     other_bytes = sum(folder_stats(f)[1] for f in others)
     info = {
@@ -340,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         "status": state.reason,
         "directory": str(folder),
         "entries": entries,
+        "exported_programs": exported,
         "bytes": size,
         "max_bytes": state.max_bytes,
         "other_version_folders": len(others),
@@ -351,8 +364,8 @@ def main(argv: list[str] | None = None) -> int:
     status = state.reason if state.owner != "off" else f"off: {state.reason}"
     print(f"   status: {status}")
     print(f"directory: {folder}")
-    print(f"  entries: {entries} compiled programs, {_human(size)}"
-          + (f" (bound {_human(state.max_bytes)})" if state.max_bytes else ""))
+    print(f"  entries: {entries} compiled programs, {exported} exported (traced) programs, "
+          f"{_human(size)}" + (f" (bound {_human(state.max_bytes)})" if state.max_bytes else ""))
     if others:
         print(f"    older: {len(others)} folders of other versions, {_human(other_bytes)} "
               "(jaxgfx cache clear removes them)")

@@ -31,7 +31,9 @@ from __future__ import annotations
 import enum
 import hashlib
 import os
+import sys
 import threading
+import time
 from pathlib import Path
 
 __all__ = ["MAX_BYTES", "FOLDER", "Program", "forget", "prepare", "source_digest"]
@@ -40,6 +42,12 @@ FOLDER = "exported"
 SUFFIX = ".jaxexport"
 MAGIC = b"jaxgfx-exported-render 1\n"
 MAX_BYTES = 64 * 1024 * 1024
+# Calling an exported program on the CPU first initialises JAX's LAPACK kernels, which imports
+# SciPy's linear algebra: a few tenths of a second, once per process, more than tracing a small
+# renderer costs. A program that traced faster than this is therefore traced in every process
+# (the file then says so, in a few bytes); a larger one is exported.
+MIN_TRACE_S = 0.4
+_TRACE_MARK = b"trace\n"
 # The environment variables that change what equinox or jaxgfx trace.
 _TRACE_ENV = ("EQX_ON_ERROR",)
 
@@ -184,7 +192,7 @@ def _split(scene, key):
 
     def rebuild(arrs):
         full = [None] * n
-        for i, a in zip(where, arrs):
+        for i, a in zip(where, arrs, strict=True):
             full[i] = a
         for i, s in statics:
             full[i] = s
@@ -195,7 +203,8 @@ def _split(scene, key):
 
 
 def _read(path: Path, digest: str):
-    """The exported program in ``path``, or ``None`` (missing, foreign, truncated or corrupted)."""
+    """The exported program in ``path``, :data:`_TRACE_MARK` (trace it), or ``None`` (missing,
+    foreign, truncated or corrupted)."""
     from jax import export
 
     try:
@@ -205,10 +214,14 @@ def _read(path: Path, digest: str):
     head = MAGIC + digest.encode() + b"\n"
     if not blob.startswith(head):
         return None
-    try:
-        exp = export.deserialize(bytearray(blob[len(head):]))
-    except Exception:  # noqa: BLE001 - any unreadable file is a miss, never an error
-        return None
+    body = blob[len(head):]
+    if body == _TRACE_MARK:
+        exp = _TRACE_MARK
+    else:
+        try:
+            exp = export.deserialize(bytearray(body))
+        except Exception:  # noqa: BLE001 - any unreadable file is a miss, never an error
+            return None
     try:
         os.utime(path)  # its age is its last use: the bound removes the oldest first
     except OSError:
@@ -251,11 +264,12 @@ def _matches(exp, args) -> bool:
     if len(exp.in_avals) != len(args):
         return False
     return all(tuple(a.shape) == tuple(x.shape) and a.dtype == jnp.dtype(x.dtype)
-               for a, x in zip(exp.in_avals, args))
+               for a, x in zip(exp.in_avals, args, strict=True))
 
 
 def prepare(scene, key, folder: Path | None, render_one):
-    """The :class:`Program` that renders ``scene`` with ``key``, or ``None`` to trace as usual.
+    """The :class:`Program` that renders ``scene`` with ``key``, or ``None`` to trace as usual
+    (also for a program that traces in under :data:`MIN_TRACE_S`).
 
     ``render_one(scene, key)`` is the method's un-jitted renderer; ``folder`` is the compilation
     cache's version folder (``None``: the cache is off, and so is this path). ``None`` is also returned under a JAX transformation, for a scene without a
@@ -280,9 +294,17 @@ def prepare(scene, key, folder: Path | None, render_one):
         path = sub / f"{digest}{SUFFIX}"
         exp = _read(path, digest)
         how = "read"
+        if exp is _TRACE_MARK:
+            _failed.add(digest)
+            return None
         if exp is None or not _matches(exp, args):
+            t0 = time.perf_counter()
             exp = _export(render_one, rebuild, wrap, args)
             if exp is None:
+                _failed.add(digest)
+                return None
+            if time.perf_counter() - t0 < MIN_TRACE_S and "scipy.linalg" not in sys.modules:
+                _write(sub, path, digest, _TRACE_MARK)
                 _failed.add(digest)
                 return None
             payload = exp.serialize()

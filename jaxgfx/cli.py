@@ -84,15 +84,17 @@ def _render(args: argparse.Namespace) -> int:
               f"({stats['spp_done']} spp{', stopped early' if stats.get('interrupted') else ''}; "
               f"relative standard error {stats['rel_stderr_text']})")
     else:
-        from .render import _render_jit
+        from .render import lower_render
 
         # Two stages, each announced before it starts so a long compile or render is not silent.
+        # lower_render is render's own program: the exported one a previous run kept, if any.
         print("compiling ...", end=" ", flush=True)
         t0 = time.perf_counter()
-        compiled = _render_jit.lower(scene, key).compile()
+        lowered, call_args, _how = lower_render(scene, key)
+        compiled = lowered.compile()
         t1 = time.perf_counter()
         print(f"{t1 - t0:.2f} s; rendering ...", end=" ", flush=True)
-        img = jax.block_until_ready(compiled(scene, key))
+        img = jax.block_until_ready(compiled(*call_args))
         t2 = time.perf_counter()
         print(f"{t2 - t1:.3f} s")
         print(f"compile {t1 - t0:.2f} s, render {t2 - t1:.3f} s")

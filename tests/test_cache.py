@@ -175,3 +175,164 @@ def test_two_processes_share_one_folder(tmp_path):
     entries = sorted(p.name[: -len("-cache")] for p in folder.glob("*-cache"))
     # JAX's eviction needs an access-time file beside every entry (it fails on a missing one).
     assert entries == sorted(p.name[: -len("-atime")] for p in folder.glob("*-atime"))
+
+
+# --- exported render programs (jaxgfx._exported) ------------------------------------------------
+
+from jaxgfx import _exported  # noqa: E402
+from jaxgfx.render import _render_jit, render_fn  # noqa: E402
+from jaxgfx.scene import load_scene  # noqa: E402
+
+
+@pytest.fixture
+def fresh_exports(monkeypatch):
+    """An empty in-process memo, and every program exported however fast it traces."""
+    monkeypatch.setattr(_exported, "_memo", {})
+    monkeypatch.setattr(_exported, "_failed", set())
+    monkeypatch.setattr(_exported, "MIN_TRACE_S", 0.0)
+
+
+def _tiny(**render):
+    return load_scene("seed-sphere", overrides={"render": {"method": "raytrace", "width": 16,
+                                                          "height": 16, **render}})
+
+
+def _forget_process(monkeypatch):
+    """As a new process: nothing kept in memory (the folder stays)."""
+    monkeypatch.setattr(_exported, "_memo", {})
+    monkeypatch.setattr(_exported, "_failed", set())
+
+
+def test_exported_program_renders_the_traced_image_and_is_read_back(tmp_path, monkeypatch, fresh_exports):
+    scene, key = _tiny(), jax.random.key(3)
+    expected = _render_jit(scene, key)
+    render_one = render_fn("raytrace")
+    prog = _exported.prepare(scene, key, tmp_path, render_one)
+    assert prog.how == "exported"
+    files = list((tmp_path / _exported.FOLDER).glob(f"*{_exported.SUFFIX}"))
+    assert [f.name for f in files] == [f"{prog.digest}{_exported.SUFFIX}"]
+    # The same program, so the same operations in the same order: bit for bit.
+    assert (prog.call(*prog.args) == expected).all()
+    assert _exported.prepare(scene, key, tmp_path, render_one).how == "memo"
+    _forget_process(monkeypatch)
+    again = _exported.prepare(scene, key, tmp_path, render_one)
+    assert again.how == "read" and again.digest == prog.digest
+    assert (again.call(*again.args) == expected).all()
+    # New leaf values, same shapes: the same program; a static field changed: another one.
+    brighter = jax.tree.map(lambda x: x * 1.5 if jax.numpy.issubdtype(x.dtype, jax.numpy.floating) else x,
+                            scene)
+    bright = _exported.prepare(brighter, key, tmp_path, render_one)
+    assert bright.digest == prog.digest
+    assert (bright.call(*bright.args) == _render_jit(brighter, key)).all()
+    other = _exported.prepare(_tiny(width=17), key, tmp_path, render_one)
+    assert other.digest != prog.digest and other.how == "exported"
+    # The legacy raw uint32 key is a key of its own kind.
+    raw = _exported.prepare(scene, jax.random.PRNGKey(3), tmp_path, render_one)
+    assert raw.digest != prog.digest
+    assert (raw.call(*raw.args) == _render_jit(scene, jax.random.PRNGKey(3))).all()
+
+
+def test_unreadable_or_foreign_files_fall_back_to_tracing(tmp_path, monkeypatch, fresh_exports):
+    scene, key = _tiny(), jax.random.key(0)
+    expected = _render_jit(scene, key)
+    render_one = render_fn("raytrace")
+    prog = _exported.prepare(scene, key, tmp_path, render_one)
+    path = tmp_path / _exported.FOLDER / f"{prog.digest}{_exported.SUFFIX}"
+    good = path.read_bytes()
+    head = _exported.MAGIC + prog.digest.encode() + b"\n"
+    other_digest = "0" * len(prog.digest)
+    for bad in (b"", good[: len(head) + 40], head + b"\x00garbage" * 50,
+                _exported.MAGIC + other_digest.encode() + b"\n" + good[len(head):]):
+        path.write_bytes(bad)
+        _forget_process(monkeypatch)
+        p = _exported.prepare(scene, key, tmp_path, render_one)
+        assert p.how == "exported"  # traced and written afresh
+        assert (p.call(*p.args) == expected).all()
+        assert path.read_bytes().startswith(head)
+
+
+def test_cheap_programs_are_marked_for_tracing(tmp_path, monkeypatch, fresh_exports):
+    monkeypatch.setattr(_exported, "MIN_TRACE_S", 1e9)
+    # As in a process that has not imported SciPy's linear algebra (restored afterwards).
+    monkeypatch.delitem(sys.modules, "scipy.linalg", raising=False)
+    scene, key = _tiny(), jax.random.key(0)
+    render_one = render_fn("raytrace")
+    assert _exported.prepare(scene, key, tmp_path, render_one) is None
+    (path,) = (tmp_path / _exported.FOLDER).glob(f"*{_exported.SUFFIX}")
+    assert path.read_bytes().endswith(b"\n" + _exported._TRACE_MARK)
+    _forget_process(monkeypatch)
+    assert _exported.prepare(scene, key, tmp_path, render_one) is None
+
+
+def test_transformations_and_switched_off_cache_trace_as_before(tmp_path, fresh_exports):
+    scene, key = _tiny(), jax.random.key(0)
+    render_one = render_fn("raytrace")
+    seen = []
+
+    def f(s):
+        seen.append(_exported.prepare(s, key, tmp_path, render_one))
+        return render_one(s, key).sum()
+
+    jax.grad(lambda c: f(eqx_tree_at_camera(scene, c)))(scene.camera.position)
+    jax.jit(f)(scene)
+    assert seen == [None, None]
+    assert _exported.prepare(scene, key, None, render_one) is None  # the cache is off
+    assert not (tmp_path / _exported.FOLDER).exists()
+
+
+def eqx_tree_at_camera(scene, position):
+    import equinox as eqx
+
+    return eqx.tree_at(lambda s: s.camera.position, scene, position)
+
+
+def test_canonical_text_of_static_data():
+    # A set's order follows string hashing (random per process): the text sorts it.
+    assert _exported._canon(frozenset({"diffuse", "ambient"})) == _exported._canon(frozenset({"ambient", "diffuse"}))
+    assert _exported._canon((1, 1.0, True, None, "a")) != _exported._canon((1.0, 1, True, None, "a"))
+    with pytest.raises(_exported._NoCanon):
+        _exported._canon(object())
+
+
+_RENDER_CHILD = textwrap.dedent("""
+    import json, sys
+    import jax, jax.monitoring, numpy as np
+    import jaxgfx, jaxgfx.raytrace
+    from jaxgfx import _exported
+
+    _exported.MIN_TRACE_S = 0.0  # export even this tiny program
+    traced = []
+    original = jaxgfx.raytrace.render_raytrace
+    jaxgfx.raytrace.render_raytrace = lambda *a: traced.append(1) or original(*a)
+    hits = []
+    jax.monitoring.register_event_listener(
+        lambda e, **kw: hits.append(e) if e == "/jax/compilation_cache/cache_hits" else None)
+    scene = jaxgfx.load_scene("seed-sphere", overrides={"render": {"method": "raytrace",
+                                                                   "width": 16, "height": 16}})
+    img = jaxgfx.render(scene)
+    np.save(sys.argv[1], np.asarray(img))
+    print(json.dumps({"traced": len(traced), "hits": len(hits),
+                      "exported": _exported.FOLDER in {p.name for p in
+                                                       jaxgfx._cache.enable().directory.iterdir()}}))
+""")
+
+
+def test_second_process_neither_traces_nor_compiles(tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_") or k == "JAX_PLATFORMS"}
+    env.update(JAXGFX_CACHE_DIR=str(tmp_path / "cache"),
+               PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]))
+    results = []
+    for i, seed in enumerate(("1", "2")):  # other string hashes: set orders differ between them
+        p = subprocess.run([sys.executable, "-c", _RENDER_CHILD, str(tmp_path / f"{i}.npy")],
+                           env=dict(env, PYTHONHASHSEED=seed), cwd=tmp_path, text=True,
+                           capture_output=True, timeout=240)
+        assert p.returncode == 0, p.stderr[-3000:]
+        results.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    first, second = results
+    assert first["traced"] == 1 and first["exported"]
+    # The second process called the renderer's Python code not at all, and XLA's program came
+    # from the persistent cache.
+    assert second["traced"] == 0 and second["hits"] >= 1
+    import numpy as np
+
+    assert (np.load(tmp_path / "0.npy") == np.load(tmp_path / "1.npy")).all()

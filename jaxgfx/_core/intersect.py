@@ -2,8 +2,8 @@
 
 Written for one ray in the :class:`~jaxgfx._core.vec.V3` layout, and callable on arrays of
 rays (the parts that are not elementwise, the BVH walk and brute force over triangles, are
-``vmap``-ed by :func:`~jaxgfx._core.vec.lanes`). Spheres and planes are few: the loop over
-them is unrolled in Python. Triangles go through the BVH of :mod:`jaxgfx.accel` when the scene
+``vmap``-ed by :func:`~jaxgfx._core.vec.lanes`). All spheres are tested at once along a trailing
+axis of objects, and all planes, so a scene's program does not grow with its object count. Triangles go through the BVH of :mod:`jaxgfx.accel` when the scene
 has one (it is built at load), else all at once. The BVH returns only the winning triangle's
 index; its ``t`` and barycentrics are then recomputed from that triangle with plain
 differentiable arithmetic, so gradients reach the geometry through ``t`` even though the
@@ -20,6 +20,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from .._safe import safe_sqrt
@@ -98,30 +99,33 @@ def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *,
     zero = jnp.zeros((), dtype)
     best_t, best_obj, best_tri = inf, jnp.int32(-1), jnp.int32(0)
     best_u, best_v = zero, zero
-    for k in range(lay.n_spheres):
-        if k == skip:
-            continue
-        t = sphere_t(V3.of(world.sphere_center[k]), world.sphere_radius[k], o, d, t_min)
-        take = t < best_t
-        best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(k), best_obj)
-    for k in range(lay.n_planes):
-        if lay.n_spheres + k == skip:
-            continue
-        n = V3.of(world.plane_normal[k])
-        pt = V3.of(world.plane_point[k])
-        denom = n.dot(d)
+    # Spheres, then planes: each group tested at once, along a trailing axis of its objects, so
+    # the program is that of one object whatever their number. The first of equal distances wins,
+    # as in a loop over the objects with a strict "<" (argmin returns the first minimum).
+    # t_min may be one per ray (occlusion): it gets the objects' axis too.
+    t_lo = jnp.asarray(t_min)[..., None]
+    if lay.n_spheres:
+        ts = sphere_t(V3(*(world.sphere_center[:, i] for i in range(3))), world.sphere_radius,
+                      _trailing(o), _trailing(d), t_lo)
+        best_t, best_obj = _nearest(ts, 0, skip, inf, best_t, best_obj)
+    if lay.n_planes:
+        n = V3(*(world.plane_normal[:, i] for i in range(3)))
+        pt = V3(*(world.plane_point[:, i] for i in range(3)))
+        o1, d1 = _trailing(o), _trailing(d)
+        denom = n.dot(d1)
         ok = denom != 0
-        t = (pt - o).dot(n) / jnp.where(ok, denom, 1.0)
-        good = ok & (t > t_min)
-        if lay.plane_bounded[k]:
-            rel = o + d.scale(jnp.where(good, t, 0.0)) - pt
-            tan = V3.of(world.plane_tangent[k])
+        t = (pt - o1).dot(n) / jnp.where(ok, denom, 1.0)
+        good = ok & (t > t_lo)
+        bounded = np.asarray(lay.plane_bounded, bool)
+        if bounded.any():
+            rel = o1 + d1.scale(jnp.where(good, t, 0.0)) - pt
+            tan = V3(*(world.plane_tangent[:, i] for i in range(3)))
             u, v = rel.dot(tan), rel.dot(n.cross(tan))
-            size = world.plane_size[k]
-            good = good & (jnp.abs(u) <= size) & (jnp.abs(v) <= size)
+            size = world.plane_size
+            inside = (jnp.abs(u) <= size) & (jnp.abs(v) <= size)
+            good = good & (inside | ~bounded)
         t = jnp.where(good, t, inf)
-        take = t < best_t
-        best_t, best_obj = jnp.where(take, t, best_t), jnp.where(take, jnp.int32(lay.n_spheres + k), best_obj)
+        best_t, best_obj = _nearest(t, lay.n_spheres, skip, inf, best_t, best_obj)
     if lay.mesh_ranges:
         t_cap = jnp.minimum(best_t, t_max)
         k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7], any_hit),
@@ -142,6 +146,26 @@ def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *,
         best_u, best_v = jnp.where(take, u, best_u), jnp.where(take, v, best_v)
     hit = best_t < t_max
     return Hit(jnp.where(hit, best_t, inf), jnp.where(hit, best_obj, -1), best_tri, best_u, best_v)
+
+
+def _trailing(v: V3) -> V3:
+    """``v`` with a trailing axis of length 1, to broadcast against a group of objects."""
+    return V3(*(jnp.asarray(c)[..., None] for c in v))
+
+
+def _nearest(ts, first: int, skip: int | None, inf, best_t, best_obj):
+    """Fold the distances ``ts`` (``(..., K)``, objects ``first`` to ``first + K - 1``) into the
+    running closest hit; object ``skip`` and NaN distances never win."""
+    k = ts.shape[-1]
+    ts = jnp.where(jnp.isnan(ts), inf, ts)
+    if skip is not None and first <= skip < first + k:
+        ts = jnp.where(np.arange(k) == skip - first, inf, ts)
+    j = jnp.argmin(ts, axis=-1)
+    # The winner's distance by a one-hot sum, not min: min's gradient is shared among equal
+    # distances, a loop's goes to the first, as here (the other terms are exact zeros).
+    t = jnp.sum(jnp.where(j[..., None] == np.arange(k), ts, 0.0), axis=-1) if k > 1 else ts[..., 0]
+    take = t < best_t
+    return jnp.where(take, t, best_t), jnp.where(take, (first + j).astype(jnp.int32), best_obj)
 
 
 def offset(p: V3, n: V3) -> V3:

@@ -146,7 +146,8 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
         jaxpr = jax.make_jaxpr(lambda d: render_fn(scene.render.method)(*eqx.combine(d, static)))(dyn)
         out["jaxpr_equations"] = _count_eqns(jaxpr.jaxpr)
         out["stablehlo_ops"] = sum(1 for ln in lowered.as_text().splitlines() if " = " in ln)
-        out.update(hlo_counts(compiled.compiled.as_text()))
+        # equinox's Compiled wraps jax's (the traced path); the exported path's is jax's own.
+        out.update(hlo_counts(getattr(compiled, "compiled", compiled).as_text()))
     return out
 
 
