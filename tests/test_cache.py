@@ -265,25 +265,24 @@ def test_cheap_programs_are_marked_for_tracing(tmp_path, monkeypatch, fresh_expo
 
 
 def test_transformations_and_switched_off_cache_trace_as_before(tmp_path, fresh_exports):
+    import equinox as eqx
+
     scene, key = _tiny(), jax.random.key(0)
     render_one = render_fn("raytrace")
     seen = []
 
     def f(s):
+        # Under grad, vmap or a jit of the user's the leaves are tracers: render traces as usual.
         seen.append(_exported.prepare(s, key, tmp_path, render_one))
-        return render_one(s, key).sum()
+        return s.camera.position.sum()
 
-    jax.grad(lambda c: f(eqx_tree_at_camera(scene, c)))(scene.camera.position)
+    jax.grad(lambda c: f(eqx.tree_at(lambda s: s.camera.position, scene, c)))(scene.camera.position)
+    jax.vmap(lambda c: f(eqx.tree_at(lambda s: s.camera.position, scene, c)))(
+        jax.numpy.stack([scene.camera.position] * 2))
     jax.jit(f)(scene)
-    assert seen == [None, None]
+    assert seen == [None, None, None]
     assert _exported.prepare(scene, key, None, render_one) is None  # the cache is off
     assert not (tmp_path / _exported.FOLDER).exists()
-
-
-def eqx_tree_at_camera(scene, position):
-    import equinox as eqx
-
-    return eqx.tree_at(lambda s: s.camera.position, scene, position)
 
 
 def test_canonical_text_of_static_data():
