@@ -113,17 +113,19 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
     key = jax.random.key(scene.render.seed)
     t_load = time.perf_counter()
     before = {k: events.get(k, 0.0) for k in events}
+    c_load = time.process_time()  # CPU seconds of every thread: comparable under load
     lowered, args, how = lower_render(scene, key)  # as jaxgfx.render and jaxgfx render do
-    t_lower = time.perf_counter()
+    t_lower, c_lower = time.perf_counter(), time.process_time()
     compiled = lowered.compile()
-    t_compile = time.perf_counter()
+    t_compile, c_compile = time.perf_counter(), time.process_time()
     jax.block_until_ready(compiled(*args))
-    t_render = time.perf_counter()
+    t_render, c_render = time.perf_counter(), time.process_time()
     out = {
         "scene": scene_name, "method": method, "width": scene.render.width,
         "height": scene.render.height, "spp": scene.render.spp,
         "program": how, "startup_s": startup, "import_s": t_import - t_start, "load_s": t_load - t_import, "lower_s": t_lower - t_load,
         "compile_s": t_compile - t_lower, "render_s": t_render - t_compile,
+        "lower_cpu_s": c_lower - c_load, "compile_cpu_s": c_compile - c_lower, "render_cpu_s": c_render - c_compile,
         "cache": str(state.directory) if state.enabled else f"off: {state.reason}",
         "entries": _cache.folder_stats(state.directory)[0] if state.enabled else 0,
         # Of the render program alone: JAX's events since the scene was loaded.
