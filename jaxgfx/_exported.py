@@ -44,8 +44,8 @@ MAGIC = b"jaxgfx-exported-render 1\n"
 MAX_BYTES = 64 * 1024 * 1024
 # Calling an exported program on the CPU first initialises JAX's LAPACK kernels, which imports
 # SciPy's linear algebra: a few tenths of a second, once per process, more than tracing a small
-# renderer costs. A program that traced faster than this is therefore traced in every process
-# (the file then says so, in a few bytes); a larger one is exported.
+# renderer costs. A program that traced in less CPU time than this is therefore traced in every
+# process (the file then says so, in a few bytes); a larger one is exported.
 MIN_TRACE_S = 0.4
 _TRACE_MARK = b"trace\n"
 # The environment variables that change what equinox or jaxgfx trace.
@@ -298,12 +298,12 @@ def prepare(scene, key, folder: Path | None, render_one):
             _failed.add(digest)
             return None
         if exp is None or not _matches(exp, args):
-            t0 = time.perf_counter()
+            t0 = time.process_time()  # CPU time: a loaded machine does not inflate it
             exp = _export(render_one, rebuild, wrap, args)
             if exp is None:
                 _failed.add(digest)
                 return None
-            if time.perf_counter() - t0 < MIN_TRACE_S and "scipy.linalg" not in sys.modules:
+            if time.process_time() - t0 < MIN_TRACE_S and "scipy.linalg" not in sys.modules:
                 _write(sub, path, digest, _TRACE_MARK)
                 _failed.add(digest)
                 return None

@@ -153,6 +153,95 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
     return out
 
 
+FIT_METHODS = ("raytrace", "raster")
+
+
+def _fit_child(scene_path: str, target_path: str, spawned: float) -> dict:
+    """``jaxgfx fit`` in this (fresh) process, timing its first step from the process's start."""
+    import jax
+
+    from ..fit import _solvers
+    from ..fit import cli as fit_cli
+
+    first: dict = {}
+    step = _solvers._step
+
+    def timed_step(*a, **kw):
+        out = step(*a, **kw)
+        if "first_step_s" not in first:
+            jax.block_until_ready(out)
+            first["first_step_s"] = time.time() - spawned
+            first["first_step_cpu_s"] = time.process_time()  # this process's CPU seconds so far
+        return out
+
+    _solvers._step = timed_step
+    argv = [scene_path, target_path, "--no-progress", "--max-steps", "60"]
+    for p in FIT_PARAMS:
+        argv += ["--param", p]
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()) as err:
+        code = fit_cli.main(argv)
+    m = re.search(r"([0-9.]+) s \(([0-9.]+) s to the first step\)", err.getvalue())
+    return {"exit": code, **first, "end_s": time.time() - spawned,
+            "fit_s": float(m.group(1)) if m else None, "fit_compile_s": float(m.group(2)) if m else None,
+            "message": err.getvalue().strip().splitlines()[-1][:200] if err.getvalue().strip() else ""}
+
+
+# The shell example of docs/inverse.md: the glossy ball of ``jaxgfx bench fit`` from its wrong
+# guess, its colours, shininess and light position fitted to the truth's render.
+FIT_PARAMS = ("materials.ball.diffuse", "materials.ball.specular", "materials.ball.shininess",
+              "lights[0].position")
+
+
+def run_fit_child(scene_path: str, target_path: str, *, cache_dir: str, timeout: float = 900) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in _JAX_CACHE_VARS}
+    env["JAX_PLATFORMS"] = os.environ.get("JAX_PLATFORMS", "cpu")
+    env["JAXGFX_CACHE"] = "1"
+    env["JAXGFX_CACHE_DIR"] = cache_dir
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join(x for x in (root, env.get("PYTHONPATH", "")) if x)
+    cmd = [sys.executable, "-m", "jaxgfx.bench.compile", "--fit-child", scene_path, target_path,
+           repr(time.time())]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        last = (p.stderr.strip().splitlines() or ["(no output)"])[-1]
+        return {"error": last[:200], "total_s": wall}
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    out["total_s"] = wall
+    return out
+
+
+def bench_fit(methods, *, log=print) -> list:
+    """First and second ``jaxgfx fit`` process of the ball case per method (raytrace, raster)."""
+    import numpy as np
+
+    from ..render import render
+    from ..scene import load_scene
+    from .fit import BALL_START, BALL_TRUTH, ball_scene
+
+    rows = []
+    for method in [m for m in methods if m in FIT_METHODS]:
+        folder = tempfile.mkdtemp(prefix="jaxgfx-bench-fit-")
+        try:
+            scene_path = os.path.join(folder, "ball.json")
+            target_path = os.path.join(folder, "target.npy")
+            Path(scene_path).write_text(json.dumps(ball_scene(BALL_START, method=method)))
+            np.save(target_path, np.asarray(render(load_scene(ball_scene(BALL_TRUTH, method=method)))))
+            cache = os.path.join(folder, "cache")
+            first = run_fit_child(scene_path, target_path, cache_dir=cache)
+            second = run_fit_child(scene_path, target_path, cache_dir=cache) if "error" not in first else first
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        row = {"method": method, "first": first, "second": second, "load": round(os.getloadavg()[0], 2)}
+        rows.append(row)
+        log(json.dumps(row))
+    return rows
+
+
 def _count_eqns(jaxpr) -> int:
     """Equations of a jaxpr, those of its sub-jaxprs (loop bodies, branches, calls) included."""
     from jax.extend import core as jex_core
@@ -324,6 +413,9 @@ def _names(text: str, allowed, what: str):
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "--fit-child":
+        print(json.dumps(_fit_child(argv[1], argv[2], float(argv[3]))))
+        return 0
     if argv and argv[0] == "--child":
         scene, method, w, h, spawned = argv[1], argv[2], int(argv[3]), int(argv[4]), float(argv[5])
         print(json.dumps(_child(scene, method, w, h, "--count" in argv, spawned)))
@@ -335,6 +427,9 @@ def main(argv=None) -> int:
                     help=f"comma-separated: 'default' (the scene's own size) and/or square sizes "
                          f"(default: default,{SMALL})")
     ap.add_argument("--profile", action="store_true", help="split the compile time by stage instead")
+    ap.add_argument("--fit", action="store_true",
+                    help="also time `jaxgfx fit` from its start to its first step, first and second process "
+                         f"(the ball of docs/inverse.md, through {' and '.join(FIT_METHODS)} where in --methods)")
     ap.add_argument("--md", help="markdown file whose '## Compile time' section is replaced")
     ap.add_argument("--json", help="write all numbers as JSON")
     a = ap.parse_args(argv)
@@ -348,6 +443,8 @@ def main(argv=None) -> int:
     print(f"{machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
     log = lambda s: print(s, flush=True)  # noqa: E731
     result = profile(scenes, methods, sizes, log=log) if a.profile else bench(scenes, methods, sizes, log=log)
+    if a.fit and not a.profile:
+        result["fit"] = bench_fit(methods, log=log)
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))
     if a.md and not a.profile:
