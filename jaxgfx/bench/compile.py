@@ -4,6 +4,7 @@
     jaxgfx bench compile --scenes cornell --methods raster,soft --sizes small
     jaxgfx bench compile --md docs/benchmarks.md           # replace the "## Compile time" section
     jaxgfx bench compile --profile --scenes cornell --methods raster   # where the compile time goes
+    jaxgfx bench compile --methods raytrace --scenes cornell --no-fit   # one case, no fit rows
 
 For each scene, method and size, two fresh Python processes render the scene through
 ``jaxgfx.render``'s compiled program, one after the other, sharing an empty persistent cache
@@ -15,6 +16,9 @@ the program from the cache) and ``render`` (the first call of the compiled progr
 is the process's wall time from start to exit, imports and scene loading included, measured
 by this process. Separate processes are the point: within one process JAX's in-memory caches
 would hide the cost.
+
+Then ``jaxgfx fit`` (unless ``--no-fit``): the example of docs/inverse.md, in two fresh processes
+sharing an empty cache folder, timed from the process's start to its first step's result.
 
 ``--profile`` splits the compile time of each case instead (no persistent cache; one fresh
 process per setting): tracing and lowering apart (JAX's own duration events), XLA's compile at
@@ -365,27 +369,57 @@ def markdown(result: dict, command: str) -> str:
         "",
         "Each case runs two fresh processes in turn, sharing a persistent cache folder that starts "
         "empty: the first compiles, the second reads the cache, as a second `jaxgfx render` of the "
-        "same scene does. `lower`: tracing and lowering the render program (never cached); "
-        "`compile`: `lowered.compile()` (XLA, or reading the cache); `render`: the first call; "
-        "`total`: the process's wall time, interpreter start, imports and scene loading included. "
-        "`2nd/1st`: the second process's lower + compile over the first's. Seconds.",
+        "same scene does. Both render through `jaxgfx.render`'s program: where the first process "
+        "exports it (`jaxgfx._exported`, docs/cache.md), the second reads it back instead of tracing "
+        "(`2nd program`: `read`; `traced` where the program traces in under 0.4 CPU seconds and "
+        "both processes trace). `lower`: tracing and lowering the render program, or reading the "
+        "exported one and lowering its call; `compile`: `lowered.compile()` (XLA, or reading the "
+        "cache); `render`: the first call; `total`: the process's wall time, interpreter start, "
+        "imports and scene loading included. `2nd/1st`: the second process's lower + compile over "
+        "the first's. Seconds of wall time; `CPU l+c`: the lower + compile CPU seconds of each "
+        "process (every thread), for comparisons under load.",
         "",
         "| scene | method | size | spp | 1st lower | 1st compile | 1st render | 1st total "
-        "| 2nd lower | 2nd compile | 2nd render | 2nd total | 2nd/1st | load |",
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| 2nd lower | 2nd compile | 2nd render | 2nd total | 2nd/1st | 2nd program | CPU l+c 1st, 2nd | load |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |",
     ]
     for row in result["rows"]:
         a, b = row["first"], row["second"]
         if "error" in a:
             lines.append(f"| {row['scene']} | {row['method']} | {row['size']} | | error: {a['error']} "
-                         "| | | | | | | | | |")
+                         "| | | | | | | | | | | |")
             continue
         ratio = (b["lower_s"] + b["compile_s"]) / (a["lower_s"] + a["compile_s"])
         lines.append(
             f"| {row['scene']} | {row['method']} | {a['width']}x{a['height']} | {a['spp']} "
             f"| {a['lower_s']:.2f} | {a['compile_s']:.2f} | {a['render_s']:.2f} | {a['total_s']:.1f} "
             f"| {b['lower_s']:.2f} | {b['compile_s']:.2f} | {b['render_s']:.2f} | {b['total_s']:.1f} "
-            f"| {ratio:.2f} | {row['load']:.1f} |")
+            f"| {ratio:.2f} | {b.get('program', '')} "
+            f"| {a['lower_cpu_s'] + a['compile_cpu_s']:.2f}, {b['lower_cpu_s'] + b['compile_cpu_s']:.2f} "
+            f"| {row['load']:.1f} |")
+    if result.get("fit"):
+        lines += [
+            "",
+            "`jaxgfx fit` (skipped with `--no-fit`): the shell example of docs/inverse.md (the glossy ball of `jaxgfx "
+            "bench fit` from its wrong guess, 48x48, four parameters, Levenberg-Marquardt, "
+            "`--max-steps 60`), two fresh processes sharing an empty cache folder. `first step`: "
+            "seconds from the process's start (interpreter and imports included) until the first "
+            "step's result is ready; `CPU`: the process's CPU seconds by then; `total`: the process's "
+            "wall time.",
+            "",
+            "| method | 1st first step | 1st CPU | 1st total | 2nd first step | 2nd CPU | 2nd total | steps | load |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |",
+        ]
+        for row in result["fit"]:
+            a, b = row["first"], row["second"]
+            if "error" in a:
+                lines.append(f"| {row['method']} | error: {a['error']} | | | | | | | |")
+                continue
+            steps = re.search(r"(\d+) steps", a.get("message", ""))
+            lines.append(
+                f"| {row['method']} | {a['first_step_s']:.1f} | {a['first_step_cpu_s']:.1f} | {a['total_s']:.1f} "
+                f"| {b['first_step_s']:.1f} | {b['first_step_cpu_s']:.1f} | {b['total_s']:.1f} "
+                f"| {steps.group(1) if steps else ''} | {row['load']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -427,9 +461,10 @@ def main(argv=None) -> int:
                     help=f"comma-separated: 'default' (the scene's own size) and/or square sizes "
                          f"(default: default,{SMALL})")
     ap.add_argument("--profile", action="store_true", help="split the compile time by stage instead")
-    ap.add_argument("--fit", action="store_true",
-                    help="also time `jaxgfx fit` from its start to its first step, first and second process "
-                         f"(the ball of docs/inverse.md, through {' and '.join(FIT_METHODS)} where in --methods)")
+    ap.add_argument("--no-fit", action="store_true",
+                    help="skip the `jaxgfx fit` rows (by default the ball of docs/inverse.md is fitted "
+                         f"through {' and '.join(FIT_METHODS)}, where in --methods, and its first step "
+                         "timed from the process's start, first and second process)")
     ap.add_argument("--md", help="markdown file whose '## Compile time' section is replaced")
     ap.add_argument("--json", help="write all numbers as JSON")
     a = ap.parse_args(argv)
@@ -443,7 +478,7 @@ def main(argv=None) -> int:
     print(f"{machine()}; load average {os.getloadavg()[0]:.2f}", flush=True)
     log = lambda s: print(s, flush=True)  # noqa: E731
     result = profile(scenes, methods, sizes, log=log) if a.profile else bench(scenes, methods, sizes, log=log)
-    if a.fit and not a.profile:
+    if not a.no_fit and not a.profile:
         result["fit"] = bench_fit(methods, log=log)
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))
