@@ -31,9 +31,7 @@ from __future__ import annotations
 import enum
 import hashlib
 import os
-import sys
 import threading
-import time
 from pathlib import Path
 
 __all__ = ["MAX_BYTES", "FOLDER", "Program", "forget", "prepare", "source_digest"]
@@ -42,12 +40,6 @@ FOLDER = "exported"
 SUFFIX = ".jaxexport"
 MAGIC = b"jaxgfx-exported-render 1\n"
 MAX_BYTES = 64 * 1024 * 1024
-# Calling an exported program on the CPU first initialises JAX's LAPACK kernels, which imports
-# SciPy's linear algebra: a few tenths of a second, once per process, more than tracing a small
-# renderer costs. A program that traced in less CPU time than this is therefore traced in every
-# process (the file then says so, in a few bytes); a larger one is exported.
-MIN_TRACE_S = 0.4
-_TRACE_MARK = b"trace\n"
 # The environment variables that change what equinox or jaxgfx trace.
 _TRACE_ENV = ("EQX_ON_ERROR",)
 
@@ -203,8 +195,7 @@ def _split(scene, key):
 
 
 def _read(path: Path, digest: str):
-    """The exported program in ``path``, :data:`_TRACE_MARK` (trace it), or ``None`` (missing,
-    foreign, truncated or corrupted)."""
+    """The exported program in ``path``, or ``None`` (missing, foreign, truncated or corrupted)."""
     from jax import export
 
     try:
@@ -214,14 +205,10 @@ def _read(path: Path, digest: str):
     head = MAGIC + digest.encode() + b"\n"
     if not blob.startswith(head):
         return None
-    body = blob[len(head):]
-    if body == _TRACE_MARK:
-        exp = _TRACE_MARK
-    else:
-        try:
-            exp = export.deserialize(bytearray(body))
-        except Exception:  # noqa: BLE001 - any unreadable file is a miss, never an error
-            return None
+    try:
+        exp = export.deserialize(bytearray(blob[len(head):]))
+    except Exception:  # noqa: BLE001 - any unreadable file is a miss, never an error
+        return None
     try:
         os.utime(path)  # its age is its last use: the bound removes the oldest first
     except OSError:
@@ -268,8 +255,7 @@ def _matches(exp, args) -> bool:
 
 
 def prepare(scene, key, folder: Path | None, render_one):
-    """The :class:`Program` that renders ``scene`` with ``key``, or ``None`` to trace as usual
-    (also for a program that traces in under :data:`MIN_TRACE_S`).
+    """The :class:`Program` that renders ``scene`` with ``key``, or ``None`` to trace as usual.
 
     ``render_one(scene, key)`` is the method's un-jitted renderer; ``folder`` is the compilation
     cache's version folder (``None``: the cache is off, and so is this path). ``None`` is also returned under a JAX transformation, for a scene without a
@@ -294,17 +280,9 @@ def prepare(scene, key, folder: Path | None, render_one):
         path = sub / f"{digest}{SUFFIX}"
         exp = _read(path, digest)
         how = "read"
-        if exp is _TRACE_MARK:
-            _failed.add(digest)
-            return None
         if exp is None or not _matches(exp, args):
-            t0 = time.process_time()  # CPU time: a loaded machine does not inflate it
             exp = _export(render_one, rebuild, wrap, args)
             if exp is None:
-                _failed.add(digest)
-                return None
-            if time.process_time() - t0 < MIN_TRACE_S and "scipy.linalg" not in sys.modules:
-                _write(sub, path, digest, _TRACE_MARK)
                 _failed.add(digest)
                 return None
             payload = exp.serialize()

@@ -186,10 +186,9 @@ from jaxgfx.scene import load_scene  # noqa: E402
 
 @pytest.fixture
 def fresh_exports(monkeypatch):
-    """An empty in-process memo, and every program exported however fast it traces."""
+    """An empty in-process memo."""
     monkeypatch.setattr(_exported, "_memo", {})
     monkeypatch.setattr(_exported, "_failed", set())
-    monkeypatch.setattr(_exported, "MIN_TRACE_S", 0.0)
 
 
 def _tiny(**render):
@@ -251,19 +250,6 @@ def test_unreadable_or_foreign_files_fall_back_to_tracing(tmp_path, monkeypatch,
         assert path.read_bytes().startswith(head)
 
 
-def test_cheap_programs_are_marked_for_tracing(tmp_path, monkeypatch, fresh_exports):
-    monkeypatch.setattr(_exported, "MIN_TRACE_S", 1e9)
-    # As in a process that has not imported SciPy's linear algebra (restored afterwards).
-    monkeypatch.delitem(sys.modules, "scipy.linalg", raising=False)
-    scene, key = _tiny(), jax.random.key(0)
-    render_one = render_fn("raytrace")
-    assert _exported.prepare(scene, key, tmp_path, render_one) is None
-    (path,) = (tmp_path / _exported.FOLDER).glob(f"*{_exported.SUFFIX}")
-    assert path.read_bytes().endswith(b"\n" + _exported._TRACE_MARK)
-    _forget_process(monkeypatch)
-    assert _exported.prepare(scene, key, tmp_path, render_one) is None
-
-
 def test_transformations_and_switched_off_cache_trace_as_before(tmp_path, fresh_exports):
     import equinox as eqx
 
@@ -299,7 +285,6 @@ _RENDER_CHILD = textwrap.dedent("""
     import jaxgfx, jaxgfx.raytrace
     from jaxgfx import _exported
 
-    _exported.MIN_TRACE_S = 0.0  # export even this tiny program
     traced = []
     original = jaxgfx.raytrace.render_raytrace
     jaxgfx.raytrace.render_raytrace = lambda *a: traced.append(1) or original(*a)
