@@ -258,8 +258,10 @@ def prepare(scene, key, folder: Path | None, render_one):
     """The :class:`Program` that renders ``scene`` with ``key``, or ``None`` to trace as usual.
 
     ``render_one(scene, key)`` is the method's un-jitted renderer; ``folder`` is the compilation
-    cache's version folder (``None``: the cache is off, and so is this path). ``None`` is also returned under a JAX transformation, for a scene without a
-    canonical key, and when exporting fails (a program JAX cannot serialize).
+    cache's version folder (``None``: the cache is off, and so is this path). ``None`` is also
+    returned under a JAX transformation, for a scene without a canonical key, and when exporting
+    fails (a program JAX cannot serialize, or a renderer's error, which the ordinary trace then
+    raises).
     """
     import jax
 

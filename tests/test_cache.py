@@ -273,8 +273,9 @@ def test_transformations_and_switched_off_cache_trace_as_before(tmp_path, fresh_
 
 def test_canonical_text_of_static_data():
     # A set's order follows string hashing (random per process): the text sorts it.
-    assert _exported._canon(frozenset({"diffuse", "ambient"})) == _exported._canon(frozenset({"ambient", "diffuse"}))
-    assert _exported._canon((1, 1.0, True, None, "a")) != _exported._canon((1.0, 1, True, None, "a"))
+    canon = _exported._canon
+    assert canon(frozenset({"diffuse", "ambient"})) == canon(frozenset({"ambient", "diffuse"}))
+    assert canon((1, 1.0, True, None, "a")) != canon((1.0, 1, True, None, "a"))
     with pytest.raises(_exported._NoCanon):
         _exported._canon(object())
 

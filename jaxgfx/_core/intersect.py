@@ -2,9 +2,10 @@
 
 Written for one ray in the :class:`~jaxgfx._core.vec.V3` layout, and callable on arrays of
 rays (the parts that are not elementwise, the BVH walk and brute force over triangles, are
-``vmap``-ed by :func:`~jaxgfx._core.vec.lanes`). All spheres are tested at once along a trailing
-axis of objects, and all planes, so a scene's program does not grow with its object count. Triangles go through the BVH of :mod:`jaxgfx.accel` when the scene
-has one (it is built at load), else all at once. The BVH returns only the winning triangle's
+``vmap``-ed by :func:`~jaxgfx._core.vec.lanes`). All spheres are tested at once along a
+trailing axis of objects, and all planes, so a scene's program does not grow with its object
+count. Triangles go through the BVH of :mod:`jaxgfx.accel` when the scene has one (it is built
+at load), else all at once. The BVH returns only the winning triangle's
 index; its ``t`` and barycentrics are then recomputed from that triangle with plain
 differentiable arithmetic, so gradients reach the geometry through ``t`` even though the
 choice of primitive is discrete.

@@ -127,7 +127,8 @@ def _child(scene_name: str, method: str, width: int, height: int, count: bool, s
     out = {
         "scene": scene_name, "method": method, "width": scene.render.width,
         "height": scene.render.height, "spp": scene.render.spp,
-        "program": how, "startup_s": startup, "import_s": t_import - t_start, "load_s": t_load - t_import, "lower_s": t_lower - t_load,
+        "program": how,
+        "startup_s": startup, "import_s": t_import - t_start, "load_s": t_load - t_import, "lower_s": t_lower - t_load,
         "compile_s": t_compile - t_lower, "render_s": t_render - t_compile,
         "lower_cpu_s": c_lower - c_load, "compile_cpu_s": c_compile - c_lower, "render_cpu_s": c_render - c_compile,
         "cache": str(state.directory) if state.enabled else f"off: {state.reason}",
