@@ -270,3 +270,96 @@ def test_antialiasing_spp_and_key():
     b = jaxgfx.render(s, key=jax.random.key(1))
     c = jaxgfx.render(s, key=jax.random.key(2))
     assert np.array_equal(np.asarray(a), np.asarray(b)) and not np.array_equal(np.asarray(a), np.asarray(c))
+
+
+# --- closest_hit against a float64 loop over the objects ----------------------------------------
+
+def _numpy_closest(spheres, planes, o, d, t_min, skip):
+    """Nearest hit per ray, objects visited one by one (spheres, then planes), the first of equal
+    distances kept: the textbook quadratic and ray-plane formulas in float64."""
+    best_t, best_obj = np.inf, -1
+    objects = [("s", s) for s in spheres] + [("p", p) for p in planes]
+    for k, (kind, obj) in enumerate(objects):
+        if k == skip:
+            continue
+        if kind == "s":
+            oc = o - np.asarray(obj["center"], float)
+            b, c = oc @ d, oc @ oc - obj["radius"] ** 2
+            disc = b * b - c
+            if disc < 0:
+                continue
+            roots = [r for r in (-b - np.sqrt(disc), -b + np.sqrt(disc)) if r > t_min]
+            t = roots[0] if roots else np.inf
+        else:
+            n, pt = np.asarray(obj["normal"], float), np.asarray(obj["point"], float)
+            denom = n @ d
+            t = (pt - o) @ n / denom if denom != 0 else np.inf
+            if not t > t_min:
+                t = np.inf
+            elif "size" in obj:
+                tan = np.asarray(obj["tangent"], float)
+                rel = o + t * d - pt
+                if max(abs(rel @ tan), abs(rel @ np.cross(n, tan))) > obj["size"]:
+                    t = np.inf
+        if t < best_t:
+            best_t, best_obj = t, k
+    return best_t, best_obj
+
+
+def test_closest_hit_tests_every_object_of_a_type_at_once():
+    # Random spheres and planes (bounded and not), random rays from inside the cloud, one
+    # per-ray t_min (as occlusion passes) and a skipped object: the vectorised test must pick the
+    # object and distance of a plain loop.
+    from jaxgfx._core.intersect import closest_hit
+    from jaxgfx._core.layout import layout
+    from jaxgfx._core.vec import V3
+    from jaxgfx.world import flatten
+
+    rng = np.random.default_rng(7)
+    spheres = [{"type": "sphere", "center": rng.uniform(-2, 2, 3).tolist(),
+                "radius": float(rng.uniform(0.2, 0.8)), "material": "m"} for _ in range(4)]
+    planes = []
+    for i in range(5):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        tan = np.cross(n, rng.normal(size=3))
+        tan /= np.linalg.norm(tan)
+        p = {"type": "plane", "point": rng.uniform(-2, 2, 3).tolist(), "normal": n.tolist(),
+             "material": "m"}
+        if i % 2 == 0:
+            p.update(tangent=tan.tolist(), size=float(rng.uniform(0.5, 1.5)))
+        planes.append(p)
+    scene = load_scene({"render": {"method": "raytrace", "width": 4, "height": 4},
+                        "camera": {"position": [0, 0, 6], "target": [0, 0, 0], "up": [0, 1, 0]},
+                        "materials": {"m": {"diffuse": [0.5, 0.5, 0.5]}},
+                        "objects": spheres + planes})
+    # The loader keeps objects in file order; the layout numbers spheres first, then planes,
+    # which is the order of the lists above.
+    lay, world = layout(scene), flatten(scene)
+    n_rays = 256
+    o = rng.uniform(-2.5, 2.5, (n_rays, 3))
+    d = rng.normal(size=(n_rays, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t_min = rng.uniform(0.0, 0.5, n_rays)
+    skip = 5  # the second plane
+    hit = jax.jit(lambda o, d, t0: closest_hit(lay, world, None, V3.of(o), V3.of(d), t0, jnp.inf,
+                                               skip=skip))(o.astype(np.float32), d.astype(np.float32),
+                                                           t_min.astype(np.float32))
+    got_t, got_obj = np.asarray(hit.t, np.float64), np.asarray(hit.obj)
+    checked = 0
+    for i in range(n_rays):
+        t_ref, obj_ref = _numpy_closest(spheres, planes, o[i], d[i], t_min[i], skip)
+        # Rays whose two nearest candidates are within float32 rounding of each other (or of
+        # t_min, or of a bounded plane's edge) may pick either: compare those only loosely, by
+        # their distance. float32 rounding of t is about 1e-6 relative here (t below 20, no
+        # grazing cancellation beyond a few ulp); 1e-4 leaves room for the inputs' own rounding.
+        assert np.isfinite(got_t[i]) == np.isfinite(t_ref), (i, got_t[i], t_ref)
+        if np.isfinite(t_ref):
+            assert abs(got_t[i] - t_ref) <= 1e-4 * max(1.0, t_ref), (i, got_t[i], t_ref)
+            checked += got_obj[i] == obj_ref
+        else:
+            assert got_obj[i] == -1
+    # Every ray that hits something has the loop's object, up to the near-ties allowed above.
+    hits = sum(np.isfinite(_numpy_closest(spheres, planes, o[i], d[i], t_min[i], skip)[0])
+               for i in range(n_rays))
+    assert hits > n_rays // 2 and checked >= hits - 2, (checked, hits)
