@@ -111,6 +111,7 @@ def test_cli_cache_info_and_clear(monkeypatch, tmp_path, capsys):
     # In the suite the user's (conftest's) folder is JAX's cache, so info reports that one.
     assert info["directory"] == jax.config.jax_compilation_cache_dir and not info["enabled"]
     assert info["other_version_folders"] == 1
+    assert info["exported_programs"] == 0  # jaxgfx keeps none in a folder the user configured
     assert cli.main(["cache", "clear"]) == 0
     assert f"removed {folder}" in capsys.readouterr().out
     assert not folder.exists()
