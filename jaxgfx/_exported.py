@@ -294,7 +294,9 @@ def prepare(scene, key, folder: Path | None, render_one):
 
             exp = export.deserialize(bytearray(payload))
             how = "exported"
-        call = jax.jit(exp.call)
+        from . import _xla
+
+        call = jax.jit(exp.call, compiler_options=_xla.compiler_options(scene.render.method))
         _memo[digest] = call
         return Program(digest, call, args, how)
 

@@ -8,7 +8,9 @@ arrays are arguments, so re-rendering with new colours or positions does not rec
 The first call also turns on jaxgfx's persistent compilation cache (``jaxgfx._cache``), so a
 second process rendering the same scene loads the compiled program instead of compiling it.
 Called outside any JAX transformation, ``render`` also keeps the traced program
-(``jaxgfx._exported``), so that second process does not trace the renderer either.
+(``jaxgfx._exported``), so that second process does not trace the renderer either. Each
+method's programs compile with the XLA options of ``jaxgfx._xla`` (on the CPU, the code
+generator that compiles that renderer fastest without slowing it).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from . import _cache, _exported
+from . import _cache, _exported, _xla
 from .scene._types import METHODS, Camera, Scene
 
 __all__ = ["render", "render_fn", "render_views", "stack_cameras", "lower_render"]
@@ -47,7 +49,7 @@ def render_fn(method: str):
     raise ValueError(f"render.method: expected one of {', '.join(METHODS)}, got {method!r}")
 
 
-@eqx.filter_jit
+@_xla.method_jit(lambda scene, key: scene.render.method)
 def _render_jit(scene: Scene, key) -> Array:
     return render_fn(scene.render.method)(scene, key)
 
@@ -126,7 +128,7 @@ def stack_cameras(cameras: Sequence[Camera], *, dtype=None) -> Camera:
     return stacked
 
 
-@eqx.filter_jit
+@_xla.method_jit(lambda scene, cameras, key: scene.render.method)
 def _render_views_jit(scene: Scene, cameras: Camera, key) -> Array:
     render_one = render_fn(scene.render.method)
 

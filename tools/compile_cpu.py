@@ -5,9 +5,11 @@
 Each case runs in a fresh process without a persistent cache and reports the CPU time (every
 thread of the process) of ``lower``, ``compile`` and three calls of the compiled render program.
 CPU time, not wall time, because the machines it runs on are shared: it moves little with the
-load. Settings: ``default`` (XLA's own), ``O1`` (``--xla_backend_optimization_level=1``),
-``noexp`` (``--xla_llvm_disable_expensive_passes=true``) and ``O0`` (both, what
-``jax_disable_most_optimizations`` sets).
+load. Settings: ``default`` (what ``render`` does: jaxgfx's per-method compile options of
+``jaxgfx._xla``), ``fusion`` and ``elemental`` (XLA's CPU fusion emitters on or off for every
+method: naming the flag in ``XLA_FLAGS`` makes ``jaxgfx._xla`` step aside), ``O1``
+(``--xla_backend_optimization_level=1``), ``noexp`` (``--xla_llvm_disable_expensive_passes=true``)
+and ``O0`` (both, what ``jax_disable_most_optimizations`` sets).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import resource
 import subprocess
 import sys
 
-SETTINGS = {"default": "", "O1": "--xla_backend_optimization_level=1",
+SETTINGS = {"default": "", "fusion": "--xla_cpu_use_fusion_emitters=true",
+            "elemental": "--xla_cpu_use_fusion_emitters=false", "O1": "--xla_backend_optimization_level=1",
             "noexp": "--xla_llvm_disable_expensive_passes=true",
             "O0": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
 

@@ -17,7 +17,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from .. import _cache
+from .. import _cache, _xla
 from ..scene._types import Scene
 from ._problem import FitProblem, fit_problem
 
@@ -131,13 +131,13 @@ def _state_grad(state) -> Array | None:
     return getattr(info, "grad", None) if not hasattr(info, "residual") else None
 
 
-@eqx.filter_jit
+@_xla.method_jit(lambda solver, problem, y, jac: problem.scene.render.method)
 def _init(solver, problem, y, jac):
     state = _full_state(solver, problem, y, jac, None)
     return eqx.filter(state, eqx.is_array)
 
 
-@eqx.filter_jit
+@_xla.method_jit(lambda solver, problem, y, dynamic_state, jac: problem.scene.render.method)
 def _step(solver, problem, y, dynamic_state, jac):
     fn = _objective(solver)
     state = _full_state(solver, problem, y, jac, dynamic_state)
@@ -152,7 +152,7 @@ def _step(solver, problem, y, dynamic_state, jac):
 _PROBES = 4  # random cotangents of the reverse-mode probe
 
 
-@eqx.filter_jit
+@_xla.method_jit(lambda problem, z, jac: problem.scene.render.method)
 def _probe(problem: FitProblem, z, jac: str):
     """Residual, Jacobian column norms and column finiteness at ``z`` (unscaled).
 
@@ -186,7 +186,7 @@ def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
             "reverse pass per step), or jac='bwd' (one reverse pass per pixel value: slow)") from None
 
 
-@eqx.filter_jit
+@_xla.method_jit(lambda problem, z: problem.scene.render.method)
 def _render_at(problem: FitProblem, z):
     return problem.image(z)
 

@@ -1,0 +1,57 @@
+"""Each renderer's XLA compile options (jaxgfx._xla): which methods get which, when jaxgfx steps
+aside, and that the chosen code generator renders the image XLA's default one does."""
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+from jaxgfx import _xla, load_scene
+from jaxgfx.render import _render_jit, render_fn
+
+ELEMENTAL = {"xla_cpu_use_fusion_emitters": False}
+
+
+@pytest.fixture
+def clean_env(monkeypatch):
+    monkeypatch.delenv(_xla.ENV_DEFAULTS, raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    return monkeypatch
+
+
+def test_options_by_method(clean_env):
+    for method in ("raster", "soft", "raytrace"):
+        assert _xla.compiler_options(method) == ELEMENTAL
+    assert _xla.compiler_options("pathtrace") is None
+
+
+@pytest.mark.parametrize("setting", [("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true"),
+                                     ("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false"),
+                                     (_xla.ENV_DEFAULTS, "1")])
+def test_user_choice_wins(clean_env, setting):
+    clean_env.setenv(*setting)
+    for method in ("raster", "soft", "raytrace", "pathtrace"):
+        assert _xla.compiler_options(method) is None
+
+
+def test_one_program_per_option_set(clean_env):
+    scene = load_scene("seed-sphere", overrides={"render": {"method": "raytrace", "width": 12, "height": 12}})
+    key = jax.random.key(0)
+    text = _render_jit.lower(scene, key).as_text()
+    clean_env.setenv(_xla.ENV_DEFAULTS, "1")
+    assert _render_jit.lower(scene, key).as_text() == text  # the options change the compile, not the trace
+    assert _xla._jitted(render_fn("raytrace"), ()) is not _xla._jitted(render_fn("raytrace"), tuple(ELEMENTAL.items()))
+
+
+@pytest.mark.parametrize("method", ["raster", "raytrace"])
+def test_elemental_renders_what_fusion_renders(method):
+    """Both code generators compile the same operations; they may round a few results
+    differently (contracted multiply-adds), so pixels agree to a few float32 ulps of values in
+    [0, 1], not bit for bit."""
+    scene = load_scene("seed-sphere", overrides={"render": {"method": method, "width": 16, "height": 16}})
+    key = jax.random.key(0)
+    fn = render_fn(method)
+    fusion = eqx.filter_jit(fn, compiler_options={"xla_cpu_use_fusion_emitters": True})(scene, key)
+    elemental = eqx.filter_jit(fn, compiler_options=ELEMENTAL)(scene, key)
+    assert np.isfinite(np.asarray(elemental)).all()
+    np.testing.assert_allclose(np.asarray(elemental), np.asarray(fusion), rtol=0, atol=5e-7)
