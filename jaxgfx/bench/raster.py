@@ -8,9 +8,19 @@
     jaxgfx bench raster --fits                # pose and vertex fits: raster + antialias vs soft
 
 Both renderers draw the same mesh (a bumpy latitude-longitude sphere) from the same camera with
-per-pixel Phong and read the colour back (``fbo.read`` for OpenGL). Times are medians of steady
-state runs; JAX's compile time is reported separately. The frame table also times the frame
-with ``render.antialias = true`` (``aa_ms``) and its overhead over the plain frame; the
+per-pixel Phong and read the colour back (``fbo.read`` for OpenGL); JAX's compile time is
+reported separately. The frame table also times the frame with ``render.antialias = true``
+(``aa_ms``) and its overhead over the plain frame.
+
+The frame table is measured in interleaved rounds (``--repeats`` of them): each round times one
+JAX frame, one llvmpipe frame and one antialiased JAX frame, in the order jax, gl, aa on even
+rounds and aa, gl, jax on odd ones, so a change of the machine's load between rounds moves all
+three alike and cancels in the per-round ratios. Reported: the medians of each time, ``ratio``
+= the median over rounds of the per-round JAX / llvmpipe ratio, ``ratio_min`` = the fastest
+JAX frame over the fastest llvmpipe frame, ``aa_overhead`` = the median per-round aa / jax
+ratio less 1, and the median process CPU time per frame (``time.process_time``, which counts
+every thread of the process: XLA's and llvmpipe's) with ``cpu_ratio``, their quotient (time spent
+waiting for a core that a neighbour holds is not counted). Elsewhere times are medians of steady state runs. The
 gradient table times value and gradient of a weighted image sum with respect to all vertex
 positions through ``raster``, ``raster`` + antialias and ``soft`` on the same mesh. moderngl is optional: without it (or
 without EGL) the OpenGL column says "unavailable".
@@ -59,16 +69,29 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def time_jax(scene, repeats: int = 7) -> tuple[float, float, np.ndarray]:
-    """``(compile seconds, steady-state seconds, image)`` of ``render_raster`` under jit."""
+def _timed(fn) -> tuple[float, float]:
+    """``(wall seconds, process CPU seconds)`` of one call of ``fn`` (waited for). The CPU time
+    is the whole process's (``time.process_time``): XLA's and llvmpipe's worker threads count."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def _jax_frame(scene):
+    """``(compile seconds, frame function, image)`` of ``render_raster`` under jit."""
     from ..raster import render_raster
 
     f = eqx.filter_jit(render_raster)
     key = jax.random.key(0)
     t0 = time.perf_counter()
     img = jax.block_until_ready(f(scene, key))
-    compile_s = time.perf_counter() - t0
-    return compile_s, _median_time(lambda: f(scene, key), repeats), np.asarray(img)
+    return time.perf_counter() - t0, (lambda: f(scene, key)), np.asarray(img)
+
+
+def time_jax(scene, repeats: int = 7) -> tuple[float, float, np.ndarray]:
+    """``(compile seconds, steady-state seconds, image)`` of ``render_raster`` under jit."""
+    compile_s, frame, img = _jax_frame(scene)
+    return compile_s, _median_time(frame, repeats), img
 
 
 _VERT = """#version 330
@@ -87,14 +110,15 @@ void main() {
 }"""
 
 
-def time_llvmpipe(scene_obj, positions, normals, faces, size: int, repeats: int = 7):
-    """Seconds per frame of Mesa's llvmpipe for the same mesh, or ``None`` if unavailable."""
+def _llvmpipe_frame(scene_obj, positions, normals, faces, size: int):
+    """``(frame, release)`` for Mesa's llvmpipe drawing the same mesh (``frame()`` draws and
+    reads the colour back as a flat float32 array), or ``None`` if unavailable."""
     try:
         import moderngl
 
         ctx = moderngl.create_standalone_context(backend="egl")
     except Exception:  # noqa: BLE001 - optional peer: any failure means "unavailable"
-        return None, None
+        return None
     from ..raster import view_projection
 
     prog = ctx.program(vertex_shader=_VERT, fragment_shader=_FRAG)
@@ -120,13 +144,31 @@ def time_llvmpipe(scene_obj, positions, normals, faces, size: int, repeats: int 
         return np.frombuffer(fbo.read(components=3, dtype="f4"), np.float32)
 
     frame()
+    return frame, ctx.release
+
+
+def time_llvmpipe(scene_obj, positions, normals, faces, size: int, repeats: int = 7):
+    """Seconds per frame of Mesa's llvmpipe for the same mesh, or ``None`` if unavailable."""
+    peer = _llvmpipe_frame(scene_obj, positions, normals, faces, size)
+    if peer is None:
+        return None, None
+    frame, release = peer
     t = _median_time(frame, repeats)
     img = frame().reshape(size, size, 3)[::-1]
-    ctx.release()
+    release()
     return t, img
 
 
 def bench_speed(size: int, repeats: int) -> list[dict]:
+    """The frame against llvmpipe, in interleaved rounds.
+
+    Each of ``repeats`` rounds times one JAX frame, one llvmpipe frame and one JAX frame with
+    ``render.antialias``, in the order jax, gl, aa on even rounds and aa, gl, jax on odd ones,
+    so a change of the machine's load hits all three alike. ``ratio`` and ``aa_overhead`` are
+    medians over rounds of the per-round ratios; ``ratio_min`` is min(jax) / min(gl) over
+    rounds (each at its least disturbed); the ``*_cpu_ms`` columns are medians of the process
+    CPU time per frame (``time.process_time``, all threads, llvmpipe's included).
+    """
     from ..scene import load_scene
     from ..tessellate import scene_triangles
 
@@ -134,18 +176,36 @@ def bench_speed(size: int, repeats: int) -> list[dict]:
     for name, (n_lat, n_lon) in SIZES.items():
         v, f = bumpy_sphere(n_lat, n_lon)
         scene = load_scene(mesh_scene(v, f, size))
-        compile_s, jax_s, img = time_jax(scene, repeats)
-        pos, nrm, faces, _ = scene_triangles(scene)
-        gl_s, gl_img = time_llvmpipe(scene, np.asarray(pos), np.asarray(nrm), np.asarray(faces), size, repeats)
+        compile_s, jax_frame, img = _jax_frame(scene)
         d = mesh_scene(v, f, size)
         d["render"]["antialias"] = True
-        _, aa_s, _ = time_jax(load_scene(d), repeats)
-        row = dict(mesh=name, faces=len(f), jax_ms=jax_s * 1e3, compile_s=compile_s,
-                   gl_ms=None if gl_s is None else gl_s * 1e3, aa_ms=aa_s * 1e3,
-                   aa_overhead=aa_s / jax_s - 1)
-        if gl_s is not None:
-            row["ratio"] = jax_s / gl_s
-            row["mean_abs_diff"] = float(np.abs(gl_img - img).mean())
+        _, aa_frame, _ = _jax_frame(load_scene(d))
+        pos, nrm, faces, _ = scene_triangles(scene)
+        peer = _llvmpipe_frame(scene, np.asarray(pos), np.asarray(nrm), np.asarray(faces), size)
+        frames = {"jax": jax_frame, "aa": aa_frame}
+        if peer is not None:
+            frames["gl"] = peer[0]
+        wall = {k: [] for k in frames}
+        cpu = {k: [] for k in frames}
+        for r in range(repeats):
+            order = [k for k in ("jax", "gl", "aa") if k in frames]
+            for k in order if r % 2 == 0 else order[::-1]:
+                t, c = _timed(frames[k])
+                wall[k].append(t)
+                cpu[k].append(c)
+        jx, aa = np.asarray(wall["jax"]), np.asarray(wall["aa"])
+        row = dict(mesh=name, faces=len(f), jax_ms=np.median(jx) * 1e3, compile_s=compile_s,
+                   gl_ms=None, aa_ms=np.median(aa) * 1e3, aa_overhead=float(np.median(aa / jx) - 1))
+        if peer is not None:
+            gl = np.asarray(wall["gl"])
+            gl_img = peer[0]().reshape(size, size, 3)[::-1]
+            peer[1]()
+            row.update(gl_ms=np.median(gl) * 1e3, ratio=float(np.median(jx / gl)),
+                       mean_abs_diff=float(np.abs(gl_img - img).mean()),
+                       ratio_min=float(jx.min() / gl.min()))
+        row.update({f"{k}_cpu_ms": float(np.median(c)) * 1e3 for k, c in cpu.items()})
+        if peer is not None:
+            row["cpu_ratio"] = row["jax_cpu_ms"] / row["gl_cpu_ms"]
         rows.append(row)
     return rows
 
@@ -380,7 +440,8 @@ def _table(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="jaxgfx bench raster", description=__doc__.split("\n")[0])
     p.add_argument("--size", type=int, default=256)
-    p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--repeats", type=int, default=7,
+                   help="timed frames per program (interleaved rounds in the frame table)")
     p.add_argument("--tessellation-table", action="store_true")
     p.add_argument("--memory", action="store_true")
     p.add_argument("--hidden", action="store_true",
