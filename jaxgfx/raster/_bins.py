@@ -43,6 +43,17 @@ def pair_count(boxes: Int[Array, "N 4"]) -> Int[Array, ""]:
     return jnp.sum(boxes[:, 2] * boxes[:, 3])
 
 
+def _floor_divmod(k: Array, cols: Array, exact_float: bool) -> tuple[Array, Array]:
+    """``(k // cols, k % cols)`` for ``0 <= k`` and ``cols >= 1``. With ``exact_float`` (the
+    caller knows ``k < 2^22``) through a float32 division: ``(k + 1/2) / cols`` lies at least
+    ``1 / (2 cols)`` from an integer, more than its rounding error, so the floor is exact; XLA
+    on the CPU divides integers one lane at a time."""
+    if not exact_float:
+        return k // cols, k % cols
+    q = jnp.floor((k.astype(jnp.float32) + 0.5) / cols.astype(jnp.float32)).astype(k.dtype)
+    return q, k - q * cols
+
+
 def sweep(
     boxes: Int[Array, "N 4"],
     body: Callable,
@@ -50,6 +61,8 @@ def sweep(
     *,
     budget: int = DEFAULT_BUDGET,
     compacted: bool = False,
+    per_triangle: Callable | None = None,
+    max_pixels: int | None = None,
 ):
     """Call ``body`` on every (triangle, pixel) pair of the boxes ``(i0, j0, rows, cols)``.
 
@@ -57,6 +70,13 @@ def sweep(
     With ``compacted`` the caller has already put every box with pixels first (any order) and
     only empty boxes after them, and ``body`` gets row indices of ``boxes`` as ``tri``; this
     skips the compaction pass over all ``N`` boxes.
+
+    ``per_triangle(order)``, if given, builds per-triangle data (a pytree of ``(N, ...)``
+    arrays) for the triangles ``order`` (the ones with pixels, in sweep order, then padding):
+    it is built once, and each pair's rows are passed to ``body`` as a sixth argument, one
+    gather per pair instead of gathering a triangle's inputs and setting it up per pair.
+    ``max_pixels``: a bound on any box's pixel count (``H * W``), which lets the pair's row and
+    column be found with a float division when it is under ``2^22``.
     """
     n = boxes.shape[0]
     if n == 0:
@@ -74,9 +94,18 @@ def sweep(
     end = jnp.cumsum(area)  # inclusive prefix sum over the kept triangles
     start = end - area
     total = end[-1]
-    # Padding so that a window of ``budget`` triangles can start anywhere.
-    order = jnp.concatenate([order, jnp.zeros(budget, jnp.int32)])
-    start = jnp.concatenate([start, jnp.full(budget, total, start.dtype)])
+    kept = boxes if compacted else boxes[order]
+    # One row per kept triangle: its first pair, box corner, columns and index; padded so that
+    # a window of ``budget`` triangles can start anywhere.
+    meta = jnp.stack([start, kept[:, 0], kept[:, 1], jnp.maximum(kept[:, 3], 1), order], axis=-1)
+    pad = jnp.zeros((budget, 5), meta.dtype).at[:, 0].set(total)
+    meta = jnp.concatenate([meta, pad])
+    start = meta[:, 0]
+    rows = None
+    if per_triangle is not None:
+        rows = jax.tree.map(lambda a: jnp.concatenate([a, jnp.zeros((budget,) + a.shape[1:], a.dtype)]),
+                            per_triangle(order))
+    exact_float = max_pixels is not None and max_pixels < 2**22
     lane = jnp.arange(budget, dtype=jnp.int32)
 
     def cond(state):
@@ -86,18 +115,18 @@ def sweep(
         block, inner = state
         q0 = block * budget
         # First kept triangle of the block (binary search of one scalar), then the triangle of
-        # every pair by counting the starts that precede it (a scatter and a prefix sum).
+        # every pair by counting the starts that precede it (a scatter and a prefix sum; the
+        # associative scan is several times faster than XLA's cumsum on the CPU).
         first = jnp.searchsorted(end, q0, side="right").astype(jnp.int32)
         rel = jax.lax.dynamic_slice(start, (first,), (budget,)) - q0
         marks = jnp.zeros(budget + 1, jnp.int32).at[jnp.clip(rel, 0, budget)].add(1)
-        local = first + jnp.cumsum(marks[:budget]) - 1
+        local = first + jax.lax.associative_scan(jnp.add, marks[:budget]) - 1
         q = q0 + lane
-        k = q - start[local]
-        tri = order[local]
-        box = boxes[tri]
-        cols = jnp.maximum(box[:, 3], 1)
-        i = box[:, 0] + k // cols
-        j = box[:, 1] + k % cols
-        return block + 1, body(inner, tri, i, j, q < total)
+        m = meta[local]
+        di, dj = _floor_divmod(q - m[:, 0], m[:, 3], exact_float)
+        i, j, tri = m[:, 1] + di, m[:, 2] + dj, m[:, 4]
+        if rows is None:
+            return block + 1, body(inner, tri, i, j, q < total)
+        return block + 1, body(inner, tri, i, j, q < total, jax.tree.map(lambda a: a[local], rows))
 
     return jax.lax.while_loop(cond, step, (jnp.int32(0), carry))[1]

@@ -36,7 +36,7 @@ from jaxtyping import Array, Float, Int
 from ._clip import NearPolygon, near_polygon
 
 __all__ = ["coverage_depth", "coverage_key", "depth_key", "bounding_boxes", "edge_setup", "polygon_drawn",
-           "homogeneous_coverage", "clip_boxes", "corner_boxes", "inside_volume", "DEPTH_KEYS"]
+           "homogeneous_coverage", "edge_table", "table_coverage", "EDGE_TABLE_WIDTH", "clip_boxes", "corner_boxes", "inside_volume", "DEPTH_KEYS"]
 
 
 def _cross(dx, dy, qx, qy):
@@ -218,6 +218,94 @@ def _homogeneous_det(v: list) -> Array:
     return v[0][0] * n[0] + v[0][1] * n[1] + v[0][3] * n[2]
 
 
+EDGE_TABLE_WIDTH = 24  # floats per face in :func:`edge_table`
+
+
+def edge_table(
+    tri: Float[Array, "*B 3 4"], *, height: int, width: int, cull_backfaces: bool = False,
+) -> Float[Array, "*B 24"]:
+    """Per-face set-up of :func:`table_coverage`: the three edge functions as affine functions
+    of the sample's pixel coordinates ``(X, Y)``, and the corners' clip ``z`` and ``w``.
+
+    Edge ``k`` (opposite corner ``k``, between ``i`` and ``j``) with ends in canonical order
+    ``u, v`` has ``lam_k(x, y) = a_u b_v - a_v b_u`` (``a = X - x W``, ``b = Y - y W``): the
+    ``x y`` terms cancel, so ``lam_k = A + (X - X_r) B' + (Y - Y_r) C'`` exactly, with ``A``
+    its value at a reference pixel centre ``(X_r, Y_r)`` (the pixel of the edge's first end
+    that has ``w > 0``, clamped to the screen; ``X - X_r`` is exact in float) and ``B', C'``
+    the pixel-space slopes ``(W_v Y_u - W_u Y_v) 2 / W`` and ``-(W_u X_v - W_v X_u) 2 / H``. Everything is computed from the edge's two ends in canonical order (the reference
+    pixel too), and negated as a whole for the inward direction, so two faces sharing an edge
+    get exactly opposite values at every sample (watertight); the reference keeps ``A`` and the
+    terms added to it small near the edge, so the value is as precise as evaluating the cross
+    product at each sample. Columns, per edge ``k = 0, 1, 2``: ``A, B', C', X_r, Y_r,
+    top_left`` (6k .. 6k+5), then ``z_0, z_1 - z_0, z_2 - z_0, w_0, w_1 - w_0, w_2 - w_0``.
+    A face that is not drawn (zero ``det[x; y; w]``, or culled) gets ``A = -inf`` on edge 0.
+    """
+    v = [[tri[..., k, c] for c in range(4)] for k in range(3)]
+    det = _homogeneous_det(v)
+    orient = jnp.where(det > 0, 1.0, -1.0).astype(tri.dtype)
+    drawn = det != 0
+    if cull_backfaces:
+        drawn = drawn & (det > 0)  # CCW in NDC is front-facing (OpenGL's default)
+    cols = []
+    for i, j in ((1, 2), (2, 0), (0, 1)):
+        first = _lex_less(v[i], v[j])
+        X, Y, Wc = ((jnp.where(first, v[i][c], v[j][c]), jnp.where(first, v[j][c], v[i][c]))
+                    for c in (0, 1, 3))
+        s = jnp.where(first, orient, -orient)  # edge u -> v in canonical order, then inward
+        # Reference pixel: the projection of u (or of v when u is behind the camera), clamped.
+        use_u = Wc[0] > 0
+        rx, ry, rw = (jnp.where(use_u, q[0], q[1]) for q in (X, Y, Wc))
+        ok = rw > 0
+        rw = jnp.where(ok, rw, 1.0)
+        jr = jnp.where(ok, jnp.clip(jnp.floor((rx / rw + 1) * (width / 2)), 0, width - 1), width // 2)
+        ir = jnp.where(ok, jnp.clip(jnp.floor((1 - ry / rw) * (height / 2)), 0, height - 1), height // 2)
+        pxr, pyr = jr + 0.5, ir + 0.5
+        xr = pxr * (2.0 / width) - 1.0  # the sample formula of the pixel (ir, jr)
+        yr = 1.0 - pyr * (2.0 / height)
+        au, av = X[0] - xr * Wc[0], X[1] - xr * Wc[1]
+        bu, bv = Y[0] - yr * Wc[0], Y[1] - yr * Wc[1]
+        # Written with differences: exactly 0 for equal ends, FMA or not.
+        a = s * (au * (bv - bu) - (av - au) * bu)
+        b = s * (Y[0] * (Wc[1] - Wc[0]) - Wc[0] * (Y[1] - Y[0]))
+        c = s * (Wc[0] * (X[1] - X[0]) - X[0] * (Wc[1] - Wc[0]))
+        # b, c: d(lam)/dx, d(lam)/dy, the inward normal's direction. Pixel X grows with x and
+        # pixel Y against y: the normal points to +X <=> b > 0, to +Y (down) <=> c < 0.
+        top_left = (b > 0) | ((b == 0) & (c < 0))
+        if not cols:
+            a = jnp.where(drawn, a, -jnp.inf)
+        cols += [a, b * (2.0 / width), c * (-2.0 / height), pxr.astype(tri.dtype),
+                 pyr.astype(tri.dtype), top_left.astype(tri.dtype)]
+    for c in (2, 3):
+        cols += [v[0][c], v[1][c] - v[0][c], v[2][c] - v[0][c]]
+    return jnp.stack(cols, axis=-1)
+
+
+def table_coverage(
+    table: Float[Array, "*B 24"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
+    depth_key: str = "ndc",
+) -> Float[Array, "*B"]:
+    """:func:`homogeneous_coverage` of the sample at pixel coordinates ``(px, py)`` from the
+    face's :func:`edge_table` row: the z-buffer key where covered, ``+inf`` elsewhere."""
+    inside = None
+    lam = []
+    for k in range(3):
+        a, b, c, xr, yr, tl = (table[..., 6 * k + m] for m in range(6))
+        ef = a + (px - xr) * b + (py - yr) * c
+        ok = (ef > 0) | ((ef == 0) & (tl > 0))
+        inside = ok if inside is None else inside & ok
+        lam.append(ef)
+    total = lam[0] + lam[1] + lam[2]
+    inv = 1.0 / jnp.where(total == 0, 1.0, total)  # 0 only where not inside; kept finite
+
+    def at(o):
+        return table[..., o] + (lam[1] * table[..., o + 1] + lam[2] * table[..., o + 2]) * inv
+
+    zp, wp = at(18), at(21)
+    covered = inside & (wp > 0) & (zp >= -wp) & (zp <= wp)
+    key = zp if depth_key == "clip_z" else zp / jnp.where(wp > 0, wp, 1.0)
+    return jnp.where(covered, key, jnp.inf)
+
+
 def homogeneous_coverage(
     tri: Float[Array, "*B 3 4"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
     height: int, width: int, cull_backfaces: bool = False, depth_key: str = "ndc",
@@ -247,47 +335,13 @@ def homogeneous_coverage(
     precision at any near/far ratio. Either is written as ``z_0 + sum_k b_k (z_k - z_0)`` (and
     likewise ``w``), so a triangle of constant depth gives exactly that depth and exact ties go
     to the lower index.
+
+    The edge functions are affine in ``(x, y)``; they are set up once per face
+    (:func:`edge_table`) and evaluated per sample (:func:`table_coverage`), which is what the
+    rasterizer's sweep does with a table built once per call.
     """
-    x = px * (2.0 / width) - 1.0
-    y = 1.0 - py * (2.0 / height)
-    v = [[tri[..., k, c] for c in range(4)] for k in range(3)]
-    a = [vk[0] - x * vk[3] for vk in v]
-    b = [vk[1] - y * vk[3] for vk in v]
-    X, Y, Wc = ([vk[c] for vk in v] for c in (0, 1, 3))
-    det = _homogeneous_det(v)
-    orient = jnp.where(det > 0, 1.0, -1.0)
-    inside = det != 0
-    if cull_backfaces:
-        inside = inside & (det > 0)  # CCW in NDC is front-facing (OpenGL's default)
-    lam = []
-    for i, j in ((1, 2), (2, 0), (0, 1)):
-        first = _lex_less(v[i], v[j])
-        u, w_ = (jnp.where(first, i_, j_) for i_, j_ in ((a[i], a[j]), (a[j], a[i])))
-        bu, bw = (jnp.where(first, i_, j_) for i_, j_ in ((b[i], b[j]), (b[j], b[i])))
-        s = jnp.where(first, orient, -orient)  # edge i -> j in canonical order, then inward
-        # a_u b_v - a_v b_u written with differences: exactly 0 for equal ends, FMA or not.
-        ef = s * (u * (bw - bu) - (w_ - u) * bu)
-        # d(lam)/dx and d(lam)/dy (lam is affine in x, y): the inward normal's direction.
-        yu, yv = jnp.where(first, Y[i], Y[j]), jnp.where(first, Y[j], Y[i])
-        xu, xv = jnp.where(first, X[i], X[j]), jnp.where(first, X[j], X[i])
-        wu, wv = jnp.where(first, Wc[i], Wc[j]), jnp.where(first, Wc[j], Wc[i])
-        gx = s * (wv * yu - wu * yv)
-        gy = s * (xv * wu - xu * wv)
-        # Pixel X grows with x, pixel Y against y: +X <=> gx > 0; +Y <=> gy < 0.
-        top_left = (gx > 0) | ((gx == 0) & (gy < 0))
-        inside = inside & ((ef > 0) | ((ef == 0) & top_left))
-        lam.append(ef)
-    total = lam[0] + lam[1] + lam[2]
-    inv = 1.0 / jnp.where(total == 0, 1.0, total)  # 0 only where not inside; kept finite
-
-    def at(c):
-        c0 = v[0][c]
-        return c0 + (lam[1] * (v[1][c] - c0) + lam[2] * (v[2][c] - c0)) * inv
-
-    zp, wp = at(2), at(3)
-    covered = inside & (wp > 0) & (zp >= -wp) & (zp <= wp)
-    key = zp if depth_key == "clip_z" else zp / jnp.where(wp > 0, wp, 1.0)
-    return jnp.where(covered, key, jnp.inf)
+    table = edge_table(tri, height=height, width=width, cull_backfaces=cull_backfaces)
+    return table_coverage(table, px, py, depth_key=depth_key)
 
 
 def clip_boxes(

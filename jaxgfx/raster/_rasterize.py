@@ -35,7 +35,7 @@ from jaxtyping import Array, Float, Int
 
 from .._safe import axis_sum, safe_div
 from ._bins import DEFAULT_BUDGET, sweep
-from ._coverage import DEPTH_KEYS, clip_boxes, corner_boxes, homogeneous_coverage, inside_volume
+from ._coverage import DEPTH_KEYS, clip_boxes, corner_boxes, edge_table, inside_volume, table_coverage
 from ._fragments import Fragments
 
 __all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions",
@@ -185,30 +185,30 @@ def _visible_triangles(
         off_x = jnp.append(offsets[..., 0].reshape(-1), 0.0).astype(tri.dtype)
         off_y = jnp.append(offsets[..., 1].reshape(-1), 0.0).astype(tri.dtype)
 
-    def body(carry, row, i, j, valid):
+    def setup(order):
+        return edge_table(tri[order], height=height, width=width, cull_backfaces=cull_backfaces)
+
+    def body(carry, t, i, j, valid, table):
         zbuf, best = carry
-        t = row
         pix = jnp.where(valid, i * width + j, n_pix)  # the extra last slot swallows rejects
         px = j.astype(tri.dtype) + 0.5
         py = i.astype(tri.dtype) + 0.5
         if offsets is not None:
             px, py = px + off_x[pix], py + off_y[pix]
-        depth = homogeneous_coverage(tri[row], px, py, height=height, width=width,
-                                     cull_backfaces=cull_backfaces, depth_key=depth_key)
+        depth = table_coverage(table, px, py, depth_key=depth_key)
         depth = jnp.where(valid, depth, jnp.inf)
         ok = depth < jnp.inf
         pix = jnp.where(ok, pix, n_pix)
         new = zbuf.at[pix].min(depth)
-        # Pixels whose nearest depth just dropped forget their old winner; then the lowest index
-        # among this block's pairs at exactly that depth wins (ties to the lower index).
-        at_new = new[pix]
-        dropped = ok & (at_new < zbuf[pix])
-        best = best.at[jnp.where(dropped, pix, n_pix)].set(_NO_TRIANGLE)
-        best = best.at[pix].min(jnp.where(ok & (depth == at_new), t, _NO_TRIANGLE))
+        # Pixels whose nearest depth just dropped forget their old winner (a pass over the
+        # image, no scatter); then the lowest index among this block's pairs at exactly that
+        # depth wins (ties to the lower index).
+        best = jnp.where(new < zbuf, _NO_TRIANGLE, best)
+        best = best.at[pix].min(jnp.where(ok & (depth == new[pix]), t, _NO_TRIANGLE))
         return new, best
 
     init = (jnp.full(n_pix + 1, jnp.inf, tri.dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
-    _, best = sweep(boxes, body, init, budget=budget)
+    _, best = sweep(boxes, body, init, budget=budget, per_triangle=setup, max_pixels=n_pix)
     best = best[:n_pix].reshape(height, width)
     return jnp.where(best == _NO_TRIANGLE, -1, best)
 
@@ -296,11 +296,14 @@ def overdraw(
     tri = jax.lax.stop_gradient(clip[faces])
     boxes = clip_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces)
 
-    def body(count, t, i, j, valid):
-        depth = homogeneous_coverage(tri[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5,
-                                     height=height, width=width, cull_backfaces=cull_backfaces)
+    def setup(order):
+        return edge_table(tri[order], height=height, width=width, cull_backfaces=cull_backfaces)
+
+    def body(count, t, i, j, valid, table):
+        depth = table_coverage(table, j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5)
         hit = valid & (depth < jnp.inf)
         return count.at[jnp.where(hit, i * width + j, n_pix)].add(1)
 
-    count = sweep(boxes, body, jnp.zeros(n_pix + 1, jnp.int32), budget=budget)
+    count = sweep(boxes, body, jnp.zeros(n_pix + 1, jnp.int32), budget=budget, per_triangle=setup,
+                  max_pixels=n_pix)
     return count[:n_pix].reshape(height, width)
