@@ -61,7 +61,6 @@ def sweep(
     *,
     budget: int = DEFAULT_BUDGET,
     compacted: bool = False,
-    per_triangle: Callable | None = None,
     max_pixels: int | None = None,
 ):
     """Call ``body`` on every (triangle, pixel) pair of the boxes ``(i0, j0, rows, cols)``.
@@ -71,10 +70,6 @@ def sweep(
     only empty boxes after them, and ``body`` gets row indices of ``boxes`` as ``tri``; this
     skips the compaction pass over all ``N`` boxes.
 
-    ``per_triangle(order)``, if given, builds per-triangle data (a pytree of ``(N, ...)``
-    arrays) for the triangles ``order`` (the ones with pixels, in sweep order, then padding):
-    it is built once, and each pair's rows are passed to ``body`` as a sixth argument, one
-    gather per pair instead of gathering a triangle's inputs and setting it up per pair.
     ``max_pixels``: a bound on any box's pixel count (``H * W``), which lets the pair's row and
     column be found with a float division when it is under ``2^22``.
     """
@@ -101,10 +96,6 @@ def sweep(
     pad = jnp.zeros((budget, 5), meta.dtype).at[:, 0].set(total)
     meta = jnp.concatenate([meta, pad])
     start = meta[:, 0]
-    rows = None
-    if per_triangle is not None:
-        rows = jax.tree.map(lambda a: jnp.concatenate([a, jnp.zeros((budget,) + a.shape[1:], a.dtype)]),
-                            per_triangle(order))
     exact_float = max_pixels is not None and max_pixels < 2**22
     lane = jnp.arange(budget, dtype=jnp.int32)
 
@@ -125,8 +116,6 @@ def sweep(
         m = meta[local]
         di, dj = _floor_divmod(q - m[:, 0], m[:, 3], exact_float)
         i, j, tri = m[:, 1] + di, m[:, 2] + dj, m[:, 4]
-        if rows is None:
-            return block + 1, body(inner, tri, i, j, q < total)
-        return block + 1, body(inner, tri, i, j, q < total, jax.tree.map(lambda a: a[local], rows))
+        return block + 1, body(inner, tri, i, j, q < total)
 
     return jax.lax.while_loop(cond, step, (jnp.int32(0), carry))[1]

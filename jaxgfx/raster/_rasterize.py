@@ -185,17 +185,17 @@ def _visible_triangles(
         off_x = jnp.append(offsets[..., 0].reshape(-1), 0.0).astype(tri.dtype)
         off_y = jnp.append(offsets[..., 1].reshape(-1), 0.0).astype(tri.dtype)
 
-    def setup(order):
-        return edge_table(tri[order], height=height, width=width, cull_backfaces=cull_backfaces)
+    # The edge functions' set-up, once per face; each pair gathers its face's row.
+    table = edge_table(tri, height=height, width=width, cull_backfaces=cull_backfaces)
 
-    def body(carry, t, i, j, valid, table):
+    def body(carry, t, i, j, valid):
         zbuf, best = carry
         pix = jnp.where(valid, i * width + j, n_pix)  # the extra last slot swallows rejects
         px = j.astype(tri.dtype) + 0.5
         py = i.astype(tri.dtype) + 0.5
         if offsets is not None:
             px, py = px + off_x[pix], py + off_y[pix]
-        depth = table_coverage(table, px, py, depth_key=depth_key)
+        depth = table_coverage(table[t], px, py, depth_key=depth_key)
         depth = jnp.where(valid, depth, jnp.inf)
         ok = depth < jnp.inf
         pix = jnp.where(ok, pix, n_pix)
@@ -208,7 +208,7 @@ def _visible_triangles(
         return new, best
 
     init = (jnp.full(n_pix + 1, jnp.inf, tri.dtype), jnp.full(n_pix + 1, _NO_TRIANGLE, jnp.int32))
-    _, best = sweep(boxes, body, init, budget=budget, per_triangle=setup, max_pixels=n_pix)
+    _, best = sweep(boxes, body, init, budget=budget, max_pixels=n_pix)
     best = best[:n_pix].reshape(height, width)
     return jnp.where(best == _NO_TRIANGLE, -1, best)
 
@@ -296,14 +296,12 @@ def overdraw(
     tri = jax.lax.stop_gradient(clip[faces])
     boxes = clip_boxes(tri, height=height, width=width, cull_backfaces=cull_backfaces)
 
-    def setup(order):
-        return edge_table(tri[order], height=height, width=width, cull_backfaces=cull_backfaces)
+    table = edge_table(tri, height=height, width=width, cull_backfaces=cull_backfaces)
 
-    def body(count, t, i, j, valid, table):
-        depth = table_coverage(table, j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5)
+    def body(count, t, i, j, valid):
+        depth = table_coverage(table[t], j.astype(tri.dtype) + 0.5, i.astype(tri.dtype) + 0.5)
         hit = valid & (depth < jnp.inf)
         return count.at[jnp.where(hit, i * width + j, n_pix)].add(1)
 
-    count = sweep(boxes, body, jnp.zeros(n_pix + 1, jnp.int32), budget=budget, per_triangle=setup,
-                  max_pixels=n_pix)
+    count = sweep(boxes, body, jnp.zeros(n_pix + 1, jnp.int32), budget=budget, max_pixels=n_pix)
     return count[:n_pix].reshape(height, width)
