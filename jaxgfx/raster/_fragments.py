@@ -54,8 +54,5 @@ def interpolate(
                          "add a trailing axis for a scalar attribute: a[:, None]")
     tri = jnp.maximum(fragments.tri_id, 0)
     corner = attributes[jnp.asarray(faces)[tri]]  # (*S, 3, C)
-    bary = fragments.bary.astype(attributes.dtype)
-    # Three products and sums, not an einsum: XLA on the CPU makes that a batched matrix
-    # product of (1, 3) x (3, C) per pixel, which it cannot fuse with the gather.
-    out = sum(bary[..., k, None] * corner[..., k, :] for k in range(3))
+    out = jnp.einsum("...k,...kc->...c", fragments.bary.astype(attributes.dtype), corner)
     return jnp.where(fragments.mask[..., None], out, 0.0)
