@@ -218,12 +218,12 @@ def _homogeneous_det(v: list) -> Array:
     return v[0][0] * n[0] + v[0][1] * n[1] + v[0][3] * n[2]
 
 
-EDGE_TABLE_WIDTH = 24  # floats per face in :func:`edge_table`
+EDGE_TABLE_WIDTH = 21  # floats per face in :func:`edge_table`
 
 
 def edge_table(
     tri: Float[Array, "*B 3 4"], *, height: int, width: int, cull_backfaces: bool = False,
-) -> Float[Array, "*B 24"]:
+) -> Float[Array, "*B 21"]:
     """Per-face set-up of :func:`table_coverage`: the three edge functions as affine functions
     of the sample's pixel coordinates ``(X, Y)``, and the corners' clip ``z`` and ``w``.
 
@@ -236,8 +236,9 @@ def edge_table(
     pixel too), and negated as a whole for the inward direction, so two faces sharing an edge
     get exactly opposite values at every sample (watertight); the reference keeps ``A`` and the
     terms added to it small near the edge, so the value is as precise as evaluating the cross
-    product at each sample. Columns, per edge ``k = 0, 1, 2``: ``A, B', C', X_r, Y_r,
-    top_left`` (6k .. 6k+5), then ``z_0, z_1 - z_0, z_2 - z_0, w_0, w_1 - w_0, w_2 - w_0``.
+    product at each sample. Columns, per edge ``k = 0, 1, 2``: ``A, B', C', +-X_r, Y_r``
+    (5k .. 5k+4; ``X_r >= 1/2`` is stored negated when the edge is not a top or left edge),
+    then ``z_0, z_1 - z_0, z_2 - z_0, w_0, w_1 - w_0, w_2 - w_0``.
     A face that is not drawn (zero ``det[x; y; w]``, or culled) gets ``A = -inf`` on edge 0.
     """
     # Component-major first: every column below then reads contiguous arrays (about 1.5x
@@ -276,15 +277,15 @@ def edge_table(
         top_left = (b > 0) | ((b == 0) & (c < 0))
         if not cols:
             a = jnp.where(drawn, a, -jnp.inf)
-        cols += [a, b * (2.0 / width), c * (-2.0 / height), pxr.astype(tri.dtype),
-                 pyr.astype(tri.dtype), top_left.astype(tri.dtype)]
+        cols += [a, b * (2.0 / width), c * (-2.0 / height),
+                 jnp.where(top_left, pxr, -pxr).astype(tri.dtype), pyr.astype(tri.dtype)]
     for c in (2, 3):
         cols += [v[0][c], v[1][c] - v[0][c], v[2][c] - v[0][c]]
     return jnp.stack(cols, axis=-1)
 
 
 def table_coverage(
-    table: Float[Array, "*B 24"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
+    table: Float[Array, "*B 21"], px: Float[Array, "*B"], py: Float[Array, "*B"], *,
     depth_key: str = "ndc",
 ) -> Float[Array, "*B"]:
     """:func:`homogeneous_coverage` of the sample at pixel coordinates ``(px, py)`` from the
@@ -292,9 +293,9 @@ def table_coverage(
     inside = None
     lam = []
     for k in range(3):
-        a, b, c, xr, yr, tl = (table[..., 6 * k + m] for m in range(6))
-        ef = a + (px - xr) * b + (py - yr) * c
-        ok = (ef > 0) | ((ef == 0) & (tl > 0))
+        a, b, c, xr, yr = (table[..., 5 * k + m] for m in range(5))
+        ef = a + (px - jnp.abs(xr)) * b + (py - yr) * c
+        ok = (ef > 0) | ((ef == 0) & (xr > 0))
         inside = ok if inside is None else inside & ok
         lam.append(ef)
     total = lam[0] + lam[1] + lam[2]
@@ -303,7 +304,7 @@ def table_coverage(
     def at(o):
         return table[..., o] + (lam[1] * table[..., o + 1] + lam[2] * table[..., o + 2]) * inv
 
-    zp, wp = at(18), at(21)
+    zp, wp = at(15), at(18)
     covered = inside & (wp > 0) & (zp >= -wp) & (zp <= wp)
     key = zp if depth_key == "clip_z" else zp / jnp.where(wp > 0, wp, 1.0)
     return jnp.where(covered, key, jnp.inf)
