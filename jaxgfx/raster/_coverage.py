@@ -218,6 +218,15 @@ def _homogeneous_det(v: list) -> Array:
     return v[0][0] * n[0] + v[0][1] * n[1] + v[0][3] * n[2]
 
 
+def _corners(tri: Float[Array, "*B 3 4"]) -> list:
+    """``v[k][c]``: component ``c`` of corner ``k``, each a contiguous ``(*B,)`` array. Taken
+    component-major once (one transpose, shared by every per-face pass of one call): the
+    per-face fusions then read contiguous arrays, about 1.5x faster on the CPU than reading
+    the ``(F, 3, 4)`` layout with strides."""
+    flat = jnp.moveaxis(tri.reshape(tri.shape[:-2] + (12,)), -1, 0)
+    return [[flat[4 * k + c] for c in range(4)] for k in range(3)]
+
+
 EDGE_TABLE_WIDTH = 21  # floats per face in :func:`edge_table`
 
 
@@ -241,10 +250,7 @@ def edge_table(
     then ``z_0, z_1 - z_0, z_2 - z_0, w_0, w_1 - w_0, w_2 - w_0``.
     A face that is not drawn (zero ``det[x; y; w]``, or culled) gets ``A = -inf`` on edge 0.
     """
-    # Component-major first: every column below then reads contiguous arrays (about 1.5x
-    # faster on the CPU than reading the (F, 3, 4) layout with strides).
-    flat = jnp.moveaxis(tri.reshape(tri.shape[:-2] + (12,)), -1, 0)
-    v = [[flat[4 * k + c] for c in range(4)] for k in range(3)]
+    v = _corners(tri)
     det = _homogeneous_det(v)
     orient = jnp.where(det > 0, 1.0, -1.0).astype(tri.dtype)
     drawn = det != 0
@@ -454,7 +460,7 @@ def corner_boxes(
     whole edge, ``t = 0`` and ``1``) at a fraction of its work. For other triangles the result
     means nothing: the caller picks :func:`clip_boxes` there.
     """
-    v = [[tri[..., k, c] for c in range(4)] for k in range(3)]
+    v = _corners(tri)
     det = _homogeneous_det(v)
     drawn = det != 0
     if cull_backfaces:
