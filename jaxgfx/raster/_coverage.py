@@ -15,7 +15,8 @@ opposite values.
 
 Two forms live here:
 
-- :func:`homogeneous_coverage` and :func:`clip_boxes`, the hard rasterizer's: 2D homogeneous
+- :func:`homogeneous_coverage` (= :func:`edge_table` then :func:`table_coverage`) and
+  :func:`clip_boxes`, the hard rasterizer's: 2D homogeneous
   rasterization (Olano and Greer 1997) with the near and far planes ``-w <= z <= w`` applied to
   the point the sample sees, OpenGL's rules for any clip-space input; the z-buffer key is NDC
   ``z/w`` or, for geometry from one projection, clip-space ``z`` (better conditioned).
@@ -23,9 +24,12 @@ Two forms live here:
   polygon of ``_clip.near_polygon``, in pixel space: the soft rasterizer's distances to edges
   are measured on that polygon.
 
-Everything is recomputed per (triangle, pixel) pair from the triangle's clip coordinates: on a
-CPU that is cheaper than materialising a setup table per triangle, and it keeps the whole test
-in one fused loop.
+The hard rasterizer's edge functions are affine in the sample's position, so they are set up
+once per face (:func:`edge_table`, 21 floats) and evaluated per (triangle, pixel) pair with one
+row gather and a few multiply-adds (:func:`table_coverage`): half the operations per pair of
+recomputing the 2D homogeneous set-up from the 12 clip coordinates in every pair, and the 10k
+benchmark mesh's sweep takes about 0.6x the time (docs/raster.md). The soft rasterizer's
+polygon forms are evaluated per pair.
 """
 
 from __future__ import annotations
