@@ -35,7 +35,14 @@ from jaxtyping import Array, Float, Int
 
 from .._safe import axis_sum, safe_div
 from ._bins import DEFAULT_BUDGET, sweep
-from ._coverage import DEPTH_KEYS, clip_boxes, corner_boxes, edge_table, inside_volume, table_coverage
+from ._coverage import (
+    DEPTH_KEYS,
+    clip_boxes,
+    corner_boxes,
+    edge_table,
+    inside_volume,
+    table_coverage,
+)
 from ._fragments import Fragments
 
 __all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions",
