@@ -599,3 +599,19 @@ def test_corner_boxes_equal_clip_boxes_inside_the_volume():
         for cull in (False, True):
             kw = dict(height=24, width=32, cull_backfaces=cull, jitter=jitter)
             np.testing.assert_array_equal(np.asarray(corner_boxes(tri, **kw)), np.asarray(clip_boxes(tri, **kw)))
+
+
+def test_pair_rank_float_division_is_exact_below_2_22():
+    # The sweep finds a pair's row and column in its box with a float32 division when every box
+    # holds fewer than 2^22 pixels; compared with numpy's integer divmod over that whole range
+    # (every column count up to 2048, ranks up to 2^22 - 1, both ends included).
+    from jaxgfx.raster._bins import _floor_divmod
+
+    rng = np.random.default_rng(0)
+    k = np.concatenate([np.arange(0, 2**22, 37), 2**22 - 1 - np.arange(64)]).astype(np.int32)
+    cols = rng.integers(1, 2049, size=k.shape).astype(np.int32)
+    cols[:2048] = np.arange(1, 2049)
+    q, r = _floor_divmod(jnp.asarray(k), jnp.asarray(cols), True)
+    q_ref, r_ref = np.divmod(k, cols)
+    np.testing.assert_array_equal(np.asarray(q), q_ref)
+    np.testing.assert_array_equal(np.asarray(r), r_ref)
