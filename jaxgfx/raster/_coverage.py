@@ -248,8 +248,8 @@ def edge_table(
     the pixel-space slopes ``(W_v Y_u - W_u Y_v) 2 / W`` and ``-(W_u X_v - W_v X_u) 2 / H``. Everything is computed from the edge's two ends in canonical order (the reference
     pixel too), and negated as a whole for the inward direction, so two faces sharing an edge
     get exactly opposite values at every sample (watertight); the reference keeps ``A`` and the
-    terms added to it small near the edge, so the value is as precise as evaluating the cross
-    product at each sample. Columns, per edge ``k = 0, 1, 2``: ``A, B', C', +-X_r, Y_r``
+    terms added to it small near the edge, so the value is about as precise as evaluating the
+    cross product at each sample. Columns, per edge ``k = 0, 1, 2``: ``A, B', C', +-X_r, Y_r``
     (5k .. 5k+4; ``X_r >= 1/2`` is stored negated when the edge is not a top or left edge),
     then ``z_0, z_1 - z_0, z_2 - z_0, w_0, w_1 - w_0, w_2 - w_0``.
     A face that is not drawn (zero ``det[x; y; w]``, or culled) gets ``A = -inf`` on edge 0.
