@@ -78,10 +78,12 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def _jax_frame(scene):
-    """``(compile seconds, frame function, image)`` of ``render_raster`` under jit."""
+    """``(compile seconds, frame function, image)`` of ``render_raster`` under jit, compiled with
+    the options ``render`` uses (``jaxgfx._xla``)."""
+    from .. import _xla
     from ..raster import render_raster
 
-    f = eqx.filter_jit(render_raster)
+    f = eqx.filter_jit(render_raster, compiler_options=_xla.compiler_options("raster"))
     key = jax.random.key(0)
     t0 = time.perf_counter()
     img = jax.block_until_ready(f(scene, key))
@@ -212,6 +214,7 @@ def bench_speed(size: int, repeats: int) -> list[dict]:
 
 def bench_gradients(size: int, repeats: int, mesh: str = "10k") -> list[dict]:
     """Value and gradient of ``sum(image * weights)`` w.r.t. all vertex positions, per method."""
+    from .. import _xla
     from ..render import render_fn
     from ..scene import load_scene
 
@@ -227,7 +230,8 @@ def bench_gradients(size: int, repeats: int, mesh: str = "10k") -> list[dict]:
         verts = scene.objects[0].vertices
         key = jax.random.key(0)
         g = eqx.filter_jit(jax.value_and_grad(
-            lambda x, s=scene, r=render, k=key: (r(s.with_value("objects[0].vertices", x), k) * weights).sum()))
+            lambda x, s=scene, r=render, k=key: (r(s.with_value("objects[0].vertices", x), k) * weights).sum()),
+            compiler_options=_xla.compiler_options(method))
         t0 = time.perf_counter()
         jax.block_until_ready(g(verts))
         compile_s = time.perf_counter() - t0
@@ -393,9 +397,10 @@ def bench_hidden(sizes=(64, 256), count: int = 100_000, rounds: int = 9) -> list
     that the rasterizer's cull does not reach (tessellation computes them before the camera)."""
     from ..geometry.mesh import vertex_normals
     from ..leaveout import hidden_triangles
+    from .. import _xla
     from ..raster import render_raster
 
-    f = eqx.filter_jit(render_raster)
+    f = eqx.filter_jit(render_raster, compiler_options=_xla.compiler_options("raster"))
     key = jax.random.key(0)
     rows = []
     for size in sizes:
