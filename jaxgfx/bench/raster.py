@@ -395,9 +395,9 @@ def bench_hidden(sizes=(64, 256), count: int = 100_000, rounds: int = 9) -> list
     each and best / best of the base, with the range of the per-round ratios. ``normals_ms``: the
     hidden mesh's vertex normals alone (``geometry.mesh.vertex_normals``), the part of the cost
     that the rasterizer's cull does not reach (tessellation computes them before the camera)."""
+    from .. import _xla
     from ..geometry.mesh import vertex_normals
     from ..leaveout import hidden_triangles
-    from .. import _xla
     from ..raster import render_raster
 
     f = eqx.filter_jit(render_raster, compiler_options=_xla.compiler_options("raster"))
@@ -416,7 +416,7 @@ def bench_hidden(sizes=(64, 256), count: int = 100_000, rounds: int = 9) -> list
                 times[k].append(time.perf_counter() - t0)
         mesh = scenes["behind"].objects[-1]
         vn = jax.jit(lambda v, fc: vertex_normals(v, fc))
-        normals_s = min(_median_time(lambda: vn(mesh.vertices, mesh.faces), 1) for _ in range(rounds))
+        normals_s = min(_median_time(lambda vn=vn, m=mesh: vn(m.vertices, m.faces), 1) for _ in range(rounds))
         tb = np.asarray(times["base"])
         for k in ("behind", "offscreen"):
             tk = np.asarray(times[k])
