@@ -298,10 +298,8 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
         k = jnp.maximum(best_k, 0)
         silhouette = jnp.take_along_axis(sil, k[..., None], -1)[..., 0]
         nbr = jnp.take_along_axis(neighbours[cur], k[..., None], -1)[..., 0]
-        (u1, u2), (v1, v2) = _ends(u, k), _ends(v, k)
-        steep = jnp.abs(v2 - v1) >= jnp.abs(u2 - u1)
         exits = alive & (best_k >= 0)
-        hit = exits & silhouette & steep & (best_t > -eps) & (best_t < 1 + eps)
+        hit = exits & silhouette & (best_t > -eps) & (best_t < 1 + eps)
         found = found | hit
         hit_face = jnp.where(hit, cur, hit_face)
         hit_edge = jnp.where(hit, k, hit_edge)
@@ -330,19 +328,59 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, vali
     ax, ay, step, h = ax[:, None], ay[:, None], step[:, None], horiz[:, None]
     found, hit_face, hit_edge = _walk(front, other, ax, ay, step, h, valid, neighbours, table)
     X, Y = _screen(clip[faces[hit_face]], height, width)  # (n, 3)
-    u, v = _along(X, Y, ax, ay, step, h)
-    (u1, u2), (v1, v2) = _ends(u, hit_edge), _ends(v, hit_edge)
-    dv = jnp.where(found, v2 - v1, 1.0)
-    t = jnp.clip(u1 - (u2 - u1) * v1 / dv, 0.0, 1.0)
-    alpha = jnp.where(found, 0.5 - t, 0.0)  # > 0: blend A towards B; < 0: B towards A
+    (x1, x2), (y1, y2) = _ends(X, hit_edge), _ends(Y, hit_edge)
+    ax, ay, step = ax[:, 0], ay[:, 0], step[:, 0]
+    bx, by = ax + jnp.where(horiz, step, 0.0), ay + jnp.where(horiz, 0.0, step)  # pixel centre B
+    # The edge's line, unit normal (nx, ny) pointing into the front triangle's side (the side
+    # of A: the segment from A leaves the front surface through it).
+    ex, ey = x2 - x1, y2 - y1
+    l2 = ex * ex + ey * ey
+    length = jnp.sqrt(jnp.where(found & (l2 > 0), l2, 1.0))  # (a zero-length edge crosses nothing)
+    nx, ny = -ey / length, ex / length
+    s_a = nx * (ax - x1) + ny * (ay - y1)
+    side = jax.lax.stop_gradient(jnp.where(s_a >= 0, 1.0, -1.0))
+    nx, ny, s_a = side * nx, side * ny, side * s_a
+    s_b = nx * (bx - x1) + ny * (by - y1)
+    n_along = jnp.where(horiz, jnp.abs(nx), jnp.abs(ny))  # the normal's part along the pair
+    n_across = jnp.where(horiz, jnp.abs(ny), jnp.abs(nx))
     c0, c1 = color_flat[p0], color_flat[p1]
     c_a = jnp.where(front_is_1[:, None], c1, c0)
     c_b = jnp.where(front_is_1[:, None], c0, c1)
-    to_a = jnp.maximum(alpha, 0.0)[:, None] * (c_b - c_a)
-    to_b = jnp.maximum(-alpha, 0.0)[:, None] * (c_a - c_b)
-    delta0 = jnp.where(front_is_1[:, None], to_b, to_a)
-    delta1 = jnp.where(front_is_1[:, None], to_a, to_b)
+    # Each pixel of the pair moves from its hard value (1 inside, 0 outside) to its box
+    # coverage by the edge's half-plane, shared between its horizontal and vertical pair.
+    d_a = _pair_weight(n_along, n_across, s_a) * (_box_coverage(nx, ny, s_a) - 1.0)
+    d_b = _pair_weight(n_along, n_across, s_b) * _box_coverage(nx, ny, s_b)
+    d_a = jnp.where(found, d_a, 0.0)[:, None] * (c_a - c_b)
+    d_b = jnp.where(found, d_b, 0.0)[:, None] * (c_a - c_b)
+    delta0 = jnp.where(front_is_1[:, None], d_b, d_a)
+    delta1 = jnp.where(front_is_1[:, None], d_a, d_b)
     return out.at[p0].add(delta0).at[p1].add(delta1)
+
+
+def _box_coverage(nx, ny, s):
+    """Area of the unit pixel (centred on 0) on the inner side of the line ``n . x = -s``,
+    ``n`` a unit normal pointing inside and ``s`` the centre's signed distance (inside > 0):
+    the box filter of the half-plane, piecewise quadratic in ``s``, continuous in ``n``."""
+    a = jnp.maximum(jnp.abs(nx), jnp.abs(ny))  # >= 1/sqrt(2)
+    b = jnp.minimum(jnp.abs(nx), jnp.abs(ny))
+    u = jnp.clip(s + (a + b) / 2, 0.0, a + b)  # 0 .. a + b across the pixel
+    lo = jnp.minimum(u, b)  # a corner triangle of legs u / a and u / b
+    mid = jnp.clip(u - b, 0.0, a - b)  # a band of width 1 / a per unit of u
+    hi = jnp.maximum(u - a, 0.0)  # less the far corner's triangle
+    ab = jnp.where(b > 0, a * b, 1.0)
+    return mid / a + jnp.where(b > 0, (lo * lo / 2 + b * hi - hi * hi / 2) / ab, 0.0)
+
+
+def _pair_weight(n_along, n_across, s):
+    """The share of a pixel's correction that one of its pairs carries: a pixel at distance
+    ``|s|`` from a straight edge has a neighbour across it along the pair's axis exactly when
+    ``|s| < |n_along|`` (the normal's part along that axis), so the share
+    ``(|n_along| - |s|)+ / ((|n_along| - |s|)+ + (|n_across| - |s|)+)`` is 1 where only that
+    pair crosses, goes to 0 where it stops crossing, and the two axes' shares sum to 1."""
+    a = jnp.maximum(n_along - jnp.abs(s), 0.0)
+    o = jnp.maximum(n_across - jnp.abs(s), 0.0)
+    den = a + o
+    return jnp.where(den > 0, a / jnp.where(den > 0, den, 1.0), 0.0)
 
 
 def pair_capacity(height: int, width: int) -> int:
