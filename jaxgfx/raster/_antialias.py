@@ -315,7 +315,7 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
     return found, hit_face, hit_edge
 
 
-def _blend_pairs(out, color_flat, clip, faces, neighbours, table, links, pairs, q, valid, *,
+def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, valid, *,
                  height: int, width: int):
     """Blend the pairs ``q`` (indices into ``pairs``; entries with ``valid`` false do nothing)
     into ``out``, flat ``(H W, C)``: walk them, then the crossing ``t`` again, differentiable
@@ -327,7 +327,6 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, links, pairs, 
     step = jnp.where(front_is_1, -1.0, 1.0).astype(clip.dtype)
     ax, ay, step, h = ax[:, None], ay[:, None], step[:, None], horiz[:, None]
     found, hit_face, hit_edge = _walk(front, other, ax, ay, step, h, valid, neighbours, table)
-    nxt, prv = links
     corner_ids = faces[hit_face]  # (n, 3)
     X, Y = _screen(clip[corner_ids], height, width)  # (n, 3)
     ax, ay, step = ax[:, 0], ay[:, 0], step[:, 0]
@@ -345,7 +344,7 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, links, pairs, 
 
     def moves(x1, y1, x2, y2):
         """How far A and B move towards their box coverage by the half-plane inside the
-        oriented edge (x1, y1) -> (x2, y2), and the crossing's place along the edge (0..1)."""
+        oriented edge (x1, y1) -> (x2, y2)."""
         ex, ey = x2 - x1, y2 - y1
         l2 = ex * ex + ey * ey
         ok = found & (l2 > 0)  # (a zero-length edge crosses nothing)
@@ -357,54 +356,25 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, links, pairs, 
         n_across = jnp.where(horiz, jnp.abs(ny), jnp.abs(nx))
         # Each pixel of the pair moves from its hard value (1 inside, 0 outside) to its box
         # coverage by the edge's half-plane, shared between its horizontal and vertical pair.
-        d_a = _pair_weight(n_along, n_across, s_a) * (_box_coverage(nx, ny, s_a) - 1.0)
-        d_b = _pair_weight(n_along, n_across, s_b) * _box_coverage(nx, ny, s_b)
-        ds = jnp.where(ok & (s_a != s_b), s_a - s_b, 1.0)
-        t = jnp.clip(s_a / ds, 0.0, 1.0)  # the crossing, from A
-        cx, cy = ax + t * (bx - ax), ay + t * (by - ay)
-        lam = ((cx - x1) * ex + (cy - y1) * ey) / jnp.where(ok, l2, 1.0)
-        return jnp.where(ok, d_a, 0.0), jnp.where(ok, d_b, 0.0), lam, length
+        # A pixel on the image's border has no pair across the edge along the other axis
+        # where that neighbour would lie outside the image: this pair carries all of it.
+        def across(px, py, s):
+            away = jnp.where(s > 0, -1.0, 1.0)  # towards the edge's other side
+            qx = px + away * jnp.sign(jax.lax.stop_gradient(nx))
+            qy = py + away * jnp.sign(jax.lax.stop_gradient(ny))
+            inside = jnp.where(horiz, (qy > 0) & (qy < height), (qx > 0) & (qx < width))
+            return jnp.where(inside, n_across, 0.0)
 
-    d_a, d_b, lam, length = moves(x1, y1, x2, y2)
-    # Near an end of the edge the outline turns into the next silhouette edge; there the move
-    # is blended with that edge's, half and half at the shared vertex, so that a pair whose
-    # crossing passes over the vertex (its exit switches from one edge to the other) changes
-    # continuously. Blend radius: 1 pixel, or half the edge where it is shorter.
-    radius = jnp.minimum(1.0, length / 2)
-    for at_end in (True, False):
-        link = nxt[i2] if at_end else prv[i1]
-        dist = (1.0 - lam) * length if at_end else lam * length
-        beta = 0.5 * jnp.maximum(1.0 - dist / radius, 0.0) * (found & (link >= 0))
-        ox, oy = _screen(clip[jnp.maximum(link, 0)], height, width)
-        e_a, e_b, _, _ = moves(x2, y2, ox, oy) if at_end else moves(ox, oy, x1, y1)
-        d_a = d_a + beta * (e_a - d_a)
-        d_b = d_b + beta * (e_b - d_b)
+        d_a = _pair_weight(n_along, across(ax, ay, s_a), s_a) * (_box_coverage(nx, ny, s_a) - 1.0)
+        d_b = _pair_weight(n_along, across(bx, by, s_b), s_b) * _box_coverage(nx, ny, s_b)
+        return jnp.where(ok, d_a, 0.0), jnp.where(ok, d_b, 0.0)
+
+    d_a, d_b = moves(x1, y1, x2, y2)
     d_a = d_a[:, None] * (c_a - c_b)
     d_b = d_b[:, None] * (c_a - c_b)
     delta0 = jnp.where(front_is_1[:, None], d_b, d_a)
     delta1 = jnp.where(front_is_1[:, None], d_a, d_b)
     return out.at[p0].add(delta0).at[p1].add(delta1)
-
-
-def silhouette_links(table: Float[Array, "F 12"], faces: Int[Array, "F 3"], n_vertices: int):
-    """Per vertex, the silhouette edge that leaves it and the one that arrives, as the other
-    end's vertex index (``-1``: none), with every silhouette edge oriented so that its face is
-    on the inner side, the side of ``(-dy, dx)`` for the direction ``(dx, dy)`` on screen. On a
-    closed outline each vertex has one of each; where more meet (a cusp, a non-manifold
-    vertex), one of them, arbitrarily."""
-    X, Y, sil = table[:, 0:3], table[:, 3:6], table[:, 9:12] > 0
-    starts, ends, keep = [], [], []
-    for k in range(3):
-        i, j = (k + 1) % 3, (k + 2) % 3
-        flip = (Y[:, i] - Y[:, j]) * (X[:, k] - X[:, i]) + (X[:, j] - X[:, i]) * (Y[:, k] - Y[:, i]) < 0
-        starts.append(jnp.where(flip, faces[:, j], faces[:, i]))
-        ends.append(jnp.where(flip, faces[:, i], faces[:, j]))
-        keep.append(sil[:, k] & (table[:, 6 + i] > 0) & (table[:, 6 + j] > 0))
-    start, end, keep = (jnp.concatenate(x) for x in (starts, ends, keep))
-    nowhere = jnp.full((n_vertices + 1,), -1, jnp.int32)
-    nxt = nowhere.at[jnp.where(keep, start, n_vertices)].set(end)[:n_vertices]
-    prv = nowhere.at[jnp.where(keep, end, n_vertices)].set(start)[:n_vertices]
-    return nxt, prv
 
 
 def _box_coverage(nx, ny, s):
@@ -487,8 +457,7 @@ def antialias(
     near = near_silhouette(table, neighbours)
     # Materialise the per-face tables: fused into the per-pair gathers below, XLA recomputes
     # them for every pair that reads them.
-    links = silhouette_links(table, jax.lax.stop_gradient(faces), clip.shape[0])
-    neighbours, table, near, links = jax.lax.optimization_barrier((neighbours, table, near, links))
+    neighbours, table, near = jax.lax.optimization_barrier((neighbours, table, near))
     color_flat = color.reshape(height * width, -1)
     pairs = jax.lax.optimization_barrier(_pairs(tri_id, depth, near))
     alive = pairs[-1]
@@ -502,6 +471,6 @@ def antialias(
         # The first ``size`` qualifying pairs in scan order (horizontal pairs first).
         q = jnp.nonzero(alive, size=size, fill_value=-1)[0]
         q, valid = jnp.maximum(q, 0), q >= 0
-    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, links, pairs, q, valid,
+    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, pairs, q, valid,
                        height=height, width=width)
     return out.reshape(color.shape)
