@@ -267,3 +267,56 @@ def test_pair_capacity_bounds_the_walk_and_not_the_result():
     changed = np.any(np.abs(few - np.asarray(col)) > 0, axis=-1)
     assert 0 < changed.sum() <= 80
     assert np.any(np.abs(full - np.asarray(col)) > 0, axis=-1).sum() > changed.sum()
+
+
+def _square_area_inside(centre, normal, offset):
+    """Area of the unit pixel around ``centre`` where ``normal . x > offset``: the square
+    clipped by the half-plane (Sutherland-Hodgman), then the shoelace formula (float64)."""
+    cx, cy = centre
+    poly = [(cx - 0.5, cy - 0.5), (cx + 0.5, cy - 0.5), (cx + 0.5, cy + 0.5), (cx - 0.5, cy + 0.5)]
+    f = [normal[0] * x + normal[1] * y - offset for x, y in poly]
+    out = []
+    for k in range(4):
+        (p, fp), (q, fq) = (poly[k], f[k]), (poly[(k + 1) % 4], f[(k + 1) % 4])
+        if fp > 0:
+            out.append(p)
+        if (fp > 0) != (fq > 0):
+            r = fp / (fp - fq)
+            out.append((p[0] + r * (q[0] - p[0]), p[1] + r * (q[1] - p[1])))
+    return 0.5 * abs(sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(out, out[1:] + out[:1], strict=True)))
+
+
+def test_rotating_edge_gets_exact_coverage_and_is_continuous_across_45_degrees():
+    # One straight edge through the image (the triangle's other edges far outside), rotated
+    # from 40 to 50 degrees about a point away from the image's corners: every pixel gets its
+    # exact box coverage by the half-plane, whichever pair direction carries it, so the image
+    # moves continuously where the edge passes 45 degrees (a one-direction blend switches there).
+    with jax.enable_x64(True):
+        h, w = 16, 24
+        centre = np.asarray([12.3, 7.9])  # pixels; the line meets the border 2.9..22 from a corner
+        faces = jnp.asarray([[0, 1, 2]], jnp.int32)
+
+        def image(theta):
+            d = jnp.stack([jnp.cos(theta), jnp.sin(theta)])
+            n = jnp.stack([-d[1], d[0]])
+            pts = jnp.stack([centre + 40 * d, centre - 40 * d, centre + 40 * n])
+            clip = jnp.stack([2 * pts[:, 0] / w - 1, 1 - 2 * pts[:, 1] / h, jnp.zeros(3), jnp.ones(3)], -1)
+            fr = rasterize(clip, faces, height=h, width=w)
+            col = jnp.where(fr.mask[..., None], 1.0, 0.0)
+            return antialias(col, fr, clip, faces)[..., 0]
+
+        step = np.radians(10.0) / 400
+        thetas = np.radians(40.0) + step * np.arange(401)
+        imgs = np.asarray(jax.jit(jax.vmap(image))(jnp.asarray(thetas)))
+        for k in (0, 190, 200, 210, 400):  # 40, 44.75, 45, 45.25, 50 degrees
+            n = np.asarray([-np.sin(thetas[k]), np.cos(thetas[k])])
+            exact = np.asarray([[_square_area_inside((j + 0.5, i + 0.5), n, n @ centre) for j in range(w)]
+                                for i in range(h)])
+            np.testing.assert_allclose(imgs[k], exact, atol=1e-9)  # float64 rounding of the areas
+        # Continuity: a rotation by `step` about `centre` moves each point of the line inside a
+        # pixel whose centre is at distance rho by at most (rho + sqrt(2)/2) step, along a chord
+        # of at most sqrt(2): the pixel's coverage changes by at most that swept area.
+        jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+        rho = np.hypot(jj - centre[0], ii - centre[1])
+        bound = np.sqrt(2) * (rho + np.sqrt(2) / 2) * step
+        assert np.all(np.abs(np.diff(imgs, axis=0)) <= bound + 1e-12)

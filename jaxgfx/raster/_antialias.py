@@ -331,7 +331,7 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, vali
     X, Y = _screen(clip[corner_ids], height, width)  # (n, 3)
     ax, ay, step = ax[:, 0], ay[:, 0], step[:, 0]
     bx, by = ax + jnp.where(horiz, step, 0.0), ay + jnp.where(horiz, 0.0, step)  # pixel centre B
-    # The edge, oriented with the face on its inner side (see ``silhouette_links``).
+    # The edge, oriented so that its face lies on the side of (-dy, dx).
     (i1, i2), (x1, x2), (y1, y2) = _ends(corner_ids, hit_edge), _ends(X, hit_edge), _ends(Y, hit_edge)
     xo = jnp.take_along_axis(X, hit_edge[:, None], -1)[:, 0]
     yo = jnp.take_along_axis(Y, hit_edge[:, None], -1)[:, 0]
