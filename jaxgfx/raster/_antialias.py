@@ -9,22 +9,30 @@ whose triangle ids differ. Of the two, the *front* triangle (the one nearer in N
 the only one, where the other pixel is background) covers its own pixel's centre ``A``; the
 edge through which the segment from ``A`` to the other centre ``B`` leaves it is found, and if
 that edge is a **silhouette edge** (a mesh boundary, or one whose neighbouring triangle lies on
-the same side of it on screen, i.e. folds behind), the crossing point at a distance ``t`` (in
-pixels, 0..1) from ``A`` says how much of the pixel pair the front triangle covers:
+the same side of it on screen, i.e. folds behind), both pixels move from their hard value
+towards their **box coverage by the edge's half-plane** (the exact area of the pixel on the
+front side of the edge's line, piecewise quadratic in the centre's distance ``s`` to it):
+``A`` becomes ``c_A + w_A (1 - cov_A)(c_B - c_A)``, ``B`` becomes ``c_B + w_B cov_B (c_A - c_B)``.
 
-- ``t < 1/2``: the edge is in ``A``'s half; ``A``'s colour becomes
-  ``c_A + (1/2 - t)(c_B - c_A)``;
-- ``t > 1/2``: the triangle reaches into ``B``'s half; ``c_B + (t - 1/2)(c_A - c_B)``.
-
-For an edge across the pair this is the exact area coverage of the pixel by the half-plane
-(box filter along the pair's direction). Each pair only looks at edges steeper than 45 degrees
-to its direction (horizontal pairs: edges nearer vertical; vertical pairs: nearer horizontal),
-so one edge is blended once. When the segment leaves the front triangle through an edge
-inside the surface (not a silhouette) before reaching ``B``, the search goes on into the face
-across it, up to ``WALK_STEPS`` faces: at the rim of a finely tessellated shape the faces
-next to the silhouette are slivers that often hold no pixel centre. ``t`` is a smooth function of the edge's two clip-space vertices,
-so its derivative moves the silhouette: ``d out / d clip`` is ``(c_B - c_A) dt/d clip`` at the
-blended pixel, as in nvdiffrast's gradient kernel; where ``t`` is clamped to [0, 1] it is 0.
+A pixel near a straight edge is in at most one horizontal and one vertical pair across it,
+and it is in the one along an axis exactly when ``|s| < |n_axis|`` (``n`` the edge's unit
+normal). The share ``w = (|n_along| - |s|)+ / ((|n_along| - |s|)+ + (|n_across| - |s|)+)``
+that a pair carries is therefore known from the edge alone: the two axes' shares sum to one
+where both pairs exist, a share is 1 where only its pair exists and goes to 0 where its pair
+stops crossing. So every pixel of an edge gets its exact coverage once, whatever the edge's
+angle: no switch of direction at 45 degrees, and the image moves continuously with the edge
+(nvdiffrast blends each edge along the one pair direction more nearly across it, 1D coverage
+``1/2 -+ t``, which jumps where an edge passes 45 degrees). On the image's border the pair
+that would leave the image does not exist and the other carries all. Where two silhouette
+edges meet in one pixel (an outline corner) the two moves add up, which is approximate, and a
+pair that one edge would have carries nothing where the other edge covers its far pixel: the
+image still jumps there, by less (see docs/raster.md). When the segment leaves the front
+triangle through an edge inside the surface (not a silhouette) before reaching ``B``, the
+search goes on into the face across it, up to ``WALK_STEPS`` faces: at the rim of a finely
+tessellated shape the faces next to the silhouette are slivers that often hold no pixel
+centre. The coverage is a smooth function of the edge's two clip-space vertices (and the
+shares are continuous), so its derivative moves the silhouette; where ``s`` is beyond the
+pixel it is 0.
 
 Only few pairs need the walk: a pair can be blended only when its two pixels see different
 triangles and the front one lies within ``WALK_STEPS - 1`` faces of a silhouette edge
@@ -318,8 +326,9 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
 def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, valid, *,
                  height: int, width: int):
     """Blend the pairs ``q`` (indices into ``pairs``; entries with ``valid`` false do nothing)
-    into ``out``, flat ``(H W, C)``: walk them, then the crossing ``t`` again, differentiable
-    in the silhouette edge's two clip-space vertices, and the colour moved across."""
+    into ``out``, flat ``(H W, C)``: walk them, then each pixel's box coverage by the found
+    edge's half-plane and its pair's share, differentiable in the edge's two clip-space
+    vertices, and the colour moved across."""
     p0, p1, horiz, front_is_1, front, other, ii, jj, _ = (x[q] for x in pairs)
     shift = jnp.where(front_is_1, 1.0, 0.0)
     ax = jj.astype(clip.dtype) + 0.5 + jnp.where(horiz, shift, 0.0)
