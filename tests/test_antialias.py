@@ -41,7 +41,7 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
             return _aa_image(clip, faces, jnp.ones((4, 1)))[0][..., 0]
 
         ex, ey = 20.3, 15.8  # the quad covers X < 20.3, Y < 15.8
-        out = np.asarray(image(ex, ey))
+        out = np.asarray(jax.jit(image)(ex, ey))
         # Box-filter coverage of each pixel by the quad, from the geometry.
         cx = np.clip(ex - np.arange(W), 0, 1)
         cy = np.clip(ey - np.arange(H), 0, 1)
@@ -54,12 +54,12 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
         # d(sum of the image)/d(edge position): rate 1 for each row the vertical edge crosses
         # (rows 0..15: 16) and each column the horizontal one crosses (0..19: 20); the area's
         # own derivatives, 15.8 and 20.3, differ by the corner pixel's share.
-        gx, gy = jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1))(ex, ey)
+        gx, gy = jax.jit(jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1)))(ex, ey)
         np.testing.assert_allclose([float(gx), float(gy)], [16.0, 20.0], rtol=1e-12)
-        tx = jax.jvp(lambda a: image(a, ey).sum(), (ex,), (1.0,))[1]
+        tx = jax.jit(lambda a: jax.jvp(lambda a: image(a, ey).sum(), (a,), (1.0,))[1])(ex)
         np.testing.assert_allclose(float(tx), float(gx), rtol=1e-12)
         # Without antialiasing the image is piecewise constant: no gradient at all.
-        g_hard = jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum())(ex)
+        g_hard = jax.jit(jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum()))(ex)
         assert abs(float(g_hard)) < 1e-12  # (rounding of barycentrics that sum to 1)
 
 
@@ -92,7 +92,7 @@ def test_only_silhouette_edges_are_blended():
     # A closed sphere in one colour: every blended pixel is on the silhouette, where the image
     # goes from the sphere to the background; interior edges between faces change nothing.
     clip, faces = _sphere_clip(jnp.asarray([0.1, 0.0, 0.0]))
-    out, hard = _aa_image(clip, faces, jnp.ones((clip.shape[0], 1)))
+    out, hard = jax.jit(_aa_image)(clip, faces, jnp.ones((clip.shape[0], 1)))
     out, hard = np.asarray(out[..., 0]), np.asarray(hard[..., 0])
     changed = np.abs(out - hard) > 0
     mask = hard > 0
@@ -226,11 +226,11 @@ def test_extreme_clip_space_input_stays_finite():
         return jnp.sum(weights * _aa_image(c, faces, colours)[0])
 
     value, grad = jax.jit(jax.value_and_grad(loss))(clip)
-    image = jax.jit(lambda c: _aa_image(c, faces, colours)[0])(clip)
+    image, hard = jax.jit(lambda c: _aa_image(c, faces, colours))(clip)
     assert bool(jnp.all(jnp.isfinite(image)))
     assert bool(jnp.isfinite(value)) and bool(jnp.all(jnp.isfinite(grad)))
     # Some silhouette is blended, so the check is not vacuous.
-    assert bool(jnp.any(image != _aa_image(clip, faces, colours)[1]))
+    assert bool(jnp.any(image != hard))
 
 
 def test_edge_neighbours_hashed_in_jit_match_the_sort():
