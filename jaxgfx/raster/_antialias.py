@@ -336,17 +336,17 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, vali
     step = jnp.where(front_is_1, -1.0, 1.0).astype(clip.dtype)
     ax, ay, step, h = ax[:, None], ay[:, None], step[:, None], horiz[:, None]
     found, hit_face, hit_edge = _walk(front, other, ax, ay, step, h, valid, neighbours, table)
-    corner_ids = faces[hit_face]  # (n, 3)
-    X, Y = _screen(clip[corner_ids], height, width)  # (n, 3)
+    X, Y = _screen(clip[faces[hit_face]], height, width)  # (n, 3)
     ax, ay, step = ax[:, 0], ay[:, 0], step[:, 0]
     bx, by = ax + jnp.where(horiz, step, 0.0), ay + jnp.where(horiz, 0.0, step)  # pixel centre B
-    # The edge, oriented so that its face lies on the side of (-dy, dx).
-    (i1, i2), (x1, x2), (y1, y2) = _ends(corner_ids, hit_edge), _ends(X, hit_edge), _ends(Y, hit_edge)
+    # The edge, oriented so that its face (its corner off the edge) lies on the side of the
+    # normal (-dy, dx): the front side, the one that the segment from A leaves.
+    (x1, x2), (y1, y2) = _ends(X, hit_edge), _ends(Y, hit_edge)
     xo = jnp.take_along_axis(X, hit_edge[:, None], -1)[:, 0]
     yo = jnp.take_along_axis(Y, hit_edge[:, None], -1)[:, 0]
     flip = jax.lax.stop_gradient((y1 - y2) * (xo - x1) + (x2 - x1) * (yo - y1) < 0)
-    i1, i2 = jnp.where(flip, i2, i1), jnp.where(flip, i1, i2)
-    x1, x2, y1, y2 = jnp.where(flip, x2, x1), jnp.where(flip, x1, x2), jnp.where(flip, y2, y1), jnp.where(flip, y1, y2)
+    x1, x2 = jnp.where(flip, x2, x1), jnp.where(flip, x1, x2)
+    y1, y2 = jnp.where(flip, y2, y1), jnp.where(flip, y1, y2)
     c0, c1 = color_flat[p0], color_flat[p1]
     c_a = jnp.where(front_is_1[:, None], c1, c0)
     c_b = jnp.where(front_is_1[:, None], c0, c1)
