@@ -41,7 +41,7 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
             return _aa_image(clip, faces, jnp.ones((4, 1)))[0][..., 0]
 
         ex, ey = 20.3, 15.8  # the quad covers X < 20.3, Y < 15.8
-        out = np.asarray(image(ex, ey))
+        out = np.asarray(jax.jit(image)(ex, ey))
         # Box-filter coverage of each pixel by the quad, from the geometry.
         cx = np.clip(ex - np.arange(W), 0, 1)
         cy = np.clip(ey - np.arange(H), 0, 1)
@@ -54,12 +54,12 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
         # d(sum of the image)/d(edge position): rate 1 for each row the vertical edge crosses
         # (rows 0..15: 16) and each column the horizontal one crosses (0..19: 20); the area's
         # own derivatives, 15.8 and 20.3, differ by the corner pixel's share.
-        gx, gy = jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1))(ex, ey)
+        gx, gy = jax.jit(jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1)))(ex, ey)
         np.testing.assert_allclose([float(gx), float(gy)], [16.0, 20.0], rtol=1e-12)
-        tx = jax.jvp(lambda a: image(a, ey).sum(), (ex,), (1.0,))[1]
+        tx = jax.jit(lambda a: jax.jvp(lambda a: image(a, ey).sum(), (a,), (1.0,))[1])(ex)
         np.testing.assert_allclose(float(tx), float(gx), rtol=1e-12)
         # Without antialiasing the image is piecewise constant: no gradient at all.
-        g_hard = jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum())(ex)
+        g_hard = jax.jit(jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum()))(ex)
         assert abs(float(g_hard)) < 1e-12  # (rounding of barycentrics that sum to 1)
 
 
@@ -92,7 +92,7 @@ def test_only_silhouette_edges_are_blended():
     # A closed sphere in one colour: every blended pixel is on the silhouette, where the image
     # goes from the sphere to the background; interior edges between faces change nothing.
     clip, faces = _sphere_clip(jnp.asarray([0.1, 0.0, 0.0]))
-    out, hard = _aa_image(clip, faces, jnp.ones((clip.shape[0], 1)))
+    out, hard = jax.jit(_aa_image)(clip, faces, jnp.ones((clip.shape[0], 1)))
     out, hard = np.asarray(out[..., 0]), np.asarray(hard[..., 0])
     changed = np.abs(out - hard) > 0
     mask = hard > 0
@@ -226,11 +226,11 @@ def test_extreme_clip_space_input_stays_finite():
         return jnp.sum(weights * _aa_image(c, faces, colours)[0])
 
     value, grad = jax.jit(jax.value_and_grad(loss))(clip)
-    image = jax.jit(lambda c: _aa_image(c, faces, colours)[0])(clip)
+    image, hard = jax.jit(lambda c: _aa_image(c, faces, colours))(clip)
     assert bool(jnp.all(jnp.isfinite(image)))
     assert bool(jnp.isfinite(value)) and bool(jnp.all(jnp.isfinite(grad)))
     # Some silhouette is blended, so the check is not vacuous.
-    assert bool(jnp.any(image != _aa_image(clip, faces, colours)[1]))
+    assert bool(jnp.any(image != hard))
 
 
 def test_edge_neighbours_hashed_in_jit_match_the_sort():
@@ -267,3 +267,56 @@ def test_pair_capacity_bounds_the_walk_and_not_the_result():
     changed = np.any(np.abs(few - np.asarray(col)) > 0, axis=-1)
     assert 0 < changed.sum() <= 80
     assert np.any(np.abs(full - np.asarray(col)) > 0, axis=-1).sum() > changed.sum()
+
+
+def _square_area_inside(centre, normal, offset):
+    """Area of the unit pixel around ``centre`` where ``normal . x > offset``: the square
+    clipped by the half-plane (Sutherland-Hodgman), then the shoelace formula (float64)."""
+    cx, cy = centre
+    poly = [(cx - 0.5, cy - 0.5), (cx + 0.5, cy - 0.5), (cx + 0.5, cy + 0.5), (cx - 0.5, cy + 0.5)]
+    f = [normal[0] * x + normal[1] * y - offset for x, y in poly]
+    out = []
+    for k in range(4):
+        (p, fp), (q, fq) = (poly[k], f[k]), (poly[(k + 1) % 4], f[(k + 1) % 4])
+        if fp > 0:
+            out.append(p)
+        if (fp > 0) != (fq > 0):
+            r = fp / (fp - fq)
+            out.append((p[0] + r * (q[0] - p[0]), p[1] + r * (q[1] - p[1])))
+    return 0.5 * abs(sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(out, out[1:] + out[:1], strict=True)))
+
+
+def test_rotating_edge_gets_exact_coverage_and_is_continuous_across_45_degrees():
+    # One straight edge through the image (the triangle's other edges far outside), rotated
+    # from 40 to 50 degrees about a point away from the image's corners: every pixel gets its
+    # exact box coverage by the half-plane, whichever pair direction carries it, so the image
+    # moves continuously where the edge passes 45 degrees (a one-direction blend switches there).
+    with jax.enable_x64(True):
+        h, w = 16, 24
+        centre = np.asarray([12.3, 7.9])  # pixels; the line meets the border 2.9..22 from a corner
+        faces = jnp.asarray([[0, 1, 2]], jnp.int32)
+
+        def image(theta):
+            d = jnp.stack([jnp.cos(theta), jnp.sin(theta)])
+            n = jnp.stack([-d[1], d[0]])
+            pts = jnp.stack([centre + 40 * d, centre - 40 * d, centre + 40 * n])
+            clip = jnp.stack([2 * pts[:, 0] / w - 1, 1 - 2 * pts[:, 1] / h, jnp.zeros(3), jnp.ones(3)], -1)
+            fr = rasterize(clip, faces, height=h, width=w)
+            col = jnp.where(fr.mask[..., None], 1.0, 0.0)
+            return antialias(col, fr, clip, faces)[..., 0]
+
+        step = np.radians(10.0) / 400
+        thetas = np.radians(40.0) + step * np.arange(401)
+        imgs = np.asarray(jax.jit(jax.vmap(image))(jnp.asarray(thetas)))
+        for k in (0, 190, 200, 210, 400):  # 40, 44.75, 45, 45.25, 50 degrees
+            n = np.asarray([-np.sin(thetas[k]), np.cos(thetas[k])])
+            exact = np.asarray([[_square_area_inside((j + 0.5, i + 0.5), n, n @ centre) for j in range(w)]
+                                for i in range(h)])
+            np.testing.assert_allclose(imgs[k], exact, atol=1e-9)  # float64 rounding of the areas
+        # Continuity: a rotation by `step` about `centre` moves each point of the line inside a
+        # pixel whose centre is at distance rho by at most (rho + sqrt(2)/2) step, along a chord
+        # of at most sqrt(2): the pixel's coverage changes by at most that swept area.
+        jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+        rho = np.hypot(jj - centre[0], ii - centre[1])
+        bound = np.sqrt(2) * (rho + np.sqrt(2) / 2) * step
+        assert np.all(np.abs(np.diff(imgs, axis=0)) <= bound + 1e-12)

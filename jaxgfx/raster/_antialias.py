@@ -9,22 +9,30 @@ whose triangle ids differ. Of the two, the *front* triangle (the one nearer in N
 the only one, where the other pixel is background) covers its own pixel's centre ``A``; the
 edge through which the segment from ``A`` to the other centre ``B`` leaves it is found, and if
 that edge is a **silhouette edge** (a mesh boundary, or one whose neighbouring triangle lies on
-the same side of it on screen, i.e. folds behind), the crossing point at a distance ``t`` (in
-pixels, 0..1) from ``A`` says how much of the pixel pair the front triangle covers:
+the same side of it on screen, i.e. folds behind), both pixels move from their hard value
+towards their **box coverage by the edge's half-plane** (the exact area of the pixel on the
+front side of the edge's line, piecewise quadratic in the centre's distance ``s`` to it):
+``A`` becomes ``c_A + w_A (1 - cov_A)(c_B - c_A)``, ``B`` becomes ``c_B + w_B cov_B (c_A - c_B)``.
 
-- ``t < 1/2``: the edge is in ``A``'s half; ``A``'s colour becomes
-  ``c_A + (1/2 - t)(c_B - c_A)``;
-- ``t > 1/2``: the triangle reaches into ``B``'s half; ``c_B + (t - 1/2)(c_A - c_B)``.
-
-For an edge across the pair this is the exact area coverage of the pixel by the half-plane
-(box filter along the pair's direction). Each pair only looks at edges steeper than 45 degrees
-to its direction (horizontal pairs: edges nearer vertical; vertical pairs: nearer horizontal),
-so one edge is blended once. When the segment leaves the front triangle through an edge
-inside the surface (not a silhouette) before reaching ``B``, the search goes on into the face
-across it, up to ``WALK_STEPS`` faces: at the rim of a finely tessellated shape the faces
-next to the silhouette are slivers that often hold no pixel centre. ``t`` is a smooth function of the edge's two clip-space vertices,
-so its derivative moves the silhouette: ``d out / d clip`` is ``(c_B - c_A) dt/d clip`` at the
-blended pixel, as in nvdiffrast's gradient kernel; where ``t`` is clamped to [0, 1] it is 0.
+A pixel near a straight edge is in at most one horizontal and one vertical pair across it,
+and it is in the one along an axis exactly when ``|s| < |n_axis|`` (``n`` the edge's unit
+normal). The share ``w = (|n_along| - |s|)+ / ((|n_along| - |s|)+ + (|n_across| - |s|)+)``
+that a pair carries is therefore known from the edge alone: the two axes' shares sum to one
+where both pairs exist, a share is 1 where only its pair exists and goes to 0 where its pair
+stops crossing. So every pixel of an edge gets its exact coverage once, whatever the edge's
+angle: no switch of direction at 45 degrees, and the image moves continuously with the edge
+(nvdiffrast blends each edge along the one pair direction more nearly across it, 1D coverage
+``1/2 -+ t``, which jumps where an edge passes 45 degrees). On the image's border the pair
+that would leave the image does not exist and the other carries all. Where two silhouette
+edges meet in one pixel (an outline corner) the two moves add up, which is approximate, and a
+pair that one edge would have carries nothing where the other edge covers its far pixel: the
+image still jumps there, by less (see docs/raster.md). When the segment leaves the front
+triangle through an edge inside the surface (not a silhouette) before reaching ``B``, the
+search goes on into the face across it, up to ``WALK_STEPS`` faces: at the rim of a finely
+tessellated shape the faces next to the silhouette are slivers that often hold no pixel
+centre. The coverage is a smooth function of the edge's two clip-space vertices (and the
+shares are continuous), so its derivative moves the silhouette; where ``s`` is beyond the
+pixel it is 0.
 
 Only few pairs need the walk: a pair can be blended only when its two pixels see different
 triangles and the front one lies within ``WALK_STEPS - 1`` faces of a silhouette edge
@@ -298,10 +306,8 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
         k = jnp.maximum(best_k, 0)
         silhouette = jnp.take_along_axis(sil, k[..., None], -1)[..., 0]
         nbr = jnp.take_along_axis(neighbours[cur], k[..., None], -1)[..., 0]
-        (u1, u2), (v1, v2) = _ends(u, k), _ends(v, k)
-        steep = jnp.abs(v2 - v1) >= jnp.abs(u2 - u1)
         exits = alive & (best_k >= 0)
-        hit = exits & silhouette & steep & (best_t > -eps) & (best_t < 1 + eps)
+        hit = exits & silhouette & (best_t > -eps) & (best_t < 1 + eps)
         found = found | hit
         hit_face = jnp.where(hit, cur, hit_face)
         hit_edge = jnp.where(hit, k, hit_edge)
@@ -320,8 +326,9 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
 def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, valid, *,
                  height: int, width: int):
     """Blend the pairs ``q`` (indices into ``pairs``; entries with ``valid`` false do nothing)
-    into ``out``, flat ``(H W, C)``: walk them, then the crossing ``t`` again, differentiable
-    in the silhouette edge's two clip-space vertices, and the colour moved across."""
+    into ``out``, flat ``(H W, C)``: walk them, then each pixel's box coverage by the found
+    edge's half-plane and its pair's share, differentiable in the edge's two clip-space
+    vertices, and the colour moved across."""
     p0, p1, horiz, front_is_1, front, other, ii, jj, _ = (x[q] for x in pairs)
     shift = jnp.where(front_is_1, 1.0, 0.0)
     ax = jj.astype(clip.dtype) + 0.5 + jnp.where(horiz, shift, 0.0)
@@ -330,19 +337,79 @@ def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, vali
     ax, ay, step, h = ax[:, None], ay[:, None], step[:, None], horiz[:, None]
     found, hit_face, hit_edge = _walk(front, other, ax, ay, step, h, valid, neighbours, table)
     X, Y = _screen(clip[faces[hit_face]], height, width)  # (n, 3)
-    u, v = _along(X, Y, ax, ay, step, h)
-    (u1, u2), (v1, v2) = _ends(u, hit_edge), _ends(v, hit_edge)
-    dv = jnp.where(found, v2 - v1, 1.0)
-    t = jnp.clip(u1 - (u2 - u1) * v1 / dv, 0.0, 1.0)
-    alpha = jnp.where(found, 0.5 - t, 0.0)  # > 0: blend A towards B; < 0: B towards A
+    ax, ay, step = ax[:, 0], ay[:, 0], step[:, 0]
+    bx, by = ax + jnp.where(horiz, step, 0.0), ay + jnp.where(horiz, 0.0, step)  # pixel centre B
+    # The edge, oriented so that its face (its corner off the edge) lies on the side of the
+    # normal (-dy, dx): the front side, the one that the segment from A leaves.
+    (x1, x2), (y1, y2) = _ends(X, hit_edge), _ends(Y, hit_edge)
+    xo = jnp.take_along_axis(X, hit_edge[:, None], -1)[:, 0]
+    yo = jnp.take_along_axis(Y, hit_edge[:, None], -1)[:, 0]
+    flip = jax.lax.stop_gradient((y1 - y2) * (xo - x1) + (x2 - x1) * (yo - y1) < 0)
+    x1, x2 = jnp.where(flip, x2, x1), jnp.where(flip, x1, x2)
+    y1, y2 = jnp.where(flip, y2, y1), jnp.where(flip, y1, y2)
     c0, c1 = color_flat[p0], color_flat[p1]
     c_a = jnp.where(front_is_1[:, None], c1, c0)
     c_b = jnp.where(front_is_1[:, None], c0, c1)
-    to_a = jnp.maximum(alpha, 0.0)[:, None] * (c_b - c_a)
-    to_b = jnp.maximum(-alpha, 0.0)[:, None] * (c_a - c_b)
-    delta0 = jnp.where(front_is_1[:, None], to_b, to_a)
-    delta1 = jnp.where(front_is_1[:, None], to_a, to_b)
+
+    def moves(x1, y1, x2, y2):
+        """How far A and B move towards their box coverage by the half-plane inside the
+        oriented edge (x1, y1) -> (x2, y2)."""
+        ex, ey = x2 - x1, y2 - y1
+        l2 = ex * ex + ey * ey
+        ok = found & (l2 > 0)  # (a zero-length edge crosses nothing)
+        length = jnp.sqrt(jnp.where(ok, l2, 1.0))
+        nx, ny = -ey / length, ex / length
+        s_a = nx * (ax - x1) + ny * (ay - y1)
+        s_b = nx * (bx - x1) + ny * (by - y1)
+        n_along = jnp.where(horiz, jnp.abs(nx), jnp.abs(ny))  # the normal's part along the pair
+        n_across = jnp.where(horiz, jnp.abs(ny), jnp.abs(nx))
+        # Each pixel of the pair moves from its hard value (1 inside, 0 outside) to its box
+        # coverage by the edge's half-plane, shared between its horizontal and vertical pair.
+        # A pixel on the image's border has no pair across the edge along the other axis
+        # where that neighbour would lie outside the image: this pair carries all of it.
+        def across(px, py, s):
+            away = jnp.where(s > 0, -1.0, 1.0)  # towards the edge's other side
+            qx = px + away * jnp.sign(jax.lax.stop_gradient(nx))
+            qy = py + away * jnp.sign(jax.lax.stop_gradient(ny))
+            inside = jnp.where(horiz, (qy > 0) & (qy < height), (qx > 0) & (qx < width))
+            return jnp.where(inside, n_across, 0.0)
+
+        d_a = _pair_weight(n_along, across(ax, ay, s_a), s_a) * (_box_coverage(nx, ny, s_a) - 1.0)
+        d_b = _pair_weight(n_along, across(bx, by, s_b), s_b) * _box_coverage(nx, ny, s_b)
+        return jnp.where(ok, d_a, 0.0), jnp.where(ok, d_b, 0.0)
+
+    d_a, d_b = moves(x1, y1, x2, y2)
+    d_a = d_a[:, None] * (c_a - c_b)
+    d_b = d_b[:, None] * (c_a - c_b)
+    delta0 = jnp.where(front_is_1[:, None], d_b, d_a)
+    delta1 = jnp.where(front_is_1[:, None], d_a, d_b)
     return out.at[p0].add(delta0).at[p1].add(delta1)
+
+
+def _box_coverage(nx, ny, s):
+    """Area of the unit pixel (centred on 0) on the inner side of the line ``n . x = -s``,
+    ``n`` a unit normal pointing inside and ``s`` the centre's signed distance (inside > 0):
+    the box filter of the half-plane, piecewise quadratic in ``s``, continuous in ``n``."""
+    a = jnp.maximum(jnp.abs(nx), jnp.abs(ny))  # >= 1/sqrt(2)
+    b = jnp.minimum(jnp.abs(nx), jnp.abs(ny))
+    u = jnp.clip(s + (a + b) / 2, 0.0, a + b)  # 0 .. a + b across the pixel
+    lo = jnp.minimum(u, b)  # a corner triangle of legs u / a and u / b
+    mid = jnp.clip(u - b, 0.0, a - b)  # a band of width 1 / a per unit of u
+    hi = jnp.maximum(u - a, 0.0)  # less the far corner's triangle
+    ab = jnp.where(b > 0, a * b, 1.0)
+    return mid / a + jnp.where(b > 0, (lo * lo / 2 + b * hi - hi * hi / 2) / ab, 0.0)
+
+
+def _pair_weight(n_along, n_across, s):
+    """The share of a pixel's correction that one of its pairs carries: a pixel at distance
+    ``|s|`` from a straight edge has a neighbour across it along the pair's axis exactly when
+    ``|s| < |n_along|`` (the normal's part along that axis), so the share
+    ``(|n_along| - |s|)+ / ((|n_along| - |s|)+ + (|n_across| - |s|)+)`` is 1 where only that
+    pair crosses, goes to 0 where it stops crossing, and the two axes' shares sum to 1."""
+    a = jnp.maximum(n_along - jnp.abs(s), 0.0)
+    o = jnp.maximum(n_across - jnp.abs(s), 0.0)
+    den = a + o
+    return jnp.where(den > 0, a / jnp.where(den > 0, den, 1.0), 0.0)
 
 
 def pair_capacity(height: int, width: int) -> int:
