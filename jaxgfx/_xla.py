@@ -56,12 +56,17 @@ def method_jit(method_of):
     """``eqx.filter_jit`` with :func:`compiler_options` of the method ``method_of(*args)`` names.
 
     One compiled-program cache per method and option set; the wrapper has ``lower`` as a jitted
-    function does.
+    function does. Called inside another transformation's trace (a user's ``jit``, or ``grad``),
+    it is an ordinary ``filter_jit``: JAX takes compile options only from the outermost program,
+    which is the caller's.
     """
 
     def decorate(fun):
         def pick(args, kwargs):
-            return _jitted(fun, _options(method_of(*args, **kwargs)))
+            import jax
+
+            traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs)))
+            return _jitted(fun, () if traced else _options(method_of(*args, **kwargs)))
 
         @functools.wraps(fun)
         def call(*args, **kwargs):

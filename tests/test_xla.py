@@ -55,3 +55,17 @@ def test_elemental_renders_what_fusion_renders(method):
     elemental = eqx.filter_jit(fn, compiler_options=ELEMENTAL)(scene, key)
     assert np.isfinite(np.asarray(elemental)).all()
     np.testing.assert_allclose(np.asarray(elemental), np.asarray(fusion), rtol=0, atol=5e-7)
+
+
+def test_inside_other_transformations(clean_env):
+    """Under a caller's jit, grad or vmap the renderer is an inner program and takes no options
+    of its own (JAX refuses them there); its value is the top-level render's."""
+    import jaxgfx
+
+    scene = load_scene("seed-sphere", overrides={"render": {"method": "raytrace", "width": 12, "height": 12}})
+    key = jax.random.key(0)
+    top = jaxgfx.render(scene, key=key)
+    inner = jax.jit(lambda s: jaxgfx.render(s, key=key))(scene)
+    np.testing.assert_allclose(np.asarray(inner), np.asarray(top), rtol=0, atol=5e-7)  # see above: ulps
+    g = jax.grad(lambda c: jaxgfx.render(scene.with_value("materials.grey.diffuse", c), key=key).sum())
+    assert np.isfinite(np.asarray(g(scene.materials["grey"].diffuse))).all()
