@@ -30,6 +30,17 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     # Programs that compile in under half a second are not worth a file.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
+# XLA's CPU fusion emitters (MLIR, the default) take about twice the CPU time to compile a
+# program that its older elemental emitters take, and the programs they make run faster only on
+# images far larger than the tests' (docs/benchmarks.md, "Test suite"). The suite's processes
+# (pytest-xdist workers, the grader's workers, other subprocesses that inherit the environment)
+# compile with the elemental emitters; a user's own choice in ``XLA_FLAGS`` is left as it is.
+# tests/test_wheel.py runs the installed package with XLA's defaults.
+FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(x for x in (os.environ.get("XLA_FLAGS", ""), FAST_COMPILE_FLAG) if x)
+    os.environ["JAXGFX_TEST_ADDED_XLA_FLAGS"] = FAST_COMPILE_FLAG  # what test_wheel takes out again
+
 import jax  # noqa: E402  (after JAX_PLATFORMS; a plugin may have imported it before the variables)
 import pytest  # noqa: E402
 

@@ -57,6 +57,11 @@ def venv(tmp_path_factory):
     # The subprocesses must see the venv's jaxgfx, not the checkout: no PYTHONPATH, no user site.
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
     env.update(JAX_PLATFORMS="cpu", PYTHONNOUSERSITE="1", PIP_NO_INDEX="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
+    # The installed package runs as a user runs it: without the compiler option that
+    # tests/conftest.py adds for the suite's own processes (XLA's default CPU emitters here).
+    added = env.pop("JAXGFX_TEST_ADDED_XLA_FLAGS", "")
+    if added:
+        env["XLA_FLAGS"] = " ".join(x for x in env.get("XLA_FLAGS", "").split() if x != added)
     dist = tmp / "dist"
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
           "-w", str(dist), str(src)], cwd=tmp, env=env, timeout=300)
