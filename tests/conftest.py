@@ -70,6 +70,16 @@ def unoptimised_programs():
     jax.config.update("jax_disable_most_optimizations", before)
 
 
+@pytest.fixture
+def optimised_programs():
+    """XLA's full optimisation for one test of an ``unoptimised_programs`` module: a test whose
+    time is mostly running a program (hundreds of path-tracer bounces) rather than compiling it."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
 def pytest_collection_modifyitems(config, items):
     """The modules of ``_LONGEST_FIRST`` first, in its order; the others keep theirs."""
     rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}

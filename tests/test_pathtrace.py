@@ -24,6 +24,11 @@ import pytest
 from jaxgfx.pathtrace import render_pathtrace, render_progressive
 from jaxgfx.scene import load_scene
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs), but for the stiff sphere, whose paths of ~100
+# bounces make running the program the larger part (optimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 ESTIMATORS = ("uniform", "cosine", "brdf", "nee", "mis")
 KEYS = 8
 
@@ -60,6 +65,7 @@ def _check_unbiased(means, exact, *, floor_rel=1e-5, what=""):
 # Exact scenes
 
 
+@pytest.mark.usefixtures("optimised_programs")
 @pytest.mark.parametrize("est,rho", [("cosine", 0.99), ("nee", 0.99), ("mis", 0.99)])
 def test_closed_emissive_sphere_stiff(est, rho):
     """Camera inside a closed diffuse sphere of albedo rho that emits Le everywhere: the

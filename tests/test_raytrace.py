@@ -3,9 +3,14 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgfx
 from jaxgfx.scene import load_scene
+
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
 
 
 def seed_sphere_centre_value():
