@@ -15,7 +15,9 @@ that draws one of its tests. Modules are handed out in collection order, which p
 first (``_LONGEST_FIRST``), so that the two workers finish together.
 
 A module whose time is mostly XLA's optimisation of programs it runs only a few times, on small
-images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``.
+images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``; a
+test of such a module that mostly runs its program asks for ``optimised_programs``. Every
+process of the suite compiles with XLA's elemental CPU emitters (``FAST_COMPILE_FLAG``).
 """
 
 import os

@@ -8,6 +8,10 @@ import pytest
 
 from jaxgfx.accel import LEAF_SIZE, build_bvh, bvh_closest, threads
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 
 def _soup(rng, n):
     """``n`` random triangles of assorted sizes in [-1, 1]^3, some of them thin slivers."""

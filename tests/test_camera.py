@@ -22,6 +22,10 @@ from jaxgfx.camera import camera_rays as _camera_rays
 from jaxgfx.distribution import render_distribution
 from jaxgfx.scene import SceneError, load_scene, scene_to_dict
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py, unoptimised_programs).
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 W, H = 32, 24  # non-square on purpose
 FX, FY, CX, CY = 30.0, 26.0, 13.3, 9.6  # fx != fy, principal point off the image centre
 METHODS = ("raster", "soft", "raytrace", "pathtrace")
