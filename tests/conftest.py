@@ -15,7 +15,9 @@ that draws one of its tests. Modules are handed out in collection order, which p
 first (``_LONGEST_FIRST``), so that the two workers finish together.
 
 A module whose time is mostly XLA's optimisation of programs it runs only a few times, on small
-images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``.
+images, asks for them unoptimised with ``pytest.mark.usefixtures("unoptimised_programs")``; a
+test of such a module that mostly runs its program asks for ``optimised_programs``. Every
+process of the suite compiles with XLA's elemental CPU emitters (``FAST_COMPILE_FLAG``).
 """
 
 import os
@@ -30,6 +32,17 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     # Programs that compile in under half a second are not worth a file.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
+# XLA's CPU fusion emitters (MLIR, the default) take about twice the CPU time to compile a
+# program that its older elemental emitters take, and the programs they make run faster only on
+# images far larger than the tests' (docs/benchmarks.md, "Test suite"). The suite's processes
+# (pytest-xdist workers, the grader's workers, other subprocesses that inherit the environment)
+# compile with the elemental emitters; a user's own choice in ``XLA_FLAGS`` is left as it is.
+# tests/test_wheel.py runs the installed package with XLA's defaults.
+FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(x for x in (os.environ.get("XLA_FLAGS", ""), FAST_COMPILE_FLAG) if x)
+    os.environ["JAXGFX_TEST_ADDED_XLA_FLAGS"] = FAST_COMPILE_FLAG  # what test_wheel takes out again
+
 import jax  # noqa: E402  (after JAX_PLATFORMS; a plugin may have imported it before the variables)
 import pytest  # noqa: E402
 
@@ -40,10 +53,10 @@ if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
 
 
 # The modules that take the most CPU time (docs/benchmarks.md, "Test suite"), longest first.
-_LONGEST_FIRST = ("test_antialias.py", "test_cross_method.py", "test_stability.py", "test_raster.py",
-                  "test_texture_render.py", "test_grading.py", "test_fit.py", "test_pathtrace.py",
-                  "test_grading_attacks.py", "test_soft.py", "test_shadows.py", "test_raytrace.py",
-                  "test_report.py")
+_LONGEST_FIRST = ("test_antialias.py", "test_cross_method.py", "test_grading_attacks.py", "test_grading.py",
+                  "test_stability.py", "test_texture_render.py", "test_pathtrace.py", "test_soft.py",
+                  "test_report.py", "test_fit.py", "test_raytrace.py", "test_raster.py", "test_shadows.py",
+                  "test_camera.py")
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +68,16 @@ def unoptimised_programs():
     programs of other modules (in the same worker, or in the persistent cache) are not affected."""
     before = jax.config.read("jax_disable_most_optimizations")
     jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
+@pytest.fixture
+def optimised_programs():
+    """XLA's full optimisation for one test of an ``unoptimised_programs`` module: a test whose
+    time is mostly running a program (hundreds of path-tracer bounces) rather than compiling it."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
     yield
     jax.config.update("jax_disable_most_optimizations", before)
 
