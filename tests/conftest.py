@@ -33,8 +33,10 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 # XLA's CPU fusion emitters (MLIR, the default) take about twice the CPU time to compile a
-# program that its older elemental emitters take, and the programs they make run faster only on
-# images far larger than the tests' (docs/benchmarks.md, "Test suite"). The suite's processes
+# program that its older elemental emitters take. The library already compiles its rasterizers
+# and Whitted tracer with the elemental ones (jaxgfx/_xla.py); the path tracer's programs run
+# faster with the fusion emitters, but only images far larger than the tests' feel it
+# (docs/benchmarks.md, "Test suite"). The suite's processes
 # (pytest-xdist workers, the grader's workers, other subprocesses that inherit the environment)
 # compile with the elemental emitters; a user's own choice in ``XLA_FLAGS`` is left as it is.
 # tests/test_wheel.py runs the installed package with XLA's defaults.
