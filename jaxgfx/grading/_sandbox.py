@@ -307,8 +307,12 @@ class Supervised:
         os.close(w_rep)
         xla = os.environ.get("XLA_FLAGS", "")
         if fast_compile:
-            # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations.
+            # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations,
+            # and use XLA's elemental CPU emitters, which compile in about half the time
+            # (docs/benchmarks.md, "Grader": a full grade of the solutions takes 0.71x the CPU).
             xla += " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+            if "xla_cpu_use_fusion_emitters" not in xla:
+                xla += " --xla_cpu_use_fusion_emitters=false"
         self.tmp = tempfile.mkdtemp(prefix="jaxgfx-worker-")  # the worker's, where it has no private /tmp
         cfg = {"fds": [r_req, w_rep], "tmp": self.tmp, "uid": iso.uid, "gid": iso.gid, "namespaces": iso.namespaces,
                "hide": iso.hide, "expose": iso.expose, "runtime": str(runtime), "site": site_dirs(),
