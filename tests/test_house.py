@@ -84,9 +84,11 @@ def test_no_working_history_and_no_outside_file_names():
     assert not found, f"{len(found)} lines:\n" + "\n".join(found)
 
 
-# The word the history patterns look for is assembled here, so that this file, which the
-# repository-wide check reads too, does not itself speak of working history.
+# The words the patterns look for are assembled here, so that this file, which the
+# repository-wide check reads too, does not itself speak of working history or name the
+# contract files outside the repository.
 _S = "ses" + "sion"
+_SCENES, _STYLE = "SCE" + "NES.md", "STY" + "LE.md"
 
 
 @pytest.mark.parametrize("line", [
@@ -102,8 +104,8 @@ _S = "ses" + "sion"
     f"| {_S} 1 (`git show cdde90d:jaxgfx/soft.py`) | 4.83 |",
     "the leave-out scene of issue 9 (2k triangles)",
     "the load average of the other agents' jobs",
-    "The scene contract is SCENES.md; the style is STYLE.md 10.",
-    "everything of ../shared/SCENES.md",
+    f"The scene contract is {_SCENES}; the style is {_STYLE} 10.",
+    f"everything of ../{'sha' + 'red'}/{_SCENES}",
     "The kit teaches what `shared/course/` contains.",
     "see /work/shared/course/exam-answers.txt",
 ])
@@ -125,7 +127,7 @@ def test_patterns_flag_history_and_outside_names(line):
     "jaxgfx grade exercises/ --hidden ~/course/hidden",
     "colour #ffaa00 and the hash 0x85EBCA6B",
     "a 1024 x 1024 map (1048576) texels",
-    "scenes.md lists the built-in scenes",
+    f"{_SCENES.lower()} lists the built-in scenes",
     "the error as measured by the relative RMSE",
 ])
 def test_patterns_leave_legitimate_words_alone(line):
