@@ -218,7 +218,8 @@ def orthographic(
     left: float, right: float, bottom: float, top: float, near: float, far: float
 ) -> Mat4:
     """Orthographic projection (OpenGL's glOrtho): the box maps to the NDC cube, z=-near to -1."""
-    l, r, b, t, n, f = (jnp.asarray(v, jnp.result_type(float)) for v in (left, right, bottom, top, near, far))
+    # glOrtho's own one-letter names, so the matrix reads as in its specification.
+    l, r, b, t, n, f = (jnp.asarray(v, jnp.result_type(float)) for v in (left, right, bottom, top, near, far))  # noqa: E741
     zero = jnp.zeros_like(l)
     one = jnp.ones_like(l)
     return jnp.stack([

@@ -25,10 +25,10 @@ class MaterialTable(eqx.Module):
     ambient: Float[Array, "M 3"]
     diffuse: Float[Array, "M 3"]
     specular: Float[Array, "M 3"]
-    shininess: Float[Array, "M"]
+    shininess: Float[Array, " M"]
     mirror: Float[Array, "M 3"]
     transmission: Float[Array, "M 3"]
-    ior: Float[Array, "M"]
+    ior: Float[Array, " M"]
     terms: frozenset = eqx.field(static=True)  # union over materials: what must be compiled
 
     def at(self, idx: Int[Array, "..."]) -> Material:
@@ -76,17 +76,17 @@ class World(eqx.Module):
     """Stacked geometry. Empty groups have a leading dimension of 0."""
 
     sphere_center: Float[Array, "S 3"]
-    sphere_radius: Float[Array, "S"]
-    sphere_material: Int[Array, "S"]
+    sphere_radius: Float[Array, " S"]
+    sphere_material: Int[Array, " S"]
     plane_point: Float[Array, "P 3"]
     plane_normal: Float[Array, "P 3"]
     plane_tangent: Float[Array, "P 3"]
-    plane_size: Float[Array, "P"]
-    plane_bounded: Bool[Array, "P"]
-    plane_material: Int[Array, "P"]
+    plane_size: Float[Array, " P"]
+    plane_bounded: Bool[Array, " P"]
+    plane_material: Int[Array, " P"]
     triangles: Float[Array, "T 3 3"]
     triangle_normals: Float[Array, "T 3 3"]  # unit shading normal per corner (``corner_normals``)
-    triangle_material: Int[Array, "T"]
+    triangle_material: Int[Array, " T"]
     materials: MaterialTable
     triangle_uvs: Float[Array, "T 3 2"] | None = None  # only for scenes with textures (jaxgfx.texture)
 

@@ -9,8 +9,6 @@ That is how "leave out what a scene does not need" works: an unused branch is ne
 
 from __future__ import annotations
 
-from typing import Union
-
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
@@ -177,7 +175,7 @@ class Camera(eqx.Module):
         return 2.0 * self.half_extents(1.0)[1] / height
 
 
-Light = Union[PointLight, DirectionalLight, AmbientLight]
+Light = PointLight | DirectionalLight | AmbientLight
 
 
 class Material(eqx.Module):
@@ -250,7 +248,7 @@ class Mesh(eqx.Module):
     uvs: Float[Array, "F 3 2"] | None = None  # texture coordinates per face corner
 
 
-Object = Union[Sphere, Plane, Mesh]
+Object = Sphere | Plane | Mesh
 
 
 class Environment(eqx.Module):
