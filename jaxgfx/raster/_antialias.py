@@ -110,6 +110,37 @@ _HASH_MULTIPLIERS = ((0x9E3779B1, 0x85EBCA77), (0xC2B2AE3D, 0x27D4EB2F), (0x1656
                      (0xFD7046C5, 0xB55A4F09))
 
 
+def _hash_round(lo, hi, index, done, partner, m_lo, m_hi, bits):
+    """One round of :func:`_hashed_neighbours` over the half-edges ``index`` (``lo``, ``hi``
+    theirs); ``done`` and ``partner`` updated for them (``partner`` as positions in ``index``)."""
+    n_half = lo.shape[0]
+    size = 1 << bits
+    local = jnp.arange(n_half, dtype=jnp.int32)
+    h = lo.astype(jnp.uint32) * jnp.uint32(m_lo) + hi.astype(jnp.uint32) * jnp.uint32(m_hi)
+    slot = (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
+    slot = jnp.where(done, size, slot)  # resolved half-edges go to a slot nobody reads
+    if n_half < 1 << 20:
+        # One scatter: count << 21 plus the sum of the positions. For one or two half-edges
+        # the sum is below 2^21 and both parts are exact; for three or more the count part
+        # reads 3 or more (the sum only adds), which is all that is asked of it.
+        packed = jnp.zeros(size + 1, jnp.int32).at[slot].add((1 << 21) + local)[slot]
+        count, total = packed >> 21, packed & ((1 << 21) - 1)
+    else:
+        count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
+        total = jnp.zeros(size + 1, jnp.int32).at[slot].add(local)[slot]
+    other = jnp.clip(total - local, 0, n_half - 1)  # the other one, where count == 2
+    alone = count == 1
+    pair = (count == 2) & (lo[other] == lo) & (hi[other] == hi)
+    new = ~done & (alone | pair)
+    return done | new, jnp.where(new & pair, other, partner)
+
+
+def _table_bits(n: int) -> int:
+    """Slots of a round's table: the power of two at least ``4 n`` (one edge in eight meets
+    another there in a round)."""
+    return min(max(int(np.ceil(np.log2(max(4 * n, 2)))), 1), 31)
+
+
 def _hashed_neighbours(lo, hi, own, face):
     """Across each half-edge by hashing the undirected edges ``(lo, hi)``; also returns whether
     every half-edge was resolved.
@@ -120,42 +151,37 @@ def _hashed_neighbours(lo, hi, own, face):
     half-edge alone in its slot is on a mesh boundary (any half-edge of the same edge lands in
     the same slot); two in one slot that share ``(lo, hi)`` are each other's neighbours.
     Anything else (two edges sharing a slot, or an edge of three or more faces) waits for the
-    next round's hash. With the table an
-    eighth full (in edges) about one edge in eight meets another in the first round, and far
-    fewer in later rounds, so after ``HASH_ROUNDS`` rounds an unresolved half-edge is rare: a
-    non-manifold edge or bad luck, and then the caller sorts.
+    next round's hash. With the table an eighth full (in edges) about one edge in eight meets
+    another in the first round. The later rounds take only the half-edges left (both halves of
+    an edge are left together: they share every slot), gathered into a buffer of a quarter of
+    them with a table sized for it, so they cost a fraction of the first. After ``HASH_ROUNDS``
+    rounds an unresolved half-edge is rare: a non-manifold edge or bad luck (or more left after
+    the first round than the buffer holds), and then the caller sorts.
     """
     n_half = lo.shape[0]
-    bits = min(max(int(np.ceil(np.log2(max(4 * n_half, 2)))), 1), 31)
-    size = 1 << bits
     index = jnp.arange(n_half, dtype=jnp.int32)
-    ulo, uhi = lo.astype(jnp.uint32), hi.astype(jnp.uint32)
-    done = jnp.zeros(n_half, bool)
-    partner = jnp.full(n_half, -1, jnp.int32)
-    for m_lo, m_hi in _HASH_MULTIPLIERS[:HASH_ROUNDS]:
-        h = ulo * jnp.uint32(m_lo) + uhi * jnp.uint32(m_hi)
-        slot = (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
-        slot = jnp.where(done, size, slot)  # resolved half-edges go to a slot nobody reads
-        if n_half < 1 << 20:
-            # One scatter: count << 21 plus the sum of the indices. For one or two half-edges
-            # the sum is below 2^21 and both parts are exact; for three or more the count
-            # part reads 3 or more (the sum only adds), which is all that is asked of it.
-            packed = jnp.zeros(size + 1, jnp.int32).at[slot].add((1 << 21) + index)[slot]
-            count, total = packed >> 21, packed & ((1 << 21) - 1)
-        else:
-            count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
-            total = jnp.zeros(size + 1, jnp.int32).at[slot].add(index)[slot]
-        other = jnp.clip(total - index, 0, n_half - 1)  # the other one, where count == 2
-        alone = count == 1
-        pair = (count == 2) & (lo[other] == lo) & (hi[other] == hi)
-        new = ~done & (alone | pair)
-        partner = jnp.where(new & pair, other, partner)
-        done = done | new
+    (m_lo, m_hi), rest = _HASH_MULTIPLIERS[0], _HASH_MULTIPLIERS[1:HASH_ROUNDS]
+    done, partner = _hash_round(lo, hi, index, jnp.zeros(n_half, bool),
+                                jnp.full(n_half, -1, jnp.int32), m_lo, m_hi, _table_bits(n_half))
+    cap = min(n_half, max(n_half // 4, 64))
+    left = jnp.nonzero(~done, size=cap, fill_value=n_half)[0].astype(jnp.int32)
+    fits = jnp.sum(~done) <= cap
+    used = left < n_half
+    at = jnp.minimum(left, n_half - 1)
+    sub_lo, sub_hi = lo[at], hi[at]
+    sub_done = ~used
+    sub_partner = jnp.full(cap, -1, jnp.int32)
+    for m_lo, m_hi in rest:
+        sub_done, sub_partner = _hash_round(sub_lo, sub_hi, left, sub_done, sub_partner, m_lo,
+                                            m_hi, _table_bits(cap))
+    found = used & (sub_partner >= 0)
+    partner = partner.at[jnp.where(found, left, n_half)].set(
+        left[jnp.maximum(sub_partner, 0)], mode="drop")
     has = partner >= 0
     p = jnp.maximum(partner, 0)
     nbr = jnp.where(has, face[p], -1)
     opp = jnp.where(has, own[p], own)
-    return nbr, opp, jnp.all(done)
+    return nbr, opp, fits & jnp.all(sub_done)
 
 
 def edge_neighbours(
