@@ -263,31 +263,55 @@ def near_silhouette(table: Float[Array, "F 12"], neighbours: Int[Array, "F 3"]) 
     return near
 
 
-def _pairs(tri_id, depth, near):
-    """Every pair of adjacent pixels, flattened: first the horizontal pairs ``(i, j), (i, j+1)``,
-    then the vertical ones ``(i, j), (i+1, j)``. Per pair: the two pixels' flat indices, whether
-    it is horizontal, which pixel is in front, its face and the other's, the first pixel's row
-    and column, and whether the pair can be blended at all."""
+def _alive_pairs(tri_id, depth, near_pixel):
+    """Whether each pair of adjacent pixels can be blended at all, as ``(2, H, W)`` flattened
+    in scan order: first the horizontal pairs ``(i, j), (i, j+1)`` row by row, then the
+    vertical ones ``(i, j), (i+1, j)`` (the last column's and the last row's entries have no
+    pair: never true). A pair can be blended when its two pixels see different triangles, one
+    at least is covered, and the front one's face is near a silhouette (``near_pixel``, per
+    pixel). Shifted images on the image's own grid, no gather and no index arithmetic: one
+    elementwise pass."""
+    out = []
+    for axis in (1, 0):
+        def shifted(a, fill):
+            pad = ((0, 0), (0, 1)) if axis == 1 else ((0, 1), (0, 0))
+            return jnp.pad(a[:, 1:] if axis == 1 else a[1:, :], pad, constant_values=fill)
+
+        t0, t1 = tri_id, shifted(tri_id, -1)
+        z0, z1 = depth, shifted(depth, jnp.inf)
+        front_is_1 = (t0 < 0) | ((t1 >= 0) & (z1 < z0))
+        near = jnp.where(front_is_1, shifted(near_pixel, False), near_pixel)
+        out.append((t0 != t1) & ((t0 >= 0) | (t1 >= 0)) & near)
+    return jnp.stack(out).reshape(-1)
+
+
+def _first_true(mask, size: int):
+    """``jnp.nonzero(mask, size=size, fill_value=-1)[0]`` for a sparse ``mask``: a binary
+    search of the running count for each of the ``size`` first positions (``size log n``
+    steps), instead of a scatter of all ``n`` entries."""
+    count = jnp.cumsum(mask.astype(jnp.int32))
+    q = jnp.searchsorted(count, jnp.arange(1, size + 1, dtype=jnp.int32), side="left")
+    return jnp.where(q < mask.shape[0], q, -1).astype(jnp.int32)
+
+
+def _pair_rows(q, tri_id, depth):
+    """The pairs ``q`` (positions in :func:`_alive_pairs`'s order): the two pixels' flat
+    indices, whether the pair is horizontal, which pixel is in front, its face and the other's,
+    and the first pixel's row and column."""
     height, width = tri_id.shape
-    p0s, p1s, hs, iis, jjs = [], [], [], [], []
-    for rows, cols, offset, horiz in ((height, width - 1, 1, True), (height - 1, width, width, False)):
-        ii, jj = jnp.meshgrid(jnp.arange(rows, dtype=jnp.int32), jnp.arange(cols, dtype=jnp.int32),
-                              indexing="ij")
-        p0 = (ii * width + jj).reshape(-1)
-        p0s.append(p0)
-        p1s.append(p0 + offset)
-        hs.append(jnp.full(p0.shape, horiz))
-        iis.append(ii.reshape(-1))
-        jjs.append(jj.reshape(-1))
-    p0, p1, horiz, ii, jj = (jnp.concatenate(x) for x in (p0s, p1s, hs, iis, jjs))
+    n_pix = height * width
+    horiz = q < n_pix
+    p0 = jnp.where(horiz, q, q - n_pix)
+    ii = p0 // width
+    jj = p0 - ii * width
+    p1 = jnp.minimum(p0 + jnp.where(horiz, 1, width), n_pix - 1)  # (clamped for unused slots)
     t_flat, z_flat = tri_id.reshape(-1), depth.reshape(-1)
     t0, t1, z0, z1 = t_flat[p0], t_flat[p1], z_flat[p0], z_flat[p1]
     # Which pixel's triangle is in front: the covered one, or the nearer of two (lower depth).
     front_is_1 = (t0 < 0) | ((t1 >= 0) & (z1 < z0))
     front = jnp.maximum(jnp.where(front_is_1, t1, t0), 0)
     other = jnp.where(front_is_1, t0, t1)
-    alive = (t0 != t1) & ((t0 >= 0) | (t1 >= 0)) & near[front]
-    return p0, p1, horiz, front_is_1, front, other, ii, jj, alive
+    return p0, p1, horiz, front_is_1, front, other, ii, jj
 
 
 def _along(X, Y, ax, ay, step, horiz):
@@ -349,13 +373,13 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
     return found, hit_face, hit_edge
 
 
-def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, valid, *,
+def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, valid, *,
                  height: int, width: int):
-    """Blend the pairs ``q`` (indices into ``pairs``; entries with ``valid`` false do nothing)
+    """Blend the pairs ``pairs`` (:func:`_pair_rows`; entries with ``valid`` false do nothing)
     into ``out``, flat ``(H W, C)``: walk them, then each pixel's box coverage by the found
     edge's half-plane and its pair's share, differentiable in the edge's two clip-space
     vertices, and the colour moved across."""
-    p0, p1, horiz, front_is_1, front, other, ii, jj, _ = (x[q] for x in pairs)
+    p0, p1, horiz, front_is_1, front, other, ii, jj = pairs
     shift = jnp.where(front_is_1, 1.0, 0.0)
     ax = jj.astype(clip.dtype) + 0.5 + jnp.where(horiz, shift, 0.0)
     ay = ii.astype(clip.dtype) + 0.5 + jnp.where(horiz, 0.0, shift)
@@ -494,18 +518,21 @@ def antialias(
     # them for every pair that reads them.
     neighbours, table, near = jax.lax.optimization_barrier((neighbours, table, near))
     color_flat = color.reshape(height * width, -1)
-    pairs = jax.lax.optimization_barrier(_pairs(tri_id, depth, near))
-    alive = pairs[-1]
-    n_pairs = alive.shape[0]
+    near_pixel = near[jnp.maximum(tri_id, 0)]
+    n_pairs = height * (width - 1) + (height - 1) * width
     size = min(n_pairs, pair_capacity(height, width) if capacity is None else capacity)
     if n_pairs == 0 or size == 0:
         return color
+    n_slots = 2 * height * width  # _alive_pairs' layout: a slot per pixel and axis
+    # Materialised: fused into the running count below, XLA would recompute it per element.
+    alive = jax.lax.optimization_barrier(_alive_pairs(tri_id, depth, near_pixel))
     if size == n_pairs:
-        q, valid = jnp.arange(n_pairs), alive
+        q, valid = jnp.arange(n_slots, dtype=jnp.int32), alive
     else:
         # The first ``size`` qualifying pairs in scan order (horizontal pairs first).
-        q = jnp.nonzero(alive, size=size, fill_value=-1)[0]
+        q = _first_true(alive, size)
         q, valid = jnp.maximum(q, 0), q >= 0
-    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, pairs, q, valid,
+    pairs = _pair_rows(q, tri_id, depth)
+    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, pairs, valid,
                        height=height, width=width)
     return out.reshape(color.shape)
