@@ -273,7 +273,7 @@ def _alive_pairs(tri_id, depth, near_pixel):
     elementwise pass."""
     out = []
     for axis in (1, 0):
-        def shifted(a, fill):
+        def shifted(a, fill, axis=axis):
             pad = ((0, 0), (0, 1)) if axis == 1 else ((0, 1), (0, 0))
             return jnp.pad(a[:, 1:] if axis == 1 else a[1:, :], pad, constant_values=fill)
 
