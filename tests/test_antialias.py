@@ -4,18 +4,25 @@ to silhouette vertices against central differences (reverse and forward mode), a
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxgfx
+from jaxgfx import _xla
 from jaxgfx import transforms as T
 from jaxgfx.geometry.mesh import icosphere
 from jaxgfx.raster import antialias, edge_neighbours, edge_opposites, interpolate, rasterize
 from jaxgfx.scene import load_scene
 
 H, W = 24, 32
+
+# The compile options ``render`` gives raster programs (XLA's elemental CPU emitters): the same
+# results, about half the compile time, which is most of this module's cost.
+_jit = functools.partial(jax.jit, compiler_options=_xla.compiler_options("raster"))
 
 
 def _aa_image(clip, faces, colours, background=0.0):
@@ -41,7 +48,7 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
             return _aa_image(clip, faces, jnp.ones((4, 1)))[0][..., 0]
 
         ex, ey = 20.3, 15.8  # the quad covers X < 20.3, Y < 15.8
-        out = np.asarray(jax.jit(image)(ex, ey))
+        out = np.asarray(_jit(image)(ex, ey))
         # Box-filter coverage of each pixel by the quad, from the geometry.
         cx = np.clip(ex - np.arange(W), 0, 1)
         cy = np.clip(ey - np.arange(H), 0, 1)
@@ -54,12 +61,12 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
         # d(sum of the image)/d(edge position): rate 1 for each row the vertical edge crosses
         # (rows 0..15: 16) and each column the horizontal one crosses (0..19: 20); the area's
         # own derivatives, 15.8 and 20.3, differ by the corner pixel's share.
-        gx, gy = jax.jit(jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1)))(ex, ey)
+        gx, gy = _jit(jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1)))(ex, ey)
         np.testing.assert_allclose([float(gx), float(gy)], [16.0, 20.0], rtol=1e-12)
-        tx = jax.jit(lambda a: jax.jvp(lambda a: image(a, ey).sum(), (a,), (1.0,))[1])(ex)
+        tx = _jit(lambda a: jax.jvp(lambda a: image(a, ey).sum(), (a,), (1.0,))[1])(ex)
         np.testing.assert_allclose(float(tx), float(gx), rtol=1e-12)
         # Without antialiasing the image is piecewise constant: no gradient at all.
-        g_hard = jax.jit(jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum()))(ex)
+        g_hard = _jit(jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum()))(ex)
         assert abs(float(g_hard)) < 1e-12  # (rounding of barycentrics that sum to 1)
 
 
@@ -92,7 +99,7 @@ def test_only_silhouette_edges_are_blended():
     # A closed sphere in one colour: every blended pixel is on the silhouette, where the image
     # goes from the sphere to the background; interior edges between faces change nothing.
     clip, faces = _sphere_clip(jnp.asarray([0.1, 0.0, 0.0]))
-    out, hard = jax.jit(_aa_image)(clip, faces, jnp.ones((clip.shape[0], 1)))
+    out, hard = _jit(_aa_image)(clip, faces, jnp.ones((clip.shape[0], 1)))
     out, hard = np.asarray(out[..., 0]), np.asarray(hard[..., 0])
     changed = np.abs(out - hard) > 0
     mask = hard > 0
@@ -126,9 +133,9 @@ def test_gradients_match_central_differences_float64():
         dirs = jnp.asarray(rng.normal(size=(3, len(v), 3)))
         dirs = dirs.at[0].set(jnp.broadcast_to(jnp.asarray([1.0, 0.4, -0.2]), (len(v), 3)))  # a pose
         h = 1e-6
-        grad = jax.jit(jax.grad(loss))(x0)
-        f_jit = jax.jit(loss)
-        jvp = jax.jit(lambda d: jax.jvp(loss, (x0,), (d,))[1])
+        grad = _jit(jax.grad(loss))(x0)
+        f_jit = _jit(loss)
+        jvp = _jit(lambda d: jax.jvp(loss, (x0,), (d,))[1])
         for d in dirs:
             fd = (float(f_jit(x0 + h * d)) - float(f_jit(x0 - h * d))) / (2 * h)
             rev = float(jnp.sum(grad * d))
@@ -141,7 +148,7 @@ def test_gradients_match_central_differences_float64():
             clip = jnp.concatenate([points, jnp.ones((len(points), 1))], 1) @ proj.T
             return jnp.sum(weights * _aa_image(clip, f, colours, background=0.3)[1])
 
-        hard = float(jnp.sum(jax.grad(hard_loss)(x0) * dirs[0]))
+        hard = float(jnp.sum(_jit(jax.grad(hard_loss))(x0) * dirs[0]))
         assert abs(hard - float(jnp.sum(grad * dirs[0]))) > 0.1 * abs(hard)
 
 
@@ -225,8 +232,8 @@ def test_extreme_clip_space_input_stays_finite():
     def loss(c):
         return jnp.sum(weights * _aa_image(c, faces, colours)[0])
 
-    value, grad = jax.jit(jax.value_and_grad(loss))(clip)
-    image, hard = jax.jit(lambda c: _aa_image(c, faces, colours))(clip)
+    value, grad = _jit(jax.value_and_grad(loss))(clip)
+    image, hard = _jit(lambda c: _aa_image(c, faces, colours))(clip)
     assert bool(jnp.all(jnp.isfinite(image)))
     assert bool(jnp.isfinite(value)) and bool(jnp.all(jnp.isfinite(grad)))
     # Some silhouette is blended, so the check is not vacuous.
@@ -240,7 +247,7 @@ def test_edge_neighbours_hashed_in_jit_match_the_sort():
     _, ico = icosphere(2)
     strip = np.asarray([[0, 1, 2], [2, 1, 3], [2, 3, 4]], np.int32)
     fan = np.asarray([[0, 1, 2], [1, 0, 3], [0, 1, 4], [2, 1, 5]], np.int32)
-    traced = jax.jit(edge_neighbours)
+    traced = _jit(edge_neighbours)
     for faces in (np.asarray(ico, np.int32), strip, fan):
         host = edge_neighbours(faces)
         for got, want in zip(traced(jnp.asarray(faces)), host, strict=True):
@@ -307,7 +314,7 @@ def test_rotating_edge_gets_exact_coverage_and_is_continuous_across_45_degrees()
 
         step = np.radians(10.0) / 400
         thetas = np.radians(40.0) + step * np.arange(401)
-        imgs = np.asarray(jax.jit(jax.vmap(image))(jnp.asarray(thetas)))
+        imgs = np.asarray(_jit(jax.vmap(image))(jnp.asarray(thetas)))
         for k in (0, 190, 200, 210, 400):  # 40, 44.75, 45, 45.25, 50 degrees
             n = np.asarray([-np.sin(thetas[k]), np.cos(thetas[k])])
             exact = np.asarray([[_square_area_inside((j + 0.5, i + 0.5), n, n @ centre) for j in range(w)]

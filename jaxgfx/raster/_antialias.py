@@ -238,17 +238,17 @@ def face_table(clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], neighbours, 
     opposite vertex is behind the camera, always is.
     """
     fixed = jax.lax.stop_gradient(clip)
-    corners = fixed[faces]  # (F, 3, 4)
-    X, Y = _screen(corners, height, width)
-    o = fixed[opposite]  # (F, 3, 4): edge k's opposite vertex
-    ox, oy = _screen(o, height, width)
+    # Per vertex first (each vertex projected once), then gathered per corner and per edge.
+    vx, vy = _screen(fixed, height, width)
+    v_ok = fixed[:, 3] > 0
+    X, Y, w_ok = vx[faces], vy[faces], v_ok[faces]
+    ox, oy, o_ok = vx[opposite], vy[opposite], v_ok[opposite]
     area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
     sil = []
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
         wing = (X[:, i] - ox[:, k]) * (Y[:, j] - oy[:, k]) - (X[:, j] - ox[:, k]) * (Y[:, i] - oy[:, k])
-        sil.append((wing * area > 0) | (o[:, k, 3] <= 0) | (neighbours[:, k] < 0))
-    w_ok = corners[..., 3] > 0
+        sil.append((wing * area > 0) | ~o_ok[:, k] | (neighbours[:, k] < 0))
     return jnp.concatenate([X, Y, w_ok.astype(X.dtype), jnp.stack(sil, -1).astype(X.dtype)], -1)
 
 
