@@ -110,6 +110,37 @@ _HASH_MULTIPLIERS = ((0x9E3779B1, 0x85EBCA77), (0xC2B2AE3D, 0x27D4EB2F), (0x1656
                      (0xFD7046C5, 0xB55A4F09))
 
 
+def _hash_round(lo, hi, index, done, partner, m_lo, m_hi, bits):
+    """One round of :func:`_hashed_neighbours` over the half-edges ``index`` (``lo``, ``hi``
+    theirs); ``done`` and ``partner`` updated for them (``partner`` as positions in ``index``)."""
+    n_half = lo.shape[0]
+    size = 1 << bits
+    local = jnp.arange(n_half, dtype=jnp.int32)
+    h = lo.astype(jnp.uint32) * jnp.uint32(m_lo) + hi.astype(jnp.uint32) * jnp.uint32(m_hi)
+    slot = (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
+    slot = jnp.where(done, size, slot)  # resolved half-edges go to a slot nobody reads
+    if n_half < 1 << 20:
+        # One scatter: count << 21 plus the sum of the positions. For one or two half-edges
+        # the sum is below 2^21 and both parts are exact; for three or more the count part
+        # reads 3 or more (the sum only adds), which is all that is asked of it.
+        packed = jnp.zeros(size + 1, jnp.int32).at[slot].add((1 << 21) + local)[slot]
+        count, total = packed >> 21, packed & ((1 << 21) - 1)
+    else:
+        count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
+        total = jnp.zeros(size + 1, jnp.int32).at[slot].add(local)[slot]
+    other = jnp.clip(total - local, 0, n_half - 1)  # the other one, where count == 2
+    alone = count == 1
+    pair = (count == 2) & (lo[other] == lo) & (hi[other] == hi)
+    new = ~done & (alone | pair)
+    return done | new, jnp.where(new & pair, other, partner)
+
+
+def _table_bits(n: int) -> int:
+    """Slots of a round's table: the power of two at least ``4 n`` (one edge in eight meets
+    another there in a round)."""
+    return min(max(int(np.ceil(np.log2(max(4 * n, 2)))), 1), 31)
+
+
 def _hashed_neighbours(lo, hi, own, face):
     """Across each half-edge by hashing the undirected edges ``(lo, hi)``; also returns whether
     every half-edge was resolved.
@@ -120,42 +151,37 @@ def _hashed_neighbours(lo, hi, own, face):
     half-edge alone in its slot is on a mesh boundary (any half-edge of the same edge lands in
     the same slot); two in one slot that share ``(lo, hi)`` are each other's neighbours.
     Anything else (two edges sharing a slot, or an edge of three or more faces) waits for the
-    next round's hash. With the table an
-    eighth full (in edges) about one edge in eight meets another in the first round, and far
-    fewer in later rounds, so after ``HASH_ROUNDS`` rounds an unresolved half-edge is rare: a
-    non-manifold edge or bad luck, and then the caller sorts.
+    next round's hash. With the table an eighth full (in edges) about one edge in eight meets
+    another in the first round. The later rounds take only the half-edges left (both halves of
+    an edge are left together: they share every slot), gathered into a buffer of a quarter of
+    them with a table sized for it, so they cost a fraction of the first. After ``HASH_ROUNDS``
+    rounds an unresolved half-edge is rare: a non-manifold edge or bad luck (or more left after
+    the first round than the buffer holds), and then the caller sorts.
     """
     n_half = lo.shape[0]
-    bits = min(max(int(np.ceil(np.log2(max(4 * n_half, 2)))), 1), 31)
-    size = 1 << bits
     index = jnp.arange(n_half, dtype=jnp.int32)
-    ulo, uhi = lo.astype(jnp.uint32), hi.astype(jnp.uint32)
-    done = jnp.zeros(n_half, bool)
-    partner = jnp.full(n_half, -1, jnp.int32)
-    for m_lo, m_hi in _HASH_MULTIPLIERS[:HASH_ROUNDS]:
-        h = ulo * jnp.uint32(m_lo) + uhi * jnp.uint32(m_hi)
-        slot = (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
-        slot = jnp.where(done, size, slot)  # resolved half-edges go to a slot nobody reads
-        if n_half < 1 << 20:
-            # One scatter: count << 21 plus the sum of the indices. For one or two half-edges
-            # the sum is below 2^21 and both parts are exact; for three or more the count
-            # part reads 3 or more (the sum only adds), which is all that is asked of it.
-            packed = jnp.zeros(size + 1, jnp.int32).at[slot].add((1 << 21) + index)[slot]
-            count, total = packed >> 21, packed & ((1 << 21) - 1)
-        else:
-            count = jnp.zeros(size + 1, jnp.int32).at[slot].add(1)[slot]
-            total = jnp.zeros(size + 1, jnp.int32).at[slot].add(index)[slot]
-        other = jnp.clip(total - index, 0, n_half - 1)  # the other one, where count == 2
-        alone = count == 1
-        pair = (count == 2) & (lo[other] == lo) & (hi[other] == hi)
-        new = ~done & (alone | pair)
-        partner = jnp.where(new & pair, other, partner)
-        done = done | new
+    (m_lo, m_hi), rest = _HASH_MULTIPLIERS[0], _HASH_MULTIPLIERS[1:HASH_ROUNDS]
+    done, partner = _hash_round(lo, hi, index, jnp.zeros(n_half, bool),
+                                jnp.full(n_half, -1, jnp.int32), m_lo, m_hi, _table_bits(n_half))
+    cap = min(n_half, max(n_half // 4, 64))
+    left = jnp.nonzero(~done, size=cap, fill_value=n_half)[0].astype(jnp.int32)
+    fits = jnp.sum(~done) <= cap
+    used = left < n_half
+    at = jnp.minimum(left, n_half - 1)
+    sub_lo, sub_hi = lo[at], hi[at]
+    sub_done = ~used
+    sub_partner = jnp.full(cap, -1, jnp.int32)
+    for m_lo, m_hi in rest:
+        sub_done, sub_partner = _hash_round(sub_lo, sub_hi, left, sub_done, sub_partner, m_lo,
+                                            m_hi, _table_bits(cap))
+    found = used & (sub_partner >= 0)
+    partner = partner.at[jnp.where(found, left, n_half)].set(
+        left[jnp.maximum(sub_partner, 0)], mode="drop")
     has = partner >= 0
     p = jnp.maximum(partner, 0)
     nbr = jnp.where(has, face[p], -1)
     opp = jnp.where(has, own[p], own)
-    return nbr, opp, jnp.all(done)
+    return nbr, opp, fits & jnp.all(sub_done)
 
 
 def edge_neighbours(
@@ -212,17 +238,17 @@ def face_table(clip: Float[Array, "V 4"], faces: Int[Array, "F 3"], neighbours, 
     opposite vertex is behind the camera, always is.
     """
     fixed = jax.lax.stop_gradient(clip)
-    corners = fixed[faces]  # (F, 3, 4)
-    X, Y = _screen(corners, height, width)
-    o = fixed[opposite]  # (F, 3, 4): edge k's opposite vertex
-    ox, oy = _screen(o, height, width)
+    # Per vertex first (each vertex projected once), then gathered per corner and per edge.
+    vx, vy = _screen(fixed, height, width)
+    v_ok = fixed[:, 3] > 0
+    X, Y, w_ok = vx[faces], vy[faces], v_ok[faces]
+    ox, oy, o_ok = vx[opposite], vy[opposite], v_ok[opposite]
     area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
     sil = []
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
         wing = (X[:, i] - ox[:, k]) * (Y[:, j] - oy[:, k]) - (X[:, j] - ox[:, k]) * (Y[:, i] - oy[:, k])
-        sil.append((wing * area > 0) | (o[:, k, 3] <= 0) | (neighbours[:, k] < 0))
-    w_ok = corners[..., 3] > 0
+        sil.append((wing * area > 0) | ~o_ok[:, k] | (neighbours[:, k] < 0))
     return jnp.concatenate([X, Y, w_ok.astype(X.dtype), jnp.stack(sil, -1).astype(X.dtype)], -1)
 
 
@@ -237,31 +263,55 @@ def near_silhouette(table: Float[Array, "F 12"], neighbours: Int[Array, "F 3"]) 
     return near
 
 
-def _pairs(tri_id, depth, near):
-    """Every pair of adjacent pixels, flattened: first the horizontal pairs ``(i, j), (i, j+1)``,
-    then the vertical ones ``(i, j), (i+1, j)``. Per pair: the two pixels' flat indices, whether
-    it is horizontal, which pixel is in front, its face and the other's, the first pixel's row
-    and column, and whether the pair can be blended at all."""
+def _alive_pairs(tri_id, depth, near_pixel):
+    """Whether each pair of adjacent pixels can be blended at all, as ``(2, H, W)`` flattened
+    in scan order: first the horizontal pairs ``(i, j), (i, j+1)`` row by row, then the
+    vertical ones ``(i, j), (i+1, j)`` (the last column's and the last row's entries have no
+    pair: never true). A pair can be blended when its two pixels see different triangles, one
+    at least is covered, and the front one's face is near a silhouette (``near_pixel``, per
+    pixel). Shifted images on the image's own grid, no gather and no index arithmetic: one
+    elementwise pass."""
+    out = []
+    for axis in (1, 0):
+        def shifted(a, fill, axis=axis):
+            pad = ((0, 0), (0, 1)) if axis == 1 else ((0, 1), (0, 0))
+            return jnp.pad(a[:, 1:] if axis == 1 else a[1:, :], pad, constant_values=fill)
+
+        t0, t1 = tri_id, shifted(tri_id, -1)
+        z0, z1 = depth, shifted(depth, jnp.inf)
+        front_is_1 = (t0 < 0) | ((t1 >= 0) & (z1 < z0))
+        near = jnp.where(front_is_1, shifted(near_pixel, False), near_pixel)
+        out.append((t0 != t1) & ((t0 >= 0) | (t1 >= 0)) & near)
+    return jnp.stack(out).reshape(-1)
+
+
+def _first_true(mask, size: int):
+    """``jnp.nonzero(mask, size=size, fill_value=-1)[0]`` for a sparse ``mask``: a binary
+    search of the running count for each of the ``size`` first positions (``size log n``
+    steps), instead of a scatter of all ``n`` entries."""
+    count = jnp.cumsum(mask.astype(jnp.int32))
+    q = jnp.searchsorted(count, jnp.arange(1, size + 1, dtype=jnp.int32), side="left")
+    return jnp.where(q < mask.shape[0], q, -1).astype(jnp.int32)
+
+
+def _pair_rows(q, tri_id, depth):
+    """The pairs ``q`` (positions in :func:`_alive_pairs`'s order): the two pixels' flat
+    indices, whether the pair is horizontal, which pixel is in front, its face and the other's,
+    and the first pixel's row and column."""
     height, width = tri_id.shape
-    p0s, p1s, hs, iis, jjs = [], [], [], [], []
-    for rows, cols, offset, horiz in ((height, width - 1, 1, True), (height - 1, width, width, False)):
-        ii, jj = jnp.meshgrid(jnp.arange(rows, dtype=jnp.int32), jnp.arange(cols, dtype=jnp.int32),
-                              indexing="ij")
-        p0 = (ii * width + jj).reshape(-1)
-        p0s.append(p0)
-        p1s.append(p0 + offset)
-        hs.append(jnp.full(p0.shape, horiz))
-        iis.append(ii.reshape(-1))
-        jjs.append(jj.reshape(-1))
-    p0, p1, horiz, ii, jj = (jnp.concatenate(x) for x in (p0s, p1s, hs, iis, jjs))
+    n_pix = height * width
+    horiz = q < n_pix
+    p0 = jnp.where(horiz, q, q - n_pix)
+    ii = p0 // width
+    jj = p0 - ii * width
+    p1 = jnp.minimum(p0 + jnp.where(horiz, 1, width), n_pix - 1)  # (clamped for unused slots)
     t_flat, z_flat = tri_id.reshape(-1), depth.reshape(-1)
     t0, t1, z0, z1 = t_flat[p0], t_flat[p1], z_flat[p0], z_flat[p1]
     # Which pixel's triangle is in front: the covered one, or the nearer of two (lower depth).
     front_is_1 = (t0 < 0) | ((t1 >= 0) & (z1 < z0))
     front = jnp.maximum(jnp.where(front_is_1, t1, t0), 0)
     other = jnp.where(front_is_1, t0, t1)
-    alive = (t0 != t1) & ((t0 >= 0) | (t1 >= 0)) & near[front]
-    return p0, p1, horiz, front_is_1, front, other, ii, jj, alive
+    return p0, p1, horiz, front_is_1, front, other, ii, jj
 
 
 def _along(X, Y, ax, ay, step, horiz):
@@ -323,13 +373,13 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
     return found, hit_face, hit_edge
 
 
-def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, q, valid, *,
+def _blend_pairs(out, color_flat, clip, faces, neighbours, table, pairs, valid, *,
                  height: int, width: int):
-    """Blend the pairs ``q`` (indices into ``pairs``; entries with ``valid`` false do nothing)
+    """Blend the pairs ``pairs`` (:func:`_pair_rows`; entries with ``valid`` false do nothing)
     into ``out``, flat ``(H W, C)``: walk them, then each pixel's box coverage by the found
     edge's half-plane and its pair's share, differentiable in the edge's two clip-space
     vertices, and the colour moved across."""
-    p0, p1, horiz, front_is_1, front, other, ii, jj, _ = (x[q] for x in pairs)
+    p0, p1, horiz, front_is_1, front, other, ii, jj = pairs
     shift = jnp.where(front_is_1, 1.0, 0.0)
     ax = jj.astype(clip.dtype) + 0.5 + jnp.where(horiz, shift, 0.0)
     ay = ii.astype(clip.dtype) + 0.5 + jnp.where(horiz, 0.0, shift)
@@ -468,18 +518,21 @@ def antialias(
     # them for every pair that reads them.
     neighbours, table, near = jax.lax.optimization_barrier((neighbours, table, near))
     color_flat = color.reshape(height * width, -1)
-    pairs = jax.lax.optimization_barrier(_pairs(tri_id, depth, near))
-    alive = pairs[-1]
-    n_pairs = alive.shape[0]
+    near_pixel = near[jnp.maximum(tri_id, 0)]
+    n_pairs = height * (width - 1) + (height - 1) * width
     size = min(n_pairs, pair_capacity(height, width) if capacity is None else capacity)
     if n_pairs == 0 or size == 0:
         return color
+    n_slots = 2 * height * width  # _alive_pairs' layout: a slot per pixel and axis
+    # Materialised: fused into the running count below, XLA would recompute it per element.
+    alive = jax.lax.optimization_barrier(_alive_pairs(tri_id, depth, near_pixel))
     if size == n_pairs:
-        q, valid = jnp.arange(n_pairs), alive
+        q, valid = jnp.arange(n_slots, dtype=jnp.int32), alive
     else:
         # The first ``size`` qualifying pairs in scan order (horizontal pairs first).
-        q = jnp.nonzero(alive, size=size, fill_value=-1)[0]
+        q = _first_true(alive, size)
         q, valid = jnp.maximum(q, 0), q >= 0
-    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, pairs, q, valid,
+    pairs = _pair_rows(q, tri_id, depth)
+    out = _blend_pairs(color_flat, color_flat, clip, faces, neighbours, table, pairs, valid,
                        height=height, width=width)
     return out.reshape(color.shape)
