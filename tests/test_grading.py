@@ -3,7 +3,10 @@ submissions isolated test by test, integrity, references that rebuild (inputs bi
 the Gradescope bundle and batch mode.
 
 Grader runs are subprocess-heavy (JAX in every worker), so each test grades only the modules it
-needs; the solutions and the stubs are graded in full exactly once each (module fixtures).
+needs; the solutions and the stubs are graded in full exactly once each (module fixtures). The
+grades here run one worker at a time (``jobs=1``): a second worker imports JAX again and compiles
+again what the first one compiles, and the suite's own processes already fill the cores; grading
+with several workers at a time is tests/test_grading_attacks.py's.
 """
 
 from __future__ import annotations
@@ -64,19 +67,39 @@ def hidden_dir(tmp_path_factory) -> Path:
     return d
 
 
+QUIZ_MODULES = ["01_transforms", "06_phong", "07_materials", "09_shadow_maps", "10_rendering_equation"]
+
+
 @pytest.fixture(scope="module")
-def solutions_result():
-    return grade(SOLUTIONS)
+def quiz_hidden_dir(tmp_path_factory) -> Path:
+    """A hidden set of the quiz modules (and 11_loop) with its own seed."""
+    d = tmp_path_factory.mktemp("quiz_hidden")
+    build_references(d, seed=5, set_name="hidden", modules=QUIZ_MODULES + ["11_loop"])
+    return d
+
+
+@pytest.fixture(scope="module")
+def solutions_result(quiz_hidden_dir):
+    """The solutions, graded in full on the public set and on the quiz modules' hidden set, once
+    (test_copied_public_quiz_answers_fail_the_hidden_set reads the honest hidden results)."""
+    return grade(SOLUTIONS, hidden=quiz_hidden_dir, jobs=1)
 
 
 # ---------------------------------------------------------------- full runs
 
 
-def test_solutions_score_full_marks(solutions_result, tmp_path):
+def test_solutions_score_full_marks(solutions_result, quiz_hidden_dir, tmp_path):
     res = solutions_result
     failed = [(r.id, r.message[:300]) for r in res.results if r.status != "passed"]
     assert not failed
-    assert res.score == res.max_score == sum(t.points for t in load_tests(public_dir()))
+    public = [r for r in res.results if not r.id.startswith("hidden/")]
+    hidden = [r for r in res.results if r.id.startswith("hidden/")]
+    public_tests, hidden_tests = load_tests(public_dir()), load_tests(quiz_hidden_dir)
+    assert {r.id for r in public} == {t.id for t in public_tests}
+    assert {r.id for r in hidden} == {t.id for t in hidden_tests}
+    # Totals rounded to 4 decimals, as GradeResult rounds them.
+    assert round(sum(r.score for r in public), 4) == round(sum(t.points for t in public_tests), 4)
+    assert res.score == res.max_score == round(sum(t.points for t in public_tests + hidden_tests), 4)
     assert len({r.module for r in res.results}) >= 12
     # The outputs: console table (total last), Gradescope results.json, per-question CSV.
     table = format_table(res)
@@ -86,13 +109,14 @@ def test_solutions_score_full_marks(solutions_result, tmp_path):
     assert len(data["tests"]) == len(res.results)
     for t in data["tests"]:
         assert set(t) >= {"name", "score", "max_score", "status", "output", "visibility", "tags"}
-        assert t["status"] == "passed" and t["visibility"] == "visible"
+        assert t["status"] == "passed"
+        assert t["visibility"] == ("after_published" if t["name"].startswith("hidden/") else "visible")
     rows = list(csv.DictReader(open(write_csv([("sol", res)], tmp_path / "grades.csv"))))
     assert len(rows) == len(res.results) and {r["status"] for r in rows} == {"passed"}
 
 
 def test_stubs_score_zero():
-    res = grade(EXERCISES)
+    res = grade(EXERCISES, jobs=1)
     assert res.score == 0 and res.max_score > 0
     assert {r.status for r in res.results} == {"failed"}
     assert {r.reason for r in res.results} == {"not_implemented"}
@@ -138,7 +162,7 @@ def adversarial(tmp_path_factory, hidden_dir):
           "    print('SNOOP', sys.argv, f64, len(strs), len(env))\n"
           "    eye, target, up = (jnp.asarray(v, jnp.result_type(float)) for v in (eye, target, up))\n")
     return grade(d, hidden=hidden_dir, modules=["01_transforms", "07_materials", "08_optics", "12_splines", "02_camera"],
-                 timeout=10, memory_mb=1024)
+                 timeout=10, memory_mb=1024, jobs=1)
 
 
 EXPECTED_FAILURES = {
@@ -258,9 +282,6 @@ def test_hidden_set_has_other_inputs(hidden_dir):
     assert {t.function for t in load_tests(hidden_dir)} == public_functions
 
 
-QUIZ_MODULES = ["01_transforms", "06_phong", "07_materials", "09_shadow_maps", "10_rendering_equation"]
-
-
 def test_quiz_questions_match_the_exercises():
     """The questions the hidden variants reletter are the ones the exercise modules print."""
     from jaxgfx.grading.suite import _quiz
@@ -277,12 +298,11 @@ def test_quiz_questions_match_the_exercises():
     assert found == set(names)
 
 
-def test_copied_public_quiz_answers_fail_the_hidden_set(tmp_path):
+def test_copied_public_quiz_answers_fail_the_hidden_set(tmp_path, quiz_hidden_dir, solutions_result):
     """A quiz (or the fixed seed-sphere item) that returns the public expected answer, whatever it
     is asked, passes the public test and scores 0 on the hidden one; the solutions, which read the
-    question, pass both."""
-    hidden = tmp_path / "hidden"
-    build_references(hidden, seed=5, set_name="hidden", modules=QUIZ_MODULES + ["11_loop"])
+    question, pass both (their full grade, which includes this hidden set)."""
+    hidden = quiz_hidden_dir
     # Every graded function of these modules is asked something new in the hidden set (black
     # rubber aside: it takes no question, and is judged by the exam's constraints).
     public_calls: dict = {}
@@ -305,8 +325,8 @@ def test_copied_public_quiz_answers_fail_the_hidden_set(tmp_path):
         with open(sub / f"{t.module}.py", "a") as fh:
             fh.write(f"\n\ndef {t.function}(*args, **kwargs):\n    return {answer!r}\n")
     ids = [t.id for t in quizzes] + list(hidden_quizzes)
-    copied = grade(sub, hidden=hidden, only=ids)
-    honest = grade(SOLUTIONS, hidden=hidden, only=ids)
+    copied = grade(sub, hidden=hidden, only=ids, jobs=1)
+    honest = solutions_result
     for t in quizzes:
         assert copied.get(t.id).status == "passed", copied.get(t.id).message
         assert copied.get(f"hidden/{t.id}").score == 0, f"{t.id}: the public answer earns points on the hidden set"
@@ -327,6 +347,8 @@ def test_gradescope_bundle_runs_against_the_solutions(tmp_path, hidden_dir):
         zf.extractall(source)
     for name in ("setup.sh", "run_autograder"):
         os.chmod(source / name, 0o755)
+    args = (source / "grade_args").read_text().split() + ["--jobs", "1"]  # one worker at a time (the docstring)
+    (source / "grade_args").write_text(" ".join(args) + "\n")
     sub = _copy(["07_materials", "12_splines"], tmp_path / "submission" / "my_upload")
     env = dict(os.environ, AUTOGRADER_ROOT=str(tmp_path / "autograder"), JAXGFX_SOURCE=str(source),
                JAXGFX_SUBMISSION=str(sub.parent), JAXGFX_RESULTS=str(tmp_path / "results"),

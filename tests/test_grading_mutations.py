@@ -102,7 +102,9 @@ def graded(tmp_path_factory):
     out = []
     for path, muts in _folders(tmp):
         targets = [f"{m[1]}/{m[4]}" for m in muts]
-        res = grade(path, only=targets, modules=sorted({m[1] for m in muts}), feedback_dir=path / "feedback")
+        # One worker at a time: a second would import JAX and compile the same helpers again.
+        res = grade(path, only=targets, modules=sorted({m[1] for m in muts}), feedback_dir=path / "feedback",
+                    jobs=1)
         out.append((path, muts, res))
     return out
 

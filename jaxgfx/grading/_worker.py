@@ -487,14 +487,8 @@ def main(reply_fd: int, request_fd: int) -> None:
     # not land where other submissions' workers or the grader read them: jaxgfx.render does not turn
     # its cache on in a worker.
     os.environ["JAXGFX_CACHE"] = "0"
-    if config.get("fast_compile", True):
-        # Test inputs are tiny: compile time dominates, so skip LLVM's expensive optimisations
-        # (about 20% less CPU for the whole suite). Read when the backend starts, just below.
-        xla = os.environ.get("XLA_FLAGS", "") + (" --xla_backend_optimization_level=0"
-                                                 " --xla_llvm_disable_expensive_passes=true")
-        if "xla_cpu_use_fusion_emitters" not in xla:
-            xla += " --xla_cpu_use_fusion_emitters=false"  # half the compile time (see _sandbox)
-        os.environ["XLA_FLAGS"] = xla.strip()
+    # XLA's compile options arrive in XLA_FLAGS, which the grader sets in the worker's environment
+    # (jaxgfx.grading._sandbox.Supervised); the backend reads them when it starts, just below.
     # Grading is small arrays: the CPU backend, also on machines with a GPU (two workers would
     # each try to reserve most of its memory, and RLIMIT_AS does not mix with GPU drivers).
     jax.config.update("jax_platforms", "cpu")
