@@ -262,7 +262,8 @@ def test_intrinsics_are_differentiable_leaves():
             c = eqx.tree_at(lambda c: (c.fx, c.fy, c.cx, c.cy), cam, tuple(k))
             return camera_rays(c, 6, 8)[1]
 
-        check_grads(directions, (jnp.array([FX, FY, CX, CY]),), order=1, modes=["rev"])
+        # Jitted: one compiled program for the several evaluations check_grads makes.
+        check_grads(jax.jit(directions), (jnp.array([FX, FY, CX, CY]),), order=1, modes=["rev"])
 
 
 def edit(change, camera=None):

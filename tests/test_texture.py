@@ -108,9 +108,12 @@ def test_gradients_finite_and_correct():
         rng = np.random.default_rng(3)
         tex = jnp.asarray(rng.random((4, 6, 3)))
         uv = jnp.asarray(rng.uniform(0.05, 0.95, (9, 2)))
-        check_grads(lambda t, q: T.bilinear(t, q), (tex, uv), order=1, modes=["rev"], eps=1e-6)
-        check_grads(lambda t: T.trilinear(T.mipmaps(t), uv, jnp.full(9, 0.6)), (tex,), order=1, modes=["rev"])
-        g = jax.grad(lambda d: jnp.sum(T.sphere_uv(d)))(jnp.asarray([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]))
+        # Each function jitted: check_grads evaluates it and its VJP several times, one compiled
+        # program each instead of every operation dispatched (and compiled) one by one.
+        check_grads(jax.jit(lambda t, q: T.bilinear(t, q)), (tex, uv), order=1, modes=["rev"], eps=1e-6)
+        check_grads(jax.jit(lambda t: T.trilinear(T.mipmaps(t), uv, jnp.full(9, 0.6))), (tex,), order=1,
+                    modes=["rev"])
+        g = jax.jit(jax.grad(lambda d: jnp.sum(T.sphere_uv(d))))(jnp.asarray([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]))
         assert np.all(np.isfinite(np.asarray(g)))
 
 
