@@ -7,6 +7,7 @@ except where a test says so; times belong to ``jaxgfx report``, never to tests.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -90,11 +91,16 @@ def test_hidden_triangles_are_culled_before_binning(where):
     base = next(c for c in L.cases(size=16) if c.name == "shadows (raster)").off  # default, raster
     hidden = L.hidden_triangles(base, 2000, where=where)
 
-    def pairs(scene):
+    @eqx.filter_jit  # one program per scene, not every operation dispatched one by one
+    def count(scene):
         positions, _, faces, _ = scene_triangles(scene)
         clip = vertex_stage(positions, view_projection(scene))
         boxes = bounding_boxes(clip[faces], height=16, width=16)
-        return int(pair_count(boxes)), int(faces.shape[0])
+        return pair_count(boxes), faces.shape[0]
+
+    def pairs(scene):
+        p, f = count(scene)
+        return int(p), int(f)
 
     (p0, f0), (p1, f1) = pairs(base), pairs(hidden)
     assert f1 == f0 + 2000
