@@ -13,6 +13,12 @@ from jaxgfx import texture as T
 # Compiling is most of this module's time: its programs are compiled unoptimised
 # (tests/conftest.py, unoptimised_programs).
 pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+# One compiled program per function and shape, rather than every operation dispatched (and
+# compiled) one by one.
+bilinear = jax.jit(T.bilinear, static_argnames=("wrap",))
+mipmaps = jax.jit(T.mipmaps)
+trilinear = jax.jit(T.trilinear, static_argnames=("wrap",))
+screen_uv_derivatives = jax.jit(T.screen_uv_derivatives, static_argnames=("periodic",))
 
 
 def np_bilinear(tex, uv, wrap):
@@ -47,7 +53,7 @@ def test_bilinear_matches_numpy(wrap):
     rng = np.random.default_rng(0)
     tex = rng.random((5, 7, 3))
     uv = rng.uniform(-1.5, 2.5, (200, 2))
-    got = T.bilinear(jnp.asarray(tex, jnp.float32), jnp.asarray(uv, jnp.float32), wrap=wrap)
+    got = bilinear(jnp.asarray(tex, jnp.float32), jnp.asarray(uv, jnp.float32), wrap=wrap)
     # float32 texel positions of |uv| < 3 times 7: rounding ~1e-6 of a texel, values in [0, 1).
     np.testing.assert_allclose(np.asarray(got), np_bilinear(tex, uv, wrap), atol=2e-5)
 
@@ -56,10 +62,10 @@ def test_texel_centres_and_rows():
     tex = np.arange(12, dtype=np.float32).reshape(3, 4, 1)
     i, j = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
     uv = np.stack([(j + 0.5) / 4, 1 - (i + 0.5) / 3], -1).reshape(-1, 2)
-    got = np.asarray(T.bilinear(jnp.asarray(tex), jnp.asarray(uv, jnp.float32)))
+    got = np.asarray(bilinear(jnp.asarray(tex), jnp.asarray(uv, jnp.float32)))
     np.testing.assert_allclose(got.reshape(3, 4), tex[..., 0], atol=1e-5)
     # Row 0 is at v = 1 (the top); repeat wrap is periodic with period 1.
-    top = np.asarray(T.bilinear(jnp.asarray(tex), jnp.asarray([[0.125, 5 / 6], [1.125, -1 / 6]], jnp.float32)))
+    top = np.asarray(bilinear(jnp.asarray(tex), jnp.asarray([[0.125, 5 / 6], [1.125, -1 / 6]], jnp.float32)))
     np.testing.assert_allclose(top[:, 0], [0.0, 0.0], atol=1e-4)
 
 
@@ -67,7 +73,7 @@ def test_texel_centres_and_rows():
 def test_mipmaps_match_numpy(shape):
     rng = np.random.default_rng(1)
     tex = rng.random((*shape, 3))
-    levels = T.mipmaps(jnp.asarray(tex, jnp.float64) if jax.config.jax_enable_x64 else jnp.asarray(tex))
+    levels = mipmaps(jnp.asarray(tex, jnp.float64) if jax.config.jax_enable_x64 else jnp.asarray(tex))
     sizes = T.mip_level_sizes(*shape)
     assert [lv.shape[:2] for lv in levels] == list(sizes)
     assert sizes[-1] == (1, 1)
@@ -82,10 +88,10 @@ def test_mipmaps_match_numpy(shape):
 def test_trilinear_blends_levels():
     rng = np.random.default_rng(2)
     tex = jnp.asarray(rng.random((8, 8, 3)), jnp.float32)
-    levels = T.mipmaps(tex)
+    levels = mipmaps(tex)
     uv = jnp.asarray(rng.random((50, 2)), jnp.float32)
     lod = jnp.asarray(rng.uniform(-1, 5, 50), jnp.float32)
-    got = np.asarray(T.trilinear(levels, uv, lod))
+    got = np.asarray(trilinear(levels, uv, lod))
     lc = np.clip(np.asarray(lod), 0, len(levels) - 1)
     lo = np.floor(lc).astype(int)
     hi = np.minimum(lo + 1, len(levels) - 1)
@@ -126,7 +132,7 @@ def test_sphere_uv_convention():
 def test_screen_derivatives_ignore_other_surfaces():
     uv = jnp.asarray(np.random.default_rng(4).random((4, 5, 2)), jnp.float32)
     surface = jnp.asarray([[0, 0, 0, 1, 1]] * 4)
-    dx, dy = T.screen_uv_derivatives(uv, surface)
+    dx, dy = screen_uv_derivatives(uv, surface)
     u = np.asarray(uv)
     # Pixel (1, 2): neighbours (1, 1) on its surface, (1, 3) not: the backward difference.
     np.testing.assert_allclose(np.asarray(dx)[1, 2], u[1, 2] - u[1, 1], atol=1e-7)
@@ -210,7 +216,7 @@ def test_screen_derivatives_across_a_periodic_seam():
     u = np.array([[0.97], [0.99], [0.01], [1.03]], np.float32)
     uv = jnp.asarray(np.stack([u, np.zeros_like(u)], -1))  # (4, 1, 2)
     surface = jnp.zeros((4, 1), jnp.int32)
-    _, dy = T.screen_uv_derivatives(uv, surface, periodic=True)
+    _, dy = screen_uv_derivatives(uv, surface, periodic=True)
     np.testing.assert_allclose(np.abs(np.asarray(dy)[..., 0]), 0.02, atol=1e-6)
-    _, dy = T.screen_uv_derivatives(uv, surface)
+    _, dy = screen_uv_derivatives(uv, surface)
     assert np.abs(np.asarray(dy)[2, 0, 0]) > 0.9
