@@ -58,11 +58,18 @@ def source_digest() -> str:
     """SHA-256 of jaxgfx's Python sources (paths and contents), computed once per process."""
     global _source
     if _source is None:
-        root = Path(__file__).resolve().parent
+        # os.walk and plain strings: sorting pathlib paths costs several times the hashing.
+        root = os.path.dirname(os.path.abspath(__file__))
+        names = []
+        for folder, dirs, files in os.walk(root):
+            dirs[:] = [d for d in dirs if d != "__pycache__"]
+            rel = os.path.relpath(folder, root).replace(os.sep, "/")
+            names += [f if rel == "." else f"{rel}/{f}" for f in files if f.endswith(".py")]
         h = hashlib.sha256()
-        for p in sorted(root.rglob("*.py")):
-            h.update(p.relative_to(root).as_posix().encode() + b"\0")
-            h.update(p.read_bytes() + b"\0")
+        for name in sorted(names):
+            h.update(name.encode() + b"\0")
+            with open(os.path.join(root, *name.split("/")), "rb") as f:
+                h.update(f.read() + b"\0")
         _source = h.hexdigest()
     return _source
 
@@ -135,9 +142,67 @@ class Program:
 
     def __init__(self, digest: str, call, args: tuple, how: str):
         self.digest = digest
-        self.call = call  # jax.jit of the exported program's call
+        self.call = call  # a _Call: jax.jit of the exported program's call
         self.args = args  # (key data, *array leaves)
         self.how = how  # "read" (from the file), "exported" (written now) or "memo" (this process)
+
+
+# Lowering the call of an exported program initialises JAX's LAPACK kernels on the CPU
+# (``jax._src.export._export._ensure_backends_initialized``), which imports SciPy's linear algebra
+# to find them: about a quarter of a CPU second, the largest fixed cost of a second process, and
+# needed only by a program that calls LAPACK. A render program that names no LAPACK kernel is
+# lowered with that step skipped; every other exported program (the user's, or one that does
+# call LAPACK) is lowered as JAX does it.
+_LAPACK = b"lapack_"  # the prefix of every CPU LAPACK kernel's custom-call target
+_skip = threading.local()
+_patched = False
+
+
+def _skip_lapack_init() -> None:
+    """Wrap JAX's backend initialisation of exported calls once, so that :class:`_Call` can skip it."""
+    global _patched
+    if _patched:
+        return
+    _patched = True
+    try:
+        from jax._src.export import _export as jax_export
+
+        original = jax_export._ensure_backends_initialized
+    except (ImportError, AttributeError):  # another JAX: nothing to skip, its own way runs
+        return
+
+    def ensure(platforms):
+        if getattr(_skip, "on", False):
+            return None
+        return original(platforms)
+
+    jax_export._ensure_backends_initialized = ensure
+
+
+class _Call:
+    """``jax.jit`` of an exported program's call, lowered without LAPACK's set-up when unused."""
+
+    def __init__(self, jitted, needs_lapack: bool):
+        self.jitted = jitted
+        self.needs_lapack = needs_lapack
+        if not needs_lapack:
+            _skip_lapack_init()
+
+    def _run(self, fun, args):
+        if self.needs_lapack:
+            return fun(*args)
+        before = getattr(_skip, "on", False)
+        _skip.on = True
+        try:
+            return fun(*args)
+        finally:
+            _skip.on = before
+
+    def __call__(self, *args):
+        return self._run(self.jitted, args)
+
+    def lower(self, *args):
+        return self._run(self.jitted.lower, args)
 
 
 def _split(scene, key):
@@ -296,7 +361,8 @@ def prepare(scene, key, folder: Path | None, render_one):
             how = "exported"
         from . import _xla
 
-        call = jax.jit(exp.call, compiler_options=_xla.compiler_options(scene.render.method))
+        call = _Call(jax.jit(exp.call, compiler_options=_xla.compiler_options(scene.render.method)),
+                     _LAPACK in exp.mlir_module_serialized)
         _memo[digest] = call
         return Program(digest, call, args, how)
 
