@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -101,16 +102,53 @@ def _options(jac: str) -> dict:
     return {"jac": jac, "autodiff_mode": jac}
 
 
+# The static part of a solver state (its structure and the jaxpr of the linearised residual) per
+# solver, problem structure, parameter shape and mode: made by the trace of ``_init``, read by the
+# trace of ``_step``, which would otherwise trace the solver's ``init`` (a linearised render)
+# again. Bounded: a process fits few problem structures, and each entry holds one jaxpr.
+_STATICS: dict = {}
+_STATICS_MAX = 16
+
+
+def _static_key(solver, problem: FitProblem, y, jac: str):
+    """What decides the static part of the state, hashable, or ``None`` (then it is traced)."""
+    leaves, treedef = jax.tree.flatten(problem)
+    kinds = tuple((tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+                  if eqx.is_array(x) else ("static", x) for x in leaves)
+    key = (solver, treedef, kinds, tuple(y.shape), str(y.dtype), jac)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
 def _full_state(solver, problem, y, jac, dynamic_state):
-    """Rebuild the solver state from its arrays: the static part (jaxprs, structure) is made again
-    by ``init`` inside the trace, so a jitted step takes only arrays and is reused across fits."""
+    """Rebuild the solver state from its arrays: the static part (jaxprs, structure) comes from
+    ``init``, traced once per problem structure (:data:`_STATICS`), so a jitted step takes only
+    arrays and is reused across fits."""
+    key = _static_key(solver, problem, y, jac)
+    if dynamic_state is not None and key is not None and key in _STATICS:
+        return eqx.combine(dynamic_state, _STATICS[key])
     fn = _objective(solver)
-    f_struct, aux_struct = jax.eval_shape(lambda: fn(y, problem))
+    f_struct, aux_struct = _output_struct(fn, problem, y)
     state = solver.init(fn, y, problem, _options(jac), f_struct, aux_struct, frozenset())
+    _, static = eqx.partition(state, eqx.is_array)
+    if key is not None:
+        while len(_STATICS) >= _STATICS_MAX:
+            _STATICS.pop(next(iter(_STATICS)))
+        _STATICS[key] = static
     if dynamic_state is None:
         return state
-    _, static = eqx.partition(state, eqx.is_array)
     return eqx.combine(dynamic_state, static)
+
+
+def _output_struct(fn, problem: FitProblem, y):
+    """The shape of ``fn(y, problem)``, written down instead of traced (tracing it renders once
+    more inside every trace of a step): the flat residual of ``target.size`` values, or the
+    scalar loss, in ``y``'s dtype, with no aux."""
+    shape = (problem.target.size,) if fn is _least_squares_fn else ()
+    return jax.ShapeDtypeStruct(shape, jnp.dtype(y.dtype)), None
 
 
 def _state_loss(state) -> Array:
@@ -154,7 +192,7 @@ _PROBES = 4  # random cotangents of the reverse-mode probe
 
 @_xla.method_jit(lambda problem, z, jac: problem.scene.render.method)
 def _probe(problem: FitProblem, z, jac: str):
-    """Residual, Jacobian column norms and column finiteness at ``z`` (unscaled).
+    """Residual, Jacobian column norms, column finiteness and mean loss at ``z`` (unscaled).
 
     ``"fwd"``: the exact columns, one forward pass per number. ``"bwd"`` (renderers that only
     differentiate in reverse mode, such as ``soft``): ``J^T w`` for a few Gaussian ``w``, one
@@ -166,11 +204,13 @@ def _probe(problem: FitProblem, z, jac: str):
         # The residual comes out of the same forward passes as the Jacobian (aux), not from a
         # separate render: a path-traced render is another program to compile.
         J, r = jax.jacfwd(lambda z: (problem.residual_z(z),) * 2, has_aux=True)(z)
-        return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
+        return (r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0),
+                problem.mean_loss(r))
     r, pullback = jax.vjp(problem.residual_z, z)
     w = jax.random.normal(jax.random.key(0), (_PROBES,) + r.shape, r.dtype)
     (JTw,) = jax.vmap(pullback)(w)
-    return r, jnp.sqrt(jnp.mean(JTw * JTw, axis=0)), jnp.all(jnp.isfinite(JTw), axis=0)
+    return (r, jnp.sqrt(jnp.mean(JTw * JTw, axis=0)), jnp.all(jnp.isfinite(JTw), axis=0),
+            problem.mean_loss(r))
 
 
 def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
@@ -189,6 +229,35 @@ def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
 @_xla.method_jit(lambda problem, z: problem.scene.render.method)
 def _render_at(problem: FitProblem, z):
     return problem.image(z)
+
+
+@_xla.method_jit(lambda problem, z: problem.scene.render.method)
+def _values_at(problem: FitProblem, z):
+    # One small program instead of one per operation of every parameter's map (each of those
+    # is compiled apart on first use, a few hundredths of a second apiece).
+    return problem.values(z)
+
+
+# The programs that _warm compiles ahead, bound here so that a caller who wraps the module's
+# ``_step`` (``jaxgfx bench compile`` times the fit loop's first step that way) sees only the
+# loop's calls.
+_AHEAD = {"init": _init, "step": _step}
+
+
+def _warm(opt, problem: FitProblem, y, jac: str, errors: list) -> None:
+    """Compile (by running once) the init and step programs at the start, scale 1.
+
+    Run in a thread while the probe compiles: XLA's compiles release the GIL, so the step's
+    compile overlaps the probe's instead of following it. The scale is an array argument, so
+    the programs are the ones the fit then calls with the probe's scale (JAX's in-memory cache
+    of the jitted functions finds them). An exception is kept, not raised: the fit's own call
+    raises it again, where it would without this.
+    """
+    try:
+        dyn = _AHEAD["init"](opt, problem, y, jac)
+        jax.block_until_ready(_AHEAD["step"](opt, problem, y, dyn, jac))
+    except Exception as e:  # noqa: BLE001 - reported by the fit's own call
+        errors.append(e)
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,7 +313,7 @@ class FitError(RuntimeError):
 
 
 def _values_np(problem: FitProblem, z) -> dict[str, np.ndarray]:
-    vals = jax.device_get(problem.values(jnp.asarray(z)))
+    vals = jax.device_get(_values_at(problem, jnp.asarray(z, problem.scale.dtype)))
     return {p.path: np.asarray(vals[p.path]) for p in problem.params}
 
 
@@ -271,7 +340,7 @@ def _diagnose(problem: FitProblem, z_ok, candidates, step: int, jac: str) -> str
                         f"at row {rows[0]}, column {cols[0]}) at the values {vals}")
             continue
         # The move went non-finite: look at the derivatives at the last good point.
-        _, _, finite = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
+        _, _, finite, _ = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
         bad_cols = [labels[i] for i in np.flatnonzero(~finite)]
         where = (f"the derivative with respect to {', '.join(bad_cols)} is not finite at the last good "
                  "values" if bad_cols else "the derivatives at the last good values are finite, the "
@@ -401,11 +470,20 @@ def fit(
         # u / scale gives back z exactly in floating point. BFGS gains as much as LM: its first
         # steps use an identity Hessian, which is only sensible in scaled coordinates (in the
         # benchmark's solver table unscaled BFGS needed 30-80 steps more on the same cases).
-        r0, norms, finite = _probe_checked(problem, z0, jac, solver)
+        warm = None
+        if not jax.config.jax_disable_jit:
+            errors: list = []
+            warm = threading.Thread(target=_warm, args=(opt, problem, z0 * problem.scale, jac, errors),
+                                    name="jaxgfx-fit-compile", daemon=True)
+            warm.start()
+        # A refused start raises at once; the thread's compile then finishes unused.
+        r0, norms, finite, loss0 = _probe_checked(problem, z0, jac, solver)
         _check_start_derivatives(problem, z0, labels, r0, norms, finite, "Jacobian")
+        if warm is not None:
+            warm.join()  # before the loop's first call, which would otherwise trace it again
         scale = np.exp2(np.round(np.log2(np.where(norms > 0, norms, 1.0))))  # hidden vertices: 1
         problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
-        history = [float(problem.mean_loss(jnp.asarray(r0)))]
+        history = [float(loss0)]
     else:
         # Adam is invariant to a diagonal scaling and its learning rate is stated in z units, so
         # it runs unscaled and needs no probe: its first step evaluates the loss and gradient at
