@@ -179,6 +179,11 @@ def _skip_lapack_init() -> None:
     jax_export._ensure_backends_initialized = ensure
 
 
+def needs_lapack(exp) -> bool:
+    """Whether an exported program calls a CPU LAPACK kernel (its module names one)."""
+    return _LAPACK in bytes(exp.mlir_module_serialized)
+
+
 class _Call:
     """``jax.jit`` of an exported program's call, lowered without LAPACK's set-up when unused."""
 
@@ -362,7 +367,7 @@ def prepare(scene, key, folder: Path | None, render_one):
         from . import _xla
 
         call = _Call(jax.jit(exp.call, compiler_options=_xla.compiler_options(scene.render.method)),
-                     _LAPACK in exp.mlir_module_serialized)
+                     needs_lapack(exp))
         _memo[digest] = call
         return Program(digest, call, args, how)
 

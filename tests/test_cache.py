@@ -13,6 +13,8 @@ import textwrap
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from jaxgfx import _cache, cli
@@ -297,7 +299,7 @@ _RENDER_CHILD = textwrap.dedent("""
                                                                    "width": 16, "height": 16}})
     img = jaxgfx.render(scene)
     np.save(sys.argv[1], np.asarray(img))
-    print(json.dumps({"traced": len(traced), "hits": len(hits),
+    print(json.dumps({"traced": len(traced), "hits": len(hits), "scipy": "scipy.linalg" in sys.modules,
                       "exported": _exported.FOLDER in {p.name for p in
                                                        jaxgfx._cache.enable().directory.iterdir()}}))
 """)
@@ -319,6 +321,24 @@ def test_second_process_neither_traces_nor_compiles(tmp_path):
     # The second process called the renderer's Python code not at all, and XLA's program came
     # from the persistent cache.
     assert second["traced"] == 0 and second["hits"] >= 1
+    # A render program calls no LAPACK kernel, so neither process set LAPACK up (SciPy's import).
+    assert not first["scipy"] and not second["scipy"]
     import numpy as np
 
     assert (np.load(tmp_path / "0.npy") == np.load(tmp_path / "1.npy")).all()
+
+
+def test_exported_call_sets_lapack_up_only_for_a_program_that_uses_it():
+    from jax import export
+
+    a = np.array([[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]], np.float32)
+    b = np.array([1.0, 2.0, 3.0], np.float32)
+    solve = export.export(jax.jit(jnp.linalg.solve))(a, b)
+    sine = export.export(jax.jit(jnp.sin))(b)
+    assert _exported.needs_lapack(solve) and not _exported.needs_lapack(sine)
+    # Both run through the wrapper; the solve against a float64 numpy reference (float32
+    # elimination on a well-conditioned 3x3: a few ulps).
+    got = _exported._Call(jax.jit(solve.call), _exported.needs_lapack(solve))(a, b)
+    np.testing.assert_allclose(np.asarray(got), np.linalg.solve(a.astype(np.float64), b), rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(_exported._Call(jax.jit(sine.call), False)(b)),
+                                  np.asarray(jnp.sin(b)))
