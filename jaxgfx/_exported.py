@@ -180,7 +180,10 @@ def _skip_lapack_init() -> None:
 
 
 def needs_lapack(exp) -> bool:
-    """Whether an exported program calls a CPU LAPACK kernel (its module names one)."""
+    """Whether an exported program may call a CPU LAPACK kernel (its module names one).
+
+    A plain search of the stored module: it also matches a debug location (a Python function
+    whose name holds the prefix), which only costs the skipped set-up, never a kernel."""
     return _LAPACK in bytes(exp.mlir_module_serialized)
 
 

@@ -328,7 +328,8 @@ def test_second_process_neither_traces_nor_compiles(tmp_path):
     assert (np.load(tmp_path / "0.npy") == np.load(tmp_path / "1.npy")).all()
 
 
-def test_exported_call_sets_lapack_up_only_for_a_program_that_uses_it():
+def test_exported_call_skips_the_linear_algebra_set_up_unless_the_program_uses_it():
+    # (The name avoids the kernels' prefix: a module's debug locations name the test function.)
     from jax import export
 
     a = np.array([[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]], np.float32)
