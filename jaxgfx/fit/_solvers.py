@@ -92,8 +92,42 @@ def _make_solver(solver: str, rtol: float, atol: float, learning_rate: float, de
     raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
 
 
-def _objective(solver) -> Any:
+class _Linearised(eqx.Module):
+    """The residual ``r`` and its Jacobian ``J`` (dense, scaled coordinates) at the point ``u0``
+    where the solver's step evaluates: what the step reads of the problem, as the step's args.
+
+    The least-squares solvers with forward-mode Jacobians evaluate the residual and its Jacobian
+    at one point per step (``state.y_eval``) and nowhere else. :func:`_linearise` computes both
+    there in one program, which is also the probe's (the probe is that program at scale 1), and
+    the solver's step sees the affine model ``r + J (u - u0)``: at ``u0`` its value is ``r`` and
+    its Jacobian ``J``, exactly (a product with a basis vector adds exact zeros), so the
+    iterates are those of the residual itself. The step program then holds no render: per fit
+    one program renders and differentiates, instead of the probe's and the step's each.
+    """
+
+    r: Array
+    J: Array
+    u0: Array
+    method: str = eqx.field(static=True)  # the renderer's, for its compile options
+
+
+def _affine_fn(u, lin: _Linearised):
+    return lin.r + lin.J @ (u - lin.u0), None
+
+
+def _objective(solver, args=None) -> Any:
+    if isinstance(args, _Linearised):
+        return _affine_fn
     return _least_squares_fn if isinstance(solver, optx.AbstractLeastSquaresSolver) else _scalar_fn
+
+
+def _method_of(args) -> str:
+    return args.method if isinstance(args, _Linearised) else args.scene.render.method
+
+
+def _linearised_steps(solver: str, jac: str) -> bool:
+    """Whether the fit steps on :class:`_Linearised` (the least-squares solvers in forward mode)."""
+    return solver in ("lm", "gauss_newton") and jac == "fwd"
 
 
 def _options(jac: str) -> dict:
@@ -130,7 +164,7 @@ def _full_state(solver, problem, y, jac, dynamic_state):
     key = _static_key(solver, problem, y, jac)
     if dynamic_state is not None and key is not None and key in _STATICS:
         return eqx.combine(dynamic_state, _STATICS[key])
-    fn = _objective(solver)
+    fn = _objective(solver, problem)
     f_struct, aux_struct = _output_struct(fn, problem, y)
     state = solver.init(fn, y, problem, _options(jac), f_struct, aux_struct, frozenset())
     _, static = eqx.partition(state, eqx.is_array)
@@ -143,11 +177,14 @@ def _full_state(solver, problem, y, jac, dynamic_state):
     return eqx.combine(dynamic_state, static)
 
 
-def _output_struct(fn, problem: FitProblem, y):
+def _output_struct(fn, problem, y):
     """The shape of ``fn(y, problem)``, written down instead of traced (tracing it renders once
     more inside every trace of a step): the flat residual of ``target.size`` values, or the
     scalar loss, in ``y``'s dtype, with no aux."""
-    shape = (problem.target.size,) if fn is _least_squares_fn else ()
+    if fn is _affine_fn:
+        shape = tuple(problem.r.shape)
+    else:
+        shape = (problem.target.size,) if fn is _least_squares_fn else ()
     return jax.ShapeDtypeStruct(shape, jnp.dtype(y.dtype)), None
 
 
@@ -169,15 +206,17 @@ def _state_grad(state) -> Array | None:
     return getattr(info, "grad", None) if not hasattr(info, "residual") else None
 
 
-@_xla.method_jit(lambda solver, problem, y, jac: problem.scene.render.method)
+@_xla.method_jit(lambda solver, problem, y, jac: _method_of(problem))
 def _init(solver, problem, y, jac):
     state = _full_state(solver, problem, y, jac, None)
     return eqx.filter(state, eqx.is_array)
 
 
-@_xla.method_jit(lambda solver, problem, y, dynamic_state, jac: problem.scene.render.method)
+@_xla.method_jit(lambda solver, problem, y, dynamic_state, jac: _method_of(problem))
 def _step(solver, problem, y, dynamic_state, jac):
-    fn = _objective(solver)
+    """One solver step; ``problem`` is the :class:`FitProblem` or, for the least-squares solvers
+    in forward mode, the :class:`_Linearised` residual at the point the step evaluates."""
+    fn = _objective(solver, problem)
     state = _full_state(solver, problem, y, jac, dynamic_state)
     y_new, state, _ = solver.step(fn, y, problem, _options(jac), state, frozenset())
     done, result = solver.terminate(fn, y_new, problem, _options(jac), state, frozenset())
@@ -213,8 +252,29 @@ def _probe(problem: FitProblem, z, jac: str):
             problem.mean_loss(r))
 
 
+@_xla.method_jit(lambda problem, u: problem.scene.render.method)
+def _linearise(problem: FitProblem, u):
+    """Residual and dense forward-mode Jacobian at ``u`` (scaled coordinates): see
+    :class:`_Linearised`."""
+    J, r = jax.jacfwd(lambda u: (problem.residual(u),) * 2, has_aux=True)(u)
+    return r, J
+
+
+def _probe_linearised(problem: FitProblem, z):
+    """The probe of ``jac="fwd"`` (as :func:`_probe`) through :func:`_linearise` at scale 1, the
+    program every step then calls: residual, column norms, finiteness and mean loss."""
+    r, J = jax.device_get(_linearise(problem, z))  # the problem as fit_problem made it: scale 1
+    r, J = np.asarray(r), np.asarray(J)
+    n = problem.target.size if problem.weights is None else float(np.sum(problem.weights))
+    # float64 sums of float32 values: the scale is then rounded to a power of two.
+    return (r, np.sqrt(np.sum(np.square(J, dtype=np.float64), axis=0)), np.all(np.isfinite(J), axis=0),
+            float(np.sum(np.square(r, dtype=np.float64)) / n))
+
+
 def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
     try:
+        if _linearised_steps(solver, jac):
+            return _probe_linearised(problem, z)
         return jax.device_get(_probe(problem, z, jac))
     except TypeError as e:
         if "custom_vjp" not in str(e) or jac != "fwd":
@@ -244,18 +304,38 @@ def _values_at(problem: FitProblem, z):
 _AHEAD = {"init": _init, "step": _step}
 
 
-def _warm(opt, problem: FitProblem, y, jac: str, errors: list) -> None:
+def _step_args(problem: FitProblem, y_eval, linearised: bool):
+    """What the step reads of the problem at the point it evaluates (see :class:`_Linearised`)."""
+    if not linearised:
+        return problem
+    r, J = _linearise(problem, y_eval)
+    return _Linearised(r, J, y_eval, problem.scene.render.method)
+
+
+def _init_args(problem: FitProblem, y, linearised: bool):
+    """The step's args for ``init``, which reads only their shapes: a linearised residual of
+    zeros (no render), or the problem."""
+    if not linearised:
+        return problem
+    zeros = jnp.zeros((problem.target.size, y.shape[0]), y.dtype)
+    return _Linearised(zeros[:, 0], zeros, y, problem.scene.render.method)
+
+
+def _warm(opt, problem: FitProblem, y, jac: str, linearised: bool, errors: list) -> None:
     """Compile (by running once) the init and step programs at the start, scale 1.
 
     Run in a thread while the probe compiles: XLA's compiles release the GIL, so the step's
     compile overlaps the probe's instead of following it. The scale is an array argument, so
     the programs are the ones the fit then calls with the probe's scale (JAX's in-memory cache
     of the jitted functions finds them). An exception is kept, not raised: the fit's own call
-    raises it again, where it would without this.
+    raises it again, where it would without this. A linearised step is compiled on zeros of
+    the residual's and Jacobian's shapes (its values are not used), so that it does not wait
+    for the probe's program.
     """
     try:
-        dyn = _AHEAD["init"](opt, problem, y, jac)
-        jax.block_until_ready(_AHEAD["step"](opt, problem, y, dyn, jac))
+        args = _init_args(problem, y, linearised)
+        dyn = _AHEAD["init"](opt, args, y, jac)
+        jax.block_until_ready(_AHEAD["step"](opt, args, y, dyn, jac))
     except Exception as e:  # noqa: BLE001 - reported by the fit's own call
         errors.append(e)
 
@@ -464,6 +544,7 @@ def fit(
     opt = _make_solver(solver, rtol, atol, learning_rate, decay)
 
     labels = _labels(problem)
+    linearised = _linearised_steps(solver, jac)
     if solver != "adam":
         # Probe: loss, Jacobian column norms and finiteness at the start; then scale
         # u = |J_j| z_j (unit Jacobian columns), the scale rounded to a power of two so that
@@ -473,7 +554,8 @@ def fit(
         warm = None
         if not jax.config.jax_disable_jit:
             errors: list = []
-            warm = threading.Thread(target=_warm, args=(opt, problem, z0 * problem.scale, jac, errors),
+            warm = threading.Thread(target=_warm, args=(opt, problem, z0 * problem.scale, jac, linearised,
+                                                        errors),
                                     name="jaxgfx-fit-compile", daemon=True)
             warm.start()
         # A refused start raises at once; the thread's compile then finishes unused.
@@ -491,7 +573,8 @@ def fit(
         history = []
     y = z0 * problem.scale
     value_history = [_values_np(problem, z0)]
-    dyn = _init(opt, problem, y, jac)
+    y_eval = y  # where the next step evaluates (the solver's state.y_eval; init sets it to y)
+    dyn = _init(opt, _init_args(problem, y, linearised), y, jac)
     stopped, message, steps = "max_steps", "", 0
     compile_seconds = None
     bar = None
@@ -502,7 +585,8 @@ def fit(
     n_values = problem.target.size if problem.weights is None else float(jnp.sum(problem.weights))
     try:
         for k in range(1, max_steps + 1):
-            y_new, dyn_new, done, result, half_ss, pending, ok, grad = _step(opt, problem, y, dyn, jac)
+            args = _step_args(problem, y_eval, linearised)
+            y_new, dyn_new, done, result, half_ss, pending, ok, grad = _step(opt, args, y, dyn, jac)
             ok, done, result, half_ss = jax.device_get((ok, done, result, half_ss))
             if compile_seconds is None:
                 compile_seconds = time.perf_counter() - t_start
@@ -520,7 +604,7 @@ def fit(
                 message = _diagnose(problem, y / problem.scale,
                                     [np.asarray(y_new) / scale, np.asarray(pending) / scale], k, jac)
                 break
-            y, dyn, steps = y_new, dyn_new, k
+            y, dyn, steps, y_eval = y_new, dyn_new, k, pending
             history.append(2 * float(half_ss) / n_values)
             value_history.append(_values_np(problem, y / problem.scale))
             if bar is not None:
