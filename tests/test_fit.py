@@ -394,3 +394,33 @@ def test_albedo_through_the_path_tracer_with_a_fixed_key():
     # The same key every step: re-running gives the same answer bit for bit.
     again = fit(scene, target, start, key=key, max_steps=40)
     np.testing.assert_array_equal(again.values["materials.ball.diffuse"], res.values["materials.ball.diffuse"])
+
+
+# --- What the step programs read instead of tracing ----------------------------------------------
+
+def test_written_down_residual_shape_is_the_traced_one(ball):
+    from jaxgfx.fit import _solvers
+
+    truth, target = ball
+    mask = np.ones(target.shape[:2])
+    for kw in ({}, {"mask": mask}, {"loss": "huber"}):
+        problem, z0 = fit_problem(truth, target, PARAMS, **kw)
+        for fn in (_solvers._least_squares_fn, _solvers._scalar_fn):
+            assert _solvers._output_struct(fn, problem, z0) == jax.eval_shape(lambda: fn(z0, problem))
+
+
+def test_affine_model_has_the_residual_and_jacobian_exactly():
+    # The step of a linearised fit differentiates r + J (u - u0) at u0: its value and its forward
+    # Jacobian must be r and J bit for bit (products with basis vectors add exact zeros), or the
+    # iterates would drift from those of the residual itself. Random values, no render.
+    from jaxgfx.fit import _solvers
+
+    rng = np.random.default_rng(0)
+    r = jnp.asarray(rng.normal(size=40), jnp.float32)
+    J = jnp.asarray(rng.normal(size=(40, 6)) * np.exp2(rng.integers(-20, 20, size=(40, 6))), jnp.float32)
+    u0 = jnp.asarray(rng.normal(size=6), jnp.float32)
+    lin = _solvers._Linearised(r, J, u0, "raytrace")
+    value, _ = _solvers._affine_fn(u0, lin)
+    jac = jax.jacfwd(lambda u: _solvers._affine_fn(u, lin)[0])(u0)
+    np.testing.assert_array_equal(np.asarray(value), np.asarray(r))
+    np.testing.assert_array_equal(np.asarray(jac), np.asarray(J))
