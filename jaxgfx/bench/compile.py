@@ -164,12 +164,19 @@ FIT_METHODS = ("raytrace", "raster")
 def _fit_child(scene_path: str, target_path: str, spawned: float) -> dict:
     """``jaxgfx fit`` in this (fresh) process, timing its first step from the process's start."""
     import jax
+    import jax.monitoring
 
     from ..fit import _solvers
     from ..fit import cli as fit_cli
 
     first: dict = {}
     step = _solvers._step
+    compiled = [0]  # XLA compiles (or reads from the persistent cache) so far, every thread
+
+    def listener(event, duration, **_):
+        compiled[0] += event == _BACKEND_EVENT
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
 
     def timed_step(*a, **kw):
         out = step(*a, **kw)
@@ -177,6 +184,7 @@ def _fit_child(scene_path: str, target_path: str, spawned: float) -> dict:
             jax.block_until_ready(out)
             first["first_step_s"] = time.time() - spawned
             first["first_step_cpu_s"] = time.process_time()  # this process's CPU seconds so far
+            first["programs"] = compiled[0]
         return out
 
     _solvers._step = timed_step
@@ -404,20 +412,23 @@ def markdown(result: dict, command: str) -> str:
             "bench fit` from its wrong guess, 48x48, four parameters, Levenberg-Marquardt, "
             "`--max-steps 60`), two fresh processes sharing an empty cache folder. `first step`: "
             "seconds from the process's start (interpreter and imports included) until the first "
-            "step's result is ready; `CPU`: the process's CPU seconds by then; `total`: the process's "
+            "step's result is ready; `CPU`: the process's CPU seconds by then; `programs`: the programs "
+            "compiled (or read from the cache) by then, small ones included; `total`: the process's "
             "wall time.",
             "",
-            "| method | 1st first step | 1st CPU | 1st total | 2nd first step | 2nd CPU | 2nd total | steps | load |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |",
+            "| method | 1st first step | 1st CPU | 1st programs | 1st total | 2nd first step | 2nd CPU | 2nd total "
+            "| steps | load |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |",
         ]
         for row in result["fit"]:
             a, b = row["first"], row["second"]
             if "error" in a:
-                lines.append(f"| {row['method']} | error: {a['error']} | | | | | | | |")
+                lines.append(f"| {row['method']} | error: {a['error']} | | | | | | | | |")
                 continue
             steps = re.search(r"(\d+) steps", a.get("message", ""))
             lines.append(
-                f"| {row['method']} | {a['first_step_s']:.1f} | {a['first_step_cpu_s']:.1f} | {a['total_s']:.1f} "
+                f"| {row['method']} | {a['first_step_s']:.1f} | {a['first_step_cpu_s']:.1f} "
+                f"| {a.get('programs', '')} | {a['total_s']:.1f} "
                 f"| {b['first_step_s']:.1f} | {b['first_step_cpu_s']:.1f} | {b['total_s']:.1f} "
                 f"| {steps.group(1) if steps else ''} | {row['load']:.1f} |")
     return "\n".join(lines) + "\n"
