@@ -317,8 +317,9 @@ def _init_args(problem: FitProblem, y, linearised: bool):
     zeros (no render), or the problem."""
     if not linearised:
         return problem
-    zeros = jnp.zeros((problem.target.size, y.shape[0]), y.dtype)
-    return _Linearised(zeros[:, 0], zeros, y, problem.scene.render.method)
+    # numpy zeros, sent as they are: jnp.zeros would compile a program of its own
+    zeros = np.zeros((problem.target.size, y.shape[0]), y.dtype)
+    return _Linearised(jnp.asarray(zeros[:, 0]), jnp.asarray(zeros), y, problem.scene.render.method)
 
 
 def _warm(opt, problem: FitProblem, y, jac: str, linearised: bool, errors: list) -> None:
@@ -554,7 +555,7 @@ def fit(
         warm = None
         if not jax.config.jax_disable_jit:
             errors: list = []
-            warm = threading.Thread(target=_warm, args=(opt, problem, z0 * problem.scale, jac, linearised,
+            warm = threading.Thread(target=_warm, args=(opt, problem, z0, jac, linearised,
                                                         errors),
                                     name="jaxgfx-fit-compile", daemon=True)
             warm.start()
@@ -571,7 +572,10 @@ def fit(
         # it runs unscaled and needs no probe: its first step evaluates the loss and gradient at
         # the start, checked like the probe's Jacobian (no effect = an exactly zero gradient).
         history = []
-    y = z0 * problem.scale
+    # On the host: scaling by powers of two is exact either way, and each eager operation on
+    # the device would be one more program to compile before the first step.
+    scale_np = np.asarray(problem.scale)
+    y = jnp.asarray(np.asarray(z0) * scale_np)
     value_history = [_values_np(problem, z0)]
     y_eval = y  # where the next step evaluates (the solver's state.y_eval; init sets it to y)
     dyn = _init(opt, _init_args(problem, y, linearised), y, jac)
@@ -600,13 +604,12 @@ def fit(
                 history.append(loss0)
             if not ok:
                 stopped = "nonfinite"
-                scale = np.asarray(problem.scale)
-                message = _diagnose(problem, y / problem.scale,
-                                    [np.asarray(y_new) / scale, np.asarray(pending) / scale], k, jac)
+                message = _diagnose(problem, np.asarray(y) / scale_np,
+                                    [np.asarray(y_new) / scale_np, np.asarray(pending) / scale_np], k, jac)
                 break
             y, dyn, steps, y_eval = y_new, dyn_new, k, pending
             history.append(2 * float(half_ss) / n_values)
-            value_history.append(_values_np(problem, y / problem.scale))
+            value_history.append(_values_np(problem, np.asarray(y) / scale_np))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{history[-1]:.3g}")
@@ -630,7 +633,7 @@ def fit(
             bar.close()
     if compile_seconds is None:
         compile_seconds = time.perf_counter() - t_start
-    z_final = y / problem.scale
+    z_final = np.asarray(y) / scale_np
     values = _values_np(problem, z_final)
     fitted_scene = dataclasses.replace(problem.scene_at(jnp.asarray(z_final)), source=scene.source)
     res = FitResult(values=values, scene=fitted_scene, loss=history[-1], steps=steps,
