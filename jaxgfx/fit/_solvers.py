@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -91,8 +92,42 @@ def _make_solver(solver: str, rtol: float, atol: float, learning_rate: float, de
     raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
 
 
-def _objective(solver) -> Any:
+class _Linearised(eqx.Module):
+    """The residual ``r`` and its Jacobian ``J`` (dense, scaled coordinates) at the point ``u0``
+    where the solver's step evaluates: what the step reads of the problem, as the step's args.
+
+    The least-squares solvers with forward-mode Jacobians evaluate the residual and its Jacobian
+    at one point per step (``state.y_eval``) and nowhere else. :func:`_linearise` computes both
+    there in one program, which is also the probe's (the probe is that program at scale 1), and
+    the solver's step sees the affine model ``r + J (u - u0)``: at ``u0`` its value is ``r`` and
+    its Jacobian ``J``, exactly (a product with a basis vector adds exact zeros), so the
+    iterates are those of the residual itself. The step program then holds no render: per fit
+    one program renders and differentiates, instead of the probe's and the step's each.
+    """
+
+    r: Array
+    J: Array
+    u0: Array
+    method: str = eqx.field(static=True)  # the renderer's, for its compile options
+
+
+def _affine_fn(u, lin: _Linearised):
+    return lin.r + lin.J @ (u - lin.u0), None
+
+
+def _objective(solver, args=None) -> Any:
+    if isinstance(args, _Linearised):
+        return _affine_fn
     return _least_squares_fn if isinstance(solver, optx.AbstractLeastSquaresSolver) else _scalar_fn
+
+
+def _method_of(args) -> str:
+    return args.method if isinstance(args, _Linearised) else args.scene.render.method
+
+
+def _linearised_steps(solver: str, jac: str) -> bool:
+    """Whether the fit steps on :class:`_Linearised` (the least-squares solvers in forward mode)."""
+    return solver in ("lm", "gauss_newton") and jac == "fwd"
 
 
 def _options(jac: str) -> dict:
@@ -101,16 +136,56 @@ def _options(jac: str) -> dict:
     return {"jac": jac, "autodiff_mode": jac}
 
 
+# The static part of a solver state (its structure and the jaxpr of the linearised residual) per
+# solver, problem structure, parameter shape and mode: made by the trace of ``_init``, read by the
+# trace of ``_step``, which would otherwise trace the solver's ``init`` (a linearised render)
+# again. Bounded: a process fits few problem structures, and each entry holds one jaxpr.
+_STATICS: dict = {}
+_STATICS_MAX = 16
+
+
+def _static_key(solver, problem: FitProblem, y, jac: str):
+    """What decides the static part of the state, hashable, or ``None`` (then it is traced)."""
+    leaves, treedef = jax.tree.flatten(problem)
+    kinds = tuple((tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+                  if eqx.is_array(x) else ("static", x) for x in leaves)
+    key = (solver, treedef, kinds, tuple(y.shape), str(y.dtype), jac)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
 def _full_state(solver, problem, y, jac, dynamic_state):
-    """Rebuild the solver state from its arrays: the static part (jaxprs, structure) is made again
-    by ``init`` inside the trace, so a jitted step takes only arrays and is reused across fits."""
-    fn = _objective(solver)
-    f_struct, aux_struct = jax.eval_shape(lambda: fn(y, problem))
+    """Rebuild the solver state from its arrays: the static part (jaxprs, structure) comes from
+    ``init``, traced once per problem structure (:data:`_STATICS`), so a jitted step takes only
+    arrays and is reused across fits."""
+    key = _static_key(solver, problem, y, jac)
+    if dynamic_state is not None and key is not None and key in _STATICS:
+        return eqx.combine(dynamic_state, _STATICS[key])
+    fn = _objective(solver, problem)
+    f_struct, aux_struct = _output_struct(fn, problem, y)
     state = solver.init(fn, y, problem, _options(jac), f_struct, aux_struct, frozenset())
+    _, static = eqx.partition(state, eqx.is_array)
+    if key is not None:
+        while len(_STATICS) >= _STATICS_MAX:
+            _STATICS.pop(next(iter(_STATICS)))
+        _STATICS[key] = static
     if dynamic_state is None:
         return state
-    _, static = eqx.partition(state, eqx.is_array)
     return eqx.combine(dynamic_state, static)
+
+
+def _output_struct(fn, problem, y):
+    """The shape of ``fn(y, problem)``, written down instead of traced (tracing it renders once
+    more inside every trace of a step): the flat residual of ``target.size`` values, or the
+    scalar loss, in ``y``'s dtype, with no aux."""
+    if fn is _affine_fn:
+        shape = tuple(problem.r.shape)
+    else:
+        shape = (problem.target.size,) if fn is _least_squares_fn else ()
+    return jax.ShapeDtypeStruct(shape, jnp.dtype(y.dtype)), None
 
 
 def _state_loss(state) -> Array:
@@ -131,15 +206,17 @@ def _state_grad(state) -> Array | None:
     return getattr(info, "grad", None) if not hasattr(info, "residual") else None
 
 
-@_xla.method_jit(lambda solver, problem, y, jac: problem.scene.render.method)
+@_xla.method_jit(lambda solver, problem, y, jac: _method_of(problem))
 def _init(solver, problem, y, jac):
     state = _full_state(solver, problem, y, jac, None)
     return eqx.filter(state, eqx.is_array)
 
 
-@_xla.method_jit(lambda solver, problem, y, dynamic_state, jac: problem.scene.render.method)
+@_xla.method_jit(lambda solver, problem, y, dynamic_state, jac: _method_of(problem))
 def _step(solver, problem, y, dynamic_state, jac):
-    fn = _objective(solver)
+    """One solver step; ``problem`` is the :class:`FitProblem` or, for the least-squares solvers
+    in forward mode, the :class:`_Linearised` residual at the point the step evaluates."""
+    fn = _objective(solver, problem)
     state = _full_state(solver, problem, y, jac, dynamic_state)
     y_new, state, _ = solver.step(fn, y, problem, _options(jac), state, frozenset())
     done, result = solver.terminate(fn, y_new, problem, _options(jac), state, frozenset())
@@ -154,7 +231,7 @@ _PROBES = 4  # random cotangents of the reverse-mode probe
 
 @_xla.method_jit(lambda problem, z, jac: problem.scene.render.method)
 def _probe(problem: FitProblem, z, jac: str):
-    """Residual, Jacobian column norms and column finiteness at ``z`` (unscaled).
+    """Residual, Jacobian column norms, column finiteness and mean loss at ``z`` (unscaled).
 
     ``"fwd"``: the exact columns, one forward pass per number. ``"bwd"`` (renderers that only
     differentiate in reverse mode, such as ``soft``): ``J^T w`` for a few Gaussian ``w``, one
@@ -166,15 +243,38 @@ def _probe(problem: FitProblem, z, jac: str):
         # The residual comes out of the same forward passes as the Jacobian (aux), not from a
         # separate render: a path-traced render is another program to compile.
         J, r = jax.jacfwd(lambda z: (problem.residual_z(z),) * 2, has_aux=True)(z)
-        return r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0)
+        return (r, jnp.sqrt(jnp.sum(J * J, axis=0)), jnp.all(jnp.isfinite(J), axis=0),
+                problem.mean_loss(r))
     r, pullback = jax.vjp(problem.residual_z, z)
     w = jax.random.normal(jax.random.key(0), (_PROBES,) + r.shape, r.dtype)
     (JTw,) = jax.vmap(pullback)(w)
-    return r, jnp.sqrt(jnp.mean(JTw * JTw, axis=0)), jnp.all(jnp.isfinite(JTw), axis=0)
+    return (r, jnp.sqrt(jnp.mean(JTw * JTw, axis=0)), jnp.all(jnp.isfinite(JTw), axis=0),
+            problem.mean_loss(r))
+
+
+@_xla.method_jit(lambda problem, u: problem.scene.render.method)
+def _linearise(problem: FitProblem, u):
+    """Residual and dense forward-mode Jacobian at ``u`` (scaled coordinates): see
+    :class:`_Linearised`."""
+    J, r = jax.jacfwd(lambda u: (problem.residual(u),) * 2, has_aux=True)(u)
+    return r, J
+
+
+def _probe_linearised(problem: FitProblem, z):
+    """The probe of ``jac="fwd"`` (as :func:`_probe`) through :func:`_linearise` at scale 1, the
+    program every step then calls: residual, column norms, finiteness and mean loss."""
+    r, J = jax.device_get(_linearise(problem, z))  # the problem as fit_problem made it: scale 1
+    r, J = np.asarray(r), np.asarray(J)
+    n = problem.target.size if problem.weights is None else float(np.sum(problem.weights))
+    # float64 sums of float32 values: the scale is then rounded to a power of two.
+    return (r, np.sqrt(np.sum(np.square(J, dtype=np.float64), axis=0)), np.all(np.isfinite(J), axis=0),
+            float(np.sum(np.square(r, dtype=np.float64)) / n))
 
 
 def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
     try:
+        if _linearised_steps(solver, jac):
+            return _probe_linearised(problem, z)
         return jax.device_get(_probe(problem, z, jac))
     except TypeError as e:
         if "custom_vjp" not in str(e) or jac != "fwd":
@@ -189,6 +289,56 @@ def _probe_checked(problem: FitProblem, z, jac: str, solver: str):
 @_xla.method_jit(lambda problem, z: problem.scene.render.method)
 def _render_at(problem: FitProblem, z):
     return problem.image(z)
+
+
+@_xla.method_jit(lambda problem, z: problem.scene.render.method)
+def _values_at(problem: FitProblem, z):
+    # One small program instead of one per operation of every parameter's map (each of those
+    # is compiled apart on first use, a few hundredths of a second apiece).
+    return problem.values(z)
+
+
+# The programs that _warm compiles ahead, bound here so that a caller who wraps the module's
+# ``_step`` (``jaxgfx bench compile`` times the fit loop's first step that way) sees only the
+# loop's calls.
+_AHEAD = {"init": _init, "step": _step}
+
+
+def _step_args(problem: FitProblem, y_eval, linearised: bool):
+    """What the step reads of the problem at the point it evaluates (see :class:`_Linearised`)."""
+    if not linearised:
+        return problem
+    r, J = _linearise(problem, y_eval)
+    return _Linearised(r, J, y_eval, problem.scene.render.method)
+
+
+def _init_args(problem: FitProblem, y, linearised: bool):
+    """The step's args for ``init``, which reads only their shapes: a linearised residual of
+    zeros (no render), or the problem."""
+    if not linearised:
+        return problem
+    # numpy zeros, sent as they are: jnp.zeros would compile a program of its own
+    zeros = np.zeros((problem.target.size, y.shape[0]), y.dtype)
+    return _Linearised(jnp.asarray(zeros[:, 0]), jnp.asarray(zeros), y, problem.scene.render.method)
+
+
+def _warm(opt, problem: FitProblem, y, jac: str, linearised: bool, errors: list) -> None:
+    """Compile (by running once) the init and step programs at the start, scale 1.
+
+    Run in a thread while the probe compiles: XLA's compiles release the GIL, so the step's
+    compile overlaps the probe's instead of following it. The scale is an array argument, so
+    the programs are the ones the fit then calls with the probe's scale (JAX's in-memory cache
+    of the jitted functions finds them). An exception is kept, not raised: the fit's own call
+    raises it again, where it would without this. A linearised step is compiled on zeros of
+    the residual's and Jacobian's shapes (its values are not used), so that it does not wait
+    for the probe's program.
+    """
+    try:
+        args = _init_args(problem, y, linearised)
+        dyn = _AHEAD["init"](opt, args, y, jac)
+        jax.block_until_ready(_AHEAD["step"](opt, args, y, dyn, jac))
+    except Exception as e:  # noqa: BLE001 - reported by the fit's own call
+        errors.append(e)
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,7 +394,7 @@ class FitError(RuntimeError):
 
 
 def _values_np(problem: FitProblem, z) -> dict[str, np.ndarray]:
-    vals = jax.device_get(problem.values(jnp.asarray(z)))
+    vals = jax.device_get(_values_at(problem, jnp.asarray(z, problem.scale.dtype)))
     return {p.path: np.asarray(vals[p.path]) for p in problem.params}
 
 
@@ -271,7 +421,7 @@ def _diagnose(problem: FitProblem, z_ok, candidates, step: int, jac: str) -> str
                         f"at row {rows[0]}, column {cols[0]}) at the values {vals}")
             continue
         # The move went non-finite: look at the derivatives at the last good point.
-        _, _, finite = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
+        _, _, finite, _ = jax.device_get(_probe(problem, jnp.asarray(z_ok), jac))
         bad_cols = [labels[i] for i in np.flatnonzero(~finite)]
         where = (f"the derivative with respect to {', '.join(bad_cols)} is not finite at the last good "
                  "values" if bad_cols else "the derivatives at the last good values are finite, the "
@@ -395,25 +545,40 @@ def fit(
     opt = _make_solver(solver, rtol, atol, learning_rate, decay)
 
     labels = _labels(problem)
+    linearised = _linearised_steps(solver, jac)
     if solver != "adam":
         # Probe: loss, Jacobian column norms and finiteness at the start; then scale
         # u = |J_j| z_j (unit Jacobian columns), the scale rounded to a power of two so that
         # u / scale gives back z exactly in floating point. BFGS gains as much as LM: its first
         # steps use an identity Hessian, which is only sensible in scaled coordinates (in the
         # benchmark's solver table unscaled BFGS needed 30-80 steps more on the same cases).
-        r0, norms, finite = _probe_checked(problem, z0, jac, solver)
+        warm = None
+        if not jax.config.jax_disable_jit:
+            errors: list = []
+            warm = threading.Thread(target=_warm, args=(opt, problem, z0, jac, linearised,
+                                                        errors),
+                                    name="jaxgfx-fit-compile", daemon=True)
+            warm.start()
+        # A refused start raises at once; the thread's compile then finishes unused.
+        r0, norms, finite, loss0 = _probe_checked(problem, z0, jac, solver)
         _check_start_derivatives(problem, z0, labels, r0, norms, finite, "Jacobian")
+        if warm is not None:
+            warm.join()  # before the loop's first call, which would otherwise trace it again
         scale = np.exp2(np.round(np.log2(np.where(norms > 0, norms, 1.0))))  # hidden vertices: 1
         problem = eqx.tree_at(lambda p: p.scale, problem, jnp.asarray(scale, scene.dtype))
-        history = [float(problem.mean_loss(jnp.asarray(r0)))]
+        history = [float(loss0)]
     else:
         # Adam is invariant to a diagonal scaling and its learning rate is stated in z units, so
         # it runs unscaled and needs no probe: its first step evaluates the loss and gradient at
         # the start, checked like the probe's Jacobian (no effect = an exactly zero gradient).
         history = []
-    y = z0 * problem.scale
+    # On the host: scaling by powers of two is exact either way, and each eager operation on
+    # the device would be one more program to compile before the first step.
+    scale_np = np.asarray(problem.scale)
+    y = jnp.asarray(np.asarray(z0) * scale_np)
     value_history = [_values_np(problem, z0)]
-    dyn = _init(opt, problem, y, jac)
+    y_eval = y  # where the next step evaluates (the solver's state.y_eval; init sets it to y)
+    dyn = _init(opt, _init_args(problem, y, linearised), y, jac)
     stopped, message, steps = "max_steps", "", 0
     compile_seconds = None
     bar = None
@@ -424,7 +589,8 @@ def fit(
     n_values = problem.target.size if problem.weights is None else float(jnp.sum(problem.weights))
     try:
         for k in range(1, max_steps + 1):
-            y_new, dyn_new, done, result, half_ss, pending, ok, grad = _step(opt, problem, y, dyn, jac)
+            args = _step_args(problem, y_eval, linearised)
+            y_new, dyn_new, done, result, half_ss, pending, ok, grad = _step(opt, args, y, dyn, jac)
             ok, done, result, half_ss = jax.device_get((ok, done, result, half_ss))
             if compile_seconds is None:
                 compile_seconds = time.perf_counter() - t_start
@@ -438,13 +604,12 @@ def fit(
                 history.append(loss0)
             if not ok:
                 stopped = "nonfinite"
-                scale = np.asarray(problem.scale)
-                message = _diagnose(problem, y / problem.scale,
-                                    [np.asarray(y_new) / scale, np.asarray(pending) / scale], k, jac)
+                message = _diagnose(problem, np.asarray(y) / scale_np,
+                                    [np.asarray(y_new) / scale_np, np.asarray(pending) / scale_np], k, jac)
                 break
-            y, dyn, steps = y_new, dyn_new, k
+            y, dyn, steps, y_eval = y_new, dyn_new, k, pending
             history.append(2 * float(half_ss) / n_values)
-            value_history.append(_values_np(problem, y / problem.scale))
+            value_history.append(_values_np(problem, np.asarray(y) / scale_np))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{history[-1]:.3g}")
@@ -468,7 +633,7 @@ def fit(
             bar.close()
     if compile_seconds is None:
         compile_seconds = time.perf_counter() - t_start
-    z_final = y / problem.scale
+    z_final = np.asarray(y) / scale_np
     values = _values_np(problem, z_final)
     fitted_scene = dataclasses.replace(problem.scene_at(jnp.asarray(z_final)), source=scene.source)
     res = FitResult(values=values, scene=fitted_scene, loss=history[-1], steps=steps,
