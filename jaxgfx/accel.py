@@ -42,6 +42,7 @@ LEAF_SIZE = 2
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
+TAIL_LANES = 256  # lanes of the queue that finishes the last walks of a batch
 _BINS = 16
 _ROW = max(12, 9 * LEAF_SIZE) + 2  # numbers per node row
 
@@ -283,13 +284,33 @@ def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit: bool):
     return best, t_best
 
 
+def _enters_tree(bvh: BVH, o, d, t_min, t_max):
+    """Whether a ray can meet the tree at all: a non-empty interval and a box of the root's
+    children hit within it (a root that is a leaf: always). Elementwise over rays."""
+    row = bvh.nodes[0]
+    inv = tuple(1.0 / d[..., a] for a in range(3))
+    oo = tuple(o[..., a] for a in range(3))
+    hit = _box_hit(row[0:6], oo, inv, t_max) | _box_hit(row[6:12], oo, inv, t_max)
+    return (t_max > t_min) & (hit | (row[_ROW - 2] >= 0))
+
+
 def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
     """The walks of ``n`` rays (``o``, ``d``: (n, 3); ``t_min``, ``t_max``: (n,)) on a work
     queue of ``n_lanes`` lanes: a lane whose ray is done takes the next ray in the same step,
     so that the loop runs about ``n * mean steps / n_lanes + max steps`` times, not ``max
-    steps`` times over all ``n`` rays (batched walks run as long as their longest)."""
+    steps`` times over all ``n`` rays (batched walks run as long as their longest).
+
+    Only the rays that enter the tree are queued (:func:`_enters_tree`, in ray order): the
+    others would take a lane for a whole hand-out to find in their first step what one
+    elementwise test over all rays finds (in a path tracer that is most shadow rays, which
+    leave towards a light away from the mesh or carry no light at all, and idle lanes)."""
     n = o.shape[0]
     n_lanes = min(n, n_lanes)
+    enters = _enters_tree(bvh, o, d, t_min, t_max)
+    # Queue position -> ray: a scatter of every entering ray to its rank among them.
+    rank = exclusive_prefix_sum(enters.astype(jnp.int32))
+    m = jnp.sum(enters, dtype=jnp.int32)
+    queued = jnp.zeros(n, jnp.int32).at[jnp.where(enters, rank, n)].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
     # Each lane carries its ray's ten numbers, one array per number: the steps read them
     # as contiguous vectors (a row gathered by ray index would be read with a stride, one
     # number at a time), and they change only when a lane takes a new ray.
@@ -307,21 +328,39 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
         out_t = out_t.at[slot].set(t_best, mode="drop")
         # Free lanes take the next rays, in lane order.
         new_id = next_ray + exclusive_prefix_sum(free.astype(jnp.int32))
-        take = free & (new_id < n)
-        src = jnp.minimum(new_id, n - 1)
-        ray_id = jnp.where(free, jnp.where(take, new_id, n), ray_id)
+        take = free & (new_id < m)
+        src = queued[jnp.minimum(new_id, n - 1)]
+        ray_id = jnp.where(free, jnp.where(take, src, n), ray_id)
         lane_ray = tuple(jnp.where(take, r[src], x) for r, x in zip(rays, lane_ray, strict=True))
         node = jnp.where(take, 0, node)
         t_best = jnp.where(take, t_max[src], t_best)
         best = jnp.where(take, -1, best)
-        next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), n)
+        next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), m)
         return ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t
 
-    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), tuple(r[:n_lanes] for r in rays), jnp.zeros(n_lanes, jnp.int32),
-          t_max[:n_lanes],
-          jnp.full(n_lanes, -1, jnp.int32), jnp.int32(n_lanes), jnp.full(n, -1, jnp.int32),
-          jnp.full(n, jnp.inf, o.dtype))
-    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+    lane = jnp.arange(n_lanes, dtype=jnp.int32)
+    first = queued[:n_lanes]
+    live = lane < m
+    q0 = (jnp.where(live, first, n), tuple(r[first] for r in rays), jnp.where(live, 0, -1), t_max[first],
+          jnp.full(n_lanes, -1, jnp.int32), jnp.minimum(m, n_lanes), jnp.full(n, -1, jnp.int32), t_max)
+    n_tail = TAIL_LANES if n_lanes > 2 * TAIL_LANES else 0
+    if not n_tail:
+        q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+        return q[6], q[7]
+    # The tail: once every ray is handed out, the lanes finish one by one while every step still
+    # costs all of them, as long as the longest walk. So when at most TAIL_LANES are busy, the
+    # busy ones move to a narrower queue that finishes them.
+    q = jax.lax.while_loop(lambda q: (q[5] < m) | (jnp.sum(q[2] >= 0, dtype=jnp.int32) > n_tail), body, q0)
+    busy = q[2] >= 0
+    to = jnp.where(busy, exclusive_prefix_sum(busy.astype(jnp.int32)), n_tail)
+
+    def narrow(x, fill):
+        return jnp.full((n_tail,), fill, x.dtype).at[to].set(x, mode="drop")
+
+    ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t = q
+    qt = (narrow(ray_id, n), tuple(narrow(x, 0) for x in lane_ray), narrow(node, -1), narrow(t_best, 0),
+          narrow(best, -1), next_ray, out_best, out_t)
+    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, qt)
     return q[6], q[7]
 
 
