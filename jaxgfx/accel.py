@@ -18,7 +18,9 @@ an array of (rays x depth) rewritten by a scatter and a select at every step, wh
 than the traversal itself. The visiting order is near child first: there is one set of miss
 links per octant of ray directions (the sign of the direction along the split axis decides which
 child comes first), so boxes beyond the closest hit found so far are pruned as early as with a
-sorted stack. ``any_hit`` (shadow rays) stops at the first hit.
+sorted stack. ``any_hit`` (shadow rays) stops at the first hit; it may also be given per ray,
+so that the closest hits and the shadow rays of a path tracer's step share one walk (one
+loop, and one tail of it, instead of two).
 
 It returns only the *index* of the closest triangle; :mod:`jaxgfx._core.intersect` recomputes
 the hit from that triangle differentiably (the discrete choice has no gradient anyway, and
@@ -231,13 +233,14 @@ def _box_hit(box, o, inv, t_best):
     return (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
 
 
-def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
+def _step(bvh: BVH, ray, node, t_best, best, any_hit):
     """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
     node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1. At an inner
     node both children's boxes are tested and the walk goes to the near one that is hit, else
     the far one, else along the miss link: a child whose box misses costs no step. A node
     reached along a miss link is entered untested, which is safe: its children's boxes lie in
-    its own, and a leaf's triangle tests are exact."""
+    its own, and a leaf's triangle tests are exact. ``any_hit``: a Python bool, or one boolean
+    per ray (traced)."""
     ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = ray
     o, d, inv = V3(ox, oy, oz), V3(dx, dy, dz), (ix, iy, iz)
     octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
@@ -271,12 +274,14 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     miss = bvh.miss[here, octant]
     nxt = jnp.where(is_leaf, miss, jnp.where(near_hit, near_child, jnp.where(far_hit, far_child, miss)))
     nxt = jnp.where(node >= 0, nxt, -1)
-    if any_hit:
+    if any_hit is True:
         nxt = jnp.where(found, -1, nxt)
+    elif any_hit is not False:
+        nxt = jnp.where(found & any_hit, -1, nxt)
     return nxt, t_best, best
 
 
-def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit: bool):
+def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit):
     """One ray's walk: ``(closest triangle in BVH order or -1, t)``."""
     r = _ray(o, d, t_min)
     init = (jnp.int32(0), jnp.asarray(t_max, o.dtype), jnp.int32(-1))
@@ -294,11 +299,12 @@ def _enters_tree(bvh: BVH, o, d, t_min, t_max):
     return (t_max > t_min) & (hit | (row[_ROW - 2] >= 0))
 
 
-def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
+def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit, n_lanes: int):
     """The walks of ``n`` rays (``o``, ``d``: (n, 3); ``t_min``, ``t_max``: (n,)) on a work
     queue of ``n_lanes`` lanes: a lane whose ray is done takes the next ray in the same step,
     so that the loop runs about ``n * mean steps / n_lanes + max steps`` times, not ``max
     steps`` times over all ``n`` rays (batched walks run as long as their longest).
+    ``any_hit``: a Python bool, or an (n,) boolean array (one per ray, carried by its lane).
 
     Only the rays that enter the tree are queued (:func:`_enters_tree`, in ray order): the
     others would take a lane for a whole hand-out to find in their first step what one
@@ -315,7 +321,11 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
     # as contiguous vectors (a row gathered by ray index would be read with a stride, one
     # number at a time), and they change only when a lane takes a new ray.
     rays = jax.vmap(_ray)(o, d, t_min)
-    step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
+    if isinstance(any_hit, bool):
+        step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
+    else:
+        rays = (*rays, jnp.broadcast_to(any_hit, (n,)))
+        step = jax.vmap(lambda r, node, t, b: _step(bvh, r[:-1], node, t, b, r[-1]))
 
     def body(q):
         ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t = q
@@ -364,35 +374,41 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
     return q[6], q[7]
 
 
-def _batched_walk(any_hit: bool):
-    """The walk of one ray; ``vmap``-ed, the work queue of :func:`_walk_queue` over the batch."""
+def _batched_walk(mode):
+    """The walk of one ray; ``vmap``-ed, the work queue of :func:`_walk_queue` over the batch.
+    ``mode``: ``any_hit`` for every ray (a bool), or ``"ray"``: the walk's last argument."""
+
+    def flag(f):
+        return f if mode == "ray" else mode
 
     @jax.custom_batching.custom_vmap
-    def walk(bvh, o, d, t_min, t_max):
-        return _walk_one(bvh, o, d, t_min, t_max, any_hit)
+    def walk(bvh, o, d, t_min, t_max, any_hit):
+        return _walk_one(bvh, o, d, t_min, t_max, flag(any_hit))
 
     @walk.def_vmap
-    def rule(axis_size, in_batched, bvh, o, d, t_min, t_max):
+    def rule(axis_size, in_batched, bvh, o, d, t_min, t_max, any_hit):
         bvh_b, *ray_b = in_batched
         if any(jax.tree.leaves(bvh_b)):
             # A batch of BVHs (vmap over scenes): every ray walks its own, batched as usual.
             axes = (jax.tree.map(lambda b: 0 if b else None, bvh_b), *(0 if b else None for b in ray_b))
-            out = jax.vmap(lambda *a: _walk_one(*a, any_hit), in_axes=axes)(bvh, o, d, t_min, t_max)
+            out = jax.vmap(lambda *a: _walk_one(*a[:-1], flag(a[-1])), in_axes=axes)(bvh, o, d, t_min, t_max, any_hit)
             return out, (True, True)
-        o, d, t_min, t_max = (x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
-                              for x, b in zip((o, d, t_min, t_max), ray_b, strict=True))
-        return _walk_queue(bvh, o, d, t_min, t_max, any_hit, WALK_LANES), (True, True)
+        o, d, t_min, t_max, any_hit = (x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+                                       for x, b in zip((o, d, t_min, t_max, any_hit), ray_b, strict=True))
+        return _walk_queue(bvh, o, d, t_min, t_max, flag(any_hit), WALK_LANES), (True, True)
 
     return walk
 
 
-_WALKS = {False: _batched_walk(False), True: _batched_walk(True)}
+_WALKS = {False: _batched_walk(False), True: _batched_walk(True), "ray": _batched_walk("ray")}
 
 
 def bvh_closest(bvh: BVH, o: Float[Array, "3"], d: Float[Array, "3"], t_min, t_max, *,
-                any_hit: bool = False) -> tuple[Array, Array]:
+                any_hit=False) -> tuple[Array, Array]:
     """Closest triangle hit by one ray in (t_min, t_max): ``(original triangle index or -1, t)``;
-    with ``any_hit``, the first hit found (for occlusion: whether there is one).
+    with ``any_hit``, the first hit found (for occlusion: whether there is one). ``any_hit``
+    may be a traced boolean (one per ray, when ``vmap``-ed): rays of both kinds then share
+    one walk.
 
     Written for one ray; ``vmap``-ed over rays it runs them on a work queue
     (:data:`WALK_LANES` lanes). Not differentiable (see the module docstring); callers
@@ -403,6 +419,9 @@ def bvh_closest(bvh: BVH, o: Float[Array, "3"], d: Float[Array, "3"], t_min, t_m
     dtype = o.dtype
     t_min = jax.lax.stop_gradient(jnp.asarray(t_min, dtype))
     t_max = jax.lax.stop_gradient(jnp.asarray(t_max, dtype))
-    best, t_best = _WALKS[bool(any_hit)](bvh, o, d, t_min, t_max)
+    if isinstance(any_hit, (bool, np.bool_)):
+        best, t_best = _WALKS[bool(any_hit)](bvh, o, d, t_min, t_max, jnp.asarray(bool(any_hit)))
+    else:
+        best, t_best = _WALKS["ray"](bvh, o, d, t_min, t_max, jnp.asarray(any_hit, bool))
     index = jnp.where(best >= 0, bvh.order[jnp.maximum(best, 0)], -1)
     return index, t_best

@@ -83,6 +83,14 @@ def test_walk_matches_brute_force():
     assert np.all((ta[inside] > t_min[inside] - 1e-6) & (ta[inside] < t_max[inside] + 1e-6))
     assert np.all(ta[inside] >= t[inside] - 1e-6)
 
+    # Both kinds in one walk, a flag per ray: each ray walks as it would among its own kind
+    # (the same nodes in the same order, so the same answers bit for bit).
+    flag = rng.uniform(size=n) < 0.5
+    km, tm = jax.jit(jax.vmap(lambda *a: bvh_closest(bvh, *a[:4], any_hit=a[4])))(*args, jnp.asarray(flag))
+    km, tm = np.asarray(km), np.asarray(tm)
+    np.testing.assert_array_equal(np.where(flag, ka, k), km)
+    np.testing.assert_array_equal(np.where(flag, ta, t), tm)
+
 
 def test_walk_with_shared_origin_and_larger_batch_than_lanes():
     """A camera's rays share their origin (unbatched under vmap); more rays than queue lanes."""

@@ -349,3 +349,20 @@ def test_sharded_render_equals_single_device():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_mesh_queue_equals_scan(tmp_path):
+    """On a mesh (through the BVH), the queue, which traces each step's shadow rays and the next
+    segments' closest hits in one walk, renders what the scan renders with two walks."""
+    from jaxgfx.bench.pathtrace import mesh_scene
+    from jaxgfx.pathtrace import render_pathtrace_scan
+
+    sc = mesh_scene(str(tmp_path), 200, render={"width": 16, "height": 16, "spp": 4, "max_depth": 3})
+    assert sc.accel is not None
+    key = jax.random.key(3)
+    queue = np.asarray(jax.jit(render_pathtrace)(sc, key))
+    scan = np.asarray(jax.jit(render_pathtrace_scan)(sc, key))
+    assert np.all(np.isfinite(queue)) and queue.mean() > 0.05
+    # The same per-sample code, fused differently: equal up to float32 rounding, as for the
+    # progressive render against the full one above.
+    np.testing.assert_allclose(queue, scan, rtol=1e-6, atol=1e-7)

@@ -31,7 +31,7 @@ from .layout import Layout
 from .triangle import triangle_t, triangle_tuv
 from .vec import V3, lanes, safe_unit, sel
 
-__all__ = ["Hit", "ray_epsilon", "sphere_t", "closest_hit", "occluded", "offset", "geometric_normal",
+__all__ = ["Hit", "ray_epsilon", "sphere_t", "closest_hit", "closest_and_occluded", "occluded", "offset", "geometric_normal",
            "shading_normal", "facing"]
 
 
@@ -95,11 +95,46 @@ def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *,
     or plane, static) is left out: a shadow ray towards a point on a convex emitter cannot be
     blocked by that emitter. ``any_hit`` (occlusion): among triangles, any hit in the interval
     will do, not only the closest (the BVH walk stops at the first)."""
+    best = _analytic(lay, world, o, d, t_min, skip)
+    k = None
+    if lay.mesh_ranges:
+        t_cap = jnp.minimum(best[0], t_max)
+        k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7], any_hit),
+                  *o, *d, jnp.asarray(t_min, o.x.dtype), t_cap)
+    return _with_triangle(lay, world, o, d, t_max, best, k)
+
+
+def closest_and_occluded(lay: Layout, world: World, accel, o: V3, d: V3, t_max, so: V3, sd: V3, dist, *,
+                         skip: int | None = None) -> tuple[Hit, Array]:
+    """``closest_hit(.., o, d, 0, t_max)`` and ``occluded(.., so, sd, dist, skip=skip)`` of
+    arrays of rays of one shape, the same values, with one BVH walk for both kinds of ray (a
+    flag per ray says which): one loop over twice the rays, whose last steps, where few
+    lanes are still busy, are paid once instead of twice."""
+    if not lay.mesh_ranges or accel is None:
+        return (closest_hit(lay, world, accel, o, d, 0.0, t_max),
+                occluded(lay, world, accel, so, sd, dist, skip=skip))
+    dtype = o.x.dtype
+    s_min, s_max = _shadow_interval(so, dist)
+    best_a = _analytic(lay, world, o, d, 0.0, None)
+    best_b = _analytic(lay, world, so, sd, s_min, skip)
+    zero = jnp.zeros((), dtype)
+    per_ray = (*o, *d, zero, jnp.minimum(best_a[0], t_max), jnp.asarray(False),
+               *so, *sd, s_min, jnp.minimum(best_b[0], s_max), jnp.asarray(True))
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in per_ray))
+    flat = [jnp.broadcast_to(x, shape).reshape(-1) for x in per_ray]
+    both = [jnp.concatenate([a, b]) for a, b in zip(flat[:9], flat[9:], strict=True)]
+    k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7], a[8]), *both)
+    n = flat[0].shape[0]
+    ka, kb = k[:n].reshape(shape), k[n:].reshape(shape)
+    return (_with_triangle(lay, world, o, d, t_max, best_a, ka),
+            _with_triangle(lay, world, so, sd, s_max, best_b, kb).obj >= 0)
+
+
+def _analytic(lay: Layout, world: World, o: V3, d: V3, t_min, skip: int | None):
+    """The closest sphere or plane hit beyond t_min: ``(t or inf, object or -1)``."""
     dtype = o.x.dtype
     inf = jnp.asarray(jnp.inf, dtype)
-    zero = jnp.zeros((), dtype)
-    best_t, best_obj, best_tri = inf, jnp.int32(-1), jnp.int32(0)
-    best_u, best_v = zero, zero
+    best_t, best_obj = inf, jnp.int32(-1)
     # Spheres, then planes: each group tested at once, along a trailing axis of its objects, so
     # the program is that of one object whatever their number. The first of equal distances wins,
     # as in a loop over the objects with a strict "<" (argmin returns the first minimum).
@@ -127,10 +162,18 @@ def closest_hit(lay: Layout, world: World, accel, o: V3, d: V3, t_min, t_max, *,
             good = good & (inside | ~bounded)
         t = jnp.where(good, t, inf)
         best_t, best_obj = _nearest(t, lay.n_spheres, skip, inf, best_t, best_obj)
-    if lay.mesh_ranges:
-        t_cap = jnp.minimum(best_t, t_max)
-        k = lanes(lambda *a: _closest_triangle(world, accel, V3(*a[:3]), V3(*a[3:6]), a[6], a[7], any_hit),
-                  *o, *d, jnp.asarray(t_min, dtype), t_cap)
+    return best_t, best_obj
+
+
+def _with_triangle(lay: Layout, world: World, o: V3, d: V3, t_max, best, k) -> Hit:
+    """The hit: the analytic ``best`` ``(t, object)`` or the triangle ``k`` (-1: none; None:
+    no meshes) found nearer, if within t_max."""
+    dtype = o.x.dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+    zero = jnp.zeros((), dtype)
+    best_t, best_obj = best
+    best_tri, best_u, best_v = jnp.int32(0), zero, zero
+    if k is not None:
         found = k >= 0
         k = jnp.maximum(k, 0).astype(jnp.int32)
         # The search chose the triangle; t, u, v are recomputed from it (differentiable, and
@@ -183,9 +226,14 @@ def occluded(lay: Layout, world: World, accel, o: V3, d: V3, dist, *, skip: int 
     :func:`offset` (an absolute 1e-4 would be the size of a whole scene scaled by 1e-4); the far
     end stops short of the light's own surface by 10 epsilons of the distance, more than the
     rounding of a point sampled on it."""
+    t_min, t_max = _shadow_interval(o, dist)
+    return closest_hit(lay, world, accel, o, d, t_min, t_max, skip=skip, any_hit=True).obj >= 0
+
+
+def _shadow_interval(o: V3, dist):
+    """The ``(t_min, t_max)`` that :func:`occluded` tests."""
     eps = ray_epsilon(o.x.dtype)
-    t_min = eps * jnp.maximum(o.abs_max(), jnp.finfo(o.x.dtype).tiny)
-    return closest_hit(lay, world, accel, o, d, t_min, dist * (1 - 10 * eps), skip=skip, any_hit=True).obj >= 0
+    return eps * jnp.maximum(o.abs_max(), jnp.finfo(o.x.dtype).tiny), dist * (1 - 10 * eps)
 
 
 def geometric_normal(lay: Layout, world: World, h: Hit, p: V3) -> V3:

@@ -13,6 +13,7 @@ from .._core import bsdf as B
 from .._core import lights as L
 from .._core.intersect import (
     Hit,
+    closest_and_occluded,
     closest_hit,
     facing,
     geometric_normal,
@@ -27,7 +28,7 @@ from ..texture import apply_textures, has_textures, hit_factors, pixel_spread
 from ..world import World
 from ._plan import Plan
 
-__all__ = ["Path", "start", "Kernel", "next_event", "add_pairs", "zero_pairs", "nee_lights"]
+__all__ = ["Path", "start", "Kernel", "ShadowRay", "next_event", "visible", "add_pairs", "zero_pairs", "nee_lights"]
 
 
 class Path(NamedTuple):
@@ -72,15 +73,26 @@ def nee_lights(sp: Plan, scene: Scene, world: World) -> tuple:
     return tuple(out)
 
 
+class ShadowRay(NamedTuple):
+    """A shadow ray not yet traced: what :func:`~jaxgfx._core.intersect.occluded` takes."""
+    origin: V3
+    direction: V3
+    dist: Array  # 0 where the ray carries no light (nothing to trace)
+    skip: int | None
+
+
 def next_event(sp: Plan, lights: tuple, world: World, accel, mat: B.Mat, u, p: V3, n: V3, ngf: V3, wo: V3,
-               obj_here, beta: V3, alive, *, share=no_share):
+               obj_here, beta: V3, alive, *, share=no_share, defer: bool = False):
     """Direct light at vertex ``p`` from one sampled light, as pairs ``(colour, scalar)`` whose
     products sum to ``beta * f * cos * Le / pdf * visibility`` (times the light strategy's MIS
     weight): one pair per BSDF lobe. Keeping the geometry (light sample, shadow ray, MIS) in one
     scalar per lobe lets XLA compute it once instead of once per colour channel.
 
     ``n`` is the faced shading normal, ``ngf`` the faced geometric one (the shadow ray's
-    offset); the geometry is that of ``p`` itself, only the shadow ray starts off the surface."""
+    offset); the geometry is that of ``p`` itself, only the shadow ray starts off the surface.
+
+    ``defer``: return ``(pairs, ShadowRay)``, the pairs without the shadow ray's visibility,
+    for the caller to trace the ray (with others) and apply it by :func:`visible`."""
     terms = sp.terms
     s = L.sample_one(lights, u, p, obj_here)
     cos_i = n.dot(s.wi)
@@ -93,10 +105,22 @@ def next_event(sp: Plan, lights: tuple, world: World, accel, mat: B.Mat, u, p: V
     skip = None
     if len(sp.nee_lights) == 1 and sp.nee_lights[0][0] in ("sphere", "plane"):
         skip = sp.emitter_object(*sp.nee_lights[0])
-    blocked = occluded(sp, world, accel, offset(p, ngf), s.wi, s.dist, skip=skip)
-    (w,) = share(jnp.where(blocked, 0.0, w))
+    origin = offset(p, ngf)
+    if defer:
+        (w,) = share(w)
+        shadow = ShadowRay(origin, s.wi, jnp.where(w > 0, s.dist, 0.0), skip)
+    else:
+        blocked = occluded(sp, world, accel, origin, s.wi, s.dist, skip=skip)
+        (w,) = share(jnp.where(blocked, 0.0, w))
     lit = beta.times(s.colour)
-    return tuple((lit.times(c), w * scalar) for c, scalar in B.smooth_lobes(terms, mat, n, wo, s.wi))
+    pairs = tuple((lit.times(c), w * scalar) for c, scalar in B.smooth_lobes(terms, mat, n, wo, s.wi))
+    return (pairs, shadow) if defer else pairs
+
+
+def visible(pairs, blocked):
+    """Deferred direct light (:func:`next_event` with ``defer``) where its shadow ray is not
+    ``blocked``."""
+    return tuple((c, jnp.where(blocked, 0.0, w)) for c, w in pairs)
 
 
 def add_pairs(rad: V3, pairs) -> V3:
@@ -136,6 +160,12 @@ class Kernel:
     def intersect(self, o: V3, d: V3) -> Hit:
         return closest_hit(self.sp, self.world, self.accel, o, d, 0.0, jnp.inf)
 
+    def intersect_with(self, o: V3, d: V3, t_max, shadow: ShadowRay):
+        """``(intersect(o, d) within t_max, whether the shadow ray is blocked)``, one BVH walk
+        for both (:func:`~jaxgfx._core.intersect.closest_and_occluded`)."""
+        return closest_and_occluded(self.sp, self.world, self.accel, o, d, t_max, shadow.origin, shadow.direction,
+                                    shadow.dist, skip=shadow.skip)
+
     def arrive(self, st: Path, h: Hit):
         """Add what the current segment sees: the environment or an emitter."""
         sp = self.sp
@@ -166,12 +196,14 @@ class Kernel:
         """``(shading normal, geometric normal)``, both faced against ``d`` (two-sided)."""
         return facing(shading_normal(self.sp, self.world, h, ng), d), facing(ng, d)
 
-    def vertex(self, st: Path, h: Hit, random, k):
+    def vertex(self, st: Path, h: Hit, random, k, *, defer: bool = False):
         """Segment ``k`` (intersected: ``h``) arrives; add its emission, light the vertex and
         sample the next segment.
 
         Returns ``(next state, pending direct light, Russian-roulette number)``; the next
-        state's radiance includes this segment's emission but not the pending light."""
+        state's radiance includes this segment's emission but not the pending light. With
+        ``defer`` (and a light to sample), a fourth: the pending light's :class:`ShadowRay`,
+        not yet traced (see :func:`next_event`)."""
         sp = self.sp
         p, ng, mat, rad = self.arrive(st, h)
         d = st.direction
@@ -180,11 +212,15 @@ class Kernel:
         p, ng, n, ngf = self.share(p, ng, n, ngf)
         u_scatter = random(2 * k - 1)  # (direction 2D, lobe choice, Fresnel choice)
         u_light = random(2 * k)  # (point on the light 2D, light choice, Russian roulette)
-        pending = ()
+        pending, shadow = (), None
         if sp.nee_lights:
             pending = next_event(sp, self.lights, self.world, self.accel, mat, u_light, p, n, ngf, -d, h.obj,
-                                 st.beta, alive, share=self.share)
+                                 st.beta, alive, share=self.share, defer=defer)
+            if defer:
+                pending, shadow = pending
         sc = B.scatter(sp.estimator, sp.terms, mat, u_scatter, p, n, ng, d, share=self.share)
         new = Path(sc.origin, sc.direction, st.beta.times(sc.weight), rad, alive & sc.ok,
                    sc.pdf, sc.delta, p, h.obj)
+        if defer and shadow is not None:
+            return new, pending, u_light[3], shadow
         return new, pending, u_light[3]

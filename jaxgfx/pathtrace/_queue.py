@@ -12,7 +12,7 @@ from .. import sampling as S
 from .._core.intersect import Hit
 from .._core.vec import V3, exclusive_prefix_sum, opaque_one, sel
 from ..world import flatten
-from ._kernel import Kernel, Path, add_pairs, start, zero_pairs
+from ._kernel import Kernel, Path, add_pairs, start, visible, zero_pairs
 from ._plan import (
     BVH_QUEUE_LANES,
     MAX_QUEUE_ITEMS,
@@ -23,6 +23,7 @@ from ._plan import (
     largest_divisor_at_most,
 )
 
+_JOINT_WALK = True
 __all__ = ["queue_samples", "queue_batch", "queue_render", "chunk_sums", "fold", "exclusive_prefix_sum"]
 
 
@@ -45,6 +46,9 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
     n_lanes = min(items, n_lanes)
     base = S.key_to_seed(key)
     depth = sp.max_depth
+    # With a BVH, the shadow rays of a step and the closest hits of the next segments go
+    # through one walk (see Kernel.intersect_with).
+    joint = _JOINT_WALK and sp.has_accel and bool(sp.nee_lights)
 
     def random_for(stream, pseed, s):
         def random(pad):
@@ -89,12 +93,14 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
         # The vertex's random numbers were drawn at the end of the last step (computed once
         # there, instead of inside every fused loop that uses them).
         pads = iter((lane.u_next[:4], lane.u_next[4:]))
-        new, pending, u_rr = kernel.vertex(path, lane.hit, lambda pad: next(pads), lane.k)
+        new, pending, u_rr, *shadow = kernel.vertex(path, lane.hit, lambda pad: next(pads), lane.k, defer=joint)
         if depth > 0:
             last = lane.k >= depth
             ended = last | ~new.alive
             # At the last segment only its emission counts (the scan stops there too).
             pending = tuple((c, jnp.where(last, 0.0, w)) for c, w in pending)
+            # and its shadow ray carries nothing: it is not traced.
+            shadow = [sh._replace(dist=jnp.where(last, 0.0, sh.dist)) for sh in shadow]
         else:
             # Russian roulette: survive with q = min(1, max(beta)), then beta /= q. Its number
             # must not be one that chose anything else at this vertex.
@@ -104,7 +110,7 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
             new = new._replace(beta=beta, alive=new.alive & (~roulette | (u_rr < q)))
             ended = ~new.alive | (lane.k >= MAX_UNBOUNDED_DEPTH)
         ended = busy & ended
-        return new, pending, ended, out_value, has_out
+        return new, pending, ended, out_value, has_out, shadow
 
     def draw(item, stream, k):
         s, _, _, _, pseed, _ = item_constants(jnp.maximum(item, 0))
@@ -142,7 +148,7 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
 
     def body(q):
         lane = q.lane
-        new, pending, ended, out_value, has_out = lane_step(lane)
+        new, pending, ended, out_value, has_out, shadow = lane_step(lane)
         # Paths that ended last step are written now, with their last direct light (a scatter,
         # not an add: the sums happen later, in the canonical order).
         buf = q.buf.at[jnp.where(has_out, lane.out_item, items)].set(out_value.stack(), mode="drop")
@@ -156,7 +162,13 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
         fresh, fresh_stream = start_item(item)
         path = jax.tree.map(lambda a, b: jnp.where(wants, a, b), fresh, new)
         stream = jnp.where(wants, fresh_stream, lane.stream)
-        hit = kernel.intersect(path.origin, path.direction)
+        if shadow:
+            # Idle lanes (no item left) trace nothing.
+            hit, blocked = kernel.intersect_with(path.origin, path.direction, jnp.where(item >= 0, jnp.inf, 0.0),
+                                                 shadow[0])
+            pending = visible(pending, blocked)
+        else:
+            hit = kernel.intersect(path.origin, path.direction)
         k = jnp.where(wants, 1, lane.k + 1)
         lane = Lane(path, hit, k, item, stream, pending,
                     jnp.where(ended, lane.item, -1), sel(ended, new.radiance, out_value),
