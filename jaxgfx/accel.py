@@ -299,12 +299,13 @@ def _enters_tree(bvh: BVH, o, d, t_min, t_max):
     return (t_max > t_min) & (hit | (row[_ROW - 2] >= 0))
 
 
-def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit, n_lanes: int):
+def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit, n_lanes: int, tail: bool = False):
     """The walks of ``n`` rays (``o``, ``d``: (n, 3); ``t_min``, ``t_max``: (n,)) on a work
     queue of ``n_lanes`` lanes: a lane whose ray is done takes the next ray in the same step,
     so that the loop runs about ``n * mean steps / n_lanes + max steps`` times, not ``max
     steps`` times over all ``n`` rays (batched walks run as long as their longest).
     ``any_hit``: a Python bool, or an (n,) boolean array (one per ray, carried by its lane).
+    ``tail``: finish the last walks on a narrower queue (see below).
 
     Only the rays that enter the tree are queued (:func:`_enters_tree`, in ray order): the
     others would take a lane for a whole hand-out to find in their first step what one
@@ -353,7 +354,7 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit, n_lanes: int):
     live = lane < m
     q0 = (jnp.where(live, first, n), tuple(r[first] for r in rays), jnp.where(live, 0, -1), t_max[first],
           jnp.full(n_lanes, -1, jnp.int32), jnp.minimum(m, n_lanes), jnp.full(n, -1, jnp.int32), t_max)
-    n_tail = TAIL_LANES if n_lanes > 2 * TAIL_LANES else 0
+    n_tail = TAIL_LANES if tail and n_lanes > 2 * TAIL_LANES else 0
     if not n_tail:
         q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
         return q[6], q[7]
@@ -395,7 +396,10 @@ def _batched_walk(mode):
             return out, (True, True)
         o, d, t_min, t_max, any_hit = (x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
                                        for x, b in zip((o, d, t_min, t_max, any_hit), ray_b, strict=True))
-        return _walk_queue(bvh, o, d, t_min, t_max, flag(any_hit), WALK_LANES), (True, True)
+        # The walk of mixed rays is a path tracer's, one in every path step, whose tail is
+        # paid at every step: it alone finishes on the narrower queue (the image-wide walks of
+        # the Whitted tracer gained nothing from it and took 1.6x as long to compile).
+        return _walk_queue(bvh, o, d, t_min, t_max, flag(any_hit), WALK_LANES, tail=mode == "ray"), (True, True)
 
     return walk
 

@@ -23,7 +23,6 @@ from ._plan import (
     largest_divisor_at_most,
 )
 
-_JOINT_WALK = True
 __all__ = ["queue_samples", "queue_batch", "queue_render", "chunk_sums", "fold", "exclusive_prefix_sum"]
 
 
@@ -48,7 +47,7 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
     depth = sp.max_depth
     # With a BVH, the shadow rays of a step and the closest hits of the next segments go
     # through one walk (see Kernel.intersect_with).
-    joint = _JOINT_WALK and sp.has_accel and bool(sp.nee_lights)
+    joint = sp.has_accel and bool(sp.nee_lights)
 
     def random_for(stream, pseed, s):
         def random(pad):
