@@ -18,7 +18,9 @@ an array of (rays x depth) rewritten by a scatter and a select at every step, wh
 than the traversal itself. The visiting order is near child first: there is one set of miss
 links per octant of ray directions (the sign of the direction along the split axis decides which
 child comes first), so boxes beyond the closest hit found so far are pruned as early as with a
-sorted stack. ``any_hit`` (shadow rays) stops at the first hit.
+sorted stack. ``any_hit`` (shadow rays) stops at the first hit; it may also be given per ray,
+so that the closest hits and the shadow rays of a path tracer's step share one walk (one
+loop, and one tail of it, instead of two).
 
 It returns only the *index* of the closest triangle; :mod:`jaxgfx._core.intersect` recomputes
 the hit from that triangle differentiably (the discrete choice has no gradient anyway, and
@@ -42,6 +44,7 @@ LEAF_SIZE = 2
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
 WALK_STEPS = 2  # steps of every lane between two hand-outs of the queue
+TAIL_LANES = 256  # lanes of the queue that finishes the last walks of a batch
 _BINS = 16
 _ROW = max(12, 9 * LEAF_SIZE) + 2  # numbers per node row
 
@@ -230,13 +233,14 @@ def _box_hit(box, o, inv, t_best):
     return (t_exit >= jnp.maximum(t_enter, 0.0)) & (t_enter <= t_best)
 
 
-def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
+def _step(bvh: BVH, ray, node, t_best, best, any_hit):
     """One node of one ray's walk (``ray`` from :func:`_ray`, the rest scalars): ``(next
     node, closest t, closest triangle in BVH order)``; node -1 (done) stays -1. At an inner
     node both children's boxes are tested and the walk goes to the near one that is hit, else
     the far one, else along the miss link: a child whose box misses costs no step. A node
     reached along a miss link is entered untested, which is safe: its children's boxes lie in
-    its own, and a leaf's triangle tests are exact."""
+    its own, and a leaf's triangle tests are exact. ``any_hit``: a Python bool, or one boolean
+    per ray (traced)."""
     ox, oy, oz, dx, dy, dz, ix, iy, iz, t_min = ray
     o, d, inv = V3(ox, oy, oz), V3(dx, dy, dz), (ix, iy, iz)
     octant = (dx < 0).astype(jnp.int32) + 2 * (dy < 0) + 4 * (dz < 0)
@@ -270,12 +274,14 @@ def _step(bvh: BVH, ray, node, t_best, best, any_hit: bool):
     miss = bvh.miss[here, octant]
     nxt = jnp.where(is_leaf, miss, jnp.where(near_hit, near_child, jnp.where(far_hit, far_child, miss)))
     nxt = jnp.where(node >= 0, nxt, -1)
-    if any_hit:
+    if any_hit is True:
         nxt = jnp.where(found, -1, nxt)
+    elif any_hit is not False:
+        nxt = jnp.where(found & any_hit, -1, nxt)
     return nxt, t_best, best
 
 
-def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit: bool):
+def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit):
     """One ray's walk: ``(closest triangle in BVH order or -1, t)``."""
     r = _ray(o, d, t_min)
     init = (jnp.int32(0), jnp.asarray(t_max, o.dtype), jnp.int32(-1))
@@ -283,18 +289,44 @@ def _walk_one(bvh: BVH, o, d, t_min, t_max, any_hit: bool):
     return best, t_best
 
 
-def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
+def _enters_tree(bvh: BVH, o, d, t_min, t_max):
+    """Whether a ray can meet the tree at all: a non-empty interval and a box of the root's
+    children hit within it (a root that is a leaf: always). Elementwise over rays."""
+    row = bvh.nodes[0]
+    inv = tuple(1.0 / d[..., a] for a in range(3))
+    oo = tuple(o[..., a] for a in range(3))
+    hit = _box_hit(row[0:6], oo, inv, t_max) | _box_hit(row[6:12], oo, inv, t_max)
+    return (t_max > t_min) & (hit | (row[_ROW - 2] >= 0))
+
+
+def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit, n_lanes: int, tail: bool = False):
     """The walks of ``n`` rays (``o``, ``d``: (n, 3); ``t_min``, ``t_max``: (n,)) on a work
     queue of ``n_lanes`` lanes: a lane whose ray is done takes the next ray in the same step,
     so that the loop runs about ``n * mean steps / n_lanes + max steps`` times, not ``max
-    steps`` times over all ``n`` rays (batched walks run as long as their longest)."""
+    steps`` times over all ``n`` rays (batched walks run as long as their longest).
+    ``any_hit``: a Python bool, or an (n,) boolean array (one per ray, carried by its lane).
+    ``tail``: finish the last walks on a narrower queue (see below).
+
+    Only the rays that enter the tree are queued (:func:`_enters_tree`, in ray order): the
+    others would take a lane for a whole hand-out to find in their first step what one
+    elementwise test over all rays finds (in a path tracer that is most shadow rays, which
+    leave towards a light away from the mesh or carry no light at all, and idle lanes)."""
     n = o.shape[0]
     n_lanes = min(n, n_lanes)
+    enters = _enters_tree(bvh, o, d, t_min, t_max)
+    # Queue position -> ray: a scatter of every entering ray to its rank among them.
+    rank = exclusive_prefix_sum(enters.astype(jnp.int32))
+    m = jnp.sum(enters, dtype=jnp.int32)
+    queued = jnp.zeros(n, jnp.int32).at[jnp.where(enters, rank, n)].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
     # Each lane carries its ray's ten numbers, one array per number: the steps read them
     # as contiguous vectors (a row gathered by ray index would be read with a stride, one
     # number at a time), and they change only when a lane takes a new ray.
     rays = jax.vmap(_ray)(o, d, t_min)
-    step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
+    if isinstance(any_hit, bool):
+        step = jax.vmap(lambda r, node, t, b: _step(bvh, r, node, t, b, any_hit))
+    else:
+        rays = (*rays, jnp.broadcast_to(any_hit, (n,)))
+        step = jax.vmap(lambda r, node, t, b: _step(bvh, r[:-1], node, t, b, r[-1]))
 
     def body(q):
         ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t = q
@@ -307,53 +339,80 @@ def _walk_queue(bvh: BVH, o, d, t_min, t_max, any_hit: bool, n_lanes: int):
         out_t = out_t.at[slot].set(t_best, mode="drop")
         # Free lanes take the next rays, in lane order.
         new_id = next_ray + exclusive_prefix_sum(free.astype(jnp.int32))
-        take = free & (new_id < n)
-        src = jnp.minimum(new_id, n - 1)
-        ray_id = jnp.where(free, jnp.where(take, new_id, n), ray_id)
+        take = free & (new_id < m)
+        src = queued[jnp.minimum(new_id, n - 1)]
+        ray_id = jnp.where(free, jnp.where(take, src, n), ray_id)
         lane_ray = tuple(jnp.where(take, r[src], x) for r, x in zip(rays, lane_ray, strict=True))
         node = jnp.where(take, 0, node)
         t_best = jnp.where(take, t_max[src], t_best)
         best = jnp.where(take, -1, best)
-        next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), n)
+        next_ray = jnp.minimum(next_ray + jnp.sum(free, dtype=jnp.int32), m)
         return ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t
 
-    q0 = (jnp.arange(n_lanes, dtype=jnp.int32), tuple(r[:n_lanes] for r in rays), jnp.zeros(n_lanes, jnp.int32),
-          t_max[:n_lanes],
-          jnp.full(n_lanes, -1, jnp.int32), jnp.int32(n_lanes), jnp.full(n, -1, jnp.int32),
-          jnp.full(n, jnp.inf, o.dtype))
-    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+    lane = jnp.arange(n_lanes, dtype=jnp.int32)
+    first = queued[:n_lanes]
+    live = lane < m
+    q0 = (jnp.where(live, first, n), tuple(r[first] for r in rays), jnp.where(live, 0, -1), t_max[first],
+          jnp.full(n_lanes, -1, jnp.int32), jnp.minimum(m, n_lanes), jnp.full(n, -1, jnp.int32), t_max)
+    n_tail = TAIL_LANES if tail and n_lanes > 2 * TAIL_LANES else 0
+    if not n_tail:
+        q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, q0)
+        return q[6], q[7]
+    # The tail: once every ray is handed out, the lanes finish one by one while every step still
+    # costs all of them, as long as the longest walk. So when at most TAIL_LANES are busy, the
+    # busy ones move to a narrower queue that finishes them.
+    q = jax.lax.while_loop(lambda q: (q[5] < m) | (jnp.sum(q[2] >= 0, dtype=jnp.int32) > n_tail), body, q0)
+    busy = q[2] >= 0
+    to = jnp.where(busy, exclusive_prefix_sum(busy.astype(jnp.int32)), n_tail)
+
+    def narrow(x, fill):
+        return jnp.full((n_tail,), fill, x.dtype).at[to].set(x, mode="drop")
+
+    ray_id, lane_ray, node, t_best, best, next_ray, out_best, out_t = q
+    qt = (narrow(ray_id, n), tuple(narrow(x, 0) for x in lane_ray), narrow(node, -1), narrow(t_best, 0),
+          narrow(best, -1), next_ray, out_best, out_t)
+    q = jax.lax.while_loop(lambda q: jnp.any(q[2] >= 0), body, qt)
     return q[6], q[7]
 
 
-def _batched_walk(any_hit: bool):
-    """The walk of one ray; ``vmap``-ed, the work queue of :func:`_walk_queue` over the batch."""
+def _batched_walk(mode):
+    """The walk of one ray; ``vmap``-ed, the work queue of :func:`_walk_queue` over the batch.
+    ``mode``: ``any_hit`` for every ray (a bool), or ``"ray"``: the walk's last argument."""
+
+    def flag(f):
+        return f if mode == "ray" else mode
 
     @jax.custom_batching.custom_vmap
-    def walk(bvh, o, d, t_min, t_max):
-        return _walk_one(bvh, o, d, t_min, t_max, any_hit)
+    def walk(bvh, o, d, t_min, t_max, any_hit):
+        return _walk_one(bvh, o, d, t_min, t_max, flag(any_hit))
 
     @walk.def_vmap
-    def rule(axis_size, in_batched, bvh, o, d, t_min, t_max):
+    def rule(axis_size, in_batched, bvh, o, d, t_min, t_max, any_hit):
         bvh_b, *ray_b = in_batched
         if any(jax.tree.leaves(bvh_b)):
             # A batch of BVHs (vmap over scenes): every ray walks its own, batched as usual.
             axes = (jax.tree.map(lambda b: 0 if b else None, bvh_b), *(0 if b else None for b in ray_b))
-            out = jax.vmap(lambda *a: _walk_one(*a, any_hit), in_axes=axes)(bvh, o, d, t_min, t_max)
+            out = jax.vmap(lambda *a: _walk_one(*a[:-1], flag(a[-1])), in_axes=axes)(bvh, o, d, t_min, t_max, any_hit)
             return out, (True, True)
-        o, d, t_min, t_max = (x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
-                              for x, b in zip((o, d, t_min, t_max), ray_b, strict=True))
-        return _walk_queue(bvh, o, d, t_min, t_max, any_hit, WALK_LANES), (True, True)
+        o, d, t_min, t_max, any_hit = (x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+                                       for x, b in zip((o, d, t_min, t_max, any_hit), ray_b, strict=True))
+        # The walk of mixed rays is a path tracer's, one in every path step, whose tail is
+        # paid at every step: it alone finishes on the narrower queue (the image-wide walks of
+        # the Whitted tracer gained nothing from it and took 1.6x as long to compile).
+        return _walk_queue(bvh, o, d, t_min, t_max, flag(any_hit), WALK_LANES, tail=mode == "ray"), (True, True)
 
     return walk
 
 
-_WALKS = {False: _batched_walk(False), True: _batched_walk(True)}
+_WALKS = {False: _batched_walk(False), True: _batched_walk(True), "ray": _batched_walk("ray")}
 
 
 def bvh_closest(bvh: BVH, o: Float[Array, "3"], d: Float[Array, "3"], t_min, t_max, *,
-                any_hit: bool = False) -> tuple[Array, Array]:
+                any_hit=False) -> tuple[Array, Array]:
     """Closest triangle hit by one ray in (t_min, t_max): ``(original triangle index or -1, t)``;
-    with ``any_hit``, the first hit found (for occlusion: whether there is one).
+    with ``any_hit``, the first hit found (for occlusion: whether there is one). ``any_hit``
+    may be a traced boolean (one per ray, when ``vmap``-ed): rays of both kinds then share
+    one walk.
 
     Written for one ray; ``vmap``-ed over rays it runs them on a work queue
     (:data:`WALK_LANES` lanes). Not differentiable (see the module docstring); callers
@@ -364,6 +423,9 @@ def bvh_closest(bvh: BVH, o: Float[Array, "3"], d: Float[Array, "3"], t_min, t_m
     dtype = o.dtype
     t_min = jax.lax.stop_gradient(jnp.asarray(t_min, dtype))
     t_max = jax.lax.stop_gradient(jnp.asarray(t_max, dtype))
-    best, t_best = _WALKS[bool(any_hit)](bvh, o, d, t_min, t_max)
+    if isinstance(any_hit, (bool, np.bool_)):
+        best, t_best = _WALKS[bool(any_hit)](bvh, o, d, t_min, t_max, jnp.asarray(bool(any_hit)))
+    else:
+        best, t_best = _WALKS["ray"](bvh, o, d, t_min, t_max, jnp.asarray(any_hit, bool))
     index = jnp.where(best >= 0, bvh.order[jnp.maximum(best, 0)], -1)
     return index, t_best
