@@ -33,7 +33,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .scene._types import Mesh, Plane, Scene, Sphere
 
-__all__ = ["scene_triangles", "scene_normals", "face_objects", "sphere_level", "UNBOUNDED_PLANE_SCALE"]
+__all__ = ["scene_triangles", "scene_normals", "scene_edge_neighbours", "face_objects", "sphere_level",
+           "UNBOUNDED_PLANE_SCALE"]
 
 UNBOUNDED_PLANE_SCALE = 2.0  # half-size of an unbounded plane's square, in units of camera.far
 
@@ -181,6 +182,58 @@ def scene_triangles(
         jnp.concatenate(faces),
         jnp.asarray(np.concatenate(materials)),
     )
+
+
+def _mesh_adjacency(o: Mesh) -> tuple[Array, Array]:
+    """Across each edge of ``o.faces``: the face and its vertex off the edge (mesh numbering).
+    The loader's ``o.edges`` where it still fits the faces, else matched now."""
+    from .raster import edge_neighbours
+
+    faces = jnp.asarray(o.faces, jnp.int32)
+    if o.edges is None:
+        return edge_neighbours(faces)
+    nbr, opp = o.edges[..., 0], o.edges[..., 1]
+    # The stored adjacency fits these faces when every face it names across an edge holds that
+    # edge's two ends and the named vertex off it: one gather per half-edge, where matching
+    # them again is a hash over all of them.
+    ends = jnp.stack([jnp.roll(faces, -1, 1), jnp.roll(faces, -2, 1)], -1)  # edge k: k+1, k+2
+    across = faces[jnp.maximum(nbr, 0)]  # (F, 3 edges, 3 corners)
+    holds = (jnp.any(across[..., None] == ends[:, :, None, :], axis=2).all(-1)
+             & jnp.any(across == opp[..., None], axis=-1) & jnp.all(opp[..., None] != ends, -1))
+    fits = jnp.all(holds | ((nbr < 0) & (opp == faces)))
+    return jax.lax.cond(fits, lambda: (nbr, opp), lambda: edge_neighbours(faces))
+
+
+def scene_edge_neighbours(scene: Scene) -> tuple[Int[Array, "F 3"], Int[Array, "F 3"]]:
+    """:func:`jaxgfx.raster.edge_neighbours` of :func:`scene_triangles`' faces, object by object
+    (no edge joins two objects) and by each object's own topology: a flat-shaded mesh, whose
+    corners get vertices of their own in :func:`scene_triangles`, still has its faces joined
+    across the edges it shares (in corner numbering), so only its outline is a silhouette.
+    Spheres and planes are matched in numpy (static faces); meshes use ``Mesh.edges``."""
+    from .raster._antialias import neighbours_numpy
+
+    nbrs, opps = [], []
+    face0 = vert0 = 0
+    for o, p, _, f in _pieces(scene):
+        nf = int(f.shape[0])
+        if isinstance(o, Mesh):
+            nbr, opp = _mesh_adjacency(o)
+            if nf and not (o.shading == "smooth" and o.normals is None):  # see _mesh
+                # One vertex per corner (corner c of face g is vertex 3 g + c): the vertex off
+                # the edge as the corner of the face across that holds it.
+                g = jnp.where(nbr >= 0, nbr, jnp.arange(nf, dtype=jnp.int32)[:, None])
+                corner = jnp.argmax(jnp.asarray(o.faces, jnp.int32)[g] == opp[..., None], -1)
+                opp = (3 * g + corner).astype(jnp.int32)
+        else:
+            nbr, opp = (jnp.asarray(a) for a in neighbours_numpy(np.asarray(f)))
+        nbrs.append(jnp.where(nbr >= 0, nbr + face0, -1))
+        opps.append(opp + vert0)
+        face0 += nf
+        vert0 += int(p.shape[0])
+    if not nbrs:
+        z = jnp.zeros((0, 3), jnp.int32)
+        return z, z
+    return jnp.concatenate(nbrs).astype(jnp.int32), jnp.concatenate(opps).astype(jnp.int32)
 
 
 def face_objects(scene: Scene) -> np.ndarray:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -255,6 +256,95 @@ def test_edge_neighbours_hashed_in_jit_match_the_sort():
     # The fan's edge (0, 1) has three faces: each gets one of the others across it.
     nbr = np.asarray(edge_neighbours(fan)[0])
     assert nbr[0, 2] in (1, 2) and nbr[1, 2] in (0, 2) and nbr[2, 2] in (0, 1)
+
+
+def test_first_true_equals_nonzero():
+    # The packed-word search for the first qualifying pairs against jnp.nonzero, on masks of
+    # every density, lengths that are and are not a multiple of 32, and sizes past the count.
+    from jaxgfx.raster._antialias import _first_true
+
+    rng = np.random.default_rng(5)
+    first = _jit(_first_true, static_argnums=1)
+    for n, density, size in [(4093, 0.02, 64), (4096, 0.3, 4096), (31, 1.0, 31), (33, 0.9, 40),
+                             (64, 0.0, 8), (1000, 0.5, 1000)]:
+        mask = rng.random(n) < density
+        want = np.asarray(jnp.nonzero(mask, size=size, fill_value=-1)[0])
+        np.testing.assert_array_equal(np.asarray(first(jnp.asarray(mask), size)), want)
+
+
+def _two_meshes(shading):
+    v, f = icosphere(1)
+    strip_v = [[-1.5, -0.9, 0.0], [-0.5, -0.9, 0.0], [-1.5, -0.2, 0.0], [-0.5, -0.2, 0.2]]
+    return load_scene({
+        "render": {"method": "raster", "width": W, "height": H, "antialias": True},
+        "camera": {"position": [0, 0.0, 3.0], "target": [0, 0, 0], "up": [0, 1, 0], "fov_y": 45},
+        "lights": [{"type": "point", "position": [2, 2, 3], "color": [1, 1, 1]}],
+        "materials": {"m": {"diffuse": [0.6, 0.5, 0.4]}},
+        "objects": [{"type": "sphere", "center": [0.6, 0.3, -0.5], "radius": 0.4, "material": "m",
+                     "tessellation": 1},
+                    {"type": "mesh", "vertices": (0.6 * v).tolist(), "faces": f.tolist(),
+                     "material": "m", "shading": shading},
+                    {"type": "mesh", "vertices": strip_v, "faces": [[0, 1, 2], [2, 1, 3]],
+                     "material": "m", "shading": shading}],
+    })
+
+
+def _welded_neighbours(positions, faces):
+    """edge_neighbours of the faces with vertices at one position made one (the truth for a
+    flat-shaded mesh, whose corners are separate vertices of scene_triangles)."""
+    _, first, inverse = np.unique(np.round(np.asarray(positions), 9), axis=0, return_index=True,
+                                  return_inverse=True)
+    nbr, opp = edge_neighbours(inverse.reshape(-1)[np.asarray(faces)])
+    return np.asarray(nbr), first[np.asarray(opp)]
+
+
+@pytest.mark.parametrize("shading", ["smooth", "flat"])
+def test_scene_adjacency_follows_each_objects_topology(shading):
+    # The pipeline gives antialias each object's own adjacency (the loader's Mesh.edges): across
+    # the shared edges of a flat-shaded mesh too, whose corners are separate vertices, so only
+    # outlines are silhouettes. Checked against the faces with coincident vertices welded, under
+    # jit and not; a mesh whose faces were swapped after loading is matched again.
+    from jaxgfx.tessellate import scene_edge_neighbours, scene_triangles
+
+    s = _two_meshes(shading)
+    positions, _, faces, _ = scene_triangles(s, with_normals=False)
+    nbr, first_of = _welded_neighbours(positions, faces)
+    for got_nbr, got_opp in (scene_edge_neighbours(s), _jit(scene_edge_neighbours)(s)):
+        np.testing.assert_array_equal(np.asarray(got_nbr), nbr)
+        _, first, inverse = np.unique(np.round(np.asarray(positions), 9), axis=0,
+                                      return_index=True, return_inverse=True)
+        np.testing.assert_array_equal(first[inverse.reshape(-1)[np.asarray(got_opp)]], first_of)
+    assert (nbr < 0).sum() == 4  # the strip's outline; the sphere and the closed mesh have none
+    mesh = s.objects[1]
+    swapped = jnp.asarray(np.asarray(mesh.faces)[:, ::-1].copy())
+    s2 = eqx.tree_at(lambda s: s.objects[1].faces, s, swapped)
+    positions2, _, faces2, _ = scene_triangles(s2, with_normals=False)
+    np.testing.assert_array_equal(np.asarray(_jit(scene_edge_neighbours)(s2)[0]),
+                                  _welded_neighbours(positions2, faces2)[0])
+    # The pipeline's adjacency gives what antialias matches in the call on the welded mesh (the
+    # same triangles, each position one vertex): the same blend; a flat mesh's own corner
+    # numbering, matched in the call, makes every edge an outline and blends more pixels.
+    proj = T.perspective_fov(45.0, W / H, 0.5, 20.0) @ T.look_at(
+        jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0]))
+    _, first, inverse = np.unique(np.round(np.asarray(positions), 9), axis=0, return_index=True,
+                                  return_inverse=True)
+    welded_faces = jnp.asarray(inverse.reshape(-1)[np.asarray(faces)], jnp.int32)
+
+    def clip_of(p):
+        return jnp.concatenate([p, jnp.ones((len(p), 1), p.dtype)], 1) @ proj.T.astype(p.dtype)
+
+    clip, welded_clip = clip_of(positions), clip_of(positions[first])
+    fr = rasterize(clip, faces, height=H, width=W)
+    col = jnp.where(fr.mask[..., None], interpolate(clip[:, :3], faces, fr), 0.1)
+    given = np.asarray(antialias(col, fr, clip, faces, neighbours=scene_edge_neighbours(s)))
+    welded = np.asarray(antialias(col, rasterize(welded_clip, welded_faces, height=H, width=W),
+                                  welded_clip, welded_faces))
+    np.testing.assert_allclose(given, welded, atol=1e-6)
+    changed = np.any(np.abs(given - np.asarray(col)) > 1e-6, axis=-1).sum()
+    assert changed > 0
+    if shading == "flat":
+        every_edge = np.asarray(antialias(col, fr, clip, faces))
+        assert np.any(np.abs(every_edge - np.asarray(col)) > 1e-6, axis=-1).sum() > changed
 
 
 def test_pair_capacity_bounds_the_walk_and_not_the_result():

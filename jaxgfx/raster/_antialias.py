@@ -80,8 +80,10 @@ def _sorted_neighbours(lo, hi, own, face):
     return nbr, opp
 
 
-def _host_neighbours(faces: np.ndarray) -> tuple[Array, Array]:
-    """:func:`edge_neighbours` of a concrete mesh in numpy (the same sort as ``_sorted_neighbours``)."""
+def neighbours_numpy(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`edge_neighbours` of a concrete mesh, in numpy (the sort of ``_sorted_neighbours``):
+    ``(F, 3)`` int32 arrays, for a loader or a caller that computes them once per topology."""
+    faces = np.asarray(faces, np.int32)
     n = faces.shape[0]
     a = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
     b = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
@@ -102,7 +104,12 @@ def _host_neighbours(faces: np.ndarray) -> tuple[Array, Array]:
     opp[order] = across(sown, sown)
     nbr = np.zeros_like(own)
     nbr[order] = across(sface, np.full_like(sface, -1))
-    return jnp.asarray(nbr.reshape(3, n).T), jnp.asarray(opp.reshape(3, n).T)
+    return nbr.reshape(3, n).T.copy(), opp.reshape(3, n).T.copy()
+
+
+def _host_neighbours(faces: np.ndarray) -> tuple[Array, Array]:
+    nbr, opp = neighbours_numpy(faces)
+    return jnp.asarray(nbr), jnp.asarray(opp)
 
 
 HASH_ROUNDS = 4  # rounds of the edge hash before the sort is used (see edge_neighbours)
@@ -286,12 +293,26 @@ def _alive_pairs(tri_id, depth, near_pixel):
 
 
 def _first_true(mask, size: int):
-    """``jnp.nonzero(mask, size=size, fill_value=-1)[0]`` for a sparse ``mask``: a binary
-    search of the running count for each of the ``size`` first positions (``size log n``
-    steps), instead of a scatter of all ``n`` entries."""
-    count = jnp.cumsum(mask.astype(jnp.int32))
-    q = jnp.searchsorted(count, jnp.arange(1, size + 1, dtype=jnp.int32), side="left")
-    return jnp.where(q < mask.shape[0], q, -1).astype(jnp.int32)
+    """``jnp.nonzero(mask, size=size, fill_value=-1)[0]`` for a sparse ``mask``, on words of 32
+    entries: each word's population count and their running count (``n / 32`` entries, not
+    ``n``), a binary search of it for the word that holds each of the ``size`` first positions,
+    and a 5-step binary search of the population count of the word's lower bits for the bit."""
+    n = mask.shape[0]
+    n_words = -(-n // 32)
+    bits = jnp.pad(mask, (0, 32 * n_words - n)).reshape(n_words, 32).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=1, dtype=jnp.uint32)
+    count = jax.lax.population_count(words).astype(jnp.int32)
+    running = jnp.cumsum(count)
+    rank = jnp.arange(size, dtype=jnp.int32)
+    w = jnp.minimum(jnp.searchsorted(running, rank + 1, side="left"), n_words - 1).astype(jnp.int32)
+    word = words[w]
+    r = rank - (running[w] - count[w])  # the wanted set bit's rank among the word's set bits
+    # The largest p with fewer than r + 1 set bits below it: bit p is the wanted one.
+    p = jnp.zeros(size, jnp.int32)
+    for step in (16, 8, 4, 2, 1):
+        below = word & ((jnp.uint32(1) << (p + step).astype(jnp.uint32)) - jnp.uint32(1))
+        p = jnp.where(jax.lax.population_count(below).astype(jnp.int32) <= r, p + step, p)
+    return jnp.where(rank < running[-1], 32 * w + p, -1).astype(jnp.int32)
 
 
 def _pair_rows(q, tri_id, depth):
@@ -477,6 +498,7 @@ def antialias(
     faces: Int[Array, "F 3"],
     *,
     capacity: int | None = None,
+    neighbours: tuple[Int[Array, "F 3"], Int[Array, "F 3"]] | None = None,
 ) -> Float[Array, "H W C"]:
     """``color`` blended across silhouette edges by their analytic coverage (see the module).
 
@@ -486,6 +508,10 @@ def antialias(
         pixel, at the centre: no ``offsets``).
       clip, faces: the same clip-space vertices and faces.
       capacity: the most pixel pairs walked (static); default :func:`pair_capacity`.
+      neighbours: ``edge_neighbours(faces)``, where the caller has it: the mesh's adjacency
+        depends on its faces alone, so a caller that renders one topology many times (a fit, an
+        animation, ``render`` with the adjacency the loader stored per mesh) passes it instead
+        of having it matched again in every call (about 1 ms of a 10k-triangle frame on a CPU).
 
     Differentiable in ``color`` and in ``clip`` (the silhouette vertices' positions), in reverse
     and in forward mode. Edges with a vertex behind the camera (``w <= 0``) are left alone.
@@ -511,7 +537,14 @@ def antialias(
     # Materialise the inputs: inside a larger program XLA would otherwise fuse the producers of
     # ``clip`` and ``color`` into the per-pair gathers below and recompute them per pair.
     color, clip, tri_id, depth = jax.lax.optimization_barrier((color, clip, tri_id, depth))
-    neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces))
+    if neighbours is None:
+        neighbours, opposite = edge_neighbours(jax.lax.stop_gradient(faces))
+    else:
+        neighbours, opposite = (jnp.asarray(a, jnp.int32) for a in neighbours)
+        if neighbours.shape != faces.shape or opposite.shape != faces.shape:
+            raise ValueError(f"antialias: neighbours must be two arrays shaped like faces "
+                             f"{faces.shape} (edge_neighbours(faces)), got {neighbours.shape} and "
+                             f"{opposite.shape}")
     table = face_table(clip, faces, neighbours, opposite, height=height, width=width)
     near = near_silhouette(table, neighbours)
     # Materialise the per-face tables: fused into the per-pair gathers below, XLA recomputes

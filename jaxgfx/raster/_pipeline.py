@@ -24,7 +24,7 @@ from .._safe import safe_normalize
 from ..camera import sample_offsets
 from ..scene._types import AmbientLight, Scene
 from ..shading import face_forward, phong
-from ..tessellate import scene_normals, scene_triangles
+from ..tessellate import scene_edge_neighbours, scene_normals, scene_triangles
 from ..texture import apply_textures, fragment_factors, has_textures
 from ..world import MaterialTable, material_table
 from ._antialias import antialias
@@ -137,7 +137,7 @@ def render_raster(scene: Scene, key: PRNGKeyArray | None = None) -> Float[Array,
         frags = raster(None)
         img = shade(frags)
         if r.antialias:
-            img = antialias(img, frags, clip, faces)
+            img = antialias(img, frags, clip, faces, neighbours=scene_edge_neighbours(scene))
     elif not shadows or _shadow_pass(scene) is None:
         offsets = sample_offsets(key, r.spp, r.height, r.width, dtype=scene.dtype)
         img = jax.lax.map(lambda o: shade(raster(o)), offsets).mean(0)

@@ -237,7 +237,11 @@ class Mesh(eqx.Module):
     (per corner, from OBJ ``vn`` or the scene file's ``normals`` key), otherwise area-weighted
     vertex normals (:func:`jaxgfx.geometry.corner_normals` resolves the three cases).
     ``uvs`` are texture coordinates per face corner (from the scene file's ``uvs`` or OBJ
-    ``vt``), ``None`` when the mesh has none.
+    ``vt``), ``None`` when the mesh has none. ``edges`` is the adjacency of ``faces`` that the
+    loader computes once (per face and edge ``k``: the face across and its vertex off the edge,
+    as :func:`jaxgfx.raster.edge_neighbours` gives them), for ``antialias``'s silhouette test;
+    a mesh built without it gets it matched in every render, and one whose stored adjacency
+    does not fit its faces (faces swapped with ``eqx.tree_at``) gets it matched again.
     """
 
     vertices: Float[Array, "V 3"]
@@ -246,6 +250,7 @@ class Mesh(eqx.Module):
     normals: Float[Array, "F 3 3"] | None = None  # the mesh's own unit normals, per face corner
     shading: str = eqx.field(static=True, default="smooth")
     uvs: Float[Array, "F 3 2"] | None = None  # texture coordinates per face corner
+    edges: Int[Array, "F 3 2"] | None = None  # [face across, its vertex off the edge] per edge
 
 
 Object = Sphere | Plane | Mesh
