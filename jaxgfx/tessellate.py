@@ -185,23 +185,13 @@ def scene_triangles(
 
 
 def _mesh_adjacency(o: Mesh) -> tuple[Array, Array]:
-    """Across each edge of ``o.faces``: the face and its vertex off the edge (mesh numbering).
-    The loader's ``o.edges`` where it still fits the faces, else matched now."""
-    from .raster import edge_neighbours
-
-    faces = jnp.asarray(o.faces, jnp.int32)
+    """Across each edge of ``o.faces``: the face and its vertex off the edge (mesh numbering):
+    the loader's ``o.edges``, or matched now for a mesh built without them."""
     if o.edges is None:
-        return edge_neighbours(faces)
-    nbr, opp = o.edges[..., 0], o.edges[..., 1]
-    # The stored adjacency fits these faces when every face it names across an edge holds that
-    # edge's two ends and the named vertex off it: one gather per half-edge, where matching
-    # them again is a hash over all of them.
-    ends = jnp.stack([jnp.roll(faces, -1, 1), jnp.roll(faces, -2, 1)], -1)  # edge k: k+1, k+2
-    across = faces[jnp.maximum(nbr, 0)]  # (F, 3 edges, 3 corners)
-    holds = (jnp.any(across[..., None] == ends[:, :, None, :], axis=2).all(-1)
-             & jnp.any(across == opp[..., None], axis=-1) & jnp.all(opp[..., None] != ends, -1))
-    fits = jnp.all(holds | ((nbr < 0) & (opp == faces)))
-    return jax.lax.cond(fits, lambda: (nbr, opp), lambda: edge_neighbours(faces))
+        from .raster import edge_neighbours
+
+        return edge_neighbours(jnp.asarray(o.faces, jnp.int32))
+    return o.edges[..., 0], o.edges[..., 1]
 
 
 def scene_edge_neighbours(scene: Scene) -> tuple[Int[Array, "F 3"], Int[Array, "F 3"]]:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import functools
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -303,7 +302,7 @@ def test_scene_adjacency_follows_each_objects_topology(shading):
     # The pipeline gives antialias each object's own adjacency (the loader's Mesh.edges): across
     # the shared edges of a flat-shaded mesh too, whose corners are separate vertices, so only
     # outlines are silhouettes. Checked against the faces with coincident vertices welded, under
-    # jit and not; a mesh whose faces were swapped after loading is matched again.
+    # jit and not; with_value renews it for a mesh's new faces.
     from jaxgfx.tessellate import scene_edge_neighbours, scene_triangles
 
     s = _two_meshes(shading)
@@ -317,7 +316,7 @@ def test_scene_adjacency_follows_each_objects_topology(shading):
     assert (nbr < 0).sum() == 4  # the strip's outline; the sphere and the closed mesh have none
     mesh = s.objects[1]
     swapped = jnp.asarray(np.asarray(mesh.faces)[:, ::-1].copy())
-    s2 = eqx.tree_at(lambda s: s.objects[1].faces, s, swapped)
+    s2 = s.with_value("objects[1].faces", swapped)
     positions2, _, faces2, _ = scene_triangles(s2, with_normals=False)
     np.testing.assert_array_equal(np.asarray(_jit(scene_edge_neighbours)(s2)[0]),
                                   _welded_neighbours(positions2, faces2)[0])

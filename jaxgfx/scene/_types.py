@@ -240,8 +240,9 @@ class Mesh(eqx.Module):
     ``vt``), ``None`` when the mesh has none. ``edges`` is the adjacency of ``faces`` that the
     loader computes once (per face and edge ``k``: the face across and its vertex off the edge,
     as :func:`jaxgfx.raster.edge_neighbours` gives them), for ``antialias``'s silhouette test;
-    a mesh built without it gets it matched in every render, and one whose stored adjacency
-    does not fit its faces (faces swapped with ``eqx.tree_at``) gets it matched again.
+    a mesh built without it gets it matched in every render. It describes ``faces``:
+    :meth:`Scene.with_value` renews it when it replaces them; code that swaps them with
+    ``eqx.tree_at`` sets it too (or to ``None``).
     """
 
     vertices: Float[Array, "V 3"]
