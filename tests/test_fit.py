@@ -406,7 +406,7 @@ def test_written_down_residual_shape_is_the_traced_one(ball):
     for kw in ({}, {"mask": mask}, {"loss": "huber"}):
         problem, z0 = fit_problem(truth, target, PARAMS, **kw)
         for fn in (_solvers._least_squares_fn, _solvers._scalar_fn):
-            assert _solvers._output_struct(fn, problem, z0) == jax.eval_shape(lambda: fn(z0, problem))
+            assert _solvers._output_struct(fn, problem, z0) == jax.eval_shape(fn, z0, problem)
 
 
 def test_affine_model_has_the_residual_and_jacobian_exactly():

@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
-from jax import Array
 import numpy as np
+from jax import Array
 
 from ._types import (
     ESTIMATORS,
