@@ -352,11 +352,9 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
     the segment from A, and which face and edge it is (see the module docstring). ``ax, ay,
     step, horiz``: ``(n, 1)``, pixel centre A, the direction towards B and the pair's axis."""
     eps = 1.0 / 16.0  # tolerate 1/16 pixel of rounding at the pair's ends, as nvdiffrast
-    found = jnp.zeros(front.shape, bool)
-    hit_face = front
-    hit_edge = jnp.zeros(front.shape, jnp.int32)
-    cur = front
-    for _ in range(WALK_STEPS):
+
+    def step_once(_, state):
+        cur, alive, found, hit_face, hit_edge = state
         row = table[cur]  # (..., 12): X (3), Y (3), w > 0 (3), silhouette (3)
         X, Y = row[..., 0:3], row[..., 3:6]
         w_ok, sil = row[..., 6:9] > 0, row[..., 9:12] > 0
@@ -387,10 +385,13 @@ def _walk(front, other, ax, ay, step, horiz, alive, neighbours, table):
         # (Not when the face across is the other pixel's own: the surface goes on into B.)
         alive = exits & ~silhouette & (best_t < 1 + eps) & (nbr != other)
         cur = jnp.where(alive, nbr, cur)
-        # Materialise the walk's state per step: otherwise XLA fuses each step's gathers into
-        # the next and recomputes them.
-        cur, alive, found, hit_face, hit_edge = jax.lax.optimization_barrier(
-            (cur, alive, found, hit_face, hit_edge))
+        return cur, alive, found, hit_face, hit_edge
+
+    # A loop, not unrolled: each step's state is materialised either way (fused into the next
+    # step, XLA recomputes its gathers), and one compiled body instead of ``WALK_STEPS`` is
+    # about a second less compile per antialiased program on a CPU.
+    state = (front, alive, jnp.zeros(front.shape, bool), front, jnp.zeros(front.shape, jnp.int32))
+    _, _, found, hit_face, hit_edge = jax.lax.fori_loop(0, WALK_STEPS, step_once, state)
     return found, hit_face, hit_edge
 
 
