@@ -200,7 +200,7 @@ def scene_edge_neighbours(scene: Scene) -> tuple[Int[Array, "F 3"], Int[Array, "
     corners get vertices of their own in :func:`scene_triangles`, still has its faces joined
     across the edges it shares (in corner numbering), so only its outline is a silhouette.
     Spheres and planes are matched in numpy (static faces); meshes use ``Mesh.edges``."""
-    from .raster._antialias import neighbours_numpy
+    from .geometry.mesh import face_adjacency
 
     nbrs, opps = [], []
     face0 = vert0 = 0
@@ -215,7 +215,7 @@ def scene_edge_neighbours(scene: Scene) -> tuple[Int[Array, "F 3"], Int[Array, "
                 corner = jnp.argmax(jnp.asarray(o.faces, jnp.int32)[g] == opp[..., None], -1)
                 opp = (3 * g + corner).astype(jnp.int32)
         else:
-            nbr, opp = (jnp.asarray(a) for a in neighbours_numpy(np.asarray(f)))
+            nbr, opp = (jnp.asarray(a) for a in face_adjacency(np.asarray(f)))
         nbrs.append(jnp.where(nbr >= 0, nbr + face0, -1))
         opps.append(opp + vert0)
         face0 += nf

@@ -170,10 +170,20 @@ DEFERRED = {
 }
 
 
+def _rotated(cycle) -> tuple[str, ...]:
+    """A cycle ``(a, b, ..., a)`` written from its smallest module: the search finds one cycle
+    from whichever of its modules the graph's order reaches first."""
+    ring = list(cycle[:-1])
+    k = ring.index(min(ring))
+    ring = ring[k:] + ring[:k]
+    return (*ring, ring[0])
+
+
 def test_deferred_import_cycles_are_the_listed_ones():
-    found = {tuple(c) for c in all_cycles(import_graph(deferred=True))}
-    assert found == set(DEFERRED), (
-        f"new: {sorted(found - set(DEFERRED))}; gone (drop from DEFERRED): {sorted(set(DEFERRED) - found)}")
+    found = {_rotated(c) for c in all_cycles(import_graph(deferred=True))}
+    listed = {_rotated(c) for c in DEFERRED}
+    assert found == listed, (
+        f"new: {sorted(found - listed)}; gone (drop from DEFERRED): {sorted(listed - found)}")
 
 
 def test_the_package_has_no_import_cycle():

@@ -681,6 +681,16 @@ def rays_table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _load_note(load) -> str:
+    """A warning after the load average where other jobs shared the cores during the run."""
+    try:
+        busy = float(load[0]) > 0.75 * (os.cpu_count() or 1)
+    except (TypeError, ValueError, IndexError):
+        return ""
+    return (" (the cores were shared with other jobs: absolute seconds are inflated, ratios "
+            "measured in the same run much less)") if busy else ""
+
+
 def markdown(out: dict, plot_name: str | None, *, section: str = SECTION, command: str = "jaxgfx bench pathtrace") -> str:
     s = out["summary"]
     lines = [f"## {section}", ""]
@@ -697,8 +707,8 @@ def markdown(out: dict, plot_name: str | None, *, section: str = SECTION, comman
     lines.append(f"`{command}` on `{out['scene']}` ({out['size'][0]}x{out['size'][1]}, box filter, "
                  f"max_depth {out['max_depth']}); reference: {out['reference']['by']} at "
                  f"{out['reference']['spp']} spp. Mitsuba: {out['mitsuba']}. Measured {out['time']} UTC on "
-                 f"{out['device']} ({out.get('machine', '?')}), load average {out.get('load_average', '?')} (the 2 cores were shared with "
-                 "other jobs: absolute seconds are inflated, ratios measured in the same run much less).")
+                 f"{out['device']} ({out.get('machine', '?')}), load average {out.get('load_average', '?')}"
+                 f"{_load_note(out.get('load_average'))}.")
     lines.append("")
     if "agreement" in out:
         a = out["agreement"]

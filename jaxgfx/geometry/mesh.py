@@ -31,6 +31,7 @@ __all__ = [
     "corner_normals",
     "face_areas",
     "edges_of",
+    "face_adjacency",
     "euler_characteristic",
     "validate_mesh",
     "MeshReport",
@@ -445,3 +446,33 @@ def euler_characteristic(faces: Int[ArrayLike, "F 3"], n_vertices: int | None = 
     edges, _ = edges_of(f)
     n_v = len(np.unique(f)) if n_vertices is None else int(n_vertices)
     return n_v - len(edges) + len(f)
+
+
+def face_adjacency(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For edge ``k`` of each face (from corner ``k+1`` to ``k+2``): the face across it and that
+    face's vertex off the edge, ``-1`` and the face's own corner ``k`` on a boundary; two
+    ``(F, 3)`` int32 arrays, in numpy, by sorting the undirected edges (an edge equal to its
+    neighbour in that order has that neighbour's face across it). The host form of
+    :func:`jaxgfx.raster.edge_neighbours`, for a loader that computes it once per topology."""
+    faces = np.asarray(faces, np.int32)
+    n = faces.shape[0]
+    a = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    b = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
+    own = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    face = np.tile(np.arange(n, dtype=np.int32), 3)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    order = np.lexsort((hi, lo))
+    slo, shi, sown, sface = lo[order], hi[order], own[order], face[order]
+    same_next = np.append((slo[1:] == slo[:-1]) & (shi[1:] == shi[:-1]), False)
+    same_prev = np.concatenate([[False], same_next[:-1]])
+
+    def across(v, none):
+        nxt = np.append(v[1:], 0)
+        prv = np.concatenate([[0], v[:-1]]).astype(v.dtype)
+        return np.where(same_next, nxt, np.where(same_prev, prv, none))
+
+    opp = np.zeros_like(own)
+    opp[order] = across(sown, sown)
+    nbr = np.zeros_like(own)
+    nbr[order] = across(sface, np.full_like(sface, -1))
+    return nbr.reshape(3, n).T.copy(), opp.reshape(3, n).T.copy()

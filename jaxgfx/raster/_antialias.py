@@ -53,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ..geometry.mesh import face_adjacency
 from ._fragments import Fragments
 from ._rasterize import check_mesh_args
 
@@ -80,35 +81,8 @@ def _sorted_neighbours(lo, hi, own, face):
     return nbr, opp
 
 
-def neighbours_numpy(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`edge_neighbours` of a concrete mesh, in numpy (the sort of ``_sorted_neighbours``):
-    ``(F, 3)`` int32 arrays, for a loader or a caller that computes them once per topology."""
-    faces = np.asarray(faces, np.int32)
-    n = faces.shape[0]
-    a = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
-    b = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
-    own = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
-    face = np.tile(np.arange(n, dtype=np.int32), 3)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    order = np.lexsort((hi, lo))
-    slo, shi, sown, sface = lo[order], hi[order], own[order], face[order]
-    same_next = np.append((slo[1:] == slo[:-1]) & (shi[1:] == shi[:-1]), False)
-    same_prev = np.concatenate([[False], same_next[:-1]])
-
-    def across(v, none):
-        nxt = np.append(v[1:], 0)
-        prv = np.concatenate([[0], v[:-1]]).astype(v.dtype)
-        return np.where(same_next, nxt, np.where(same_prev, prv, none))
-
-    opp = np.zeros_like(own)
-    opp[order] = across(sown, sown)
-    nbr = np.zeros_like(own)
-    nbr[order] = across(sface, np.full_like(sface, -1))
-    return nbr.reshape(3, n).T.copy(), opp.reshape(3, n).T.copy()
-
-
 def _host_neighbours(faces: np.ndarray) -> tuple[Array, Array]:
-    nbr, opp = neighbours_numpy(faces)
+    nbr, opp = face_adjacency(faces)
     return jnp.asarray(nbr), jnp.asarray(opp)
 
 

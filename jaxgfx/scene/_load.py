@@ -766,9 +766,9 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
 
 def _mesh_edges(faces: np.ndarray) -> Array:
     """``Mesh.edges``: the adjacency of ``faces`` (numpy, once per load; topology is static)."""
-    from ..raster._antialias import neighbours_numpy
+    from ..geometry.mesh import face_adjacency
 
-    nbr, opp = neighbours_numpy(faces)
+    nbr, opp = face_adjacency(faces)
     return jnp.asarray(np.stack([nbr, opp], -1))
 
 

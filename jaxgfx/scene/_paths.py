@@ -93,12 +93,12 @@ def _with_edges(scene, index: int, faces):
     import jax
     import numpy as np
 
-    from ..raster._antialias import neighbours_numpy
+    from ..geometry.mesh import face_adjacency
 
     if isinstance(faces, jax.core.Tracer):
         edges = None
     else:
-        edges = jnp.asarray(np.stack(neighbours_numpy(np.asarray(faces)), -1))
+        edges = jnp.asarray(np.stack(face_adjacency(np.asarray(faces)), -1))
     return eqx.tree_at(lambda s: s.objects[index].edges, scene, edges, is_leaf=lambda x: x is None)
 
 
