@@ -308,10 +308,10 @@ def test_scene_adjacency_follows_each_objects_topology(shading):
     s = _two_meshes(shading)
     positions, _, faces, _ = scene_triangles(s, with_normals=False)
     nbr, first_of = _welded_neighbours(positions, faces)
+    _, first, inverse = np.unique(np.round(np.asarray(positions), 9), axis=0, return_index=True,
+                                  return_inverse=True)
     for got_nbr, got_opp in (scene_edge_neighbours(s), _jit(scene_edge_neighbours)(s)):
         np.testing.assert_array_equal(np.asarray(got_nbr), nbr)
-        _, first, inverse = np.unique(np.round(np.asarray(positions), 9), axis=0,
-                                      return_index=True, return_inverse=True)
         np.testing.assert_array_equal(first[inverse.reshape(-1)[np.asarray(got_opp)]], first_of)
     assert (nbr < 0).sum() == 4  # the strip's outline; the sphere and the closed mesh have none
     mesh = s.objects[1]
@@ -320,30 +320,31 @@ def test_scene_adjacency_follows_each_objects_topology(shading):
     positions2, _, faces2, _ = scene_triangles(s2, with_normals=False)
     np.testing.assert_array_equal(np.asarray(_jit(scene_edge_neighbours)(s2)[0]),
                                   _welded_neighbours(positions2, faces2)[0])
-    # The pipeline's adjacency gives what antialias matches in the call on the welded mesh (the
-    # same triangles, each position one vertex): the same blend; a flat mesh's own corner
-    # numbering, matched in the call, makes every edge an outline and blends more pixels.
+    # The pipeline's adjacency blends as the welded mesh (the same triangles, each position one
+    # vertex) with its own adjacency does; a flat mesh's own corner numbering makes every edge
+    # an outline and blends more pixels.
     proj = T.perspective_fov(45.0, W / H, 0.5, 20.0) @ T.look_at(
         jnp.asarray([0.0, 0.0, 3.0]), jnp.zeros(3), jnp.asarray([0.0, 1.0, 0.0]))
-    _, first, inverse = np.unique(np.round(np.asarray(positions), 9), axis=0, return_index=True,
-                                  return_inverse=True)
     welded_faces = jnp.asarray(inverse.reshape(-1)[np.asarray(faces)], jnp.int32)
 
     def clip_of(p):
         return jnp.concatenate([p, jnp.ones((len(p), 1), p.dtype)], 1) @ proj.T.astype(p.dtype)
 
+    @_jit
+    def blended(clip, faces, neighbours):
+        fr = rasterize(clip, faces, height=H, width=W)
+        col = jnp.where(fr.mask[..., None], interpolate(clip[:, :3], faces, fr), 0.1)
+        return col, antialias(col, fr, clip, faces, neighbours=neighbours)
+
     clip, welded_clip = clip_of(positions), clip_of(positions[first])
-    fr = rasterize(clip, faces, height=H, width=W)
-    col = jnp.where(fr.mask[..., None], interpolate(clip[:, :3], faces, fr), 0.1)
-    given = np.asarray(antialias(col, fr, clip, faces, neighbours=scene_edge_neighbours(s)))
-    welded = np.asarray(antialias(col, rasterize(welded_clip, welded_faces, height=H, width=W),
-                                  welded_clip, welded_faces))
+    col, given = (np.asarray(x) for x in blended(clip, faces, scene_edge_neighbours(s)))
+    welded = np.asarray(blended(welded_clip, welded_faces, edge_neighbours(np.asarray(welded_faces)))[1])
     np.testing.assert_allclose(given, welded, atol=1e-6)
-    changed = np.any(np.abs(given - np.asarray(col)) > 1e-6, axis=-1).sum()
+    changed = np.any(np.abs(given - col) > 1e-6, axis=-1).sum()
     assert changed > 0
     if shading == "flat":
-        every_edge = np.asarray(antialias(col, fr, clip, faces))
-        assert np.any(np.abs(every_edge - np.asarray(col)) > 1e-6, axis=-1).sum() > changed
+        every_edge = np.asarray(blended(clip, faces, edge_neighbours(np.asarray(faces)))[1])
+        assert np.any(np.abs(every_edge - col) > 1e-6, axis=-1).sum() > changed
 
 
 def test_pair_capacity_bounds_the_walk_and_not_the_result():
