@@ -181,11 +181,13 @@ def test_render_antialias_flag(flag):
 
 def test_bad_arguments():
     clip, faces = _half_plane(10.0, 10.0)
-    fr = rasterize(clip, faces, height=H, width=W)
+    fr = _jit(functools.partial(rasterize, height=H, width=W))(clip, faces)
     with pytest.raises(ValueError, match="color must be"):
         antialias(jnp.zeros((H, W)), fr, clip, faces)
     with pytest.raises(ValueError, match="faces must be"):
         antialias(jnp.zeros((H, W, 3)), fr, clip, faces.astype(jnp.float32))
+    with pytest.raises(ValueError, match="neighbours must be two arrays shaped like faces"):
+        antialias(jnp.zeros((H, W, 3)), fr, clip, faces, neighbours=(faces[:1], faces))
 
 
 def test_fit_through_raster_antialias_accepts_hidden_vertices():
@@ -354,13 +356,14 @@ def test_pair_capacity_bounds_the_walk_and_not_the_result():
     # pair is a hit), at most two pixels per walked pair change, and fewer than with all.
     clip, faces = _sphere_clip(jnp.asarray([0.05, -0.1, 0.0]))
     colours = jnp.asarray(np.random.default_rng(3).uniform(size=(clip.shape[0], 3)), jnp.float32)
-    fr = rasterize(clip, faces, height=H, width=W)
+    fr = _jit(functools.partial(rasterize, height=H, width=W))(clip, faces)
     col = jnp.where(fr.mask[..., None], interpolate(colours, faces, fr), 0.2)
     every = H * (W - 1) + (H - 1) * W
-    full = np.asarray(antialias(col, fr, clip, faces, capacity=every))
-    np.testing.assert_allclose(np.asarray(antialias(col, fr, clip, faces)), full, atol=1e-6)
-    np.testing.assert_array_equal(np.asarray(antialias(col, fr, clip, faces, capacity=0)), np.asarray(col))
-    few = np.asarray(antialias(col, fr, clip, faces, capacity=40))
+    blend = _jit(antialias, static_argnames="capacity")
+    full = np.asarray(blend(col, fr, clip, faces, capacity=every))
+    np.testing.assert_allclose(np.asarray(blend(col, fr, clip, faces)), full, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(blend(col, fr, clip, faces, capacity=0)), np.asarray(col))
+    few = np.asarray(blend(col, fr, clip, faces, capacity=40))
     changed = np.any(np.abs(few - np.asarray(col)) > 0, axis=-1)
     assert 0 < changed.sum() <= 80
     assert np.any(np.abs(full - np.asarray(col)) > 0, axis=-1).sum() > changed.sum()
