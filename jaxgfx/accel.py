@@ -38,8 +38,10 @@ from jaxtyping import Array, Float, Int
 from ._core.triangle import edges_row, triangle_t
 from ._core.vec import V3, exclusive_prefix_sum, opaque_one, share
 
-__all__ = ["BVH", "build_bvh", "bvh_closest", "threads", "LEAF_SIZE", "MAX_DEPTH", "WALK_LANES"]
+__all__ = ["BVH", "build_bvh", "bvh_closest", "threads", "mesh_bvh", "BVH_MIN_TRIANGLES", "LEAF_SIZE",
+           "MAX_DEPTH", "WALK_LANES"]
 
+BVH_MIN_TRIANGLES = 64  # below this a brute-force loop over triangles is faster than traversal
 LEAF_SIZE = 2
 MAX_DEPTH = 64  # deepest tree built (a guard against degenerate splits; no stack depends on it)
 WALK_LANES = 2048  # lanes of the work queue that walks a batch of rays
@@ -140,6 +142,17 @@ def _threads(left: np.ndarray, right: np.ndarray, axis: np.ndarray) -> tuple[np.
         miss_next[near, octants] = far
         miss_next[far, octants] = miss_next[k]
     return hit_next, miss_next
+
+
+def mesh_bvh(meshes, *, dtype=jnp.float32) -> BVH | None:
+    """The BVH over the triangles of ``meshes`` (objects with ``vertices`` and ``faces``, in
+    object order, as :func:`jaxgfx.world.mesh_triangles` lays them out), or ``None`` below
+    :data:`BVH_MIN_TRIANGLES` triangles. Built in numpy: the scene loader calls it once, and
+    ``Scene.with_value`` again when it replaces a mesh's vertices or faces."""
+    tris = [np.asarray(m.vertices, np.float64)[np.asarray(m.faces)] for m in meshes]
+    if sum(len(t) for t in tris) < BVH_MIN_TRIANGLES:
+        return None
+    return build_bvh(np.concatenate(tris), dtype=dtype)
 
 
 def build_bvh(triangles: np.ndarray, *, dtype=jnp.float32) -> BVH:

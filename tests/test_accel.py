@@ -132,3 +132,40 @@ def test_links_visit_every_node_once_per_octant():
 def test_build_rejects_bad_shapes():
     with pytest.raises(ValueError, match="triangles must have shape"):
         build_bvh(np.zeros((4, 3)))
+
+
+def test_with_value_renews_the_bvh_of_a_moved_mesh():
+    # The BVH is built at load from the meshes' triangles: replacing a mesh's vertices with
+    # Scene.with_value builds it again (concrete values) or drops it (under a trace, where the
+    # tracer then tests every triangle), so the image is that of the moved mesh either way,
+    # never one traced through a tree of the old triangles.
+    import jaxgfx
+    from jaxgfx.geometry.mesh import icosphere
+    from jaxgfx.scene import load_scene
+
+    v, f = icosphere(2)
+    shift = np.asarray([0.7, 0.0, 0.0])
+
+    def scene(vertices):
+        return load_scene({
+            "render": {"width": 16, "height": 12, "method": "raytrace"},
+            "camera": {"position": [0, 0, 4], "target": [0, 0, 0]},
+            "lights": [{"type": "point", "position": [2, 2, 2], "color": [1, 1, 1]}],
+            "materials": {"m": {"diffuse": [0.5, 0.5, 0.5]}},
+            "objects": [{"type": "mesh", "vertices": vertices.tolist(), "faces": f.tolist(),
+                         "material": "m"}]})
+
+    start, truth = scene(np.asarray(v)), np.asarray(jaxgfx.render(scene(np.asarray(v) + shift)))
+    assert start.accel is not None
+    moved = start.with_value("objects[0].vertices", np.asarray(v) + shift)
+    assert moved.accel is not None
+    np.testing.assert_allclose(np.asarray(jaxgfx.render(moved)), truth, atol=1e-5)
+    assert not np.allclose(np.asarray(jaxgfx.render(start)), truth, atol=1e-2)
+
+    @jax.jit
+    def traced(offset):
+        s = start.with_value("objects[0].vertices", start.objects[0].vertices + offset)
+        assert s.accel is None
+        return jaxgfx.render(s)
+
+    np.testing.assert_allclose(np.asarray(traced(jnp.asarray(shift, jnp.float32))), truth, atol=1e-5)

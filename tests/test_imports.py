@@ -162,8 +162,6 @@ DEFERRED = {
         "the OBJ reader returns jaxgfx.io's MeshData, and read_mesh dispatches .obj to it",
     ("jaxgfx.io", "jaxgfx.geometry.obj", "jaxgfx.io"):
         "the same pair, through the direct import of jaxgfx.geometry.obj",
-    ("jaxgfx.scene", "jaxgfx.scene._load", "jaxgfx.world", "jaxgfx.scene"):
-        "the loader triangulates a mesh with world.mesh_triangles, which reads the scene types",
     ("jaxgfx.raster", "jaxgfx.raster._pipeline", "jaxgfx.shadows", "jaxgfx.raster"):
         "the raster pipeline asks shadows for shadow-map visibility; shadows rasterizes its maps "
         "with raster._rasterize, which runs the raster package's __init__",

@@ -42,7 +42,6 @@ else:  # pragma: no cover
 
 __all__ = ["SceneError", "load_scene", "scene_to_dict"]
 
-BVH_MIN_TRIANGLES = 64  # below this a brute-force loop over triangles is faster than traversal
 _MAX_MAGNITUDE = 1e30  # float32 overflows at 3.4e38; squared lengths need headroom below that
 
 
@@ -774,18 +773,14 @@ def _mesh_edges(faces: np.ndarray) -> Array:
 
 def _with_accel(scene: Scene) -> Scene:
     """Build the BVH over mesh triangles once, at load time (numpy; topology is static)."""
-    meshes = [o for o in scene.objects if isinstance(o, Mesh)]
-    n_tri = sum(int(m.faces.shape[0]) for m in meshes)
-    if n_tri < BVH_MIN_TRIANGLES:
-        return scene
-    from ..accel import build_bvh
-    from ..world import mesh_triangles
+    from ..accel import mesh_bvh
 
-    tris = np.asarray(mesh_triangles(scene), np.float64)
+    bvh = mesh_bvh([o for o in scene.objects if isinstance(o, Mesh)], dtype=scene.dtype)
+    if bvh is None:
+        return scene
     import equinox as eqx
 
-    return eqx.tree_at(lambda s: s.accel, scene, build_bvh(tris, dtype=scene.dtype),
-                       is_leaf=lambda x: x is None)
+    return eqx.tree_at(lambda s: s.accel, scene, bvh, is_leaf=lambda x: x is None)
 
 
 def _merge(base: Mapping, over: Mapping) -> dict:

@@ -10,12 +10,13 @@ That is how "leave out what a scene does not need" works: an unused branch is ne
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .. import transforms as T
 from .._core.lights import AbstractLight, AmbientLight, DirectionalLight, PointLight
-from ._paths import get_path, set_path
+from ._paths import get_path, parse_path, set_path
 
 __all__ = [
     "RenderSettings",
@@ -261,6 +262,14 @@ class Environment(eqx.Module):
     radiance: Float[Array, "3"]
 
 
+def _moves_a_mesh(scene, path: str) -> bool:
+    """Whether the key path ``path`` is a mesh's vertices or faces (what the BVH is built from)."""
+    tokens = parse_path(path)
+    return (len(tokens) == 3 and tokens[0] == "objects" and isinstance(tokens[1], int)
+            and tokens[1] < len(scene.objects) and isinstance(scene.objects[tokens[1]], Mesh)
+            and tokens[2] in ("vertices", "faces"))
+
+
 class Scene(eqx.Module):
     """A whole scene. Build it with :func:`jaxgfx.load_scene`; change it with ``eqx.tree_at``
     or :meth:`with_value` (key paths such as ``"materials.ball.diffuse"``)."""
@@ -291,8 +300,19 @@ class Scene(eqx.Module):
         return get_path(self, path)
 
     def with_value(self, path: str, value) -> Scene:
-        """A copy with the leaf at ``path`` replaced (material ``terms`` refreshed)."""
-        return set_path(self, path, value)
+        """A copy with the leaf at ``path`` replaced (material ``terms`` refreshed; a mesh's
+        stored adjacency renewed with its faces, and the BVH with its vertices or faces: built
+        again for concrete values, dropped under a trace, where the tracers then test every
+        triangle rather than read a tree of the old ones)."""
+        scene = set_path(self, path, value)
+        if self.accel is not None and _moves_a_mesh(self, path):
+            scene = eqx.tree_at(lambda s: s.accel, scene, None, is_leaf=lambda x: x is None)
+            if not isinstance(value, jax.core.Tracer):
+                from ..accel import mesh_bvh
+
+                bvh = mesh_bvh([o for o in scene.objects if isinstance(o, Mesh)], dtype=scene.dtype)
+                scene = eqx.tree_at(lambda s: s.accel, scene, bvh, is_leaf=lambda x: x is None)
+        return scene
 
     def replace_render(self, **changes) -> Scene:
         """A copy with render settings changed, e.g. ``scene.replace_render(method="raster")``."""
