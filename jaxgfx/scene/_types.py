@@ -272,7 +272,11 @@ def _moves_a_mesh(scene, path: str) -> bool:
 
 class Scene(eqx.Module):
     """A whole scene. Build it with :func:`jaxgfx.load_scene`; change it with ``eqx.tree_at``
-    or :meth:`with_value` (key paths such as ``"materials.ball.diffuse"``)."""
+    or :meth:`with_value` (key paths such as ``"materials.ball.diffuse"``). ``accel`` and each
+    mesh's ``edges`` are derived from the meshes at load: :meth:`with_value` renews them when it
+    replaces a mesh's vertices or faces, ``eqx.tree_at`` does not (rebuild them with
+    :func:`jaxgfx.accel.mesh_bvh` and :func:`jaxgfx.geometry.mesh.face_adjacency`, or set them
+    to ``None``)."""
 
     render: RenderSettings
     camera: Camera
