@@ -78,10 +78,16 @@ def _plane(scene: Scene, o: Plane):
     return corners, jnp.broadcast_to(n, (4, 3)), faces
 
 
+def _per_corner(o: Mesh) -> bool:
+    """Whether the mesh's triangles get one vertex per face corner (flat shading, or normals of
+    its own) rather than its own shared vertices."""
+    return not (o.shading == "smooth" and o.normals is None)
+
+
 def _mesh(o: Mesh):
     # Mesh faces are an array leaf (traced under ``filter_jit``), so stay in jnp here.
     faces = jnp.asarray(o.faces, jnp.int32)
-    if o.shading == "smooth" and o.normals is None:
+    if not _per_corner(o):
         return o.vertices, (lambda: _mesh_normals(o.vertices, faces)), faces
     # Flat shading, or normals of the mesh's own, differ per face corner: give every corner its
     # own vertex. The positions are gathered, so corners shared in the mesh stay bit-identical
@@ -208,7 +214,7 @@ def scene_edge_neighbours(scene: Scene) -> tuple[Int[Array, "F 3"], Int[Array, "
         nf = int(f.shape[0])
         if isinstance(o, Mesh):
             nbr, opp = _mesh_adjacency(o)
-            if nf and not (o.shading == "smooth" and o.normals is None):  # see _mesh
+            if nf and _per_corner(o):
                 # One vertex per corner (corner c of face g is vertex 3 g + c): the vertex off
                 # the edge as the corner of the face across that holds it.
                 g = jnp.where(nbr >= 0, nbr, jnp.arange(nf, dtype=jnp.int32)[:, None])
