@@ -55,10 +55,10 @@ if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
 
 
 # The modules that take the most CPU time (docs/benchmarks.md, "Test suite"), longest first.
-_LONGEST_FIRST = ("test_antialias.py", "test_cross_method.py", "test_grading_attacks.py", "test_grading.py",
-                  "test_stability.py", "test_texture_render.py", "test_pathtrace.py", "test_soft.py",
-                  "test_report.py", "test_fit.py", "test_raytrace.py", "test_raster.py", "test_shadows.py",
-                  "test_camera.py")
+_LONGEST_FIRST = ("test_cross_method.py", "test_grading_attacks.py", "test_antialias.py", "test_grading.py",
+                  "test_texture_render.py", "test_pathtrace.py", "test_stability.py", "test_report.py",
+                  "test_soft.py", "test_fit.py", "test_shadows.py", "test_raytrace.py", "test_camera.py",
+                  "test_raster.py", "test_cache.py", "test_wheel.py", "test_grading_mutations.py")
 
 
 @pytest.fixture(scope="module")

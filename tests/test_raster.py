@@ -24,6 +24,10 @@ from jaxgfx.raster import clip_near, interpolate, overdraw, rasterize
 from jaxgfx.scene import load_scene
 from jaxgfx.tessellate import scene_triangles
 
+# Compiling is most of this module's time: its programs are compiled unoptimised
+# (tests/conftest.py), 33 CPU seconds down to 20 on the 2-core test machine.
+pytestmark = pytest.mark.usefixtures("unoptimised_programs")
+
 H, W = 24, 32  # every rasterize test uses this size, so it compiles once per dtype
 
 

@@ -19,13 +19,20 @@ from jaxgfx import stability
 pytestmark = pytest.mark.usefixtures("unoptimised_programs")
 
 
+# Cases whose time is running their program, not compiling it: about a thousand bounces per
+# path at albedo 0.999 take 15 s unoptimised and 7 s optimised on the 2-core test machine.
+RUN_OPTIMISED = {"albedo_0999_unbounded_depth_statistical"}
+
+
 def _param(case: stability.Case):
     marks = [pytest.mark.xfail(strict=True, raises=AssertionError, reason=case.known_defect)] if case.known_defect else []
     return pytest.param(case, id=case.name, marks=marks)
 
 
 @pytest.mark.parametrize("case", [_param(c) for c in stability.cases()])
-def test_case(case):
+def test_case(case, request):
+    if case.name in RUN_OPTIMISED:
+        request.getfixturevalue("optimised_programs")
     checks = case()
     # A case that records nothing would pass without measuring anything.
     assert checks, f"{case.name} recorded no check"
@@ -34,6 +41,7 @@ def test_case(case):
 def test_selection_uses_pytest_k_syntax():
     names = [c.name for c in stability.cases()]
     assert len(names) == len(set(names))
+    assert RUN_OPTIMISED <= set(names)
     picked = [c.name for c in stability.select("shininess or tangent_plane_shading")]
     assert picked == [n for n in names if "shininess" in n or "tangent_plane_shading" in n] and len(picked) == 3
     assert {c.name for c in stability.select("near_far and not (raster or soft)")} == {
