@@ -369,7 +369,7 @@ def prepare(scene, key, folder: Path | None, render_one):
             how = "exported"
         from . import _xla
 
-        call = _Call(jax.jit(exp.call, compiler_options=_xla.compiler_options(scene.render.method)),
+        call = _Call(jax.jit(exp.call, compiler_options=_xla.compiler_options(scene)),
                      needs_lapack(exp))
         _memo[digest] = call
         return Program(digest, call, args, how)

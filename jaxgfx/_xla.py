@@ -6,7 +6,10 @@ elemental emitters (``xla_cpu_use_fusion_emitters = false``). For jaxgfx's rende
 compiles in about half the CPU time, and the programs it makes run as fast or faster, except the
 path tracer's, which run about half as fast (``docs/benchmarks.md``, "Compile options", measured
 by ``python -m tools.compile_cpu``). So the rasterizers and the Whitted tracer compile with the
-elemental emitters, the path tracer with XLA's default.
+elemental emitters. The path tracer compiles with XLA's default when its render is large, and with
+the elemental emitters when it is small (at most :data:`PATHTRACE_ELEMENTAL_SAMPLES` pixel samples):
+there the second or so saved compiling is more than the render loses, even rendered again and
+again from the persistent cache.
 
 The choice is made per program (``jax.jit(..., compiler_options=...)``), never through
 ``XLA_FLAGS``, so the user's other programs keep XLA's defaults. It applies only on the CPU. It
@@ -21,16 +24,22 @@ import os
 
 import equinox as eqx
 
-__all__ = ["ENV_DEFAULTS", "compiler_options", "method_jit"]
+__all__ = ["ENV_DEFAULTS", "PATHTRACE_ELEMENTAL_SAMPLES", "compiler_options", "method_jit"]
 
 ENV_DEFAULTS = "JAXGFX_XLA_DEFAULTS"
 _FLAG = "xla_cpu_use_fusion_emitters"
 _ELEMENTAL = ((_FLAG, False),)
 # Per method: the options as a hashable tuple of pairs (``()``: XLA's defaults).
 _BY_METHOD = {"raster": _ELEMENTAL, "soft": _ELEMENTAL, "raytrace": _ELEMENTAL, "pathtrace": ()}
+# Pixel samples (width x height x spp) up to which a path-tracer render takes the elemental
+# emitters. The sphere-on-floor scene compiles in about 1.5 CPU seconds less with them and renders
+# some 4e6 pixel samples per second with the fusion emitters, half that with the elemental ones
+# (docs/benchmarks.md, "Compile options"): at 2**19 samples the render loses about 0.13 s.
+PATHTRACE_ELEMENTAL_SAMPLES = 1 << 19
 
 
-def _options(method: str) -> tuple:
+def _options(what) -> tuple:
+    """``what``: a method name, or a scene (whose size and samples then count too)."""
     if os.environ.get(ENV_DEFAULTS, "").lower() not in ("", "0", "false", "no", "off"):
         return ()
     if _FLAG in os.environ.get("XLA_FLAGS", ""):
@@ -39,12 +48,22 @@ def _options(method: str) -> tuple:
 
     if jax.default_backend() != "cpu":
         return ()
-    return _BY_METHOD.get(method, ())
+    if isinstance(what, str):
+        return _BY_METHOD.get(what, ())
+    r = what.render
+    if r.method == "pathtrace":
+        return _ELEMENTAL if r.width * r.height * r.spp <= PATHTRACE_ELEMENTAL_SAMPLES else ()
+    return _BY_METHOD.get(r.method, ())
 
 
-def compiler_options(method: str) -> dict | None:
-    """The ``compiler_options`` jaxgfx compiles ``method``'s programs with (``None``: XLA's)."""
-    return dict(_options(method)) or None
+def compiler_options(what) -> dict | None:
+    """The ``compiler_options`` jaxgfx compiles programs with (``None``: XLA's).
+
+    ``what`` is a method name (the options of that method's programs of any size) or a
+    :class:`~jaxgfx.Scene` (the options of rendering that scene, which for the path tracer depend
+    on how many pixel samples it takes).
+    """
+    return dict(_options(what)) or None
 
 
 @functools.cache
@@ -53,7 +72,8 @@ def _jitted(fun, options: tuple):
 
 
 def method_jit(method_of):
-    """``eqx.filter_jit`` with :func:`compiler_options` of the method ``method_of(*args)`` names.
+    """``eqx.filter_jit`` with the :func:`compiler_options` of ``method_of(*args)``: a method name
+    or a scene.
 
     One compiled-program cache per method and option set; the wrapper has ``lower`` as a jitted
     function does. Called inside another transformation's trace (a user's ``jit``, or ``grad``),

@@ -49,7 +49,7 @@ def render_fn(method: str):
     raise ValueError(f"render.method: expected one of {', '.join(METHODS)}, got {method!r}")
 
 
-@_xla.method_jit(lambda scene, key: scene.render.method)
+@_xla.method_jit(lambda scene, key: scene)
 def _render_jit(scene: Scene, key) -> Array:
     return render_fn(scene.render.method)(scene, key)
 
