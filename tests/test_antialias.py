@@ -53,7 +53,17 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
             return _aa_image(clip, faces, jnp.ones((4, 1)))[0][..., 0]
 
         ex, ey = 20.3, 15.8  # the quad covers X < 20.3, Y < 15.8
-        out = np.asarray(_jit(image)(ex, ey))
+
+        def everything(ex, ey):
+            # One compiled program: the image, its gradient and tangent with respect to the edge
+            # positions, and the gradient of the image without antialias.
+            total = lambda a, b: image(a, b).sum()  # noqa: E731
+            tx = jax.jvp(lambda a: total(a, ey), (ex,), (jnp.ones_like(ex),))[1]
+            hard = jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum())(ex)
+            return image(ex, ey), jax.grad(total, argnums=(0, 1))(ex, ey), tx, hard
+
+        out, (gx, gy), tx, g_hard = _jit(everything)(jnp.float64(ex), jnp.float64(ey))
+        out = np.asarray(out)
         # Box-filter coverage of each pixel by the quad, from the geometry.
         cx = np.clip(ex - np.arange(W), 0, 1)
         cy = np.clip(ey - np.arange(H), 0, 1)
@@ -66,12 +76,9 @@ def test_straight_edges_get_their_exact_coverage_and_gradient():
         # d(sum of the image)/d(edge position): rate 1 for each row the vertical edge crosses
         # (rows 0..15: 16) and each column the horizontal one crosses (0..19: 20); the area's
         # own derivatives, 15.8 and 20.3, differ by the corner pixel's share.
-        gx, gy = _jit(jax.grad(lambda a, b: image(a, b).sum(), argnums=(0, 1)))(ex, ey)
         np.testing.assert_allclose([float(gx), float(gy)], [16.0, 20.0], rtol=1e-12)
-        tx = _jit(lambda a: jax.jvp(lambda a: image(a, ey).sum(), (a,), (1.0,))[1])(ex)
         np.testing.assert_allclose(float(tx), float(gx), rtol=1e-12)
         # Without antialiasing the image is piecewise constant: no gradient at all.
-        g_hard = _jit(jax.grad(lambda a: _aa_image(*_half_plane(a, ey), jnp.ones((4, 1)))[1].sum()))(ex)
         assert abs(float(g_hard)) < 1e-12  # (rounding of barycentrics that sum to 1)
 
 
