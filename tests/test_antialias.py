@@ -399,7 +399,8 @@ def _square_area_inside(centre, normal, offset):
     return 0.5 * abs(sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(out, out[1:] + out[:1], strict=True)))
 
 
-def test_rotating_edge_gets_exact_coverage_and_is_continuous_across_45_degrees():
+def test_rotating_edge_gets_exact_coverage_and_is_continuous_across_45_degrees(optimised_programs):
+    # (Optimised: its time is running 401 rotations, 12.6 s unoptimised against 6.8 s.)
     # One straight edge through the image (the triangle's other edges far outside), rotated
     # from 40 to 50 degrees about a point away from the image's corners: every pixel gets its
     # exact box coverage by the half-plane, whichever pair direction carries it, so the image

@@ -337,9 +337,10 @@ def test_point_light_in_a_ring_shadows_every_direction():
 # Smooth shadows: gradients
 
 
-def test_smooth_shadow_gradient_matches_central_differences():
+def test_smooth_shadow_gradient_matches_central_differences(optimised_programs):
     """jax.grad of the summed floor visibility w.r.t. the point light's position is finite, has
     the sign of central differences in every component, and integrates to the finite difference.
+    (Optimised: running its programs is most of its time, 17 s unoptimised against 13 s.)
 
     The smooth shadow is continuous in the light position (except rare candidate changes), so the
     mean of the derivative over [x - h, x + h] must equal (f(x + h) - f(x - h)) / 2h. The sum over
