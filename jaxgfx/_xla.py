@@ -8,8 +8,8 @@ path tracer's, which run about half as fast (``docs/benchmarks.md``, "Compile op
 by ``python -m tools.compile_cpu``). So the rasterizers and the Whitted tracer compile with the
 elemental emitters. The path tracer compiles with XLA's default when its render is large, and with
 the elemental emitters when it is small (at most :data:`PATHTRACE_ELEMENTAL_SAMPLES` pixel samples):
-there the second or so saved compiling is more than the render loses, even rendered again and
-again from the persistent cache.
+there the second or so saved compiling once is more than the render loses (at most about 0.13 s
+a render), and compiling is what a first image waits for.
 
 The choice is made per program (``jax.jit(..., compiler_options=...)``), never through
 ``XLA_FLAGS``, so the user's other programs keep XLA's defaults. It applies only on the CPU. It
