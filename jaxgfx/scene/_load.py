@@ -16,7 +16,6 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
 
 from ._types import (
     ESTIMATORS,
@@ -33,6 +32,7 @@ from ._types import (
     RenderSettings,
     Scene,
     Sphere,
+    mesh_edges,
 )
 
 if sys.version_info >= (3, 11):
@@ -749,7 +749,7 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
                 normals = np.where(length > 0, normals / np.where(length > 0, length, 1), 0.0)
             objects.append(Mesh(arr(v), jnp.asarray(f, jnp.int32), mat,
                                 normals=None if normals is None else arr(normals), shading=shading,
-                                uvs=None if uvs is None else arr(uvs), edges=_mesh_edges(f)))
+                                uvs=None if uvs is None else arr(uvs), edges=mesh_edges(f)))
     if not objects:
         raise SceneError("objects", "the scene has no objects")
 
@@ -761,14 +761,6 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
     scene = Scene(settings, camera, tuple(lights), materials, tuple(objects), environment,
                   accel=None, source=source)
     return _with_accel(scene)
-
-
-def _mesh_edges(faces: np.ndarray) -> Array:
-    """``Mesh.edges``: the adjacency of ``faces`` (numpy, once per load; topology is static)."""
-    from ..geometry.mesh import face_adjacency
-
-    nbr, opp = face_adjacency(faces)
-    return jnp.asarray(np.stack([nbr, opp], -1))
 
 
 def _with_accel(scene: Scene) -> Scene:

@@ -76,8 +76,6 @@ def set_path(scene: eqx.Module, path: str, value) -> eqx.Module:
     if new.shape != old.shape:
         raise ValueError(f"key path {path!r}: expected shape {old.shape}, got {new.shape}")
     scene = eqx.tree_at(_getter(tokens, path), scene, new)
-    if tokens[0] == "objects" and tokens[-1] == "faces" and getattr(old, "ndim", 0) == 2:
-        scene = _with_edges(scene, tokens[1], new)
     if tokens[0] == "materials" and len(tokens) == 3 and tokens[2] in (
         "emission", "ambient", "diffuse", "specular", "mirror", "transmission"
     ):
@@ -85,21 +83,6 @@ def set_path(scene: eqx.Module, path: str, value) -> eqx.Module:
         scene = eqx.tree_at(lambda s: s.materials[tokens[1]], scene,
                             _with_term(mat, tokens[2]))
     return scene
-
-
-def _with_edges(scene, index: int, faces):
-    """Mesh ``index`` with its stored adjacency (``Mesh.edges``) renewed for its new ``faces``:
-    matched now for concrete faces, else left to be matched in every render."""
-    import jax
-    import numpy as np
-
-    from ..geometry.mesh import face_adjacency
-
-    if isinstance(faces, jax.core.Tracer):
-        edges = None
-    else:
-        edges = jnp.asarray(np.stack(face_adjacency(np.asarray(faces)), -1))
-    return eqx.tree_at(lambda s: s.objects[index].edges, scene, edges, is_leaf=lambda x: x is None)
 
 
 def _with_term(mat, term: str):

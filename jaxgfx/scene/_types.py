@@ -262,12 +262,25 @@ class Environment(eqx.Module):
     radiance: Float[Array, "3"]
 
 
-def _moves_a_mesh(scene, path: str) -> bool:
-    """Whether the key path ``path`` is a mesh's vertices or faces (what the BVH is built from)."""
+def _mesh_field(scene, path: str) -> tuple[int, str] | None:
+    """``(object index, "vertices" | "faces")`` where ``path`` is a mesh's vertices or faces
+    (what its ``edges`` and the scene's BVH are derived from), else ``None``."""
     tokens = parse_path(path)
-    return (len(tokens) == 3 and tokens[0] == "objects" and isinstance(tokens[1], int)
+    if (len(tokens) == 3 and tokens[0] == "objects" and isinstance(tokens[1], int)
             and tokens[1] < len(scene.objects) and isinstance(scene.objects[tokens[1]], Mesh)
-            and tokens[2] in ("vertices", "faces"))
+            and tokens[2] in ("vertices", "faces")):
+        return tokens[1], tokens[2]
+    return None
+
+
+def mesh_edges(faces) -> Int[Array, "F 3 2"]:
+    """``Mesh.edges`` of concrete ``faces`` (:func:`jaxgfx.geometry.mesh.face_adjacency`, in
+    numpy: once per topology)."""
+    import numpy as np
+
+    from ..geometry.mesh import face_adjacency
+
+    return jnp.asarray(np.stack(face_adjacency(np.asarray(faces)), -1))
 
 
 class Scene(eqx.Module):
@@ -309,13 +322,20 @@ class Scene(eqx.Module):
         again for concrete values, dropped under a trace, where the tracers then test every
         triangle rather than read a tree of the old ones)."""
         scene = set_path(self, path, value)
-        if self.accel is not None and _moves_a_mesh(self, path):
-            scene = eqx.tree_at(lambda s: s.accel, scene, None, is_leaf=lambda x: x is None)
-            if not isinstance(value, jax.core.Tracer):
-                from ..accel import mesh_bvh
+        mesh = _mesh_field(self, path)
+        if mesh is None:
+            return scene
+        index, field = mesh
+        traced = isinstance(value, jax.core.Tracer)
+        if field == "faces":
+            edges = None if traced else mesh_edges(value)
+            scene = eqx.tree_at(lambda s: s.objects[index].edges, scene, edges, is_leaf=lambda x: x is None)
+        if self.accel is not None:
+            from ..accel import mesh_bvh
 
-                bvh = mesh_bvh([o for o in scene.objects if isinstance(o, Mesh)], dtype=scene.dtype)
-                scene = eqx.tree_at(lambda s: s.accel, scene, bvh, is_leaf=lambda x: x is None)
+            bvh = None if traced else mesh_bvh([o for o in scene.objects if isinstance(o, Mesh)],
+                                               dtype=scene.dtype)
+            scene = eqx.tree_at(lambda s: s.accel, scene, bvh, is_leaf=lambda x: x is None)
         return scene
 
     def replace_render(self, **changes) -> Scene:
