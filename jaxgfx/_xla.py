@@ -32,9 +32,9 @@ _ELEMENTAL = ((_FLAG, False),)
 # Per method: the options as a hashable tuple of pairs (``()``: XLA's defaults).
 _BY_METHOD = {"raster": _ELEMENTAL, "soft": _ELEMENTAL, "raytrace": _ELEMENTAL, "pathtrace": ()}
 # Pixel samples (width x height x spp) up to which a path-tracer render takes the elemental
-# emitters. The sphere-on-floor scene compiles in about 1.5 CPU seconds less with them and renders
-# some 4e6 pixel samples per second with the fusion emitters, half that with the elemental ones
-# (docs/benchmarks.md, "Compile options"): at 2**19 samples the render loses about 0.13 s.
+# emitters: they compile the program in much less time and run it about half as fast, so up to
+# this size the compile time they save exceeds the render time they lose (the figures are in
+# docs/benchmarks.md, "Compile options").
 PATHTRACE_ELEMENTAL_SAMPLES = 1 << 19
 
 

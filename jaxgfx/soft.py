@@ -583,8 +583,8 @@ def _blend_pullback(row, glob, statics, pixel, mat_idx, use, x, y, square, cot):
     """Hand-written reverse derivative of the colour pass's pair values ``[w, w (c - c_k)]``
     (see ``render_soft``): the geometry by hand, the Phong colour by ``jax.vjp``.
 
-    Written out because XLA ran the autodiff version of the geometry ~7x slower than its
-    forward (many small fusions); this one is a few elementwise loops. Checked against
+    Written out because XLA runs the autodiff version of the geometry as many small fusions,
+    several times slower than its forward; this one is a few elementwise loops. Checked against
     central differences and against forward mode in tests/test_soft.py. ``use`` is the pair
     mask without the coverage test (added here); ``x, y`` the sample in NDC (barycentrics),
     ``square`` the same in square-pixel units (distances to edges).

@@ -21,8 +21,8 @@ from jaxgfx.scene import load_scene
 H, W = 24, 32
 
 # Compiling is most of this module's time (small images, each program run a few times): its
-# programs are compiled unoptimised (tests/conftest.py), which takes the module's CPU seconds
-# from 137 to 77 on the 2-core test machine with every assertion unchanged.
+# programs are compiled unoptimised (tests/conftest.py; docs/benchmarks.md, "Test suite"), with
+# every assertion unchanged.
 pytestmark = pytest.mark.usefixtures("unoptimised_programs")
 
 # The compile options ``render`` gives raster programs (XLA's elemental CPU emitters): the same

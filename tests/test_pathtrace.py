@@ -266,7 +266,8 @@ def test_gradients_forward_reverse_and_finite_differences():
       emission), for which a central difference is exact: with h = 0.1 only float64 rounding remains, ~eps |L| / h ~ 1e-14;
       1e-9 relative is asserted.
 
-    (Geometry leaves such as the lamp's radius add 10-20 s of compile time here; their
+    (Geometry leaves such as the lamp's radius would add a reverse pass through the
+    intersections, the costliest program of this module to compile; their
     reverse-mode derivatives are checked in tests/test_stability.py.)"""
     with jax.enable_x64(True):
         sc = load_scene("sphere-on-floor", dtype=jnp.float64,

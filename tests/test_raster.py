@@ -25,7 +25,7 @@ from jaxgfx.scene import load_scene
 from jaxgfx.tessellate import scene_triangles
 
 # Compiling is most of this module's time: its programs are compiled unoptimised
-# (tests/conftest.py), 33 CPU seconds down to 20 on the 2-core test machine.
+# (tests/conftest.py; docs/benchmarks.md, "Test suite").
 pytestmark = pytest.mark.usefixtures("unoptimised_programs")
 
 H, W = 24, 32  # every rasterize test uses this size, so it compiles once per dtype

@@ -3,8 +3,8 @@
 A per-ray kernel is written for one ray with its vectors as :class:`V3` (three same-shaped
 arrays). Called on one ray it works on scalars; ``vmap``-ed, or called directly on arrays of
 rays, every quantity becomes one flat array over rays (structure of arrays), which XLA fuses
-into long vector loops. The same code on ``(N, 3)`` arrays ran 15x slower in the path tracer
-(docs/pathtrace.md).
+into long vector loops. The same code on ``(N, 3)`` arrays reads every component with a
+stride, and the path tracer ran many times slower that way (docs/pathtrace.md).
 """
 
 from __future__ import annotations
@@ -137,9 +137,9 @@ def exclusive_prefix_sum(x: Int[Array, " n"]) -> Int[Array, " n"]:
     ``c``, summed within each row by ``rows @ strict_upper(c)`` and across rows by
     ``totals @ strict_upper(r)``. Exact in float32 (every partial sum is an integer below 2^24).
     XLA's CPU cumsum is a reduce-window (quadratic), and a log-depth
-    ``lax.associative_scan`` compiled to about 40 loops (a third of the queue body's kernels,
-    0.5 s of compile time); the products are 2 library calls, and faster at run time too
-    (32 vs 40 us per 8192 lanes)."""
+    ``lax.associative_scan`` compiles to dozens of loops (a large share of the queue body's
+    kernels and of its compile time); the products are 2 library calls, and no slower at run
+    time."""
     n = x.shape[0]
     c = min(128, n)
     r = -(-n // c)

@@ -13,10 +13,10 @@ __all__ = ["Plan", "plan", "RR_START", "RAYS_PER_WAVEFRONT", "QUEUE_LANES", "BVH
 
 RR_START = 3  # Russian roulette from the 3rd bounce on (max_depth = -1 only)
 RAYS_PER_WAVEFRONT = 1 << 15  # samples x pixels per scan wavefront; sets the chunk size
-QUEUE_LANES = 1 << 13  # lanes of the work queue (8192 ran 15 % faster than 32768 on 2 cores)
+QUEUE_LANES = 1 << 13  # lanes of the work queue (docs/pathtrace.md, "How it is laid out")
 # With a BVH every step of the queue walks it twice (closest hit, shadow ray), each walk a loop
 # over the lanes' rays whose last steps keep few lanes busy: more lanes make that tail a smaller
-# share (on the 20,000-triangle benchmark scene 32768 lanes ran 1.5x faster than 8192).
+# share (docs/pathtrace.md, "How it is laid out").
 BVH_QUEUE_LANES = 1 << 15
 MAX_UNBOUNDED_DEPTH = 1 << 20  # safety net for max_depth = -1; P(reaching it) is negligible
 MAX_QUEUE_ITEMS = 1 << 21  # per queue run (the per-sample buffer: 24 MiB in float32)

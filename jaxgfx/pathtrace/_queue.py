@@ -117,8 +117,8 @@ def queue_samples(scene, sp: Plan, key, first_sample, n_samples: int, n_lanes: i
         return tuple(random(2 * k - 1)) + tuple(random(2 * k))
 
     # The per-ray functions above are called on whole arrays of lanes, not vmapped: they are
-    # elementwise, and tracing them directly is about 0.2 s faster (vmap's batching costs
-    # about 0.1 ms per operation traced); values that do not depend on the lane come out as
+    # elementwise, and tracing them directly skips vmap's batching rule for every operation
+    # traced, which is most of the step's trace time; values that do not depend on the lane come out as
     # scalars and are broadcast at the end of the step.
     class Q(NamedTuple):
         lane: Lane

@@ -486,7 +486,7 @@ def antialias(
       neighbours: ``edge_neighbours(faces)``, where the caller has it: the mesh's adjacency
         depends on its faces alone, so a caller that renders one topology many times (a fit, an
         animation, ``render`` with the adjacency the loader stored per mesh) passes it instead
-        of having it matched again in every call (about 1 ms of a 10k-triangle frame on a CPU).
+        of having it matched again in every call (a hash of every edge).
 
     Differentiable in ``color`` and in ``clip`` (the silhouette vertices' positions), in reverse
     and in forward mode. Edges with a vertex behind the camera (``w <= 0``) are left alone.

@@ -225,8 +225,8 @@ def _homogeneous_det(v: list) -> Array:
 def _corners(tri: Float[Array, "*B 3 4"]) -> list:
     """``v[k][c]``: component ``c`` of corner ``k``, each a contiguous ``(*B,)`` array. Taken
     component-major once (one transpose, shared by every per-face pass of one call): the
-    per-face fusions then read contiguous arrays, about 1.5x faster on the CPU than reading
-    the ``(F, 3, 4)`` layout with strides."""
+    per-face fusions then read contiguous arrays, which the CPU reads faster than the
+    ``(F, 3, 4)`` layout with strides."""
     flat = jnp.moveaxis(tri.reshape(tri.shape[:-2] + (12,)), -1, 0)
     return [[flat[4 * k + c] for c in range(4)] for k in range(3)]
 
