@@ -93,6 +93,8 @@ _CROSSING_MIN_CONTRAST = 1e-3  # taps closer than this in visibility need no cro
 # choice works, because lookups use the same matrices as the depth pass.
 CUBE_AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], np.float64)
 CUBE_UPS = np.array([[0, 1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1], [0, 1, 0], [0, 1, 0]], np.float64)
+# A point light's cube map: near plane over far plane (see cube_faces).
+CUBE_NEAR_OVER_FAR = 1e-9
 
 
 class ShadowMap(eqx.Module):
@@ -198,19 +200,29 @@ def fit_directional(
 
 
 def cube_faces(
-    position: Float[Array, "3"], positions: Float[Array, "V 3"]
+    position: Float[Array, "3"], triangles: Float[Array, "F 3 3"]
 ) -> tuple[Float[Array, "6 4 4"], Float[Array, "6 4 4"]]:
-    """``(world_to_light, projection)`` of the six 90-degree faces of a point light's cube map.
+    """``(world_to_light, projection)`` of the six 90-degree faces of a point light's cube map
+    over the world-space ``triangles``.
 
-    Far is just beyond the farthest corner of the geometry's bounding box, near a thousandth of
-    far (a float32 rasterizer then still separates surfaces 1e-3 far apart at the far end, far
-    below the default bias). Both are held constant under differentiation.
+    Far is just beyond the farthest corner of the triangles' bounding box. Near is half the
+    distance from the light to the nearest triangle's bounding box (a lower bound of the
+    distance to the triangle itself), so no triangle is clipped by the near plane, however
+    far away the far plane is pushed (by a large floor, say), and at least
+    :data:`CUBE_NEAR_OVER_FAR` of far (a light on a surface). That ratio can be that small
+    because the depth pass orders fragments by clip-space ``z`` (:func:`depth_pass`), linear in
+    the distance from the light and as precise in float32 at any near/far ratio. Both are held
+    constant under differentiation.
     """
-    dtype = positions.dtype
-    lo_w, hi_w = jnp.min(positions, 0), jnp.max(positions, 0)
+    dtype = triangles.dtype
+    tri = jax.lax.stop_gradient(triangles)
+    p = jax.lax.stop_gradient(position)
+    lo, hi = jnp.min(tri, 1), jnp.max(tri, 1)  # (F, 3) per-triangle boxes
+    lo_w, hi_w = jnp.min(lo, 0), jnp.max(hi, 0)
     corners = jnp.stack(jnp.meshgrid(*[jnp.stack([lo_w[k], hi_w[k]]) for k in range(3)], indexing="ij"), -1)
-    far = jax.lax.stop_gradient(jnp.max(safe_norm(corners.reshape(-1, 3) - position)) * 1.01 + 1e-6)
-    near = far * 1e-3
+    far = jnp.max(safe_norm(corners.reshape(-1, 3) - p)) * 1.01 + 1e-6
+    nearest = jnp.min(safe_norm(jnp.maximum(jnp.maximum(lo - p, p - hi), 0.0)))
+    near = jnp.maximum(0.5 * nearest, far * CUBE_NEAR_OVER_FAR)
     axes = jnp.asarray(CUBE_AXES, dtype)
     ups = jnp.asarray(CUBE_UPS, dtype)
     views = jax.vmap(lambda a, u: T.look_at(position, position + a, u))(axes, ups)
@@ -256,21 +268,27 @@ def depth_pass(
     """
     dtype = positions.dtype
     triangles = positions[faces]
+    # The maps are fitted to the corners of the triangles: a vertex that no face uses (a stray
+    # point in a mesh file) must not stretch them.
+    corners = triangles.reshape(-1, 3)
     neighbours = edge_neighbours(faces)
     hom = T.to_homogeneous(positions)
     if light.shadow_map == "directional":
-        view, proj, eye = fit_directional(light.direction, positions, size=size, **fit)
+        view, proj, eye = fit_directional(light.direction, corners, size=size, **fit)
         clip = hom @ (proj @ view).T
         frags = rasterize(clip, faces, height=size, width=size)
         tri_id = frags.tri_id[None]
         return ShadowMap(view[None], proj[None], tri_id.astype(jnp.int32), triangles, neighbours,
                          eye.astype(dtype), kind="directional")
     if light.shadow_map == "point":
-        views, projs = cube_faces(light.position, positions)
+        views, projs = cube_faces(light.position, triangles)
 
         def one_face(m):
+            # Every vertex of a face comes through its one perspective matrix, so clip z orders
+            # the fragments as NDC z does (jaxgfx.raster.rasterize), without NDC z's loss of
+            # precision far from a near plane close to the light.
             clip = hom @ m.T
-            return rasterize(clip, faces, height=size, width=size).tri_id
+            return rasterize(clip, faces, height=size, width=size, depth_key="clip_z").tri_id
 
         tri_id = jax.lax.map(one_face, projs @ views)
         return ShadowMap(views, projs, tri_id.astype(jnp.int32), triangles, neighbours,

@@ -158,7 +158,7 @@ def test_texel_rays_locate_their_own_texel(kind):
     @jax.jit  # one program (eager calls would compile every small op on its own)
     def run(light, pos, m, i, j):
         if kind == "point":
-            views, projs = S.cube_faces(light.position, pos)
+            views, projs = S.cube_faces(light.position, pos[fac])
             eye = light.position
         else:
             view, proj, eye = S.fit_directional(light.direction, pos, size=size)

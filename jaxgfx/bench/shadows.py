@@ -145,7 +145,7 @@ def footprints(name: str, size: int):
         if not casts_shadows(light):
             continue
         if hasattr(light, "position"):
-            views, projs = cube_faces(light.position, positions)
+            views, projs = cube_faces(light.position, positions[faces])
             sm = ShadowMap(views, projs, jnp.zeros((6, size, size), jnp.int32), positions[faces[:1]],
                            jnp.zeros((1, 3), jnp.int32), light.position, kind="point")
         else:
