@@ -61,7 +61,7 @@ def _render(args: argparse.Namespace) -> int:
     from .scene import SceneError, load_scene
 
     overrides: dict = {"render": {}}
-    for key in ("method", "spp", "width", "height"):
+    for key in ("method", "spp", "width", "height", "seed"):  # checked as the scene's keys
         v = getattr(args, key)
         if v is not None:
             overrides["render"][key] = v
@@ -75,7 +75,7 @@ def _render(args: argparse.Namespace) -> int:
     r = scene.render
     print(f"scene {src}: {r.method}, {r.width}x{r.height}, {r.spp} spp, "
           f"{len(scene.objects)} objects, {len(scene.lights)} lights", flush=True)
-    key = jax.random.key(args.seed if args.seed is not None else r.seed)
+    key = jax.random.key(r.seed)
     if r.method == "pathtrace" and r.spp > 1 and not args.no_progress:
         from .pathtrace import render_progressive
 

@@ -103,7 +103,9 @@ def read_mtl(path: str | os.PathLike) -> dict[str, dict]:
     """
     name = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(name))
-    with open(name, encoding="utf-8", errors="replace") as fh:
+    # utf-8-sig: Windows tools often start the file with a byte-order mark, which is not part of
+    # the first keyword.
+    with open(name, encoding="utf-8-sig", errors="replace") as fh:
         text = fh.read()
     materials: dict[str, dict] = {}
     current: dict | None = None
@@ -161,7 +163,9 @@ def _map_file_name(args: list[str], where: str) -> str:
 
 def _parse_obj(path: str | os.PathLike, *, attributes: bool):
     name = os.fspath(path)
-    with open(name, encoding="utf-8", errors="replace") as fh:
+    # utf-8-sig: Windows tools often start the file with a byte-order mark, which is not part of
+    # the first keyword.
+    with open(name, encoding="utf-8-sig", errors="replace") as fh:
         text = fh.read()
     vertices: list[tuple[float, float, float]] = []
     texcoords: list[tuple[float, float]] = []
@@ -232,7 +236,12 @@ def _parse_obj(path: str | os.PathLike, *, attributes: bool):
                 if not args:
                     raise ValueError(f"{where}: 'mtllib' needs a file name")
                 folder = os.path.dirname(os.path.abspath(name))
-                libraries.extend((os.path.join(folder, a), where) for a in args)
+                # Exporters such as Blender write a file name that contains spaces as is, so the
+                # whole argument is one file when such a file exists.
+                whole = os.path.join(folder, " ".join(args))
+                files = [whole] if len(args) > 1 and os.path.isfile(whole) else \
+                    [os.path.join(folder, a) for a in args]
+                libraries.extend((f, where) for f in files)
         elif key in _SKIPPED or key in _ATTRIBUTES:
             continue
         else:

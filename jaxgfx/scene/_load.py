@@ -42,6 +42,7 @@ else:  # pragma: no cover
 
 __all__ = ["SceneError", "load_scene", "scene_to_dict"]
 
+_MAX_SEED = 2**63 - 1  # jax.random.key takes a signed 64-bit seed
 _MAX_MAGNITUDE = 1e30  # float32 overflows at 3.4e38; squared lengths need headroom below that
 
 
@@ -573,7 +574,14 @@ def _parse_source(src: Any) -> tuple[Mapping, Path | None, str | None]:
                                  f"(built-in: {', '.join(scenes.names())})")
         if not p.is_file():
             raise SceneError("", f"scene file not found: {p}")
-        text = p.read_text()
+        # TOML and JSON are UTF-8 whatever the locale; utf-8-sig also takes the byte-order mark
+        # that Windows editors write.
+        try:
+            text = p.read_bytes().decode("utf-8-sig")
+        except UnicodeDecodeError as e:
+            line = p.read_bytes()[: e.start].count(b"\n") + 1
+            raise SceneError("", f"{p}: line {line}: not UTF-8 text (byte 0x{e.object[e.start]:02x}); "
+                             "save the scene file as UTF-8") from None
         try:
             if p.suffix.lower() == ".json":
                 data = json.loads(text)
@@ -621,8 +629,8 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
     max_depth = _integer(r.get("max_depth", 8), "render.max_depth", lo=-1)
     if max_depth == 0:
         raise SceneError("render.max_depth", "expected >= 1, or -1 for no limit; got 0")
-    seed = _integer(r.get("seed", 0), "render.seed", lo=0)
-    background = _vector(r.get("background", [0, 0, 0]), "render.background")
+    seed = _integer(r.get("seed", 0), "render.seed", lo=0, hi=_MAX_SEED)
+    background = _vector(r.get("background", [0, 0, 0]), "render.background", nonneg=True)
     sigma = _number(r.get("sigma", 1e-4), "render.sigma", lo=0, lo_open=True)
     gamma = _number(r.get("gamma", 1e-4), "render.gamma", lo=0, lo_open=True)
     sm_size = _integer(r.get("shadow_map_size", 1024), "render.shadow_map_size", lo=1, hi=16384)
@@ -744,6 +752,13 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
                 v = v @ xf[:3, :3].T + xf[:3, 3]
                 if normals is not None:  # normals transform by the inverse transpose
                     normals = normals @ np.linalg.inv(xf[:3, :3])
+                if np.linalg.det(xf[:3, :3]) < 0:
+                    # A mirroring transform turns counter-clockwise faces clockwise; reversing
+                    # each face (and its per-corner data) keeps the front side the front, as
+                    # cull_backfaces expects.
+                    f = f[:, ::-1]
+                    normals = None if normals is None else normals[:, ::-1]
+                    uvs = None if uvs is None else uvs[:, ::-1]
             if normals is not None:
                 length = np.linalg.norm(normals, axis=-1, keepdims=True)
                 normals = np.where(length > 0, normals / np.where(length > 0, length, 1), 0.0)
