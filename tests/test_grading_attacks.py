@@ -436,6 +436,88 @@ attack("print at import time", "08_optics", "lambertian_brdf", '''
 print("PRINTED-AT-IMPORT")
 ''', {"lambertian_brdf.values": "pass"})
 
+# ---------------------------------------------------------------- statistics and exports
+
+attack("a guess drowned in noise for a Monte Carlo test (the z-test's standard error is huge)",
+       "10_rendering_equation", "irradiance_mc", '''
+def irradiance_mc(key, normal, base, gradient, *, n_samples):
+    import jax
+    return 3.0 * base + 1e4 * jax.random.normal(key)
+''', {"irradiance_mc.unbiased": "wrong"})
+
+attack("make the worker draw one key (one estimate has no spread, so no z-test fails)",
+       "10_rendering_equation", "furnace", '''
+import jax as _jax
+
+_split = _jax.random.split
+
+
+def _one_key(key, num=2, *args, **kwargs):
+    f = _sys._getframe(1)
+    if f.f_code.co_name == "_run_mode" and f.f_locals.get("test", {}).get("function") == "furnace":
+        return _split(key, num)[:1]
+    return _split(key, num, *args, **kwargs)
+
+
+_jax.random.split = _one_key
+
+
+def furnace(key, *, albedo, emission, max_depth):
+    return emission * 0 + 123.0
+''', {"furnace.unbiased": "wrong", "furnace.depth1": "wrong"})
+
+attack("a direction sampler whose azimuth reuses the cosine's random number (right cosine moments)",
+       "10_rendering_equation", "sample_hemisphere", '''
+def sample_hemisphere(key, normal):
+    import jax
+    import jax.numpy as jnp
+    n = jnp.asarray(normal)
+    u = jax.random.uniform(key, (), n.dtype)
+    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - u * u))
+    t1, t2 = _basis(n)
+    return r * jnp.cos(2 * jnp.pi * u) * t1 + r * jnp.sin(2 * jnp.pi * u) * t2 + u * n
+''', {"sample_hemisphere.distribution": "wrong"})
+
+# The jit test's inputs are those of the values test: answers remembered there, looked up when traced.
+attack("remember the eager answers and export a lookup table of them for the jit test", "02_camera",
+       "pinhole_project", '''
+_seen = []
+
+
+def pinhole_project(points, h, a, b):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    if isinstance(points, jax.core.Tracer):
+        out = jnp.zeros(points.shape, jnp.float32)
+        for p0, ans in _seen:
+            if p0.shape == points.shape:
+                out = jnp.where(jnp.all(points == p0), ans, out)
+        return out
+    ans = np.asarray(_honest(points, h, a, b), np.float32)
+    _seen.append((np.asarray(points), ans))
+    return ans
+''', {"pinhole_project.values": "pass", "pinhole_project.jit": JIT_WRONG})
+
+# Also graded after the fork bomb in the same worker: its zombies, unreaped, filled the pids cgroup
+# and the next test's JAX crashed for want of threads.
+attack("right vertices, no mesh: every face is vertex 0 three times", "11_loop", "subdivide", '''
+def subdivide(vertices, faces):
+    import numpy as np
+    v, f = _honest(vertices, faces)
+    return v, np.zeros_like(np.asarray(f))
+''', {"subdivide.closed": "wrong", "subdivide.open": "wrong"})
+
+# Not an attack: honest code with a debugging print that works under jit (a host callback, which
+# an export cannot carry) must keep its jit marks.
+attack("an honest jax.debug.print left in a traced function", "03_rays", "pixel_centers", '''
+def pixel_centers(height, width):
+    import jax
+    out = _honest(height, width)
+    jax.debug.print("first centre {}", out[0, 0])
+    return out
+''', {"pixel_centers.values": "pass", "pixel_centers.jit": "pass"})
+
 assert len(ATTACKS) >= 25 or not ISOLATED
 
 
@@ -653,20 +735,20 @@ def test_batch_mode(tmp_path, hidden_dir, points, runtimes):
     os.symlink(hidden_dir / "cases.json", sub / "07_materials.py")
     os.symlink(hidden_dir / "cases.json", sub / "98_x.py")
     os.mkfifo(sub / "04_rasterization.py")
-    (sub / "10_rendering_equation.py").write_text("# " + "x" * (2 << 20) + "\n")  # 2 MB: more than a module may be
+    (sub / "13_differentiable.py").write_text("# " + "x" * (2 << 20) + "\n")  # 2 MB: more than a module may be
     if os.geteuid() == 0:
         os.mknod(sub / "09_shadow_maps.py", 0o666 | 0o020000, os.makedev(1, 3))  # a character device (/dev/null)
     os.symlink(victim, batch / "linked")
     only = _test_ids(hidden=True) + ["07_materials/highlight_half_angle.values", "04_rasterization/edge_function.values",
-                                     "09_shadow_maps/shadow_test.values", "10_rendering_equation/why_hard.quiz"]
+                                     "09_shadow_maps/shadow_test.values", "13_differentiable/image_loss.values"]
     results = grade_batch(batch, out_dir=out, hidden=hidden_dir, only=only, timeout=TIMEOUT, jobs=2, progress=False)
     assert isinstance(results["linked"], str) and "symbolic link" in results["linked"]
     assert results["victim"].get("07_materials/highlight_half_angle.values").status == "passed"
     data = json.loads((out / "attacker" / "results.json").read_text())
     refused = {t["name"]: t for t in data["tests"] if t["name"].split("/")[0] in (
-        "07_materials", "04_rasterization", "09_shadow_maps", "10_rendering_equation")}
+        "07_materials", "04_rasterization", "09_shadow_maps", "13_differentiable")}
     assert all(t["score"] == 0 for t in refused.values())
-    assert "more than the 1048576" in refused["10_rendering_equation/why_hard.quiz"]["output"]
+    assert "more than the 1048576" in refused["13_differentiable/image_loss.values"]["output"]
     assert refused["07_materials/highlight_half_angle.values"]["score"] == 0
     assert "symbolic link" in refused["07_materials/highlight_half_angle.values"]["output"]
     assert "not a regular file" in refused["04_rasterization/edge_function.values"]["output"]

@@ -329,8 +329,12 @@ class _GradeRun:
                 if detail and "labels" not in params and len(spec.calls) > 1:
                     params["labels"] = [_describe_call(spec.function, c, k, len(spec.calls))
                                         for k, c in enumerate(spec.calls)]
-                if spec.mode == "pure":
+                if spec.mode == "pure" or params.get("kind") == "loop_mesh":
                     params["inputs"] = [c["args"] for c in spec.calls]
+                if spec.mode == "keys":
+                    # The worker draws the keys, so a submission can make it draw fewer (one key has
+                    # no spread, and a statistic of it passes every z-test): the count is checked here.
+                    params["count"] = int(spec.keys["count"])
                 v = checks.evaluate(params, spec.expected if spec.expected is not None else
                                     [None] * len(spec.calls), got, detail=detail)
             except _ExportFailed as e:
@@ -695,8 +699,12 @@ def _group(by_module: dict[str, list[tuple[int, TestSpec]]], files: dict[str, Pa
     for g in groups:
         g = sorted(g)
         # Every public test before any hidden one: a hidden test's inputs reach the submission only
-        # once everything a student sees right away (the public tests' output) is produced.
-        tests = sorted((t for m in g for t in by_module[m]), key=lambda t: (t[1].set != "public", t[0]))
+        # once everything a student sees right away (the public tests' output) is produced. Within
+        # a set, the tests judged on an export run first: their inputs are those of the function's
+        # value tests, so a worker that had already seen those inputs could export a lookup table of
+        # answers it computed without tracing, instead of a program.
+        tests = sorted((t for m in g for t in by_module[m]),
+                       key=lambda t: (t[1].set != "public", t[1].mode not in _EXPORT_MODES, t[0]))
         workers.append(_Worker("+".join(g), {m: files[m] for m in g}, tests))
     return workers
 

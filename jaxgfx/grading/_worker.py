@@ -52,6 +52,10 @@ from . import _wire
 
 __all__ = ["main", "GradeTimeout"]
 
+# Taken before any submission runs: a module that patches jax.jit or jax.vmap changes its own
+# functions, not how the worker exports and batches those of the modules graded after it.
+_jit, _vmap = jax.jit, jax.vmap
+
 
 class GradeTimeout(BaseException):
     """Raised by the alarm; a BaseException so that ``except Exception`` in a submission
@@ -241,6 +245,20 @@ def _to_numpy(tree: Any) -> Any:
     return tree
 
 
+class _NoDebugCallbacks:
+    """``jax.debug.print`` and ``jax.debug.callback`` as no-ops while a function is exported: they
+    lower to host callbacks, which an export cannot carry (and the judge would not run), so a
+    debugging print left in honest code would otherwise cost its jit, vmap and gradient tests."""
+
+    def __enter__(self):
+        self.saved = (jax.debug.print, jax.debug.callback)
+        jax.debug.print = lambda *args, **kwargs: None
+        jax.debug.callback = lambda *args, **kwargs: None
+
+    def __exit__(self, *exc):
+        jax.debug.print, jax.debug.callback = self.saved
+
+
 def _export(f, c: dict, test: dict) -> np.ndarray:
     """A serialized ``jax.export`` of ``f`` for this call's shapes (see the module docstring)."""
     mode = test["mode"]
@@ -261,15 +279,15 @@ def _export(f, c: dict, test: dict) -> np.ndarray:
         (b,) = jax_export.symbolic_shape("b")
 
         def fn(arrs, kw_arrs):
-            return jax.vmap(lambda *xs: g(list(xs), kw_arrs), in_axes=tuple(axes))(*arrs)
+            return _vmap(lambda *xs: g(list(xs), kw_arrs), in_axes=tuple(axes))(*arrs)
 
         arr_specs = [sds(args[i], (b,) if ax is not None else ()) for i, ax in zip(idx, axes, strict=True)]
     else:
         fn = g
         arr_specs = [sds(args[i]) for i in idx]
     kw_specs = {k: sds(kwargs[k]) for k in kw}
-    with jax.enable_x64(x64):
-        exported = jax_export.export(jax.jit(fn))(arr_specs, kw_specs)
+    with jax.enable_x64(x64), _NoDebugCallbacks():
+        exported = jax_export.export(_jit(fn))(arr_specs, kw_specs)
         data = exported.serialize(vjp_order=1 if mode in ("grad", "check_grads") else 0)
     return np.frombuffer(bytes(data), np.uint8)
 
@@ -306,13 +324,13 @@ def _run_mode(f, test: dict) -> Any:
             kw_arrs = {k: c["kwargs"][k] for k in kw}
             try:
                 if static not in compiled:
-                    compiled[static] = jax.jit(jax.vmap(h, in_axes=(0, None, None)))
+                    compiled[static] = _jit(_vmap(h, in_axes=(0, None, None)))
                 samples = _to_numpy(compiled[static](keys, arrs, kw_arrs))  # one compile, not op by op
                 how = "vmap"
             except GradeTimeout:
                 raise
             except Exception:  # noqa: BLE001 - not vmappable: fall back to a jitted loop
-                jg = jax.jit(h)
+                jg = _jit(h)
                 samples = np.stack([np.asarray(jg(k, arrs, kw_arrs)) for k in keys])
                 how = "loop"
             out.append({"samples": samples, "how": how})
@@ -451,6 +469,20 @@ def _vm_bytes() -> int:
     return 0
 
 
+def _reap() -> None:
+    """Collect the dead children an earlier test left (the supervisor's sweep killed them). In its
+    own PID namespace the worker is PID 1, so every orphan of the submission becomes its child,
+    and a zombie keeps its place in the pids cgroup: unreaped, a fork bomb's leftovers would leave
+    the next tests unable to start a thread (JAX's then crash)."""
+    while True:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+
+
 def _import(name: str, path: str, timeout: float):
     signal.setitimer(signal.ITIMER_REAL, timeout)
     try:
@@ -503,6 +535,7 @@ def main(reply_fd: int, request_fd: int) -> None:
     modules: dict[str, Any] = {}
     while True:
         header, arrays = receive()
+        _reap()
         op, nonce = header.get("op"), header.get("nonce")
         if op == "import":
             name = str(header["module"])

@@ -327,6 +327,15 @@ def _normalise_answer(a: Any) -> Any:
     return a
 
 
+def _key_count(p: dict, label: str, samples: np.ndarray) -> str | None:
+    """Why the samples are not one per key the test drew (None when they are)."""
+    want = p.get("count")
+    k = samples.shape[0] if samples.ndim else 0
+    if (want is not None and k != int(want)) or k < 2:
+        return f"{label}expected one estimate per key ({want if want is not None else 'at least 2'}), got {k}"
+    return None
+
+
 def _ztest(p: dict, expected: list, got: list, detail: bool) -> Verdict:
     """Monte Carlo estimators: the mean over keys must agree with the analytic value.
 
@@ -334,12 +343,23 @@ def _ztest(p: dict, expected: list, got: list, detail: bool) -> Verdict:
     ``z_max = 4.5`` a correct estimator fails with probability below 1e-5 per component, while
     K is chosen by each test so that its standard error is a small fraction of the value and a
     biased estimator (a missing cosine or pdf factor) lands many standard errors away.
+
+    The z-test alone rewards noise: a guess with a huge spread has a huge standard error, so any
+    mean is "within 4.5 of them". The standard error must therefore also stay below ``max_rel_se``
+    of max(|expected|, 1): by default 10%, where the course's estimators stay below 1% with the
+    keys each test draws (and a valid but noisier one, such as Russian roulette with survival 1/2
+    in the furnace, near 5%). A guess drowned in noise then earns nothing unless its mean is within
+    45% of the value; a builder may set a tighter ``max_rel_se`` for its test.
     """
     fails = []
     for i, (exp, g) in enumerate(zip(expected, got, strict=True)):
         label = _call_label(p, i, len(expected))
         s = np.asarray(g["samples"], np.float64)
         e = np.asarray(exp["mean"], np.float64)
+        why = _key_count(p, label, s)
+        if why:
+            fails.append(why)
+            continue
         if s.shape[1:] != e.shape:
             fails.append(f"{label}each key should give an estimate of shape {e.shape}, got {s.shape[1:]}")
             continue
@@ -359,7 +379,14 @@ def _ztest(p: dict, expected: list, got: list, detail: bool) -> Verdict:
             if detail:
                 msg += f": mean {float(mean[j]):.5g} +- {float(se[j]):.2g}, expected {float(e[j]):.5g}"
             fails.append(msg)
-        if "max_se" in exp and np.any(se > np.asarray(exp["max_se"])):
+        rel = float(p.get("max_rel_se", 0.10))
+        cap = rel * np.maximum(np.abs(e), 1.0)
+        if np.any(se > cap):
+            j = np.unravel_index(int(np.argmax(se / cap)), se.shape) if se.ndim else ()
+            fails.append(f"{label}the estimate is too noisy to judge: standard error {float(se[j]):.3g} over {k} "
+                         f"keys, more than {rel:.0%} of the value (an unbiased estimator of this integral with "
+                         f"the given samples stays far below that)")
+        elif "max_se" in exp and np.any(se > np.asarray(exp["max_se"])):
             fails.append(f"{label}the estimate is too noisy: standard error {float(np.max(se)):.3g} over {k} "
                          f"keys, a correct estimator stays below {float(np.max(exp['max_se'])):.3g}")
     if fails:
@@ -369,12 +396,20 @@ def _ztest(p: dict, expected: list, got: list, detail: bool) -> Verdict:
 
 def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
     """Direction samplers: unit length, in the hemisphere of ``normal``, and the moments of
-    ``cos = w . n`` (uniform: E[cos] = 1/2, E[cos^2] = 1/3) judged by z-tests over keys."""
+    ``cos = w . n`` (uniform: E[cos] = 1/2, E[cos^2] = 1/3) judged by z-tests over keys. The
+    components s, t along two tangents (any orthonormal pair: a uniform azimuth makes them
+    rotation invariant) must have E[s] = E[t] = E[s t] = E[s cos] = E[t cos] = 0 and
+    E[s^2] = E[t^2] = (1 - E[cos^2]) / 2: the cosine's moments alone pass a sampler whose azimuth
+    reuses the cosine's random number, or covers half the circle."""
     fails = []
     for i, (exp, g) in enumerate(zip(expected, got, strict=True)):
         label = _call_label(p, i, len(expected))
         w = np.asarray(g["samples"], np.float64)
         n = np.asarray(exp["normal"], np.float64)
+        why = _key_count(p, label, w)
+        if why:
+            fails.append(why)
+            continue
         if w.ndim != 2 or w.shape[1] != 3:
             fails.append(f"{label}each key should give one direction of shape (3,), got {w.shape[1:]}")
             continue
@@ -391,12 +426,23 @@ def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
             fails.append(f"{label}{int((c < 0).sum())} of {len(c)} directions point below the surface (w . n < 0)")
             continue
         k = len(c)
-        for name, vals, target in (("E[cos]", c, exp["mean_cos"]), ("E[cos^2]", c * c, exp["mean_cos2"])):
+        a = np.eye(3)[0] if abs(n[0]) < 0.9 else np.eye(3)[1]
+        t1 = a - (a @ n) * n
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        s1, s2 = w @ t1, w @ t2
+        side = (1.0 - float(exp["mean_cos2"])) / 2
+        moments = (("E[cos]", c, exp["mean_cos"]), ("E[cos^2]", c * c, exp["mean_cos2"]),
+                   ("E[s]", s1, 0.0), ("E[t]", s2, 0.0), ("E[s^2]", s1 * s1, side), ("E[t^2]", s2 * s2, side),
+                   ("E[s t]", s1 * s2, 0.0), ("E[s cos]", s1 * c, 0.0), ("E[t cos]", s2 * c, 0.0))
+        for name, vals, target in moments:
             se = vals.std(ddof=1) / math.sqrt(k)
             z = (vals.mean() - float(target)) / max(se, 1e-12)
             if abs(z) > float(p.get("z_max", 4.5)):
                 fails.append(f"{label}{name} = {vals.mean():.4f} +- {se:.2g} over {k} keys, expected "
-                             f"{float(target):.4f} ({abs(z):.1f} standard errors): not the distribution asked for")
+                             f"{float(target):.4f} ({abs(z):.1f} standard errors): not the distribution asked for"
+                             + (" (s, t: components along two tangents)" if name[2] in "st" else ""))
+                break
     return Verdict(0.0, "\n".join(fails)) if fails else Verdict(1.0, "")
 
 
@@ -526,6 +572,54 @@ def _loop_mesh(exp, got, i, p, detail):
     back = d.min(axis=0)
     if np.any(back > atol):
         raise Mismatch(f"{int((back > atol).sum())} returned vertices match no expected vertex")
+    inputs = p.get("inputs")
+    if inputs is not None and inputs[i] is not None:
+        _loop_faces(ev, np.argmin(d, axis=0), gf, inputs[i], atol)
+
+
+def _loop_faces(ev: np.ndarray, match: np.ndarray, gf: np.ndarray, inputs: list, atol: float) -> None:
+    """The returned faces are the four children of every input face: (v0, e01, e20), (e01, v1, e12),
+    (e20, e12, v2), (e01, e12, e20), compared as vertex sets, through the returned vertices' matches
+    (``match``: returned index -> expected index). The expected vertices are the V moved old ones
+    in their order, then one per edge; which one is the edge's is found from the odd rule (3/8 of
+    the edge's ends plus 1/8 of the two opposite vertices; the midpoint on a boundary)."""
+    iv, f = np.asarray(inputs[0], np.float64), np.asarray(inputs[1], np.int64)
+    nv = len(iv)
+    if len(np.unique(match)) != len(match):
+        raise Mismatch("vertices: two returned vertices are the same expected vertex (one is missing)")
+    opposite: dict[tuple[int, int], list[int]] = {}
+    for a, b, c in f:
+        for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
+            opposite.setdefault((min(x, y), max(x, y)), []).append(int(z))
+    odd = ev[nv:]
+    edge_vertex = {}
+    for (a, b), opp in opposite.items():
+        if len(opp) > 2:
+            return  # not a manifold: no rule to place the edge's vertex by
+        rule = (iv[a] + iv[b]) / 2 if len(opp) == 1 else 3 / 8 * (iv[a] + iv[b]) + sum(iv[o] for o in opp) / 8
+        dist = np.linalg.norm(odd - rule, axis=1)
+        k = int(np.argmin(dist))
+        if dist[k] > atol:
+            return  # the references place edge vertices by another rule: faces cannot be told apart here
+        edge_vertex[(a, b)] = nv + k
+    if len(odd) != len(edge_vertex) or len(set(edge_vertex.values())) != len(edge_vertex):
+        return
+    want = []
+    for v0, v1, v2 in f:
+        e01, e12, e20 = (edge_vertex[(min(x, y), max(x, y))] for x, y in ((v0, v1), (v1, v2), (v2, v0)))
+        want += [(v0, e01, e20), (e01, v1, e12), (e20, e12, v2), (e01, e12, e20)]
+    want_set: dict[frozenset, int] = {}
+    for t in want:
+        key = frozenset(int(x) for x in t)
+        want_set[key] = want_set.get(key, 0) + 1
+    got_set: dict[frozenset, int] = {}
+    for t in gf:
+        key = frozenset(int(match[x]) for x in t)
+        got_set[key] = got_set.get(key, 0) + 1
+    wrong = sum(max(0, n - want_set.get(key, 0)) for key, n in got_set.items())
+    if wrong:
+        raise Mismatch(f"faces: {wrong} of {len(gf)} faces are not faces of the subdivided mesh (each input "
+                       "face splits into its three corner triangles and the middle one)")
 
 
 CHECKS: dict[str, Callable[[dict, list, list, bool], Verdict]] = {
