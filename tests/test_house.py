@@ -175,3 +175,53 @@ def test_readme_layout_table_is_true():
         if entry.is_dir() and not list(entry.glob("*.py")):
             continue
         assert rel in listed, f"README layout: {rel} is not listed"
+
+
+# A timing in a comment or docstring goes stale the day the code or the machine changes, and
+# no command regenerates it: figures live in the docs tables (say why, and point there).
+TIMING = re.compile(r"\b\d+(\.\d+)? ?(ms|us|µs|CPU seconds)\b|\b\d+(\.\d+)?x (faster|slower)\b"
+                    r"|\b\d+(\.\d+)? s (of compile|faster|slower|less|more)\b|\b\d+(\.\d+)? ?% (faster|slower)\b")
+
+
+def comments_and_docstrings(source: str) -> list[tuple[int, str]]:
+    """``(line, text)`` of every comment and every docstring (module, class, function) of a
+    Python source."""
+    import ast
+    import io
+    import tokenize
+
+    out = [(t.start[0], t.string) for t in tokenize.generate_tokens(io.StringIO(source).readline)
+           if t.type == tokenize.COMMENT]
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                out += [(body[0].lineno + k, line) for k, line in enumerate(body[0].value.value.splitlines())]
+    return out
+
+
+def test_no_timings_in_code_comments_or_docstrings():
+    found = []
+    for f in tracked_files():
+        if f.suffix != ".py":
+            continue
+        for i, text in comments_and_docstrings(f.read_text(encoding="utf-8")):
+            if TIMING.search(text):
+                found.append(f"{f.relative_to(ROOT)}:{i}: {text.strip()[:160]}")
+    assert not found, f"{len(found)} comments or docstrings quote timings:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize(("source", "flagged"), [
+    ("x = 1  # about 1 ms of a 10k-triangle frame\n", True),
+    ('def f():\n    """Faster at run time (32 vs 40 us per 8192 lanes)."""\n', True),
+    ("# 33 CPU seconds down to 20\n", True),
+    ("# 8192 ran 15 % faster than 32768\n", True),
+    ("# ran 1.5x faster than 8192\n", True),
+    ("# add 10-20 s of compile time here\n", True),
+    ('print(f"{t * 1e3:.1f} ms")  # the frame time, printed\n', False),
+    ('"""Times the frame in ms; the tables are in docs/benchmarks.md."""\n', False),
+    ("# half the CPU time, and no slower\n", False),
+])
+def test_timing_pattern(source, flagged):
+    assert any(TIMING.search(t) for _, t in comments_and_docstrings(source)) == flagged, source
