@@ -311,7 +311,16 @@ def pdf_hit_any(lights: tuple, prev_p: V3, prev_obj, hit_obj, x: V3, ng: V3, d: 
 
 
 def power_heuristic(a, b):
-    """Veach and Guibas (1995), exponent 2: ``a^2 / (a^2 + b^2)``, 0 where both are 0."""
-    a2, b2 = a * a, b * b
-    s = a2 + b2
-    return jnp.where(s > 0, a2 / jnp.where(s > 0, s, 1.0), 0.0)
+    """Veach and Guibas (1995), exponent 2: ``a^2 / (a^2 + b^2)``, 0 where both are 0.
+
+    Both densities are divided by the larger first: an area light seen edge-on from a far
+    point has a solid-angle pdf ``d^2 / (A cos)`` above 1e19, whose square overflows float32
+    (inf / inf = NaN, which then poisons the pixel). Infinite densities count as the largest
+    finite one."""
+    big = jnp.finfo(jnp.result_type(a, b)).max
+    a, b = jnp.minimum(a, big), jnp.minimum(b, big)
+    m = jnp.maximum(a, b)
+    ok = m > 0
+    r = jnp.minimum(a, b) / jnp.where(ok, m, 1.0)  # in [0, 1]
+    r2 = r * r
+    return jnp.where(ok, jnp.where(a >= b, 1.0, r2) / (1.0 + r2), 0.0)
