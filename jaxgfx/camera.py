@@ -65,6 +65,9 @@ def camera_rays(
       jitter: offsets in pixel units in [-0.5, 0.5) added to each centre, with any leading
         sample dimensions (``(S, H, W, 2)`` for S samples per pixel).
     """
+    for arg, v in (("height", height), ("width", width)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"camera_rays: {arg} must be a positive int (pixels), got {v!r}")
     dtype = camera.position.dtype
     ndc = pixel_centers_ndc(height, width, dtype)
     if jitter is not None:

@@ -52,6 +52,8 @@ def refract(d: Vec, n: Vec, eta: Float[Array, "..."]) -> tuple[Vec, Float[Array,
     Returns the refracted direction and a boolean-like mask that is 0 on total internal
     reflection (where the direction returned is the mirror direction instead).
     """
+    # A Python float eta (the usual 1 / 1.5) has no ``[..., None]``.
+    eta = jnp.asarray(eta, jnp.result_type(d, float))
     cos_i = -_dot(n, d)
     sin2_t = eta**2 * jnp.maximum(0.0, 1.0 - cos_i**2)
     tir = sin2_t > 1.0

@@ -72,6 +72,9 @@ def _check_texture(texture, name: str = "texture") -> None:
     if jnp.ndim(texture) != 3:
         raise ValueError(f"{name} must have shape (H, W, C), got {jnp.shape(texture)}; "
                          "add a trailing axis for a one-channel texture: t[..., None]")
+    if min(jnp.shape(texture)) < 1:
+        raise ValueError(f"{name} must have at least one texel and channel, got shape "
+                         f"{jnp.shape(texture)}")
 
 
 def _wrap_index(i: Int[Array, "..."], n: int, wrap: str) -> Int[Array, "..."]:
@@ -89,8 +92,14 @@ def bilinear(
     """
     _check_wrap(wrap)
     _check_texture(texture)
+    texture = jnp.asarray(texture)
+    if not jnp.issubdtype(texture.dtype, jnp.floating):
+        # uv is cast to the texture's dtype below: an integer texture would truncate it to 0.
+        texture = texture.astype(jnp.result_type(float))
     height, width = texture.shape[0], texture.shape[1]
     uv = jnp.asarray(uv, texture.dtype)
+    if uv.ndim < 1 or uv.shape[-1] != 2:
+        raise ValueError(f"bilinear: uv must have shape (..., 2), got {uv.shape}")
     x = uv[..., 0] * width - 0.5
     y = (1.0 - uv[..., 1]) * height - 0.5
     x0, y0 = jnp.floor(x), jnp.floor(y)
@@ -136,6 +145,10 @@ def mipmaps(texture: Float[Array, "H W C"]) -> tuple[Float[Array, "h w C"], ...]
     filter of the previous one (:func:`box_weights`) down to the sizes of
     :func:`mip_level_sizes`, ending at 1x1. Linear in the texture, so differentiable."""
     _check_texture(texture)
+    texture = jnp.asarray(texture)
+    if not jnp.issubdtype(texture.dtype, jnp.floating):
+        # The box weights are cast to the texture's dtype: integers would make them 0.
+        texture = texture.astype(jnp.result_type(float))
     levels = [texture]
     for h, w in mip_level_sizes(texture.shape[0], texture.shape[1])[1:]:
         prev = levels[-1]

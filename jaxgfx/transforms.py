@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -52,16 +53,53 @@ def _embed3(m3: Array) -> Mat4:
     return out.at[:3, :3].set(m3)
 
 
-def _scalar(theta: ArrayLike) -> Array:
+def _scalar(theta: ArrayLike, name: str = "theta", fn: str = "rotate") -> Array:
     t = jnp.asarray(theta)
+    if t.ndim != 0:
+        # Stacking per-entry arrays would give a (3, 3, B) block that fails deep in jnp.
+        raise ValueError(f"{fn}: {name} must be a scalar angle in radians, got shape {t.shape}; "
+                         f"for a batch of angles use jax.vmap({fn})")
     if not jnp.issubdtype(t.dtype, jnp.floating):
         t = t.astype(jnp.float32)
     return t
 
 
+def _shaped(x: ArrayLike, shape: tuple[int, ...], name: str, fn: str, dtype=None) -> Array:
+    """``x`` as a float array of exactly ``shape``, or a ValueError naming the argument.
+
+    Shapes are static, so the check costs nothing under ``jit``; without it a wrong length is
+    either broadcast silently (a length-1 translation) or clamped by an out-of-range gather.
+    """
+    a = jnp.asarray(x, jnp.result_type(float) if dtype is None else dtype)
+    if a.shape != shape:
+        hint = "; for a batch use jax.vmap" if a.ndim > len(shape) else ""
+        raise ValueError(f"{fn}: {name} must have shape {shape}, got {a.shape}{hint}")
+    return a
+
+
+def _float_points(p: ArrayLike, m: ArrayLike, width: int, name: str, fn: str) -> Array:
+    """Points ``(..., width)`` as a float array: integer points would otherwise have the matrix
+    cast to their integer dtype and its entries truncated (a rotation by 0.5 rad becoming 0)."""
+    p = jnp.asarray(p)
+    if p.ndim < 1 or p.shape[-1] != width:
+        raise ValueError(f"{fn}: {name} must have shape (..., {width}), got {p.shape}")
+    if not jnp.issubdtype(p.dtype, jnp.floating):
+        m_dtype = jnp.asarray(m).dtype if m is not None else None
+        p = p.astype(m_dtype if m_dtype is not None and jnp.issubdtype(m_dtype, jnp.floating)
+                     else jnp.result_type(float))
+    return p
+
+
+def _matrix(m: ArrayLike, shape: tuple[int, int], fn: str, name: str = "m") -> Array:
+    a = jnp.asarray(m)
+    if a.shape != shape:
+        raise ValueError(f"{fn}: {name} must be a {shape[0]}x{shape[1]} matrix, got shape {a.shape}")
+    return a
+
+
 def rotate_x(theta: Float[ArrayLike, ""]) -> Mat4:
     """Rotation by ``theta`` radians about +x (lecture notes 1.1, R_x)."""
-    t = _scalar(theta)
+    t = _scalar(theta, fn="rotate_x")
     c, s = jnp.cos(t), jnp.sin(t)
     one, zero = jnp.ones_like(c), jnp.zeros_like(c)
     return _embed3(jnp.stack([
@@ -73,7 +111,7 @@ def rotate_x(theta: Float[ArrayLike, ""]) -> Mat4:
 
 def rotate_y(theta: Float[ArrayLike, ""]) -> Mat4:
     """Rotation by ``theta`` radians about +y (lecture notes 1.1, R_y)."""
-    t = _scalar(theta)
+    t = _scalar(theta, fn="rotate_y")
     c, s = jnp.cos(t), jnp.sin(t)
     one, zero = jnp.ones_like(c), jnp.zeros_like(c)
     return _embed3(jnp.stack([
@@ -85,7 +123,7 @@ def rotate_y(theta: Float[ArrayLike, ""]) -> Mat4:
 
 def rotate_z(theta: Float[ArrayLike, ""]) -> Mat4:
     """Rotation by ``theta`` radians about +z (lecture notes 1.1, R_z)."""
-    t = _scalar(theta)
+    t = _scalar(theta, fn="rotate_z")
     c, s = jnp.cos(t), jnp.sin(t)
     one, zero = jnp.ones_like(c), jnp.zeros_like(c)
     return _embed3(jnp.stack([
@@ -97,8 +135,8 @@ def rotate_z(theta: Float[ArrayLike, ""]) -> Mat4:
 
 def rotate_axis(axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]) -> Mat4:
     """Rotation by ``theta`` about the unit ``axis`` (Rodrigues' formula)."""
-    k = safe_normalize(jnp.asarray(axis, jnp.result_type(float)))
-    t = jnp.asarray(theta, k.dtype)
+    k = safe_normalize(_shaped(axis, (3,), "axis", "rotate_axis"))
+    t = jnp.asarray(_scalar(theta, fn="rotate_axis"), k.dtype)
     kx = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]], k.dtype)
     r = jnp.eye(3, dtype=k.dtype) + jnp.sin(t) * kx + (1 - jnp.cos(t)) * (kx @ kx)
     return _embed3(r)
@@ -106,7 +144,7 @@ def rotate_axis(axis: Float[ArrayLike, "3"], theta: Float[ArrayLike, ""]) -> Mat
 
 def translate(t: Float[ArrayLike, "3"]) -> Mat4:
     """Translation by ``t`` (homogeneous coordinates make it a matrix: lecture notes 1.2)."""
-    t = jnp.asarray(t, jnp.result_type(float))
+    t = _shaped(t, (3,), "t", "translate")
     return jnp.eye(4, dtype=t.dtype).at[:3, 3].set(t)
 
 
@@ -115,7 +153,10 @@ def scale(s: Float[ArrayLike, "3"] | float) -> Mat4:
 
     The lecture notes print this matrix as diag(s1, s1, s3); the middle entry is s2.
     """
-    s = jnp.broadcast_to(jnp.asarray(s, jnp.result_type(float)), (3,))
+    s = jnp.asarray(s, jnp.result_type(float))
+    if s.shape not in ((), (3,)):
+        raise ValueError(f"scale: s must be one number or shape (3,), got shape {s.shape}")
+    s = jnp.broadcast_to(s, (3,))
     return _embed3(jnp.diag(s))
 
 
@@ -136,9 +177,9 @@ def compose(*matrices: Mat4) -> Mat4:
     """``compose(A, B, C) = A @ B @ C``: C is applied first (right to left, like the maths)."""
     if not matrices:
         return jnp.eye(4, dtype=jnp.result_type(float))
-    out = jnp.asarray(matrices[0])
-    for m in matrices[1:]:
-        out = out @ jnp.asarray(m)
+    out = _matrix(matrices[0], (4, 4), "compose", "matrices[0]")
+    for i, m in enumerate(matrices[1:], 1):
+        out = out @ _matrix(m, (4, 4), "compose", f"matrices[{i}]")
     return out
 
 
@@ -150,13 +191,24 @@ def look_at(
     Rows are the camera's right, up and backward axes in world coordinates, so
     ``look_at(...) @ [target, 1]`` lies on the camera's -z axis.
     """
-    eye = jnp.asarray(eye, jnp.result_type(float))
-    target = jnp.asarray(target, eye.dtype)
-    up = jnp.asarray(up, eye.dtype)
+    eye = _shaped(eye, (3,), "eye", "look_at")
+    target = _shaped(target, (3,), "target", "look_at", eye.dtype)
+    up = _shaped(up, (3,), "up", "look_at", eye.dtype)
     back = safe_normalize(eye - target)
     right = safe_normalize(jnp.cross(up, back))
     true_up = jnp.cross(back, right)
     rot = jnp.stack([right, true_up, back])
+    if not isinstance(rot, jax.core.Tracer):
+        # safe_normalize maps a zero vector to zero, so a degenerate pose would come back as a
+        # singular matrix that projects everything to one point. Traced inputs (jit, grad) keep
+        # the finite, gradient-safe result.
+        r = np.asarray(rot)
+        if not np.any(r[2]):
+            raise ValueError(f"look_at: eye and target are the same point {np.asarray(eye).tolist()}; "
+                             "the view direction is undefined")
+        if not np.any(r[0]):
+            raise ValueError(f"look_at: up {np.asarray(up).tolist()} is parallel to the view "
+                             f"direction {(-r[2]).tolist()}; choose an up not along it")
     # Assembled by concatenation rather than ``.at[].set``: XLA does not fold the index
     # arithmetic of a scatter (it starts from an iota), so on constant inputs a scatter
     # compiles to small kernels of its own where this folds to a constant.
@@ -260,33 +312,33 @@ def viewport(width: int, height: int) -> Mat4:
 
 def to_homogeneous(p: Float[ArrayLike, "... 3"], w: float = 1.0) -> Float[Array, "... 4"]:
     """Append ``w`` (1 for points, 0 for directions: a point at infinity)."""
-    p = jnp.asarray(p)
+    p = _float_points(p, None, 3, "p", "to_homogeneous")  # an int p would truncate w = 0.5 to 0
     return jnp.concatenate([p, jnp.full(p.shape[:-1] + (1,), w, p.dtype)], axis=-1)
 
 
 def from_homogeneous(p: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     """Divide by w. Points at infinity (w = 0) give inf, as they should; use ``[..., :3]`` for directions."""
-    p = jnp.asarray(p)
+    p = _float_points(p, None, 4, "p", "from_homogeneous")
     return p[..., :3] / p[..., 3:4]
 
 
 def transform_points(m: Mat4, p: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Apply an affine or projective 4x4 matrix to points (with the divide by w)."""
-    p = jnp.asarray(p)
-    q = to_homogeneous(p) @ jnp.asarray(m, p.dtype).T
+    p = _float_points(p, m, 3, "p", "transform_points")
+    q = to_homogeneous(p) @ jnp.asarray(_matrix(m, (4, 4), "transform_points"), p.dtype).T
     return q[..., :3] / q[..., 3:4]
 
 
 def transform_vectors(m: Mat4, v: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Apply the linear part of an affine matrix (directions do not translate)."""
-    v = jnp.asarray(v)
-    return v @ jnp.asarray(m, v.dtype)[:3, :3].T
+    v = _float_points(v, m, 3, "v", "transform_vectors")
+    return v @ jnp.asarray(_matrix(m, (4, 4), "transform_vectors"), v.dtype)[:3, :3].T
 
 
 def transform_normals(m: Mat4, n: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Normals transform by the inverse transpose of the linear part; result is normalised."""
-    n = jnp.asarray(n)
-    inv_t = jnp.linalg.inv(jnp.asarray(m, n.dtype)[:3, :3]).T
+    n = _float_points(n, m, 3, "n", "transform_normals")
+    inv_t = jnp.linalg.inv(jnp.asarray(_matrix(m, (4, 4), "transform_normals"), n.dtype)[:3, :3]).T
     return safe_normalize(n @ inv_t.T)
 
 
@@ -294,7 +346,7 @@ def local_to_world(
     rotation: Float[ArrayLike, "3 3"], translation: Float[ArrayLike, "3"]
 ) -> Mat4:
     """Object-to-world as one homogeneous matrix: first rotate, then translate."""
-    r = jnp.asarray(rotation, jnp.result_type(float))
+    r = _shaped(rotation, (3, 3), "rotation", "local_to_world")
     return translate(translation) @ _embed3(r)
 
 
@@ -309,8 +361,14 @@ def local_to_world_affine(
     which the 4x4 form turns into one matrix product.
     """
     r = jnp.asarray(rotation)
-    p = jnp.asarray(p_local, r.dtype)
-    return p @ r.T + jnp.asarray(translation, r.dtype)
+    if r.shape != (3, 3):
+        raise ValueError(f"local_to_world_affine: rotation must have shape (3, 3), got {r.shape}")
+    if not jnp.issubdtype(r.dtype, jnp.floating):
+        # p is cast to r's dtype below: an int rotation would truncate the points and offset.
+        r = r.astype(jnp.result_type(float))
+    p = _float_points(p_local, r, 3, "p_local", "local_to_world_affine")
+    t = _shaped(translation, (3,), "translation", "local_to_world_affine", r.dtype)
+    return p.astype(r.dtype) @ r.T + t
 
 
 @dataclasses.dataclass(frozen=True)

@@ -238,6 +238,36 @@ def _floating(vertices: ArrayLike) -> Array:
     return v
 
 
+def _checked(vertices: ArrayLike, faces: ArrayLike, fn: str) -> tuple[Array, Array]:
+    """``(vertices, faces)`` for the jitted per-face functions, checked before tracing.
+
+    The gathers below clamp out-of-range indices and the scatter-adds drop them, so a bad face
+    would give a plausible-looking wrong normal instead of an error.
+    """
+    v = _floating(vertices)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"{fn}: vertices must have shape (V, 3), got {v.shape}")
+    if isinstance(faces, jax.core.Tracer):
+        f = faces
+    else:
+        f = np.asarray(faces)
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"{fn}: faces must have shape (F, 3) (triangles), got {f.shape}")
+        if f.size and not np.issubdtype(f.dtype, np.integer):
+            if not np.all(np.equal(np.mod(f, 1), 0)):
+                raise ValueError(f"{fn}: faces must hold integer vertex indices, got dtype {f.dtype}")
+            f = f.astype(np.int32)
+        if f.size and (f.min() < 0 or f.max() >= v.shape[0]):
+            raise ValueError(f"{fn}: faces index vertices {f.min()}..{f.max()}, but there are "
+                             f"{v.shape[0]} vertices (0-based indices in [0, {v.shape[0]}))")
+        f = jnp.asarray(f)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"{fn}: faces must have shape (F, 3) (triangles), got {f.shape}")
+    if not jnp.issubdtype(f.dtype, jnp.integer):
+        raise ValueError(f"{fn}: faces must hold integer vertex indices, got dtype {f.dtype}")
+    return v, f
+
+
 def _face_cross(v: Array, f: Array) -> Float[Array, "F 3"]:
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return jnp.cross(b - a, c - a)  # length = 2 * area, direction = CCW normal
@@ -266,14 +296,14 @@ def face_normals(
     vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
 ) -> Float[Array, "F 3"]:
     """Unit normal of each face, ``normalize(cross(b - a, c - a))``; ``0`` for a zero-area face."""
-    return _face_normals(_floating(vertices), jnp.asarray(faces))
+    return _face_normals(*_checked(vertices, faces, "face_normals"))
 
 
 def face_areas(
     vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
 ) -> Float[Array, " F"]:
     """Area of each face, ``|cross(b - a, c - a)| / 2`` (gradient-safe at zero area)."""
-    return _face_areas(_floating(vertices), jnp.asarray(faces))
+    return _face_areas(*_checked(vertices, faces, "face_areas"))
 
 
 def vertex_normals(
@@ -286,7 +316,7 @@ def vertex_normals(
     faces) gets the zero vector, with finite gradients (``safe_normalize``). Differentiable in
     ``vertices``; jitted, and traceable inside an outer ``jit``.
     """
-    return _vertex_normals(_floating(vertices), jnp.asarray(faces))
+    return _vertex_normals(*_checked(vertices, faces, "vertex_normals"))
 
 
 def corner_normals(

@@ -73,6 +73,15 @@ def _check_points(points: ArrayLike, least: int = 4) -> Array:
     return p
 
 
+def _tension(s: float | ArrayLike, dtype) -> Array:
+    s = jnp.asarray(s, dtype)
+    if s.ndim != 0:
+        # One tension for the whole curve; an array would fail inside the basis einsum.
+        raise ValueError(f"s must be a scalar tension, got shape {s.shape}; for several tensions "
+                         "use jax.vmap over s")
+    return s
+
+
 def _segment(points: Array, u: ArrayLike) -> tuple[Array, Array, Array]:
     """Clamped ``u`` split into segment index ``k`` in ``[0, N-4]`` and local ``t`` in ``[0, 1]``."""
     n_seg = points.shape[0] - 3
@@ -98,7 +107,7 @@ def cardinal_spline(
     and ``s``. Needs ``N >= 4``.
     """
     p = _check_points(points)
-    return _evaluate(p, jnp.asarray(u, p.dtype), jnp.asarray(s, p.dtype), False)
+    return _evaluate(p, jnp.asarray(u, p.dtype), _tension(s, p.dtype), False)
 
 
 @functools.partial(jax.jit, static_argnums=3)
@@ -125,7 +134,7 @@ def cardinal_spline_derivative(
     clamped (constant) curve, so that it can orient things placed at the ends.
     """
     p = _check_points(points)
-    return _evaluate(p, jnp.asarray(u, p.dtype), jnp.asarray(s, p.dtype), True)
+    return _evaluate(p, jnp.asarray(u, p.dtype), _tension(s, p.dtype), True)
 
 
 def pad_ends(points: Float[ArrayLike, "N D"]) -> Float[Array, "N+2 D"]:
@@ -168,7 +177,7 @@ def arc_length_parameters(
     if table_size < 1:
         raise ValueError(f"table_size must be >= 1, got {table_size}")
     p = _check_points(points)
-    return _arc_length_parameters(p, jnp.asarray(s, p.dtype), n, table_size)
+    return _arc_length_parameters(p, _tension(s, p.dtype), n, table_size)
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3))

@@ -500,6 +500,9 @@ def antialias(
     """
     clip, faces = check_mesh_args("antialias", clip, faces, 1, 1)
     color = jnp.asarray(color)
+    if not jnp.issubdtype(color.dtype, jnp.floating):
+        # Blended coverage is fractional: an integer image would truncate every blended pixel.
+        color = color.astype(clip.dtype)
     tri_id = jnp.asarray(fragments.tri_id)
     if color.ndim != 3 or color.shape[:2] != tri_id.shape:
         raise ValueError(f"antialias: color must be (H, W, C) with (H, W) = fragments.tri_id.shape "

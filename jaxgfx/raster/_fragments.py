@@ -9,7 +9,9 @@ reads nothing else, so it does not care which rasterizer ran (nvdiffrast's desig
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, Int
 
 __all__ = ["Fragments", "interpolate"]
@@ -52,7 +54,23 @@ def interpolate(
     if attributes.ndim != 2:
         raise ValueError(f"interpolate: attributes must have shape (V, C), got {attributes.shape}; "
                          "add a trailing axis for a scalar attribute: a[:, None]")
+    if not jnp.issubdtype(attributes.dtype, jnp.floating):
+        # The barycentrics are cast to the attributes' dtype below: integers would truncate them.
+        attributes = attributes.astype(jnp.asarray(fragments.bary).dtype)
+    faces = jnp.asarray(faces)
+    if faces.ndim != 2 or faces.shape[-1] != 3:
+        raise ValueError(f"interpolate: faces must be (F, 3) vertex indices, got shape {faces.shape}")
+    if not jnp.issubdtype(faces.dtype, jnp.integer):
+        raise ValueError(f"interpolate: faces must be integers, got {faces.dtype}; use "
+                         "faces.astype(jnp.int32)")
+    if not isinstance(faces, jax.core.Tracer) and faces.size:
+        # A gather clamps out-of-range indices: an attribute table shorter than the mesh would
+        # silently repeat its last row.
+        f = np.asarray(faces)
+        if f.min() < 0 or f.max() >= attributes.shape[0]:
+            raise ValueError(f"interpolate: faces index vertices {f.min()}..{f.max()} but attributes "
+                             f"has {attributes.shape[0]} rows; pass one row per vertex, (V, C)")
     tri = jnp.maximum(fragments.tri_id, 0)
-    corner = attributes[jnp.asarray(faces)[tri]]  # (*S, 3, C)
+    corner = attributes[faces[tri]]  # (*S, 3, C)
     out = jnp.einsum("...k,...kc->...c", fragments.bary.astype(attributes.dtype), corner)
     return jnp.where(fragments.mask[..., None], out, 0.0)

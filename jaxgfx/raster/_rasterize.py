@@ -72,8 +72,19 @@ def check_mesh_args(name: str, clip, faces, height, width) -> tuple[Array, Array
     if isinstance(faces, np.ndarray) or not isinstance(faces, jax.core.Tracer):
         f = np.asarray(faces)
         if f.size and (f.min() < 0 or f.max() >= clip.shape[0]):
-            raise ValueError(f"{name}: faces index vertices 0..{clip.shape[0] - 1}, found "
-                             f"{f.min()}..{f.max()}")
+            have = (f"vertices 0..{clip.shape[0] - 1}" if clip.shape[0] else
+                    "no vertices: clip has shape (0, 4)")
+            raise ValueError(f"{name}: faces index {have}, found {f.min()}..{f.max()}")
+        if f.size and not isinstance(clip, jax.core.Tracer):
+            # A non-finite corner makes every edge function NaN: its faces would vanish from
+            # the image (or, through the barycentrics, poison gradients) without a word.
+            bad = ~np.all(np.isfinite(np.asarray(clip)), axis=1)
+            used = np.flatnonzero(bad[f].any(axis=1))
+            if used.size:
+                k = int(f[used[0]][bad[f[used[0]]]][0])
+                raise ValueError(f"{name}: clip[{k}] = {np.asarray(clip)[k].tolist()} is not finite "
+                                 f"({used.size} faces use non-finite vertices); drop those faces or "
+                                 "fix the vertices")
     return clip, faces.astype(jnp.int32)
 
 
