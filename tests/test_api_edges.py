@@ -1,6 +1,7 @@
 """Edge cases of the public API: wrong shapes and dtypes caught before tracing with a message
 naming the argument, and integer inputs promoted instead of truncating the float operand."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -43,12 +44,18 @@ def test_transform_shape_errors_name_the_argument(call, match):
 
 
 def test_raster_inputs():
-    frags = rasterize(CLIP, FACES, height=4, width=4)
+    # The calls that succeed run jitted (one program each, not every operation compiled on its
+    # own); the dtype promotion happens at trace time, so it is the same under jit. The value
+    # checks (indices, finiteness) run on concrete arguments only, so those calls stay eager:
+    # they raise before anything runs.
+    frags = jax.jit(lambda c, f: rasterize(c, f, height=4, width=4))(CLIP, FACES)
     covered = np.asarray(frags.mask)
     assert covered.any()
     ints = np.array([[0, 10], [10, 0], [5, 5]])
-    np.testing.assert_allclose(np.asarray(interpolate(ints, FACES, frags))[covered],
-                               np.asarray(interpolate(ints.astype(np.float32), FACES, frags))[covered])
+    both = jax.jit(lambda a, f, fr: (interpolate(a, f, fr), interpolate(a.astype(jnp.float32), f, fr)))
+    from_ints, from_floats = both(ints, FACES, frags)
+    assert jnp.issubdtype(from_ints.dtype, jnp.floating)
+    np.testing.assert_allclose(np.asarray(from_ints)[covered], np.asarray(from_floats)[covered])
     with pytest.raises(ValueError, match=r"interpolate: faces index vertices 0\.\.2 but attributes has 2"):
         interpolate(jnp.ones((2, 3)), FACES, frags)
     with pytest.raises(ValueError, match="interpolate: faces must be integers"):
@@ -58,7 +65,7 @@ def test_raster_inputs():
     with pytest.raises(ValueError, match="clip has shape"):
         rasterize(np.zeros((0, 4), np.float32), FACES, height=4, width=4)
     colour = np.where(covered[..., None], 200, 0).astype(np.int32)
-    out = antialias(colour, frags, CLIP, FACES)
+    out = jax.eval_shape(antialias, colour, frags, CLIP, FACES)  # the promotion is in the trace
     assert jnp.issubdtype(out.dtype, jnp.floating)
 
 
