@@ -250,13 +250,7 @@ def _checked(vertices: ArrayLike, faces: ArrayLike, fn: str) -> tuple[Array, Arr
     if isinstance(faces, jax.core.Tracer):
         f = faces
     else:
-        f = np.asarray(faces)
-        if f.ndim != 2 or f.shape[1] != 3:
-            raise ValueError(f"{fn}: faces must have shape (F, 3) (triangles), got {f.shape}")
-        if f.size and not np.issubdtype(f.dtype, np.integer):
-            if not np.all(np.equal(np.mod(f, 1), 0)):
-                raise ValueError(f"{fn}: faces must hold integer vertex indices, got dtype {f.dtype}")
-            f = f.astype(np.int32)
+        f = _as_faces(faces, name=f"{fn}: faces").astype(np.int32)
         if f.size and (f.min() < 0 or f.max() >= v.shape[0]):
             raise ValueError(f"{fn}: faces index vertices {f.min()}..{f.max()}, but there are "
                              f"{v.shape[0]} vertices (0-based indices in [0, {v.shape[0]}))")
