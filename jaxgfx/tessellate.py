@@ -10,7 +10,12 @@ here, once, with the same rules everywhere:
 - an unbounded plane becomes a large square centred on the camera's foot point on the plane,
   with half-size ``2 * camera.far``: every point of the plane nearer than the far plane lies
   inside it for view directions up to 60 degrees off the plane's foot point, and the rasterizer's
-  near-plane clipper and far-plane depth test cut it to what the camera sees;
+  near-plane clipper and far-plane depth test cut it to what the camera sees. The square is
+  nested squares (:data:`UNBOUNDED_PLANE_RINGS` rings, sizes growing geometrically from the
+  camera's height above the plane), each ring eight quads: a triangle then spans about as much
+  as its distance from the camera, so float32 interpolation across it stays exact enough at any
+  ``camera.far`` (two triangles of half-size ``2 * far`` lose the floor's depth beyond a far of
+  about 1e6);
 - a mesh with ``shading = "smooth"`` and no normals of its own is used as given, with
   area-weighted vertex normals (skipped by :func:`scene_normals` for a mesh the camera cannot
   see, given the rasterizer's trivial reject); a flat-shaded mesh, or one with its own normals,
@@ -34,9 +39,26 @@ from jaxtyping import Array, Bool, Float, Int
 from .scene._types import Mesh, Plane, Scene, Sphere
 
 __all__ = ["scene_triangles", "scene_normals", "scene_edge_neighbours", "face_objects", "sphere_level",
-           "UNBOUNDED_PLANE_SCALE"]
+           "UNBOUNDED_PLANE_SCALE", "UNBOUNDED_PLANE_RINGS"]
 
 UNBOUNDED_PLANE_SCALE = 2.0  # half-size of an unbounded plane's square, in units of camera.far
+UNBOUNDED_PLANE_RINGS = 8  # rings of nested squares in an unbounded plane's tessellation
+# The eight points of a ring in the plane's (t, b) frame, counter-clockwise seen from +n
+# ((t, b, n) is right-handed): the square's edge midpoints and corners.
+_RING = np.array([[1, 0], [1, 1], [0, 1], [-1, 1], [-1, 0], [-1, -1], [0, -1], [1, -1]], np.float64)
+
+
+@functools.cache
+def _ring_faces(rings: int) -> np.ndarray:
+    """Faces of the ringed square: vertex 0 the centre, then ``rings + 1`` rings of eight; a fan
+    around the centre, then two triangles per quad between rings, all counter-clockwise."""
+    j = np.arange(8)
+    faces = [np.stack([np.zeros(8, np.int64), 1 + j, 1 + (j + 1) % 8], 1)]
+    for k in range(rings):
+        a, a2 = 1 + 8 * k + j, 1 + 8 * k + (j + 1) % 8
+        c, c2 = a + 8, a2 + 8
+        faces += [np.stack([a, c, c2], 1), np.stack([a, c2, a2], 1)]
+    return np.concatenate(faces).astype(np.int32)
 
 
 @functools.lru_cache(maxsize=16)
@@ -68,10 +90,20 @@ def _plane(scene: Scene, o: Plane):
     if o.bounded:
         centre, half = o.point, o.size
     else:
-        # Foot point of the camera on the plane, so the square is centred under the viewer.
+        # Foot point of the camera on the plane, so the squares are centred under the viewer.
         cam = scene.camera.position
-        centre = cam - jnp.dot(cam - o.point, n) * n
+        height = jnp.dot(cam - o.point, n)
+        centre = cam - height * n
         half = UNBOUNDED_PLANE_SCALE * scene.camera.far
+        k = UNBOUNDED_PLANE_RINGS
+        inner = jax.lax.stop_gradient(jnp.clip(jnp.abs(height), half * 1e-8, half))
+        growth = (jax.lax.stop_gradient(half) / inner) ** (1.0 / k)
+        sizes = jnp.concatenate([inner * growth ** jnp.arange(k, dtype=inner.dtype), jnp.reshape(half, (1,))])
+        ring = jnp.asarray(_RING, centre.dtype)
+        offsets = ring[:, :1] * t + ring[:, 1:] * b  # (8, 3)
+        points = centre + sizes[:, None, None] * offsets  # (k + 1, 8, 3)
+        corners = jnp.concatenate([centre[None], points.reshape(-1, 3)])
+        return corners, jnp.broadcast_to(n, corners.shape), _ring_faces(k)
     corners = jnp.stack([centre + half * (sx * t + sy * b) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
     # (t, b, n) is right-handed, so (-,-), (+,-), (+,+) runs counter-clockwise seen from +n.
     faces = np.array([[0, 1, 2], [0, 2, 3]], np.int32)

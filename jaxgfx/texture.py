@@ -319,14 +319,15 @@ def scene_face_uvs(scene) -> Float[Array, "F 3 2"]:
     (same order), for the rasterizers to interpolate with the fragments' barycentrics.
 
     Meshes: their ``uvs`` (zeros without). Bounded planes: ``(0, 0), (1, 0), (1, 1), (0, 1)`` at
-    the square's corners. Unbounded planes: the tangent-frame coordinates of the large square's
-    corners (exact, since uv is linear on the plane). Spheres: the longitude and latitude of the
+    the square's corners. Unbounded planes: the tangent-frame coordinates of the corners of their
+    tessellation (exact, since uv is linear on the plane). Spheres: the longitude and latitude of the
     icosphere's vertices, with a face that straddles the seam ``u = 0 = 1`` given ``u + 1`` on
     its small-``u`` corners and a pole corner the mean ``u`` of the other two; interpolated
     linearly across each face, which is the documented approximation of the rasterizers on
     spheres (exact at vertices; the tracers use the exact longitude and latitude)."""
     from .scene._types import Mesh, Plane, Sphere
-    from .tessellate import UNBOUNDED_PLANE_SCALE, _unit_icosphere, sphere_level
+    from .tessellate import _plane as plane_triangles
+    from .tessellate import _unit_icosphere, sphere_level
 
     dt = scene.dtype
     out = []
@@ -337,14 +338,12 @@ def scene_face_uvs(scene) -> Float[Array, "F 3 2"]:
         elif isinstance(o, Plane):
             if o.bounded:
                 corners = jnp.asarray([[0, 0], [1, 0], [1, 1]] + [[0, 0], [1, 1], [0, 1]], dt)
+                out.append(corners.reshape(2, 3, 2))
             else:
-                cam = scene.camera.position
-                centre = cam - jnp.dot(cam - o.point, o.normal) * o.normal
-                half = UNBOUNDED_PLANE_SCALE * scene.camera.far
-                c0 = plane_uv(centre - o.point, o.normal, o.tangent, o.size, False)
-                sq = jnp.asarray([[-1, -1], [1, -1], [1, 1], [-1, 1]], dt) * half + c0
-                corners = sq[jnp.asarray([0, 1, 2, 0, 2, 3])]
-            out.append(corners.reshape(2, 3, 2))
+                # The tessellation's own corners (uv is linear on the plane, so exact).
+                points, _, faces = plane_triangles(scene, o)
+                uv = plane_uv(points - o.point, o.normal, o.tangent, o.size, False)
+                out.append(uv[faces].astype(dt))
         elif isinstance(o, Mesh):
             nf = int(o.faces.shape[0])
             out.append(jnp.zeros((nf, 3, 2), dt) if o.uvs is None else jnp.asarray(o.uvs, dt))

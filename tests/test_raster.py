@@ -22,7 +22,7 @@ import jaxgfx
 from jaxgfx import transforms as T
 from jaxgfx.raster import clip_near, interpolate, overdraw, rasterize
 from jaxgfx.scene import load_scene
-from jaxgfx.tessellate import scene_triangles
+from jaxgfx.tessellate import UNBOUNDED_PLANE_RINGS, scene_triangles
 
 # Compiling is most of this module's time: its programs are compiled unoptimised
 # (tests/conftest.py; docs/benchmarks.md, "Test suite").
@@ -422,22 +422,36 @@ def test_scene_triangles_shapes_and_geometry():
                          "size": 0.5, "material": "m"})
     s = load_scene(d, overrides={"render": {"tessellation": 1}})
     pos, nrm, faces, mat = scene_triangles(s)
-    # sphere with its own tessellation = 2, an unbounded floor and a bounded square: 2 + 2 faces.
-    assert faces.shape == (20 * 4**2 + 4, 3) and mat.shape == (faces.shape[0],)
+    # Sphere with its own tessellation = 2; an unbounded floor: a centre and K + 1 rings of 8
+    # vertices, 8 fan faces and 16 per ring gap; a bounded square: 4 vertices, 2 faces.
+    k = UNBOUNDED_PLANE_RINGS
+    n_floor_v, n_floor_f = 1 + 8 * (k + 1), 8 + 16 * k
+    assert faces.shape == (20 * 4**2 + n_floor_f + 2, 3) and mat.shape == (faces.shape[0],)
     n_sphere = 10 * 4**2 + 2
     sphere = np.asarray(pos[:n_sphere])
     np.testing.assert_allclose(np.linalg.norm(sphere, axis=1), 0.8, atol=1e-6)
     np.testing.assert_allclose(np.asarray(nrm[:n_sphere]), sphere / 0.8, atol=1e-6)
-    floor = np.asarray(pos[n_sphere:n_sphere + 4])
+    floor = np.asarray(pos[n_sphere:n_sphere + n_floor_v], np.float64)
     np.testing.assert_allclose(floor[:, 1], -0.8, atol=1e-5)
-    # Unbounded: a square of half-size 2 * far around the camera's foot point (0, -0.8, 3).
-    foot = np.asarray(s.camera.position) * [1, 0, 1]
+    # Unbounded: nested squares around the camera's foot point, the innermost of half-size the
+    # camera's height above the floor, the outermost 2 * far; together they tile that square.
+    cam = np.asarray(s.camera.position, np.float64)
+    foot = cam * [1, 0, 1] + [0, -0.8, 0]
     d_inf = np.abs(floor - foot)[:, [0, 2]].max(1)
-    np.testing.assert_allclose(d_inf, 2 * float(s.camera.far), rtol=1e-6)
-    square = np.asarray(pos[n_sphere + 4:])
+    np.testing.assert_allclose(d_inf[0], 0, atol=1e-6)
+    np.testing.assert_allclose(d_inf[1:9], cam[1] + 0.8, rtol=1e-5)
+    np.testing.assert_allclose(d_inf[-8:], 2 * float(s.camera.far), rtol=1e-6)
+    assert np.all(np.diff(d_inf[1::8]) > 0)
+    ff = np.asarray(faces[20 * 16:20 * 16 + n_floor_f]) - n_sphere
+    tri = floor[ff][:, :, [0, 2]]
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    signed = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # in (x, z): the normal +y turns it negative
+    assert np.all(signed < 0), "every floor face counter-clockwise seen from +y"
+    np.testing.assert_allclose(0.5 * np.abs(signed).sum(), (4 * float(s.camera.far)) ** 2, rtol=1e-5)
+    square = np.asarray(pos[n_sphere + n_floor_v:])
     np.testing.assert_allclose(np.sort(square[:, 0]), [-0.5, -0.5, 0.5, 0.5], atol=1e-6)
     names = s.material_names
-    assert int(mat[0]) == names.index("m") and int(mat[n_sphere * 0 + 20 * 16]) == names.index("floor")
+    assert int(mat[0]) == names.index("m") and int(mat[20 * 16]) == names.index("floor")
 
 
 def _small_scene(**render):

@@ -127,13 +127,15 @@ def _shadow_scene(method, far, stray_vertex):
             "objects": [caster, {"type": "plane", "point": [0, -1, 0], "normal": [0, 1, 0], "material": "m"}]}
 
 
-@pytest.mark.parametrize(("far", "stray_vertex"), [(1e4, False), (100, True)])
+@pytest.mark.parametrize(("far", "stray_vertex"), [(1e4, False), (1e8, False), (100, True)])
 def test_point_light_shadow_map_survives_far_geometry(far, stray_vertex):
     """An unbounded floor under a far camera plane (its square reaches 2 * far), or a stray
     vertex, stretches the light's cube map; its near plane must still not clip the caster
     beside the light. Judged as tests/test_cross_method.py judges shadow maps against shadow
     rays: at least 95% of the pixels within 0.03 (with the near plane at a fixed share of far,
-    the caster's shadow vanished and 87-90% agreed)."""
+    the caster's shadow vanished and 87-90% agreed). At far = 1e8 the floor itself is the test:
+    drawn as two triangles reaching 2e8, float32 interpolation across them got its depth wrong
+    (25% agreed); the ringed tessellation keeps every triangle about as wide as it is far."""
     a, b = (np.asarray(jaxgfx.render(jaxgfx.load_scene(_shadow_scene(m, far, stray_vertex))))
             for m in ("raster", "raytrace"))
     in_shadow = b.mean(-1) < 0.101  # ambient only
