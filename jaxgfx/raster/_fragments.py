@@ -42,6 +42,16 @@ class Fragments(eqx.Module):
         return self.tri_id >= 0
 
 
+def check_faces(name: str, faces) -> Array:
+    """``faces`` as an array of ``(F, 3)`` integer vertex indices, or a ValueError naming them."""
+    faces = jnp.asarray(faces)
+    if faces.ndim != 2 or faces.shape[-1] != 3:
+        raise ValueError(f"{name}: faces must be (F, 3) vertex indices, got shape {faces.shape}")
+    if not jnp.issubdtype(faces.dtype, jnp.integer):
+        raise ValueError(f"{name}: faces must be integers, got {faces.dtype}; use faces.astype(jnp.int32)")
+    return faces
+
+
 def interpolate(
     attributes: Float[Array, "V C"], faces: Int[Array, "F 3"], fragments: Fragments
 ) -> Float[Array, "*S C"]:
@@ -57,12 +67,7 @@ def interpolate(
     if not jnp.issubdtype(attributes.dtype, jnp.floating):
         # The barycentrics are cast to the attributes' dtype below: integers would truncate them.
         attributes = attributes.astype(jnp.asarray(fragments.bary).dtype)
-    faces = jnp.asarray(faces)
-    if faces.ndim != 2 or faces.shape[-1] != 3:
-        raise ValueError(f"interpolate: faces must be (F, 3) vertex indices, got shape {faces.shape}")
-    if not jnp.issubdtype(faces.dtype, jnp.integer):
-        raise ValueError(f"interpolate: faces must be integers, got {faces.dtype}; use "
-                         "faces.astype(jnp.int32)")
+    faces = check_faces("interpolate", faces)
     if not isinstance(faces, jax.core.Tracer) and faces.size:
         # A gather clamps out-of-range indices: an attribute table shorter than the mesh would
         # silently repeat its last row.

@@ -43,7 +43,7 @@ from ._coverage import (
     inside_volume,
     table_coverage,
 )
-from ._fragments import Fragments
+from ._fragments import Fragments, check_faces
 
 __all__ = ["rasterize", "overdraw", "outcodes", "face_survivors", "perspective_barycentrics", "sample_positions",
            "check_mesh_args", "bounding_boxes", "face_boxes"]
@@ -56,16 +56,12 @@ _NO_TRIANGLE = np.iinfo(np.int32).max
 def check_mesh_args(name: str, clip, faces, height, width) -> tuple[Array, Array]:
     """Shape and type checks before tracing (ValueError naming the argument and the fix)."""
     clip = jnp.asarray(clip)
-    faces = jnp.asarray(faces)
     if clip.ndim != 2 or clip.shape[-1] != 4:
         raise ValueError(f"{name}: clip must be (V, 4) homogeneous clip-space positions, got shape "
                          f"{clip.shape}; use transform_points-style [p, 1] @ (proj @ view).T")
     if not jnp.issubdtype(clip.dtype, jnp.floating):
         raise ValueError(f"{name}: clip must be a float array, got {clip.dtype}")
-    if faces.ndim != 2 or faces.shape[-1] != 3:
-        raise ValueError(f"{name}: faces must be (F, 3) vertex indices, got shape {faces.shape}")
-    if not jnp.issubdtype(faces.dtype, jnp.integer):
-        raise ValueError(f"{name}: faces must be integers, got {faces.dtype}; use faces.astype(jnp.int32)")
+    faces = check_faces(name, faces)
     for arg, v in (("height", height), ("width", width)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name}: {arg} must be a positive Python int, got {v!r}")
