@@ -238,3 +238,78 @@ def test_refuses_bad_input():
         loop_subdivide(verts, tet, iterations=-1)
     with pytest.raises(ValueError, match="shape"):
         loop_subdivide(np.zeros((4, 2)), tet)
+
+
+# ---------------------------------------------------------------------------------------------
+# Against trimesh's subdivide_loop: the same scheme, written by others.
+# ---------------------------------------------------------------------------------------------
+
+
+def _by_position(ours_v, ours_f, theirs_v, theirs_f):
+    """Match trimesh's output vertices to ours by position; return (max distance, same faces)."""
+    d = np.linalg.norm(theirs_v[:, None, :] - ours_v[None, :, :], axis=-1)
+    match = d.argmin(axis=1)
+    faces_theirs = {tuple(sorted(match[f])) for f in theirs_f}
+    faces_ours = {tuple(sorted(f)) for f in np.asarray(ours_f)}
+    return d.min(axis=1).max(), faces_theirs == faces_ours
+
+
+def _boundary_neighbour_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per boundary vertex: how many boundary vertices it shares an edge with (any edge)."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    u, count = np.unique(e, axis=0, return_counts=True)
+    boundary = np.unique(u[count == 1])
+    on = np.isin(u, boundary).all(axis=1)
+    return boundary, np.array([np.sum(on & (u == b).any(axis=1)) for b in boundary])
+
+
+def test_matches_trimesh_where_both_follow_loops_rules():
+    """trimesh 4's ``remesh.subdivide_loop`` on closed meshes (valences 3 to 6, a torus) and on
+    an open one (an icosphere with one vertex's fan cut out): the same vertices to 1e-12 and the
+    same faces. trimesh's boundary rule averages every boundary vertex that a boundary vertex
+    shares an edge with, which is Loop's ``3/4 v + 1/8 (b1 + b2)`` only while the two
+    boundary-edge neighbours are the only ones; on a triangulated grid a corner's diagonal
+    joins two boundary vertices across an interior edge, and there (only there) trimesh's
+    vertices differ while ours follow the rule (docs/geometry.md)."""
+    trimesh = pytest.importorskip("trimesh")
+    from trimesh import remesh
+
+    rng = np.random.default_rng(7)
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    holed = ico.faces[~(ico.faces == 0).any(axis=1)]
+    torus = trimesh.creation.torus(1.0, 0.3, major_sections=8, minor_sections=6)
+    meshes = {
+        "tetrahedron": ([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]],
+                        [[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]]),
+        "box": (trimesh.creation.box().vertices, trimesh.creation.box().faces),
+        "icosphere": (ico.vertices, ico.faces),
+        "torus": (torus.vertices, torus.faces),
+        "icosphere with a hole": (ico.vertices[1:], holed - 1),
+    }
+    for name, (v, f) in meshes.items():
+        v = np.asarray(v, np.float64) + 0.05 * rng.normal(size=np.shape(v))
+        f = np.asarray(f)
+        with jax.enable_x64(True):
+            ov, of = loop_subdivide(v, f, iterations=1)
+            ov = np.asarray(ov)
+        tv, tf = remesh.subdivide_loop(v, f, iterations=1)
+        dist, same_faces = _by_position(ov, of, tv, tf)
+        assert len(tv) == len(ov) and same_faces, name
+        assert dist < 1e-12, (name, dist)
+
+    # A 5 x 4 grid of quads split along one diagonal: two corners' diagonals join boundary
+    # vertices. Old vertices come first in both outputs.
+    gx, gy = np.meshgrid(np.arange(5.0), np.arange(4.0))
+    v = np.stack([gx.ravel(), gy.ravel(), np.zeros(20)], -1) + 0.05 * rng.normal(size=(20, 3))
+    quads = [(r * 5 + c, r * 5 + c + 1, (r + 1) * 5 + c + 1, (r + 1) * 5 + c)
+             for r in range(3) for c in range(4)]
+    f = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    with jax.enable_x64(True):
+        ov = np.asarray(loop_subdivide(v, f, iterations=1)[0])
+    tv, _ = remesh.subdivide_loop(v, f, iterations=1)
+    boundary, neighbours = _boundary_neighbour_counts(f)
+    ref_even, _ = reference_loop_step(v, f)
+    np.testing.assert_allclose(ov[:20], ref_even, rtol=0, atol=1e-12)
+    differs = np.abs(tv[:20] - ov[:20]).max(axis=1) > 1e-9
+    np.testing.assert_array_equal(np.flatnonzero(differs), boundary[neighbours > 2])
+    assert differs.sum() >= 2
