@@ -173,7 +173,7 @@ def fit_directional(
     d = safe_normalize(direction)
     lo_w, hi_w = jnp.min(positions, 0), jnp.max(positions, 0)
     eye = jax.lax.stop_gradient((lo_w + hi_w) / 2)
-    view = T.look_at(eye, eye + d, _up_hint(d))
+    view = T.look_along(eye, d, _up_hint(d))
     q = T.transform_points(view, positions)
     glo, ghi = jnp.min(q, 0), jnp.max(q, 0)
     lo_xy, hi_xy = glo[:2], ghi[:2]
@@ -225,7 +225,7 @@ def cube_faces(
     near = jnp.maximum(0.5 * nearest, far * CUBE_NEAR_OVER_FAR)
     axes = jnp.asarray(CUBE_AXES, dtype)
     ups = jnp.asarray(CUBE_UPS, dtype)
-    views = jax.vmap(lambda a, u: T.look_at(position, position + a, u))(axes, ups)
+    views = jax.vmap(lambda a, u: T.look_along(position, a, u))(axes, ups)
     one = jnp.ones((), dtype)
     proj = T.perspective(one, one, near, far).astype(dtype)
     return views, jnp.broadcast_to(proj, (6, 4, 4))
@@ -334,19 +334,25 @@ def locate(sm: ShadowMap, p: Float[Array, "3"]) -> tuple[Int[Array, ""], Float[A
     ``p - light``."""
     size = sm.size
     if sm.kind == "point":
-        w = p - sm.origin
-        m = jnp.argmax(jnp.asarray(CUBE_AXES, p.dtype) @ w)
-        q = sm.world_to_light[m][:3, :3] @ w
-        den = -q[2]  # = the major-axis component, > 0 unless p is the light itself
-        ok = den > 0
-        den = jnp.where(ok, den, 1.0)
-        x, y = jnp.where(ok, q[0] / den, 0.0), jnp.where(ok, q[1] / den, 0.0)
+        return _locate_direction(sm, p - sm.origin)
     else:
         m = jnp.zeros((), jnp.int32)
         c = sm.world_to_light[0] @ jnp.concatenate([p, jnp.ones(1, p.dtype)])
         ndc = sm.projection[0] @ c
         x, y = ndc[0], ndc[1]
     return m.astype(jnp.int32), (x + 1) / 2 * size, (1 - y) / 2 * size
+
+
+def _locate_direction(sm: ShadowMap, w: Float[Array, "3"]):
+    """:func:`locate` for a point light, of the direction ``w`` from the light (any length):
+    taking a direction, not ``light + w``, keeps it exact far from the origin."""
+    m = jnp.argmax(jnp.asarray(CUBE_AXES, w.dtype) @ w)
+    q = sm.world_to_light[m][:3, :3] @ w
+    den = -q[2]  # = the major-axis component, > 0 unless w is zero
+    ok = den > 0
+    den = jnp.where(ok, den, 1.0)
+    x, y = jnp.where(ok, q[0] / den, 0.0), jnp.where(ok, q[1] / den, 0.0)
+    return m.astype(jnp.int32), (x + 1) / 2 * sm.size, (1 - y) / 2 * sm.size
 
 
 def _fetch(sm: ShadowMap, m, i, j):
@@ -356,7 +362,7 @@ def _fetch(sm: ShadowMap, m, i, j):
     size = sm.size
     if sm.kind == "point":
         _, w = texel_ray(sm, m, i, j)
-        m2, u, v = locate(sm, sm.origin + w)
+        m2, u, v = _locate_direction(sm, w)
         i2 = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, size - 1)
         j2 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, size - 1)
         o, w = texel_ray(sm, m2, i2, j2)

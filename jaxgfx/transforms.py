@@ -28,6 +28,7 @@ __all__ = [
     "shear",
     "compose",
     "look_at",
+    "look_along",
     "perspective",
     "perspective_fov",
     "frustum",
@@ -194,7 +195,25 @@ def look_at(
     eye = _shaped(eye, (3,), "eye", "look_at")
     target = _shaped(target, (3,), "target", "look_at", eye.dtype)
     up = _shaped(up, (3,), "up", "look_at", eye.dtype)
-    back = safe_normalize(eye - target)
+    return _view_matrix(eye, eye - target, up, "look_at", "eye and target are the same point")
+
+
+def look_along(
+    eye: Float[ArrayLike, "3"], direction: Float[ArrayLike, "3"], up: Float[ArrayLike, "3"]
+) -> Mat4:
+    """:func:`look_at` for a camera at ``eye`` looking along ``direction`` (any length).
+
+    The same matrix as ``look_at(eye, eye + direction, up)``, without forming ``eye +
+    direction``: far from the origin that sum rounds (in float32 a unit direction is lost
+    entirely beyond about 1.7e7), and so does the direction recovered from it."""
+    eye = _shaped(eye, (3,), "eye", "look_along")
+    direction = _shaped(direction, (3,), "direction", "look_along", eye.dtype)
+    up = _shaped(up, (3,), "up", "look_along", eye.dtype)
+    return _view_matrix(eye, -direction, up, "look_along", "direction is zero")
+
+
+def _view_matrix(eye: Array, backward: Array, up: Array, fn: str, degenerate: str) -> Mat4:
+    back = safe_normalize(backward)
     right = safe_normalize(jnp.cross(up, back))
     true_up = jnp.cross(back, right)
     rot = jnp.stack([right, true_up, back])
@@ -204,10 +223,10 @@ def look_at(
         # the finite, gradient-safe result.
         r = np.asarray(rot)
         if not np.any(r[2]):
-            raise ValueError(f"look_at: eye and target are the same point {np.asarray(eye).tolist()}; "
+            raise ValueError(f"{fn}: {degenerate} ({np.asarray(eye).tolist()}); "
                              "the view direction is undefined")
         if not np.any(r[0]):
-            raise ValueError(f"look_at: up {np.asarray(up).tolist()} is parallel to the view "
+            raise ValueError(f"{fn}: up {np.asarray(up).tolist()} is parallel to the view "
                              f"direction {(-r[2]).tolist()}; choose an up not along it")
     # Assembled by concatenation rather than ``.at[].set``: XLA does not fold the index
     # arithmetic of a scatter (it starts from an iota), so on constant inputs a scatter

@@ -142,3 +142,55 @@ def test_point_light_shadow_map_survives_far_geometry(far, stray_vertex):
     assert in_shadow.sum() > 100, "the scene should show a shadow"
     share = (np.abs(a - b).max(-1) <= 0.03).mean()
     assert share >= 0.95, f"only {share:.1%} of the pixels agree with the ray tracer's shadow rays"
+
+
+def test_scene_checks_are_relative_to_the_scene_size():
+    """A scene modelled at 1e-9 (nanometres in metres) loads: the camera target, a transform's
+    singularity and a plane's tangent are judged relative to their own size, not against
+    absolute constants; what is degenerate at any size is still refused, naming the key."""
+    s = 1e-9
+    d = {
+        "camera": {"position": [3 * s, 0.5 * s, 0.2 * s], "target": [0, 0, 0], "near": 0.01 * s, "far": 10 * s},
+        "lights": [{"type": "point", "position": [2 * s, 2 * s, 1 * s]}],
+        "materials": {"m": {}},
+        "objects": [
+            {"type": "mesh", "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "faces": [[0, 1, 2]],
+             "material": "m", "transform": [[s, 0, 0, 0], [0, s, 0, 0], [0, 0, s, 0], [0, 0, 0, 1]]},
+            {"type": "plane", "point": [0, -s, 0], "normal": [0, 1, 0], "tangent": [s, 0, 0],
+             "size": 3 * s, "material": "m"},
+        ],
+    }
+    scene = jaxgfx.load_scene(d)
+    assert np.isfinite(np.asarray(jaxgfx.render(scene))).all()
+    bad_target = json.loads(json.dumps(d))
+    bad_target["camera"]["target"] = [3 * s, 0.5 * s, 0.2 * s * (1 + 1e-9)]
+    with pytest.raises(jaxgfx.SceneError, match="camera.target"):
+        jaxgfx.load_scene(bad_target)
+    flat = json.loads(json.dumps(d))
+    flat["objects"][0]["transform"][2][2] = 1e-13 * s
+    with pytest.raises(jaxgfx.SceneError, match="singular"):
+        jaxgfx.load_scene(flat)
+    parallel = json.loads(json.dumps(d))
+    parallel["objects"][1]["tangent"] = [0, 2 * s, 0]
+    with pytest.raises(jaxgfx.SceneError, match="tangent"):
+        jaxgfx.load_scene(parallel)
+
+
+def test_look_along_keeps_the_direction_far_from_the_origin():
+    """``look_along(eye, d, up)`` is ``look_at(eye, eye + d, up)`` wherever the sum is exact,
+    and stays the right view where it is not (float32 eye at 2.5e8, unit d: ``eye + d`` rounds
+    back to ``eye``); the float64 ``look_at`` is the reference."""
+    import jax
+
+    from jaxgfx import transforms as T
+
+    eye, d, up = np.array([2.0, -1.0, 0.5]), np.array([0.3, 0.2, -0.9]), np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(T.look_along(eye, d, up), T.look_at(eye, eye + d, up), rtol=1e-6, atol=1e-6)
+    far = np.array([2.5e8, -4e8, 3e8], np.float32)
+    with jax.enable_x64(True):
+        ref = np.asarray(T.look_at(far.astype(np.float64), far.astype(np.float64) + d, up))
+    got = np.asarray(T.look_along(far, d.astype(np.float32), up.astype(np.float32)))
+    np.testing.assert_allclose(got[:3, :3], ref[:3, :3], atol=1e-6)
+    np.testing.assert_allclose(got[:3, 3], ref[:3, 3], rtol=1e-6)
+    with pytest.raises(ValueError, match="direction is zero"):
+        T.look_along(eye, np.zeros(3), up)

@@ -183,7 +183,10 @@ def _transform_of(d: Mapping, path: str) -> np.ndarray | None:
         rows = np.stack([_vector(r, f"{path}.transform[{i}]", 4) for i, r in enumerate(m)])
         if not np.allclose(rows[3], [0, 0, 0, 1]):
             raise SceneError(f"{path}.transform[3]", f"expected [0, 0, 0, 1] (an affine transform), got {rows[3].tolist()}")
-        if abs(np.linalg.det(rows[:3, :3])) < 1e-12:
+        # Relative to the matrix's own size: a uniform scale of 1e-6 (micrometres to metres) is
+        # not singular, though its determinant is 1e-18.
+        sv = np.linalg.svd(rows[:3, :3], compute_uv=False)
+        if not sv[0] > 0 or sv[-1] <= 1e-12 * sv[0]:
             raise SceneError(f"{path}.transform", "matrix is singular (it flattens the object)")
         return rows
     if not any(k in d for k in ("translate", "rotate_deg", "scale")):
@@ -290,8 +293,11 @@ def _camera(c: Mapping, arr) -> Camera:
             raise SceneError("camera.direction", "give either target or direction, not both")
         if "target" in c:
             target = _vector(c["target"], "camera.target")
-            if np.allclose(target, position):
-                raise SceneError("camera.target", "target equals position: the view direction is undefined")
+            # Relative to the coordinates' size: a scene modelled at 1e-9 is fine, while a target
+            # that float32 cannot tell from the position leaves no view direction.
+            if np.linalg.norm(target - position) <= 1e-6 * max(np.linalg.norm(target), np.linalg.norm(position)):
+                raise SceneError("camera.target", "target equals position (to 1e-6 of their size): the view "
+                                 "direction is undefined; move the target away from the camera")
         elif "direction" in c:
             target = position + _vector(c["direction"], "camera.direction", nonzero=True)
         else:
@@ -722,8 +728,9 @@ def load_scene(src: Any, *, dtype: Any = jnp.float32, overrides: Mapping | None 
             size = _number(o["size"], f"{p}.size", lo=0, lo_open=True) if bounded else 1.0
             if "tangent" in o:
                 t = _vector(o["tangent"], f"{p}.tangent", nonzero=True)
+                t0 = np.linalg.norm(t)
                 t = t - normal * (t @ normal)
-                if np.linalg.norm(t) < 1e-9:
+                if np.linalg.norm(t) < 1e-9 * t0:
                     raise SceneError(f"{p}.tangent", "tangent is parallel to the normal")
                 tangent = t / np.linalg.norm(t)
             else:

@@ -40,7 +40,12 @@ def _floor_scene(s=1.0, *, method="raytrace", dtype=jnp.float32, light=(2.5, 4.0
 # Ray tracer at 1e4 and 1e-4: camera ray directions are built in camera space and rotated (never
 # (position + offset) - position, which at 1e4 loses the offset's low bits: ulp(4.5e4) = 4e-3),
 # and secondary-ray offsets and shadow-ray t_min are relative to the coordinates' magnitude with
-# no absolute floor (an absolute 1e-4 is the size of the whole scene scaled by 1e-4).
+# no absolute floor (an absolute 1e-4 is the size of the whole scene scaled by 1e-4). At 1e8 the
+# shadow map's directions are kept as directions (``look_along``, a cube face located from its
+# tap's direction, never ``light + direction``, which at 1e8 rounds a unit vector away); at
+# 1e-10 nothing in the scene file's checks is absolute. In float32 the rasterizer's homogeneous
+# determinants (products of three clip coordinates) overflow from scales of about 1e12
+# (docs/stability.md).
 
 
 # Float32 error budget of one pixel of this scene, derived: the colour is Ca Ia + I (Cd n.wi +
@@ -51,8 +56,8 @@ _PIXEL_BUDGET = 400 * EPS32
 
 
 @case(params=[
-    ("raytrace", 1e4), ("raytrace", 1e-4),
-    ("raster", 1e4), ("raster", 1e-4),
+    ("raytrace", 1e4), ("raytrace", 1e-4), ("raytrace", 1e8), ("raytrace", 1e-10),
+    ("raster", 1e4), ("raster", 1e-4), ("raster", 1e8), ("raster", 1e-10),
 ])
 def scaled_scene_matches_unscaled(method, s):
     img1 = np.asarray(render(_floor_scene(1.0, method=method)), np.float64)
