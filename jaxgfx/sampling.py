@@ -376,7 +376,10 @@ def square_to_phong_lobe(u: Float[Array, "... 2"], exponent: Float[Array, "..."]
 def phong_lobe_pdf(cos_alpha: Float[Array, "..."], exponent: Float[Array, "..."]) -> Float[Array, "..."]:
     from ._safe import safe_pow
 
-    return (exponent + 1.0) / _TWO_PI * safe_pow(cos_alpha, exponent)
+    # Zero outside the lobe's hemisphere at every exponent: safe_pow's 0^0 = 1 would give an
+    # exponent of 0 density 1/(2 pi) on the far side too, where the sampler never goes (the pdf
+    # would integrate to 2).
+    return jnp.where(cos_alpha > 0, (exponent + 1.0) / _TWO_PI * safe_pow(cos_alpha, exponent), 0.0)
 
 
 def cone_xyz(u0, u1, one_minus_cos_max):

@@ -89,7 +89,9 @@ from .texture import (
     has_textures,
     material_textures,
     scene_face_uvs,
+    sphere_faces,
     texture_factors,
+    wrap_seam,
 )
 from .world import material_table
 
@@ -333,6 +335,7 @@ def _pair_colour(row, glob, statics, mat_idx, bary):
         mat = table.at(mat_idx)
     if row.shape[1] > _SHADE_COLS:  # textured: uv of the pair's point, trilinear at its face's level
         uv = jnp.einsum("bk,bkc->bc", bary, row[:, _SHADE_COLS:_SHADE_COLS + 6].reshape(-1, 3, 2))
+        uv = wrap_seam(uv, row[:, _SHADE_COLS + 7] > 0)
         half_log2_ratio = row[:, _SHADE_COLS + 6]
         lod = lambda shape: half_log2_ratio + 0.5 * math.log2(shape[0] * shape[1])  # noqa: E731
         mat = apply_textures(mat, *texture_factors(g["textures"], mat_idx, uv, lod))
@@ -684,8 +687,9 @@ def render_soft(
     if has_textures(scene):  # the faces' corner uvs and level of detail after the shading columns
         face_uvs = scene_face_uvs(scene)
         lod = _face_half_log2_ratio(clip[faces], face_uvs, height=height, width=width)
+        on_sphere = jnp.asarray(sphere_faces(scene), rows.dtype)
         rows = jnp.concatenate([rows, face_uvs.reshape(-1, 6).astype(rows.dtype),
-                                lod[:, None].astype(rows.dtype)], -1)
+                                lod[:, None].astype(rows.dtype), on_sphere[:, None]], -1)
     glob, statics = eqx.partition(
         dict(table=table, lights=scene.lights, camera_position=scene.camera.position,
              near=near, far=far, sigma=sigma, gamma=gamma, textures=material_textures(scene)),

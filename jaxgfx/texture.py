@@ -272,6 +272,24 @@ def texture_factors(
     return out[0], out[1]
 
 
+def sphere_faces(scene) -> np.ndarray:
+    """``(F,)`` bool, static: which faces of :func:`jaxgfx.tessellate.scene_triangles` belong to
+    a sphere, whose corner uvs (:func:`scene_face_uvs`) run past ``u = 1`` across the seam."""
+    from .scene._types import Sphere
+    from .tessellate import face_objects
+
+    return np.asarray([isinstance(o, Sphere) for o in scene.objects], bool)[face_objects(scene)]
+
+
+def wrap_seam(uv: Float[Array, "*S 2"], on_sphere: Array) -> Float[Array, "*S 2"]:
+    """``u`` taken modulo 1 where ``on_sphere``: a face across a sphere's seam has its small-u
+    corners lifted by 1 (so ``u`` interpolates continuously), which a ``"repeat"`` lookup reads
+    right and a ``"clamp"`` one would read as the last texel column; a sphere's longitude is
+    in ``[0, 1)``, as the tracers compute it."""
+    u = jnp.where(on_sphere, uv[..., 0] - jnp.floor(uv[..., 0]), uv[..., 0])
+    return jnp.stack([u, uv[..., 1]], -1)
+
+
 def fragment_factors(scene, face_material: Int[Array, " F"], fragments):
     """The texture factors of the rasterizer's fragments (faces of
     :func:`jaxgfx.tessellate.scene_triangles`): ``uv`` from the fragment's barycentrics and its
@@ -285,14 +303,12 @@ def fragment_factors(scene, face_material: Int[Array, " F"], fragments):
     corners = scene_face_uvs(scene)[tri]  # (*S, 3, 2)
     uv = jnp.einsum("...k,...kc->...c", fragments.bary.astype(corners.dtype), corners)
     lod = None
+    spheres = jnp.asarray(sphere_faces(scene))[tri]
     if fragments.tri_id.ndim == 2:
-        from .scene._types import Sphere
-
         objects = jnp.asarray(face_objects(scene))[tri]
-        spheres = jnp.asarray([isinstance(o, Sphere) for o in scene.objects])[objects]
         dx, dy = screen_uv_derivatives(uv, jnp.where(fragments.mask, objects, -1), periodic=spheres)
         lod = functools.partial(level_of_detail, dx, dy)
-    return texture_factors(scene, face_material[tri], uv, lod)
+    return texture_factors(scene, face_material[tri], wrap_seam(uv, spheres), lod)
 
 
 def apply_textures(mat, diffuse_factor, emission_factor):

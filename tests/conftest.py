@@ -58,7 +58,8 @@ if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" in os.environ:
 # about 5 s: a long module handed out last would leave one worker running it alone.
 _LONGEST_FIRST = ("test_cross_method.py", "test_antialias.py", "test_grading_attacks.py", "test_grading.py",
                   "test_stability.py", "test_texture_render.py", "test_pathtrace.py", "test_report.py",
-                  "test_soft.py", "test_shadows.py", "test_fit.py", "test_raytrace.py", "test_xla.py",
+                  "test_soft.py", "test_shadows.py", "test_fit.py", "test_against_scipy.py", "test_against_opengl_textures.py",
+                  "test_raytrace.py", "test_xla.py",
                   "test_raster.py", "test_camera.py", "test_cache.py", "test_grading_mutations.py",
                   "test_leaveout.py", "test_accel.py", "test_wheel.py", "test_montecarlo.py", "test_safe.py",
                   "test_bench_pathtrace.py")

@@ -93,7 +93,11 @@ def smooth_lobes(terms, mat: Mat, n: V3, wo: V3, wi: V3) -> tuple:
         pairs.append((mat.diffuse, jnp.asarray(1.0 / np.pi, n.x.dtype)))
     if "specular" in terms:
         e = mat.shininess
-        pairs.append((mat.specular, (e + 2.0) * (1.0 / (2 * np.pi)) * safe_pow(reflect(wo, n).dot(wi), e)))
+        # max(0, wr.wi)^f is 0 where wr.wi <= 0 for every f, 0 included (the normalisation
+        # (f + 2) / (2 pi) and the lobe sampler are those of the hemisphere around wr); the
+        # course Phong model of shading.py keeps 0^0 = 1 instead.
+        c = reflect(wo, n).dot(wi)
+        pairs.append((mat.specular, jnp.where(c > 0, (e + 2.0) * (1.0 / (2 * np.pi)) * safe_pow(c, e), 0.0)))
     return tuple(pairs)
 
 
