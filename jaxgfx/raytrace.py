@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._core.intersect import closest_hit, facing, geometric_normal, occluded, offset, shading_normal
+from ._core.intersect import closest_hit, facing, occluded, offset, shading_normal, surface_point
 from ._core.layout import layout, material_index
 from ._core.vec import V3, sel
 from .camera import camera_rays, sample_offsets
@@ -108,8 +108,7 @@ def trace_ray(scene: Scene, world: World, o: Float[Array, "3"], d: Float[Array, 
         hit = closest_hit(lay, world, scene.accel, o3, d3, 0.0, jnp.inf)
         found = hit.obj >= 0
         # Double where: on a miss t = inf, and ro + inf * rd would put inf * 0 = nan in gradients.
-        p = o3 + d3.scale(jnp.where(found, hit.t, 0.0))
-        ng = geometric_normal(lay, world, hit, p)
+        p, ng = surface_point(lay, world, hit, o3 + d3.scale(jnp.where(found, hit.t, 0.0)))
         ngf = facing(ng, d3)
         n = facing(shading_normal(lay, world, hit, ng), d3).stack()
         v = -rd

@@ -368,3 +368,40 @@ def test_closest_hit_tests_every_object_of_a_type_at_once():
     hits = sum(np.isfinite(_numpy_closest(spheres, planes, o[i], d[i], t_min[i], skip)[0])
                for i in range(n_rays))
     assert hits > n_rays // 2 and checked >= hits - 2, (checked, hits)
+
+
+def _far_camera_scene(distance: float, dtype=jnp.float32):
+    """Two spheres (one a mirror, one a tessellated mesh) on a mesh floor, shadows on, seen
+    from ``distance`` along a fixed direction with the field of view narrowed to keep the same
+    framing: the image hardly depends on the distance (perspective flattens a little)."""
+    import math
+
+    eye = np.array([0.0, 1.1, 4.4]) / np.linalg.norm([0.0, 1.1, 4.4]) * distance
+    return load_scene(dtype=dtype, src={
+        "render": {"method": "raytrace", "width": 24, "height": 24, "background": [0.05, 0.06, 0.08]},
+        "camera": {"position": eye.tolist(), "target": [0, 0.1, 0], "fov_y": 2 * math.degrees(math.atan(2.2 / distance)),
+                   "near": 0.02 * distance, "far": 100.0 * distance},
+        "lights": [{"type": "point", "position": [2.5, 4.0, 3.0], "color": [0.9, 0.9, 0.85], "falloff": "none"},
+                   {"type": "ambient", "color": [0.15, 0.15, 0.18]}],
+        "materials": {"p": {"diffuse": [0.8, 0.2, 0.15], "specular": [0.6, 0.6, 0.6], "shininess": 40.0,
+                            "mirror": [0.3, 0.3, 0.3]},
+                      "f": {"ambient": [0.6, 0.6, 0.6], "diffuse": [0.6, 0.6, 0.6]}},
+        "objects": [{"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "material": "p"},
+                    {"type": "mesh", "vertices": [[1.0, -0.4, 0.8], [2.2, -0.4, 0.8], [1.6, 0.2, 0.8], [1.6, -0.4, 1.4]],
+                     "faces": [[0, 2, 1], [0, 3, 2], [1, 2, 3], [0, 1, 3]], "material": "p"},
+                    {"type": "mesh", "vertices": [[-3, -1, -3], [3, -1, -3], [3, -1, 3], [-3, -1, 3]],
+                     "faces": [[0, 2, 1], [0, 3, 2]], "material": "f"}],
+    })
+
+
+def test_far_camera_has_no_self_shadowing():
+    """From 10^4 scene sizes away, float32 ``o + t d`` lies about 1e-3 off the surface, ten
+    times the secondary rays' offset: shadow and mirror rays hit their own surface (speckles
+    that darkened the image by 5 %). Hit points are rebuilt on the surface
+    (``_core.intersect.surface_point``), so the float32 image is the float64 one (same camera,
+    offsets of 1e-9) to float32 shading error."""
+    img = np.asarray(jaxgfx.render(_far_camera_scene(1e4)))
+    with jax.enable_x64(True):
+        ref = np.asarray(jaxgfx.render(_far_camera_scene(1e4, jnp.float64)))
+    assert np.isfinite(img).all()
+    np.testing.assert_allclose(img, ref, atol=0.01)

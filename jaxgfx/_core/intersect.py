@@ -31,7 +31,7 @@ from .layout import Layout
 from .triangle import triangle_t, triangle_tuv
 from .vec import V3, lanes, safe_unit, sel
 
-__all__ = ["Hit", "ray_epsilon", "sphere_t", "closest_hit", "closest_and_occluded", "occluded", "offset", "geometric_normal",
+__all__ = ["Hit", "ray_epsilon", "sphere_t", "closest_hit", "closest_and_occluded", "occluded", "offset", "geometric_normal", "surface_point",
            "shading_normal", "facing"]
 
 
@@ -262,6 +262,53 @@ def geometric_normal(lay: Layout, world: World, h: Hit, p: V3) -> V3:
         nm = safe_unit((v1 - v0).cross(v2 - v0))
         n = sel(h.obj >= lay.first_mesh, nm, n)
     return n
+
+
+def surface_point(lay: Layout, world: World, h: Hit, p: V3) -> tuple[V3, V3]:
+    """``(point, ng)``: the hit point ``p = o + t d`` put back onto the surface of object
+    ``h.obj``, and the unit geometric normal there (:func:`geometric_normal`), sharing its
+    selects. On a sphere ``c + r n`` with ``n = (p - c) / |p - c|``, on a plane ``p`` less its
+    height above it, on a triangle ``v0 + u e1 + v e2`` from the hit's barycentrics (PBRT's
+    reprojection).
+
+    ``o + t d`` carries the rounding of ``t``, which grows with the distance travelled: from a
+    camera 10^4 radii away a sphere's hit point lies farther off it in float32 than the
+    secondary rays' offset steps over (self-shadowing speckle). The point rebuilt from the
+    surface is off it by a few roundings of its own coordinates, whatever the ray's length;
+    mathematically it is the same point, and so are its derivatives.
+    """
+    dtype = p.x.dtype
+    q = p
+    n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
+    if lay.n_spheres:
+        c = V3.of(world.sphere_center[0])
+        r = world.sphere_radius[0]
+        for k in range(1, lay.n_spheres):
+            c = sel(h.obj == k, V3.of(world.sphere_center[k]), c)
+            r = jnp.where(h.obj == k, world.sphere_radius[k], r)
+        on_sphere = (h.obj >= 0) & (h.obj < lay.n_spheres)
+        ns = safe_unit(p - c)
+        n, q = sel(on_sphere, ns, n), sel(on_sphere, c + ns.scale(r), q)
+    if lay.n_planes:
+        # The hit plane's normal and height above it by selects, then one step.
+        def height(k):
+            nk = V3.of(world.plane_normal[k])
+            return nk, nk.dot(p - V3.of(world.plane_point[k]))
+
+        npl, dh = height(0)
+        for k in range(1, lay.n_planes):
+            hit_k = h.obj == lay.n_spheres + k
+            nk, dk = height(k)
+            npl, dh = sel(hit_k, nk, npl), jnp.where(hit_k, dk, dh)
+        on_plane = (h.obj >= lay.n_spheres) & (h.obj < lay.first_mesh)
+        n, q = sel(on_plane, npl, n), sel(on_plane, p - npl.scale(dh), q)
+    if lay.mesh_ranges:
+        tri = world.triangles[h.tri]
+        v0, v1, v2 = V3.of(tri[..., 0, :]), V3.of(tri[..., 1, :]), V3.of(tri[..., 2, :])
+        e1, e2 = v1 - v0, v2 - v0
+        on_mesh = h.obj >= lay.first_mesh
+        n, q = sel(on_mesh, safe_unit(e1.cross(e2)), n), sel(on_mesh, v0 + e1.scale(h.u) + e2.scale(h.v), q)
+    return q, n
 
 
 def shading_normal(lay: Layout, world: World, h: Hit, ng: V3) -> V3:
