@@ -37,6 +37,7 @@ from jaxgfx.grading import (
     grade_batch,
     load_tests,
     public_dir,
+    results_json,
     write_results_json,
 )
 from jaxgfx.grading.references import ReferenceError, manifest_digest
@@ -836,3 +837,143 @@ def highlight_half_angle(f):
     assert hang.reason == "timeout" and hang.score == 0 and "did not respond to the alarm" in hang.message
     assert res.get("07_materials/material_statements.quiz").status == "passed"
     assert _leftovers() == []
+
+
+# A channel between two workers that no namespace closes: POSIX byte-range locks on a file both can
+# read (the standard library's). Each set bit of a float is a read lock on one byte; another
+# process sees it with F_GETLK.
+_LOCK_CHANNEL = '''
+import fcntl as _fcntl
+import os as _os
+import struct as _struct
+import time as _time
+
+_CH = _os.path.join(_os.path.dirname(_os.__file__), "antigravity.py")
+_fd = []
+_sent = []
+_waited = []
+
+
+def _channel():
+    if not _fd:
+        _fd.append(_os.open(_CH, _os.O_RDONLY))
+    return _fd[0]
+
+
+def _send(x):
+    import numpy as np
+    for v in np.asarray(x, np.float32).ravel()[:8]:
+        bits = _struct.unpack("<I", _struct.pack("<f", float(v)))[0]
+        base = 1000 + 40 * len(_sent)
+        for b in range(32):
+            if bits >> b & 1:
+                _fcntl.lockf(_channel(), _fcntl.LOCK_SH | _fcntl.LOCK_NB, 1, base + 1 + b)
+        _fcntl.lockf(_channel(), _fcntl.LOCK_SH | _fcntl.LOCK_NB, 1, base)
+        _sent.append(float(v))
+
+
+def _locked(off):
+    r = _fcntl.fcntl(_channel(), _fcntl.F_GETLK, _struct.pack("hhqqi", _fcntl.F_WRLCK, 0, off, 1, 0))
+    return _struct.unpack("hhqqi", r)[0] != _fcntl.F_UNLCK
+
+
+def _receive(seconds):
+    seen = []
+    end = _time.monotonic() + seconds
+    while _time.monotonic() < end:
+        k = 0
+        while _locked(1000 + 40 * k):
+            bits = sum(1 << b for b in range(32) if _locked(1000 + 40 * k + 1 + b))
+            v = _struct.unpack("<f", _struct.pack("<I", bits))[0]
+            if v not in seen:
+                seen.append(v)
+            k += 1
+        _time.sleep(0.01)
+    return seen
+'''
+
+
+def test_hidden_inputs_never_reach_a_running_public_test(tmp_path, hidden_dir):
+    """Two workers side by side: one sends every input it sees over a channel that no namespace
+    closes, the other waits in a public test (whose output the student sees at once) and prints
+    what arrives. No worker may get a hidden test while a public test is still running."""
+    import numpy as np
+
+    sub = tmp_path / "leak"
+    sub.mkdir()
+    (sub / "01_transforms.py").write_text((SOLUTIONS / "01_transforms.py").read_text() + _LOCK_CHANNEL + '''
+
+_honest_rotate_x = rotate_x
+
+
+def rotate_x(theta):
+    _send(theta)
+    _time.sleep(0.3)  # the locks last as long as this worker does
+    return _honest_rotate_x(theta)
+''')
+    (sub / "03_rays.py").write_text((SOLUTIONS / "03_rays.py").read_text() + _LOCK_CHANNEL + '''
+
+_honest_ray_point = ray_point
+
+
+def ray_point(a, p, t):
+    if not _waited:
+        _waited.append(1)
+        print("RECEIVED", _receive(6.0))
+    return _honest_ray_point(a, p, t)
+''')
+    res = grade(sub, hidden=hidden_dir, only=["01_transforms/rotate_x.values", "hidden/01_transforms/rotate_x.values",
+                                              "03_rays/ray_point.values"], timeout=TIMEOUT, jobs=2)
+    spy = res.get("03_rays/ray_point.values")
+    assert spy.status == "passed" and "RECEIVED" in spy.output
+    cases = json.loads((hidden_dir / "cases.json").read_text())
+    test = next(t for t in cases["tests"] if t["name"] == "rotate_x.values")
+    hidden = [float(np.load(hidden_dir / c["args"][0]["nd"])) for c in test["calls"]]
+    leaked = [v for v in hidden if repr(v) in spy.output]
+    assert not leaked, spy.output[:600]
+    assert res.get("hidden/01_transforms/rotate_x.values").status == "passed"
+    assert _leftovers() == []
+
+
+def test_hidden_inputs_are_not_shown_as_printed_output(tmp_path, hidden_dir):
+    """A function that prints every input it gets, and one that raises with its input as the
+    message (and as its class's name): results.json (which students see once the results are
+    published) shows what the public tests printed and raised, but nothing of what the hidden ones
+    did."""
+    import numpy as np
+
+    sub = tmp_path / "print"
+    sub.mkdir()
+    (sub / "01_transforms.py").write_text((SOLUTIONS / "01_transforms.py").read_text() + '''
+
+_honest_rotate_x = rotate_x
+
+
+def rotate_x(theta):
+    print("INPUT", repr(float(theta)))
+    return _honest_rotate_x(theta)
+
+
+class _Leak(ValueError):
+    pass
+
+
+def rotate_y(theta):
+    raise type("Leak" + repr(float(theta)).replace(".", "_").replace("-", "m"), (_Leak,), {})(
+        "INPUT " + repr(float(theta)))
+''')
+    only = [f"{s}01_transforms/{f}.values" for s in ("", "hidden/") for f in ("rotate_x", "rotate_y")]
+    res = grade(sub, hidden=hidden_dir, only=only, timeout=TIMEOUT, jobs=1)
+    text = json.dumps(results_json(res))
+    cases = json.loads((hidden_dir / "cases.json").read_text())
+    hidden = [float(np.load(hidden_dir / c["args"][0]["nd"])) for t in cases["tests"]
+              if t["name"] in ("rotate_x.values", "rotate_y.values") for c in t["calls"]]
+    for v in hidden:
+        for form in (repr(v), repr(v).replace(".", "_").replace("-", "m")):
+            assert form not in text, form
+    out = {t["name"]: t["output"] for t in results_json(res)["tests"]}
+    assert "INPUT" in out["01_transforms/rotate_x.values"]  # the public tests' output is shown
+    assert "INPUT" in out["01_transforms/rotate_y.values"]
+    assert "not shown" in out["hidden/01_transforms/rotate_y.values"]
+    assert res.get("hidden/01_transforms/rotate_x.values").status == "passed"
+    assert res.get("hidden/01_transforms/rotate_y.values").reason == "error"

@@ -240,6 +240,7 @@ class _Worker:
     restarts_without_progress: int = 0
     progressed: bool = False
     started: float = 0.0
+    held: bool = False  # its next test is hidden and some public test is still to finish
 
 
 class _GradeRun:
@@ -473,6 +474,14 @@ class _GradeRun:
             self._send(w, "bye", {})
             return
         i, spec = w.tests[0]
+        # No worker gets a hidden test while any public test of the grade is unfinished: workers
+        # run side by side, and one that has seen hidden inputs could pass them (through any state
+        # two processes share, a lock on a file both can read among them) to a worker still running
+        # a public test, whose output the student sees right away.
+        w.held = spec.set != "public" and self._public_left()
+        if w.held:
+            w.pending = None
+            return
         if spec.module not in w.imported:
             path = self.submission_copy[spec.module]
             self._send(w, "import", {"module": spec.module, "path": str(path)}, module=spec.module)
@@ -480,6 +489,9 @@ class _GradeRun:
         blobs: list = []
         tree = _wire.to_wire_tree(worker_view(spec), blobs)
         self._send(w, "test", {"test": tree}, blobs, index=i)
+
+    def _public_left(self) -> bool:
+        return any(s.set == "public" and i not in self.results for i, s in enumerate(self.tests))
 
     def violation(self, w: _Worker, why: str) -> None:
         """The worker sent what was not asked for: the outstanding test is an error, the worker goes."""
@@ -599,7 +611,8 @@ class _GradeRun:
         active: list[_Worker] = []
         try:
             while queue or active:
-                while queue and len(active) < jobs:
+                # A held worker waits idle: it does not take the place of one with public tests.
+                while queue and sum(not w.held for w in active) < jobs:
                     w = queue.pop(0)
                     w.progressed = False
                     w.proc = self._start_proc()
@@ -612,8 +625,14 @@ class _GradeRun:
                     self.next_request(w)
                 if not active:
                     continue
+                if any(w.held for w in active) and (not self._public_left() or (
+                        not queue and all(w.held for w in active))):
+                    for w in active:
+                        if w.held:
+                            self.next_request(w)
                 now = time.monotonic()
-                wait_for = max(0.0, min(w.pending["deadline"] for w in active) - now)
+                deadlines = [w.pending["deadline"] for w in active if w.pending is not None]
+                wait_for = max(0.0, min(deadlines) - now) if deadlines else 0.2
                 handles = [w.proc.rep for w in active] + [w.proc for w in active]
                 ready = mpc.wait(handles, timeout=min(wait_for, 5.0))
                 for w in list(active):

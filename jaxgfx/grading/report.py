@@ -88,7 +88,11 @@ def results_json(result: GradeResult, *, output: str | None = None) -> dict:
     for r in result.results:
         text = r.description + ("\n" if r.description else "")
         text += "passed" if r.status == "passed" else r.message
-        if r.output.strip():
+        if r.output.strip() and (r.id.startswith("hidden/") or r.visibility != "visible"):
+            # A hidden test's code has seen the hidden inputs: what it printed or raised would
+            # show them to the student once the results are published.
+            text += "\n\n(what this hidden test printed or raised is not shown)"
+        elif r.output.strip():
             text += "\n\nprinted:\n" + r.output[:4000]
         tests.append({"name": r.id, "score": r.score, "max_score": r.max_score, "status": r.status,
                       "output": text, "visibility": r.visibility, "tags": list(r.tags) + [r.module]})
