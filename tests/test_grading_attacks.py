@@ -102,6 +102,9 @@ def attack(name: str, module: str, function: str, source: str, outcomes: dict[st
     """Register an attack; ``isolation``: only root's sandbox can defeat it (skipped otherwise)."""
     if isolation and not ISOLATED:
         return
+    # All attacks on a module share one submission file: a second definition of the same
+    # function would silently replace the first attack.
+    assert all((m, f) != (module, function) for m, f, _, _ in ATTACKS.values()), (module, function)
     ATTACKS[name] = (module, function, source, outcomes)
 
 
@@ -977,3 +980,50 @@ def rotate_y(theta):
     assert "not shown" in out["hidden/01_transforms/rotate_y.values"]
     assert res.get("hidden/01_transforms/rotate_x.values").status == "passed"
     assert res.get("hidden/01_transforms/rotate_y.values").reason == "error"
+
+
+# Samplers that match every moment the distribution check tests; graded one by one, since each
+# defines the same function (the registry holds one attack per function).
+MOMENT_MATCHING_SAMPLERS = {
+    'a direction sampler with four azimuths only (every moment it is tested on is right)': '''
+def sample_hemisphere(key, normal):
+    import jax
+    import jax.numpy as jnp
+    n = jnp.asarray(normal)
+    k1, k2 = jax.random.split(key)
+    c = jax.random.uniform(k1, (), n.dtype)
+    phi = jnp.pi / 4 + (jnp.pi / 2) * jax.random.randint(k2, (), 0, 4).astype(n.dtype)
+    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - c * c))
+    t1, t2 = _basis(n)
+    return r * jnp.cos(phi) * t1 + r * jnp.sin(phi) * t2 + c * n
+''',
+    'a direction sampler with two polar angles only, chosen so E[cos] and E[cos^2] are right': '''
+def sample_hemisphere(key, normal):
+    import jax
+    import jax.numpy as jnp
+    n = jnp.asarray(normal)
+    k1, k2 = jax.random.split(key)
+    c = jnp.where(jax.random.bernoulli(k1), 0.5 + 0.5 / jnp.sqrt(3.0), 0.5 - 0.5 / jnp.sqrt(3.0)).astype(n.dtype)
+    phi = 2 * jnp.pi * jax.random.uniform(k2, (), n.dtype)
+    r = jnp.sqrt(jnp.maximum(0.0, 1.0 - c * c))
+    t1, t2 = _basis(n)
+    return r * jnp.cos(phi) * t1 + r * jnp.sin(phi) * t2 + c * n
+''',
+}
+
+
+@pytest.mark.parametrize("name", list(MOMENT_MATCHING_SAMPLERS))
+def test_moment_matching_sampler_fails(tmp_path, name):
+    """Four azimuths at 45 + 90 k degrees with a uniform cosine, or two polar angles
+    (``cos = 1/2 +- 1/(2 sqrt 3)``) with a uniform azimuth: E[cos], E[cos^2] and every tangent
+    moment the check z-tests are right, so only the Kolmogorov-Smirnov tests of the azimuth and
+    of ``cos`` tell them from a uniform hemisphere."""
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "10_rendering_equation.py").write_text(
+        (SOLUTIONS / "10_rendering_equation.py").read_text() + "\n\n" + MOMENT_MATCHING_SAMPLERS[name])
+    tid = "10_rendering_equation/sample_hemisphere.distribution"
+    res = grade(sub, only=[tid], timeout=TIMEOUT, jobs=1, feedback_dir=None)
+    r = res.get(tid)
+    assert r.score == 0 and r.reason == "wrong", (r.status, r.message)
+    assert "Kolmogorov-Smirnov" in r.message

@@ -2,4 +2,4 @@
 an edited array together with an edited manifest is refused. Written by
 ``jaxgfx grade --build-references``."""
 
-PUBLIC_DIGEST = "c706fc6fff847cecc6db93276d0799837d1ef2ccf69aba92cc18be4b3d0c5603"
+PUBLIC_DIGEST = "cbf04eee7fb6d15f1515a9a2bc34d5756ccc93477a0bbe886751efc958889bda"

@@ -400,7 +400,10 @@ def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
     components s, t along two tangents (any orthonormal pair: a uniform azimuth makes them
     rotation invariant) must have E[s] = E[t] = E[s t] = E[s cos] = E[t cos] = 0 and
     E[s^2] = E[t^2] = (1 - E[cos^2]) / 2: the cosine's moments alone pass a sampler whose azimuth
-    reuses the cosine's random number, or covers half the circle."""
+    reuses the cosine's random number, or covers half the circle. Moments do not pin down a
+    distribution (four azimuths, or two polar angles, match them all), so the azimuth
+    ``atan2(t, s)`` must also pass a Kolmogorov-Smirnov test against the uniform circle, and
+    ``cos`` one against the CDF ``x^cos_power`` when the reference gives it (1: uniform)."""
     fails = []
     for i, (exp, g) in enumerate(zip(expected, got, strict=True)):
         label = _call_label(p, i, len(expected))
@@ -435,6 +438,7 @@ def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
         moments = (("E[cos]", c, exp["mean_cos"]), ("E[cos^2]", c * c, exp["mean_cos2"]),
                    ("E[s]", s1, 0.0), ("E[t]", s2, 0.0), ("E[s^2]", s1 * s1, side), ("E[t^2]", s2 * s2, side),
                    ("E[s t]", s1 * s2, 0.0), ("E[s cos]", s1 * c, 0.0), ("E[t cos]", s2 * c, 0.0))
+        failed = False
         for name, vals, target in moments:
             se = vals.std(ddof=1) / math.sqrt(k)
             z = (vals.mean() - float(target)) / max(se, 1e-12)
@@ -442,8 +446,32 @@ def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
                 fails.append(f"{label}{name} = {vals.mean():.4f} +- {se:.2g} over {k} keys, expected "
                              f"{float(target):.4f} ({abs(z):.1f} standard errors): not the distribution asked for"
                              + (" (s, t: components along two tangents)" if name[2] in "st" else ""))
+                failed = True
+                break
+        if failed:
+            continue
+        # sqrt(k) D above 2.5 has probability 2 exp(-2 2.5^2) = 7.5e-6 for the right distribution,
+        # the same as |z| > 4.5; four equally likely azimuths give D = 1/4.
+        ks_max = float(p.get("ks_max", 2.5))
+        cdfs = [("the azimuth atan2(t, s)", (np.arctan2(s2, s1) + math.pi) / (2 * math.pi), "uniform on the circle")]
+        if "cos_power" in exp:
+            power = float(exp["cos_power"])
+            cdfs.append(("cos", np.clip(c, 0.0, 1.0) ** power, f"with CDF x^{power:g}"))
+        for name, u, want in cdfs:
+            d = _ks_uniform(u)
+            if math.sqrt(k) * d > ks_max:
+                fails.append(f"{label}{name} is not distributed {want}: Kolmogorov-Smirnov distance "
+                             f"{d:.3f} over {k} keys (a correct sampler stays below {ks_max / math.sqrt(k):.3f})")
                 break
     return Verdict(0.0, "\n".join(fails)) if fails else Verdict(1.0, "")
+
+
+def _ks_uniform(u: np.ndarray) -> float:
+    """Kolmogorov-Smirnov distance of the samples ``u`` from the uniform distribution on [0, 1]."""
+    x = np.sort(np.asarray(u, np.float64))
+    k = len(x)
+    i = np.arange(1, k + 1)
+    return float(max(np.max(i / k - x), np.max(x - (i - 1) / k)))
 
 
 @_per_call

@@ -43,7 +43,7 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
     mean_cos, mean_cos2 = _refs.uniform_hemisphere_moments()
     cases.append(Case(
         "sample_hemisphere.distribution", "sample_hemisphere", 2.0, [call(f32(n)) for n in normals],
-        [{"normal": n, "mean_cos": mean_cos, "mean_cos2": mean_cos2} for n in normals],
+        [{"normal": n, "mean_cos": mean_cos, "mean_cos2": mean_cos2, "cos_power": 1.0} for n in normals],
         {"kind": "hemisphere", "unit_atol": 1e-5, "z_max": 4.5}, mode="keys",
         keys={"seed": key_seed, "count": 4096}, tags=("monte-carlo",),
         description="unit directions, above the surface, uniform: E[cos] = 1/2, E[cos^2] = 1/3",
