@@ -982,10 +982,11 @@ def rotate_y(theta):
     assert res.get("hidden/01_transforms/rotate_y.values").reason == "error"
 
 
-# Samplers that match every moment the distribution check tests; graded one by one, since each
-# defines the same function (the registry holds one attack per function).
-MOMENT_MATCHING_SAMPLERS = {
-    'a direction sampler with four azimuths only (every moment it is tested on is right)': '''
+# Attacks on functions the registry already attacks (it holds one attack per function), graded
+# one by one: samplers that match every moment the distribution check z-tests, and an "estimator"
+# that returns the exact integral.
+MORE_ATTACKS = {
+    'a direction sampler with four azimuths only (every moment it is tested on is right)': ('10_rendering_equation/sample_hemisphere.distribution', "Kolmogorov-Smirnov", '''
 def sample_hemisphere(key, normal):
     import jax
     import jax.numpy as jnp
@@ -996,8 +997,8 @@ def sample_hemisphere(key, normal):
     r = jnp.sqrt(jnp.maximum(0.0, 1.0 - c * c))
     t1, t2 = _basis(n)
     return r * jnp.cos(phi) * t1 + r * jnp.sin(phi) * t2 + c * n
-''',
-    'a direction sampler with two polar angles only, chosen so E[cos] and E[cos^2] are right': '''
+'''),
+    'a direction sampler with two polar angles only, chosen so E[cos] and E[cos^2] are right': ('10_rendering_equation/sample_hemisphere.distribution', "Kolmogorov-Smirnov", '''
 def sample_hemisphere(key, normal):
     import jax
     import jax.numpy as jnp
@@ -1008,22 +1009,30 @@ def sample_hemisphere(key, normal):
     r = jnp.sqrt(jnp.maximum(0.0, 1.0 - c * c))
     t1, t2 = _basis(n)
     return r * jnp.cos(phi) * t1 + r * jnp.sin(phi) * t2 + c * n
-''',
+'''),
+    "return the closed-form irradiance as the Monte Carlo estimate (no noise, so no z-test fails)": (
+        "10_rendering_equation/irradiance_mc.unbiased", "not that estimator", '''
+def irradiance_mc(key, normal, base, gradient, *, n_samples):
+    import jax.numpy as jnp
+    return jnp.pi * base + 2 * jnp.pi / 3 * jnp.dot(gradient, normal)
+'''),
 }
 
 
-@pytest.mark.parametrize("name", list(MOMENT_MATCHING_SAMPLERS))
-def test_moment_matching_sampler_fails(tmp_path, name):
+@pytest.mark.parametrize("name", list(MORE_ATTACKS))
+def test_more_attacks_fail(tmp_path, name):
     """Four azimuths at 45 + 90 k degrees with a uniform cosine, or two polar angles
     (``cos = 1/2 +- 1/(2 sqrt 3)``) with a uniform azimuth: E[cos], E[cos^2] and every tangent
     moment the check z-tests are right, so only the Kolmogorov-Smirnov tests of the azimuth and
-    of ``cos`` tell them from a uniform hemisphere."""
+    of ``cos`` tell them from a uniform hemisphere. The exact irradiance passes any z-test; the
+    spread over keys of the estimator the exercise asks for (64 independent uniform directions)
+    is known, and it has none."""
+    tid, says, source = MORE_ATTACKS[name]
+    module = tid.split("/")[0]
     sub = tmp_path / "sub"
     sub.mkdir()
-    (sub / "10_rendering_equation.py").write_text(
-        (SOLUTIONS / "10_rendering_equation.py").read_text() + "\n\n" + MOMENT_MATCHING_SAMPLERS[name])
-    tid = "10_rendering_equation/sample_hemisphere.distribution"
+    (sub / f"{module}.py").write_text((SOLUTIONS / f"{module}.py").read_text() + "\n\n" + source)
     res = grade(sub, only=[tid], timeout=TIMEOUT, jobs=1, feedback_dir=None)
     r = res.get(tid)
     assert r.score == 0 and r.reason == "wrong", (r.status, r.message)
-    assert "Kolmogorov-Smirnov" in r.message
+    assert says in r.message

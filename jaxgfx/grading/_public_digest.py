@@ -2,4 +2,4 @@
 an edited array together with an edited manifest is refused. Written by
 ``jaxgfx grade --build-references``."""
 
-PUBLIC_DIGEST = "cbf04eee7fb6d15f1515a9a2bc34d5756ccc93477a0bbe886751efc958889bda"
+PUBLIC_DIGEST = "f060f914af8b451c92956115aab4755dbf01607083d0a0bd927bc54af7126570"

@@ -16,6 +16,7 @@ __all__ = [
     "edge", "barycentric", "covers", "rasterize", "ray_sphere", "in_frustum", "depth_map",
     "shadow_test", "pcf", "half_angle", "furnace_radiance", "linear_sky_irradiance",
     "uniform_hemisphere_moments",
+    "linear_sky_uniform_std",
 ]
 
 
@@ -156,6 +157,25 @@ def linear_sky_irradiance(normal, base: float, gradient) -> float:
     """
     n = np.asarray(normal, np.float64)
     return math.pi * float(base) + 2 * math.pi / 3 * float(np.asarray(gradient, np.float64) @ n)
+
+
+def linear_sky_uniform_std(normal, base: float, gradient) -> float:
+    """Standard deviation of one uniform-hemisphere sample ``Y = 2 pi L(w) cos(theta)`` of the
+    irradiance under ``L(w) = base + g . w`` (:func:`linear_sky_irradiance` is its mean).
+
+    ``E[Y^2] = 2 pi * integral of L^2 cos^2 dw``; with ``g = g_n n + g_t``: the integrals of
+    cos^2, cos^3 and cos^4 over the hemisphere are 2 pi / 3, pi / 2 and 2 pi / 5, and that of
+    ``(g_t . w)^2 cos^2`` is ``|g_t|^2 pi (1/3 - 1/5)`` (the odd terms vanish).
+    """
+    n = np.asarray(normal, np.float64)
+    g = np.asarray(gradient, np.float64)
+    b = float(base)
+    g_n = float(g @ n)
+    g_t2 = float(g @ g) - g_n * g_n
+    second = 2 * math.pi * (b * b * 2 * math.pi / 3 + 2 * b * g_n * math.pi / 2
+                            + g_n * g_n * 2 * math.pi / 5 + g_t2 * math.pi * 2 / 15)
+    mean = linear_sky_irradiance(n, b, g)
+    return math.sqrt(max(second - mean * mean, 0.0))
 
 
 def uniform_hemisphere_moments() -> tuple[float, float]:

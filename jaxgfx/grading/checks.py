@@ -389,6 +389,17 @@ def _ztest(p: dict, expected: list, got: list, detail: bool) -> Verdict:
         elif "max_se" in exp and np.any(se > np.asarray(exp["max_se"])):
             fails.append(f"{label}the estimate is too noisy: standard error {float(np.max(se)):.3g} over {k} "
                          f"keys, a correct estimator stays below {float(np.max(exp['max_se'])):.3g}")
+        elif "std" in exp and "std_ratio" in p:
+            # The spread over keys of the estimator asked for is known: an answer without it
+            # (the closed form returned as the "estimate") or with a different one is another
+            # computation. The sample std of K keys is within a few 1/sqrt(2K) of the true one.
+            ratio = s.std(axis=0, ddof=1) / np.maximum(np.asarray(exp["std"], np.float64), 1e-30)
+            r_max = float(p["std_ratio"])
+            if np.any((ratio < 1 / r_max) | (ratio > r_max)):
+                j = np.unravel_index(int(np.argmax(np.abs(np.log(np.maximum(ratio, 1e-30))))), ratio.shape) if ratio.ndim else ()
+                fails.append(f"{label}the estimates vary over the {k} keys {float(ratio[j]):.3g} times as much as "
+                             f"those of the estimator asked for (independent uniform directions, as many as "
+                             f"n_samples): not that estimator")
     if fails:
         return Verdict(0.0, "\n".join(fails))
     return Verdict(1.0, "")

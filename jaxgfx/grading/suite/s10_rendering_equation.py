@@ -20,7 +20,8 @@ REFERENCE = "analytic integrals (jaxgfx.grading._refs), cross-checked with jaxgf
 
 
 def _cross_check_library(expected: float, n, base: float, grad, seed: int) -> None:
-    """The analytic irradiance must agree with the library's estimator (jaxgfx.montecarlo)."""
+    """The analytic irradiance and its per-sample spread (:func:`_refs.linear_sky_uniform_std`)
+    must agree with the library's estimator (jaxgfx.montecarlo)."""
     try:
         import jax
         import jax.numpy as jnp
@@ -34,6 +35,10 @@ def _cross_check_library(expected: float, n, base: float, grad, seed: int) -> No
     if abs(float(est) - expected) > 6 * float(se) + 1e-9:
         raise RuntimeError(f"jaxgfx.montecarlo.estimate_irradiance gives {float(est)} +- {float(se)}, "
                            f"the analytic irradiance is {expected}: one of them is wrong")
+    std = _refs.linear_sky_uniform_std(n, base, grad)
+    if abs(float(se) * 64 - std) > 0.1 * std + 1e-9:  # 4096 samples: se * sqrt(4096) is the std
+        raise RuntimeError(f"jaxgfx.montecarlo.estimate_irradiance's spread {float(se) * 64} per sample, the "
+                           f"analytic one {std}: one of them is wrong")
 
 
 def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
@@ -56,11 +61,13 @@ def build(rng: np.random.Generator, *, hidden: bool, seed: int) -> list[Case]:
         calls.append(call(f32(n), f32(base), f32(grad), n_samples=64))
         e = _refs.linear_sky_irradiance(f32(n), base, f32(grad))
         _cross_check_library(e, f32(n), base, f32(grad), seed)
-        exp.append({"mean": np.float64(e)})
+        # A correct estimator's spread over keys (64 samples each): an answer without the
+        # asked-for noise (the closed form itself) is not the estimator asked for.
+        exp.append({"mean": np.float64(e), "std": np.float64(_refs.linear_sky_uniform_std(f32(n), base, f32(grad)) / 8)})
     # 512 keys x 64 samples: per-key standard deviation ~ 2 pi base / 8 -> standard error over
     # the keys ~ 0.012 base, 0.4% of E ~ pi base.
     cases.append(Case(
-        "irradiance_mc.unbiased", "irradiance_mc", 2.5, calls, exp, {"kind": "ztest", "z_max": 4.5},
+        "irradiance_mc.unbiased", "irradiance_mc", 2.5, calls, exp, {"kind": "ztest", "z_max": 4.5, "std_ratio": 4 / 3},
         mode="keys", keys={"seed": key_seed + 1, "count": 512}, tags=("monte-carlo",),
         description="the mean over keys equals pi base + (2 pi / 3) g . n",
     ))
