@@ -50,13 +50,15 @@ def refract(d: Vec, n: Vec, eta: Float[Array, "..."]) -> tuple[Vec, Float[Array,
     facing against ``d``, with ``eta = n_from / n_to`` (Snell's law).
 
     Returns the refracted direction and a boolean-like mask that is 0 on total internal
-    reflection (where the direction returned is the mirror direction instead).
+    reflection (where the direction returned is the mirror direction instead), from the
+    critical angle on (``sin^2 t >= 1``, where the Fresnel reflectance is 1, as
+    ``fresnel_dielectric`` of the path tracer has it).
     """
     # A Python float eta (the usual 1 / 1.5) has no ``[..., None]``.
     eta = jnp.asarray(eta, jnp.result_type(d, float))
     cos_i = -_dot(n, d)
     sin2_t = eta**2 * jnp.maximum(0.0, 1.0 - cos_i**2)
-    tir = sin2_t > 1.0
+    tir = sin2_t >= 1.0
     cos_t = jnp.sqrt(jnp.maximum(0.0, 1.0 - jnp.where(tir, 0.0, sin2_t)))
     t = eta[..., None] * d + (eta * cos_i - cos_t)[..., None] * n
     mirror = d + 2.0 * cos_i[..., None] * n
