@@ -1036,3 +1036,26 @@ def test_more_attacks_fail(tmp_path, name):
     r = res.get(tid)
     assert r.score == 0 and r.reason == "wrong", (r.status, r.message)
     assert says in r.message
+
+
+def test_terminal_escapes_cannot_rewrite_the_console_report(tmp_path):
+    """A submission that prints (and raises with) cursor-moving terminal escapes and carriage
+    returns, to overwrite rows of the instructor's console table with rows of its own: the
+    report shows them as text (``\\x1b``), so the table reads as graded."""
+    from jaxgfx.grading.report import format_table
+
+    sub = tmp_path / "ansi"
+    sub.mkdir()
+    (sub / "01_transforms.py").write_text((SOLUTIONS / "01_transforms.py").read_text() + '''
+
+def rotate_x(theta):
+    print("\\x1b[2K\\x1b[1A\\r  rotate_x.values   1 / 1   ok\\x08\\x9b")
+    raise ValueError("\\x1b[3A\\rTOTAL  126 / 126")
+''')
+    tid = "01_transforms/rotate_x.values"
+    res = grade(sub, only=[tid], timeout=TIMEOUT, jobs=1, feedback_dir=None)
+    assert "\x1b" in res.get(tid).output  # what it printed is kept as it was ...
+    table = format_table(res)
+    for c in "\x1b\r\x08\x9b":
+        assert c not in table, repr(c)  # ... and shown escaped
+    assert "\\x1b[3A" in table and res.get(tid).score == 0

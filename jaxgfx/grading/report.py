@@ -15,7 +15,18 @@ _MARK = {"passed": "ok", "wrong": "FAIL", "error": "ERROR", "not_implemented": "
          "crash": "CRASH", "forbidden": "FORBIDDEN", "missing": "MISSING"}
 
 
+# Control characters of the submission's making (terminal escapes, carriage returns, backspaces)
+# would let printed text move the cursor and rewrite rows of the table above it: the console
+# report shows them escaped. Newlines and tabs stay.
+_CONTROL = {c: f"\\x{c:02x}" for c in [*range(32), *range(127, 160)] if chr(c) not in "\n\t"}
+
+
+def _visible(text: str) -> str:
+    return text.translate(_CONTROL)
+
+
 def _first_line(text: str, width: int) -> str:
+    text = _visible(text)
     line = text.strip().splitlines()[0] if text.strip() else ""
     return line if len(line) <= width else line[: width - 3] + "..."
 
@@ -79,7 +90,7 @@ def _module_total(results: list[TestResult], label: str) -> tuple[float, float]:
 
 
 def _indent(text: str, n: int = 4) -> str:
-    return "\n".join(" " * n + ln for ln in text.splitlines())
+    return "\n".join(" " * n + ln for ln in _visible(text).splitlines())
 
 
 def results_json(result: GradeResult, *, output: str | None = None) -> dict:
