@@ -68,13 +68,19 @@ def _check_wrap(wrap: str) -> None:
         raise ValueError(f"wrap must be one of {', '.join(map(repr, WRAPS))}, got {wrap!r}")
 
 
-def _check_texture(texture, name: str = "texture") -> None:
+def _check_texture(texture, name: str = "texture") -> Array:
+    """``texture`` as a float ``(H, W, C)`` array, or a ValueError naming it. Integers are cast:
+    the lookups cast ``uv`` and the box weights to the texture's dtype, which would truncate them."""
     if jnp.ndim(texture) != 3:
         raise ValueError(f"{name} must have shape (H, W, C), got {jnp.shape(texture)}; "
                          "add a trailing axis for a one-channel texture: t[..., None]")
     if min(jnp.shape(texture)) < 1:
         raise ValueError(f"{name} must have at least one texel and channel, got shape "
                          f"{jnp.shape(texture)}")
+    texture = jnp.asarray(texture)
+    if not jnp.issubdtype(texture.dtype, jnp.floating):
+        texture = texture.astype(jnp.result_type(float))
+    return texture
 
 
 def _wrap_index(i: Int[Array, "..."], n: int, wrap: str) -> Int[Array, "..."]:
@@ -91,11 +97,7 @@ def bilinear(
     four texels around ``(x, y)`` are wrapped by ``wrap`` and blended by the fractional parts.
     """
     _check_wrap(wrap)
-    _check_texture(texture)
-    texture = jnp.asarray(texture)
-    if not jnp.issubdtype(texture.dtype, jnp.floating):
-        # uv is cast to the texture's dtype below: an integer texture would truncate it to 0.
-        texture = texture.astype(jnp.result_type(float))
+    texture = _check_texture(texture)
     height, width = texture.shape[0], texture.shape[1]
     uv = jnp.asarray(uv, texture.dtype)
     if uv.ndim < 1 or uv.shape[-1] != 2:
@@ -144,11 +146,7 @@ def mipmaps(texture: Float[Array, "H W C"]) -> tuple[Float[Array, "h w C"], ...]
     """The mipmap pyramid of ``texture``: level 0 is the texture, each next level is the box
     filter of the previous one (:func:`box_weights`) down to the sizes of
     :func:`mip_level_sizes`, ending at 1x1. Linear in the texture, so differentiable."""
-    _check_texture(texture)
-    texture = jnp.asarray(texture)
-    if not jnp.issubdtype(texture.dtype, jnp.floating):
-        # The box weights are cast to the texture's dtype: integers would make them 0.
-        texture = texture.astype(jnp.result_type(float))
+    texture = _check_texture(texture)
     levels = [texture]
     for h, w in mip_level_sizes(texture.shape[0], texture.shape[1])[1:]:
         prev = levels[-1]

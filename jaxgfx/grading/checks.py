@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
@@ -449,7 +450,6 @@ def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
         moments = (("E[cos]", c, exp["mean_cos"]), ("E[cos^2]", c * c, exp["mean_cos2"]),
                    ("E[s]", s1, 0.0), ("E[t]", s2, 0.0), ("E[s^2]", s1 * s1, side), ("E[t^2]", s2 * s2, side),
                    ("E[s t]", s1 * s2, 0.0), ("E[s cos]", s1 * c, 0.0), ("E[t cos]", s2 * c, 0.0))
-        failed = False
         for name, vals, target in moments:
             se = vals.std(ddof=1) / math.sqrt(k)
             z = (vals.mean() - float(target)) / max(se, 1e-12)
@@ -457,24 +457,29 @@ def _hemisphere(p: dict, expected: list, got: list, detail: bool) -> Verdict:
                 fails.append(f"{label}{name} = {vals.mean():.4f} +- {se:.2g} over {k} keys, expected "
                              f"{float(target):.4f} ({abs(z):.1f} standard errors): not the distribution asked for"
                              + (" (s, t: components along two tangents)" if name[2] in "st" else ""))
-                failed = True
                 break
-        if failed:
-            continue
-        # sqrt(k) D above 2.5 has probability 2 exp(-2 2.5^2) = 7.5e-6 for the right distribution,
-        # the same as |z| > 4.5; four equally likely azimuths give D = 1/4.
-        ks_max = float(p.get("ks_max", 2.5))
-        cdfs = [("the azimuth atan2(t, s)", (np.arctan2(s2, s1) + math.pi) / (2 * math.pi), "uniform on the circle")]
-        if "cos_power" in exp:
-            power = float(exp["cos_power"])
-            cdfs.append(("cos", np.clip(c, 0.0, 1.0) ** power, f"with CDF x^{power:g}"))
-        for name, u, want in cdfs:
-            d = _ks_uniform(u)
-            if math.sqrt(k) * d > ks_max:
-                fails.append(f"{label}{name} is not distributed {want}: Kolmogorov-Smirnov distance "
-                             f"{d:.3f} over {k} keys (a correct sampler stays below {ks_max / math.sqrt(k):.3f})")
-                break
+        else:
+            fails += _ks_fails(p, label, exp, c, s1, s2)
     return Verdict(0.0, "\n".join(fails)) if fails else Verdict(1.0, "")
+
+
+def _ks_fails(p: dict, label: str, exp: dict, c: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> list[str]:
+    """The hemisphere check's Kolmogorov-Smirnov tests of the azimuth and (when the reference
+    gives ``cos_power``) of ``cos``; the first failure, or none."""
+    k = len(c)
+    # sqrt(k) D above 2.5 has probability 2 exp(-2 2.5^2) = 7.5e-6 for the right distribution,
+    # the same as |z| > 4.5; four equally likely azimuths give D = 1/4.
+    ks_max = float(p.get("ks_max", 2.5))
+    cdfs = [("the azimuth atan2(t, s)", (np.arctan2(s2, s1) + math.pi) / (2 * math.pi), "uniform on the circle")]
+    if "cos_power" in exp:
+        power = float(exp["cos_power"])
+        cdfs.append(("cos", np.clip(c, 0.0, 1.0) ** power, f"with CDF x^{power:g}"))
+    for name, u, want in cdfs:
+        d = _ks_uniform(u)
+        if math.sqrt(k) * d > ks_max:
+            return [f"{label}{name} is not distributed {want}: Kolmogorov-Smirnov distance "
+                    f"{d:.3f} over {k} keys (a correct sampler stays below {ks_max / math.sqrt(k):.3f})"]
+    return []
 
 
 def _ks_uniform(u: np.ndarray) -> float:
@@ -647,15 +652,9 @@ def _loop_faces(ev: np.ndarray, match: np.ndarray, gf: np.ndarray, inputs: list,
     for v0, v1, v2 in f:
         e01, e12, e20 = (edge_vertex[(min(x, y), max(x, y))] for x, y in ((v0, v1), (v1, v2), (v2, v0)))
         want += [(v0, e01, e20), (e01, v1, e12), (e20, e12, v2), (e01, e12, e20)]
-    want_set: dict[frozenset, int] = {}
-    for t in want:
-        key = frozenset(int(x) for x in t)
-        want_set[key] = want_set.get(key, 0) + 1
-    got_set: dict[frozenset, int] = {}
-    for t in gf:
-        key = frozenset(int(match[x]) for x in t)
-        got_set[key] = got_set.get(key, 0) + 1
-    wrong = sum(max(0, n - want_set.get(key, 0)) for key, n in got_set.items())
+    want_set = Counter(frozenset(int(x) for x in t) for t in want)
+    got_set = Counter(frozenset(int(match[x]) for x in t) for t in gf)
+    wrong = (got_set - want_set).total()
     if wrong:
         raise Mismatch(f"faces: {wrong} of {len(gf)} faces are not faces of the subdivided mesh (each input "
                        "face splits into its three corner triangles and the middle one)")

@@ -65,7 +65,7 @@ def check_mesh_args(name: str, clip, faces, height, width) -> tuple[Array, Array
     for arg, v in (("height", height), ("width", width)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name}: {arg} must be a positive Python int, got {v!r}")
-    if isinstance(faces, np.ndarray) or not isinstance(faces, jax.core.Tracer):
+    if not isinstance(faces, jax.core.Tracer):
         f = np.asarray(faces)
         if f.size and (f.min() < 0 or f.max() >= clip.shape[0]):
             have = (f"vertices 0..{clip.shape[0] - 1}" if clip.shape[0] else
