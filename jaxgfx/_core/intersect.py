@@ -238,36 +238,15 @@ def _shadow_interval(o: V3, dist):
 
 def geometric_normal(lay: Layout, world: World, h: Hit, p: V3) -> V3:
     """Unit geometric normal at the hit point ``p`` of object ``h.obj`` (not yet faced); for
-    triangles the face normal ``(v1 - v0) x (v2 - v0)``, normalised."""
-    dtype = p.x.dtype
-    n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
-    if lay.n_spheres:
-        # The hit sphere's centre first (selects of scalars), then one normalisation: the
-        # code is that of one sphere whatever their number (each SoA component is its own
-        # fused loop, so this chain is compiled and run once per component).
-        c = V3.of(world.sphere_center[0])
-        for k in range(1, lay.n_spheres):
-            c = sel(h.obj == k, V3.of(world.sphere_center[k]), c)
-        # (p - c) / |p - c|, not (p - c) / r: p carries the rounding of o + t d, and a normal of
-        # length |p - c| / r != 1 gives the next direction that length too, which the unit-d
-        # intersection turns into a hit point off the sphere again: over hundreds of bounces
-        # inside a closed sphere the error grows (|d| drifted to 0.94 in 400 bounces) until
-        # an origin lands outside and the path escapes (tests/test_stability.py, albedo 0.999).
-        n = sel((h.obj >= 0) & (h.obj < lay.n_spheres), safe_unit(p - c), n)
-    for k in range(lay.n_planes):
-        n = sel(h.obj == lay.n_spheres + k, V3.of(world.plane_normal[k]), n)
-    if lay.mesh_ranges:
-        tri = world.triangles[h.tri]
-        v0, v1, v2 = V3.of(tri[..., 0, :]), V3.of(tri[..., 1, :]), V3.of(tri[..., 2, :])
-        nm = safe_unit((v1 - v0).cross(v2 - v0))
-        n = sel(h.obj >= lay.first_mesh, nm, n)
-    return n
+    triangles the face normal ``(v1 - v0) x (v2 - v0)``, normalised: :func:`surface_point`'s
+    normal (its rebuilt point, unused, is dead code to XLA)."""
+    return surface_point(lay, world, h, p)[1]
 
 
 def surface_point(lay: Layout, world: World, h: Hit, p: V3) -> tuple[V3, V3]:
     """``(point, ng)``: the hit point ``p = o + t d`` put back onto the surface of object
-    ``h.obj``, and the unit geometric normal there (:func:`geometric_normal`), sharing its
-    selects. On a sphere ``c + r n`` with ``n = (p - c) / |p - c|``, on a plane ``p`` less its
+    ``h.obj``, and the unit geometric normal there (which :func:`geometric_normal` returns
+    alone), sharing its selects. On a sphere ``c + r n`` with ``n = (p - c) / |p - c|``, on a plane ``p`` less its
     height above it, on a triangle ``v0 + u e1 + v e2`` from the hit's barycentrics (PBRT's
     reprojection).
 
@@ -281,12 +260,20 @@ def surface_point(lay: Layout, world: World, h: Hit, p: V3) -> tuple[V3, V3]:
     q = p
     n = V3(jnp.zeros((), dtype), jnp.ones((), dtype), jnp.zeros((), dtype))
     if lay.n_spheres:
+        # The hit sphere's centre first (selects of scalars), then one normalisation: the
+        # code is that of one sphere whatever their number (each SoA component is its own
+        # fused loop, so this chain is compiled and run once per component).
         c = V3.of(world.sphere_center[0])
         r = world.sphere_radius[0]
         for k in range(1, lay.n_spheres):
             c = sel(h.obj == k, V3.of(world.sphere_center[k]), c)
             r = jnp.where(h.obj == k, world.sphere_radius[k], r)
         on_sphere = (h.obj >= 0) & (h.obj < lay.n_spheres)
+        # (p - c) / |p - c|, not (p - c) / r: p carries the rounding of o + t d, and a normal of
+        # length |p - c| / r != 1 gives the next direction that length too, which the unit-d
+        # intersection turns into a hit point off the sphere again: over hundreds of bounces
+        # inside a closed sphere the error grows (|d| drifted to 0.94 in 400 bounces) until
+        # an origin lands outside and the path escapes (tests/test_stability.py, albedo 0.999).
         ns = safe_unit(p - c)
         n, q = sel(on_sphere, ns, n), sel(on_sphere, c + ns.scale(r), q)
     if lay.n_planes:
